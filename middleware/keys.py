@@ -1,0 +1,71 @@
+"""The key-expression scheme of a fleet, in one place.
+
+Every key lives under ``zfleet/<fleet>/``; liveliness tokens live under ``@zfleet/<fleet>/`` so
+that a ``zfleet/**`` subscription never matches them (keys starting with ``@`` are hermetic).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_name(name: str, what: str = "name") -> str:
+    """Return ``name`` if it is a valid single key chunk, else raise ValueError naming it."""
+    if not _NAME.match(name):
+        raise ValueError(f"{what} {name!r} must match [A-Za-z0-9_-]+ (one key-expression chunk)")
+    return name
+
+
+@dataclass(frozen=True)
+class FleetKeys:
+    """Key expressions for one fleet."""
+
+    fleet: str = "default"
+
+    def __post_init__(self) -> None:
+        check_name(self.fleet, "fleet")
+
+    @property
+    def root(self) -> str:
+        return f"zfleet/{self.fleet}"
+
+    @property
+    def clock(self) -> str:
+        return f"{self.root}/world/clock"
+
+    @property
+    def obstacles(self) -> str:
+        return f"{self.root}/world/obstacles"
+
+    @property
+    def scenario(self) -> str:
+        return f"{self.root}/world/scenario"
+
+    @property
+    def status(self) -> str:
+        return f"{self.root}/world/status"
+
+    @property
+    def metrics(self) -> str:
+        return f"{self.root}/metrics"
+
+    def state(self, agent: str = "*") -> str:
+        return f"{self.root}/state/{agent}"
+
+    def cmd(self, agent: str = "*") -> str:
+        return f"{self.root}/cmd/{agent}"
+
+    def shared(self, agent: str = "*") -> str:
+        return f"{self.root}/shared/{agent}"
+
+    def alive(self, role: str = "*", name: str = "*") -> str:
+        """Liveliness token of a process: ``@zfleet/<fleet>/alive/<role>/<name>``."""
+        return f"@{self.root}/alive/{role}/{name}"
+
+    @staticmethod
+    def last_chunk(key: str) -> str:
+        """The agent id at the end of ``.../state/<id>``-style keys."""
+        return str(key).rsplit("/", 1)[-1]

@@ -1,0 +1,111 @@
+"""msgspec messages exchanged on the fleet's keys (msgpack on the wire).
+
+One Struct per concept. Every message carries the schema version ``v``, and time-stamped ones
+carry the tick ``k`` and sim time ``t``. Vectors are fixed-length tuples of floats so the decoder
+rejects a wrong length at the edge.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+SCHEMA_VERSION = 1
+
+Vec3 = tuple[float, float, float]
+VehicleKind = Literal["uav", "auv"]
+
+
+class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=False):
+    """Base of every message: the schema version."""
+
+    v: int = SCHEMA_VERSION
+
+
+class ClockTick(Message, frozen=True, kw_only=True):
+    """World clock: tick ``k`` at sim time ``t`` (seconds); ``dt`` is the control period."""
+
+    k: int
+    t: float
+    dt: float
+
+
+class VehicleState(Message, frozen=True, kw_only=True):
+    """Measured state of one vehicle at tick k, NED world frame (z down, metres, radians).
+
+    ``euler`` is (roll phi, pitch theta, yaw psi); ``omega`` the body angular rates (p, q, r).
+    ``x`` is the model's full state vector, for controllers that need more than the above.
+    """
+
+    k: int
+    t: float
+    id: str
+    kind: VehicleKind
+    position: Vec3
+    velocity: Vec3
+    euler: Vec3 = (0.0, 0.0, 0.0)
+    omega: Vec3 = (0.0, 0.0, 0.0)
+    x: tuple[float, ...] = ()
+
+
+class SharedState(Message, frozen=True, kw_only=True):
+    """What an agent shares with its peers (the paper's position + velocity), at tick k."""
+
+    k: int
+    t: float
+    id: str
+    position: Vec3
+    velocity: Vec3
+
+
+class Command(Message, frozen=True, kw_only=True):
+    """Actuator command of one agent for tick k; ``u`` is interpreted by the vehicle model."""
+
+    k: int
+    t: float
+    id: str
+    u: tuple[float, ...]
+
+
+class Obstacle(msgspec.Struct, frozen=True, kw_only=True):
+    """A vertical cylinder (infinite in z) or a sphere, NED centre, radius in metres."""
+
+    shape: Literal["cylinder", "sphere"] = "cylinder"
+    center: Vec3
+    radius: float
+
+
+class Obstacles(Message, frozen=True, kw_only=True):
+    """Every obstacle of the world (published TRANSIENT_LOCAL: late joiners get it)."""
+
+    obstacles: tuple[Obstacle, ...]
+
+
+class WorldStatus(Message, frozen=True, kw_only=True):
+    """Lifecycle of the world server."""
+
+    state: Literal["waiting", "running", "done", "failed"]
+    k: int = 0
+    t: float = 0.0
+    detail: str = ""
+
+
+class ScenarioSummary(Message, frozen=True, kw_only=True):
+    """What an observer needs to draw the fleet: ids, kinds, roles, the scenario's TOML text."""
+
+    name: str
+    task: Literal["formation", "containment"]
+    vehicles: tuple[tuple[str, VehicleKind, str], ...]
+    toml: str = ""
+
+
+class MetricsSample(Message, frozen=True, kw_only=True):
+    """Instantaneous ground-truth metrics the world publishes for observers."""
+
+    k: int
+    t: float
+    formation_error_m: float
+    containment_error_m: float
+    min_separation_m: float
+    min_clearance_m: float

@@ -1,0 +1,101 @@
+"""Zenoh session factory: embedded router, peer or client; loopback and no multicast by default.
+
+Precedence of settings: zfleet defaults < a Zenoh config file (``config_file``) < explicit
+arguments (mode, connect, listen, overrides).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import zenoh
+
+Mode = Literal["router", "peer", "client"]
+DEFAULT_HOST = "127.0.0.1"
+
+
+def free_port(host: str = DEFAULT_HOST) -> int:
+    """A TCP port that is free on ``host`` right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def tcp_endpoint(port: int, host: str = DEFAULT_HOST) -> str:
+    return f"tcp/{host}:{port}"
+
+
+def make_config(
+    mode: Mode = "client",
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    multicast_scouting: bool = False,
+    config_file: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> zenoh.Config:
+    """Build a ``zenoh.Config``.
+
+    Peers get a loopback listen endpoint when none is given (two listen-less peers behind one
+    router exchange nothing); timestamping is on, which TRANSIENT_LOCAL caches need.
+    """
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"zenoh config file {str(path)!r} does not exist")
+        cfg = zenoh.Config.from_file(str(path))
+    else:
+        cfg = zenoh.Config()
+    settings: dict[str, Any] = {
+        "mode": mode,
+        "scouting/multicast/enabled": multicast_scouting,
+        "timestamping/enabled": True,
+    }
+    if connect:
+        settings["connect/endpoints"] = list(connect)
+    if listen:
+        settings["listen/endpoints"] = list(listen)
+    elif mode == "peer":
+        settings["listen/endpoints"] = [tcp_endpoint(0)]
+    if mode == "client":
+        # A client with no router to reach fails at once instead of retrying forever.
+        settings.setdefault("connect/timeout_ms", 10_000)
+    settings.update(overrides or {})
+    for key, value in settings.items():
+        try:
+            cfg.insert_json5(key, json.dumps(value))
+        except Exception as exc:  # zenoh raises ZError for unknown keys / bad values
+            raise ValueError(f"zenoh config {key!r} = {value!r}: {exc}") from exc
+    return cfg
+
+
+def open_session(
+    mode: Mode = "client",
+    *,
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    multicast_scouting: bool = False,
+    config_file: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+) -> zenoh.Session:
+    """Open a Zenoh session (see :func:`make_config`). Close it explicitly when done."""
+    return zenoh.open(
+        make_config(
+            mode,
+            connect=connect,
+            listen=listen,
+            multicast_scouting=multicast_scouting,
+            config_file=config_file,
+            overrides=overrides,
+        )
+    )
+
+
+def open_router(listen: Sequence[str] = (), **kwargs: Any) -> tuple[zenoh.Session, list[str]]:
+    """Open an in-process Zenoh router; returns the session and the endpoints it listens on."""
+    endpoints = list(listen) or [tcp_endpoint(free_port())]
+    return open_session("router", listen=endpoints, **kwargs), endpoints

@@ -1,0 +1,1 @@
+"""zfleet.world: the world server (clock, plant dynamics, environment, obstacles, metrics)."""
