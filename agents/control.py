@@ -1,9 +1,14 @@
 """The controller interface: a reference in, an actuator command for the vehicle model out.
 
-A :class:`Reference` comes from guidance / flocking; a :class:`Controller` turns the measured
-:class:`~zfleet.middleware.messages.VehicleState` and the reference into the input vector ``u``
-that the world's model of that kind expects (acceleration for the point model, rotor speeds for
-the quadrotor, generalized forces for the AUV). L1 and the baselines implement the same interface.
+Control is a cascade of two parts:
+
+* a :class:`PositionLaw` (PD baseline, PID, L1 adaptive, ...) turns the measured state and the
+  :class:`Reference` into a desired Earth-frame (NED) acceleration;
+* an :class:`Allocator` (the vehicle's outer loop) turns that acceleration and a yaw into the
+  input vector ``u`` that the world's model of that kind expects: acceleration for the point
+  model, rotor speeds for the quadrotor, generalized forces for the AUV.
+
+:class:`Cascade` joins them and is what the agent calls once per tick.
 """
 
 from __future__ import annotations
@@ -26,15 +31,19 @@ class Reference:
     yaw: float = 0.0
 
 
-class Controller(Protocol):
-    """Local controller of one vehicle, called once per control tick."""
+class PositionLaw(Protocol):
+    """Translational control law: desired NED acceleration from state and reference."""
 
     def reset(self, state: VehicleState) -> None:
         """(Re-)initialise internal state from a measured state (start, or restart)."""
         ...
 
-    def command(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
-        """The actuator input for this tick, shape (input_dim,)."""
+    def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
+        """Desired acceleration, shape (3,)."""
+        ...
+
+    def applied(self, accel: np.ndarray) -> None:
+        """Told the acceleration the allocator really commanded (after saturation)."""
         ...
 
     def diagnostics(self) -> dict[str, float]:
@@ -42,25 +51,82 @@ class Controller(Protocol):
         ...
 
 
-class PointTracker:
-    """PD tracking for the point-mass placeholder model: a = a_ref + kp e_p + kd e_v (clipped)."""
+class Allocator(Protocol):
+    """Vehicle outer loop: desired acceleration + yaw -> actuator input of the world's model."""
 
-    def __init__(self, kp: float = 1.0, kd: float = 2.0, max_accel: float = 2.0) -> None:
+    input_dim: int
+
+    def reset(self, state: VehicleState) -> None: ...
+
+    def allocate(
+        self, state: VehicleState, accel: np.ndarray, yaw: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Return (u, achieved_accel): the input and the acceleration it is meant to produce."""
+        ...
+
+
+def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """``v`` scaled down so that its Euclidean norm is at most ``limit``."""
+    n = float(np.linalg.norm(v))
+    return v if n <= limit or n == 0.0 else v * (limit / n)
+
+
+class PDLaw:
+    """Baseline law: a = a_ref + kp (p_ref - p) + kd (v_ref - v)."""
+
+    def __init__(self, kp: float = 1.0, kd: float = 2.0) -> None:
         self.kp = kp
         self.kd = kd
+
+    def reset(self, state: VehicleState) -> None:
+        return None
+
+    def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
+        p = np.asarray(state.position)
+        v = np.asarray(state.velocity)
+        return ref.acceleration + self.kp * (ref.position - p) + self.kd * (ref.velocity - v)
+
+    def applied(self, accel: np.ndarray) -> None:
+        return None
+
+    def diagnostics(self) -> dict[str, float]:
+        return {}
+
+
+class PointAllocator:
+    """Outer loop of the point-mass placeholder: the input is the acceleration, clipped."""
+
+    input_dim = 3
+
+    def __init__(self, max_accel: float = 2.0) -> None:
         self.max_accel = max_accel
 
     def reset(self, state: VehicleState) -> None:
         return None
 
+    def allocate(
+        self, state: VehicleState, accel: np.ndarray, yaw: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        a = clip_norm(np.asarray(accel, float), self.max_accel)
+        return a, a
+
+
+class Cascade:
+    """Position law followed by the vehicle's allocator: what an agent runs each tick."""
+
+    def __init__(self, law: PositionLaw, allocator: Allocator) -> None:
+        self.law = law
+        self.allocator = allocator
+
+    def reset(self, state: VehicleState) -> None:
+        self.law.reset(state)
+        self.allocator.reset(state)
+
     def command(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
-        p = np.asarray(state.position)
-        v = np.asarray(state.velocity)
-        a = ref.acceleration + self.kp * (ref.position - p) + self.kd * (ref.velocity - v)
-        n = float(np.linalg.norm(a))
-        if n > self.max_accel:
-            a = a * (self.max_accel / n)
-        return a
+        a = self.law.accel(state, ref, dt)
+        u, achieved = self.allocator.allocate(state, a, ref.yaw, dt)
+        self.law.applied(achieved)
+        return u
 
     def diagnostics(self) -> dict[str, float]:
-        return {}
+        return self.law.diagnostics()
