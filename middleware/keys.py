@@ -61,6 +61,9 @@ class FleetKeys:
     def shared(self, agent: str = "*") -> str:
         return f"{self.root}/shared/{agent}"
 
+    def diag(self, agent: str = "*") -> str:
+        return f"{self.root}/diag/{agent}"
+
     def alive(self, role: str = "*", name: str = "*") -> str:
         """Liveliness token of a process: ``@zfleet/<fleet>/alive/<role>/<name>``."""
         return f"@{self.root}/alive/{role}/{name}"

@@ -109,3 +109,14 @@ class MetricsSample(Message, frozen=True, kw_only=True):
     containment_error_m: float
     min_separation_m: float
     min_clearance_m: float
+
+
+class AgentDiag(Message, frozen=True, kw_only=True):
+    """An agent's own counters and controller internals, sent periodically and at the end."""
+
+    k: int
+    t: float
+    id: str
+    counters: dict[str, int] = {}
+    controller: dict[str, float] = {}
+    final: bool = False

@@ -96,15 +96,24 @@ def integrate(
 class DoubleIntegrator:
     """Placeholder point-mass model: state (p, v), input the commanded acceleration (NED).
 
-    p' = v, v' = sat(u) + env.force / mass - c_d (v - flow): a 3-D double integrator with linear
-    drag against the air/water, the stand-in that the paper's models replace.
+    p' = v, v' = g_u u + env.force / mass - c_d (v - flow): a 3-D double integrator with linear
+    drag against the air/water, the stand-in that the paper's models replace. ``input_gain``
+    g_u = m_nominal / m_true carries the plant's inertia uncertainty.
     """
 
     state_dim = 6
     input_dim = 3
 
-    def __init__(self, kind: str, max_accel: float = 2.0, drag: float = 0.1, mass: float = 1.0):
+    def __init__(
+        self,
+        kind: str,
+        max_accel: float = 2.0,
+        drag: float = 0.1,
+        mass: float = 1.0,
+        input_gain: float = 1.0,
+    ) -> None:
         self.kind = kind
+        self.input_gain = input_gain
         self.max_accel = max_accel
         self.drag = drag
         self.mass = mass
@@ -115,7 +124,7 @@ class DoubleIntegrator:
     def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
         v = x[:, 3:6]
         flow = env.wind if self.kind == "uav" else env.current
-        a = u + env.force / self.mass - self.drag * (v - flow)
+        a = self.input_gain * u + env.force / self.mass - self.drag * (v - flow)
         return np.hstack([v, a])
 
     def saturate(self, u: np.ndarray) -> np.ndarray:

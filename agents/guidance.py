@@ -1,0 +1,41 @@
+"""Where each agent wants to be: leader paths and followers' desired points."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .spec import PathSpec
+
+
+class Path:
+    """Constant-speed motion along a horizontal polyline; holds the last point at the end."""
+
+    def __init__(self, spec: PathSpec) -> None:
+        self.spec = spec
+        pts = np.asarray(spec.waypoints, float).reshape(-1, 2)
+        self.points = pts
+        seg = np.diff(pts, axis=0)
+        self.lengths = np.linalg.norm(seg, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.lengths)])
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position (2,), velocity (2,)) at time t."""
+        s = max(0.0, t - self.spec.start_time) * self.spec.speed
+        if len(self.points) == 1 or s >= self.cum[-1]:
+            return self.points[-1].copy(), np.zeros(2)
+        i = int(np.searchsorted(self.cum, s, side="right") - 1)
+        i = min(max(i, 0), len(self.lengths) - 1)
+        direction = (self.points[i + 1] - self.points[i]) / max(self.lengths[i], 1e-12)
+        pos = self.points[i] + direction * (s - self.cum[i])
+        vel = direction * self.spec.speed if t >= self.spec.start_time else np.zeros(2)
+        return pos, vel
+
+
+def convex_combination(
+    points: np.ndarray, weights: Sequence[float]
+) -> np.ndarray:
+    """sum_j w_j p_j: a containment follower's desired point inside its leaders' hull."""
+    w = np.asarray(weights, float)
+    return (w[:, None] * np.asarray(points, float)).sum(axis=0)

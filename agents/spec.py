@@ -1,0 +1,66 @@
+"""What one agent process needs to know, compiled from a scenario by zfleet.launch."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import msgspec
+
+from zfleet.middleware.messages import Vec3, VehicleKind
+
+
+class FlockingGains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Gains of the paper's eqs. (44)-(49): U_r = S Ssep + M Malig + C Ccoh + So Sobs.
+
+    ``d0`` is the separation distance (eq. 45), ``r0`` the obstacle influence distance from the
+    obstacle's surface (eq. 49). ``velocity_scale`` (s) turns U_r into a velocity reference,
+    ``max_speed`` caps it (MARES: 0-1.5 m/s, Table 3).
+    """
+
+    k: float = 10.0
+    kcoh: float = 10.0
+    ko: float = 10.0
+    S: float = 1.0
+    M: float = 1.0
+    C: float = 5.0
+    So: float = 1.0
+    d0: float = 2.0
+    r0: float = 3.0
+    velocity_scale: float = 0.02
+    max_speed: float = 1.5
+
+
+class PathSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """A polyline in the horizontal plane, flown at ``speed`` after ``start_time``."""
+
+    waypoints: tuple[tuple[float, float], ...]
+    speed: float = 0.5
+    start_time: float = 0.0
+
+
+class ControllerSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    law: Literal["baseline", "pid", "l1"] = "baseline"
+    kp: float = 1.0
+    kd: float = 3.0
+    ki: float = 0.1
+    max_accel: float = 2.0
+
+
+class AgentSpec(msgspec.Struct, frozen=True, kw_only=True):
+    id: str
+    kind: VehicleKind
+    role: Literal["leader", "follower"]
+    model: str = "point"
+    fleet: str = "default"
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    dt: float = 0.01
+    tau: float = 0.1
+    cruise_z: float = 0.0
+    neighbours: tuple[str, ...] = ()
+    leaders: tuple[str, ...] = ()
+    weights: tuple[float, ...] = ()
+    offset: Vec3 = (0.0, 0.0, 0.0)
+    path: PathSpec | None = None
+    flocking: FlockingGains = FlockingGains()
+    controller: ControllerSpec = ControllerSpec()
+    neighbour_timeout: float = 2.0

@@ -1,0 +1,1 @@
+"""zfleet.launch: scenario schema and built-ins, launcher / supervisor, CLI, reports."""

@@ -1,0 +1,308 @@
+"""The ``zfleet`` command line.
+
+Exit codes: 0 success; 1 a process or the run failed; 2 bad input (scenario, flag, file);
+3 an agent lost its world; 4 the world's agents never came up; 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class UsageError(Exception):
+    """Bad input a person must fix; printed without a traceback, exit code 2."""
+
+
+def _setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO,
+                        format="%(levelname)-7s %(name)s: %(message)s", stream=sys.stderr)
+
+
+def _scenario_sets(args: argparse.Namespace) -> list[str]:
+    sets = list(args.set or [])
+    for flag, path in (("duration", "duration"), ("seed", "seed"), ("mode", "clock.mode"),
+                       ("fleet", "fleet")):
+        value = getattr(args, flag, None)
+        if value is not None:
+            sets.append(f"{path}={value!r}" if isinstance(value, str) else f"{path}={value}")
+    if getattr(args, "controller", None):
+        sets.append(f"controller.law={args.controller!r}")
+    return sets
+
+
+def _load(source: str, sets: Sequence[str]):  # noqa: ANN202 - Scenario, imported lazily
+    from .scenario import ScenarioError, load
+
+    try:
+        return load(source, list(sets))
+    except ScenarioError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _session(args: argparse.Namespace):  # noqa: ANN202 - zenoh.Session
+    from zfleet.middleware.session import open_session
+
+    try:
+        return open_session(args.zmode, connect=args.connect or (), listen=args.listen or (),
+                            config_file=args.zenoh_config)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _stop_on_signals(stop: object) -> None:
+    def handler(_signum: int, _frame: object) -> None:
+        stop()  # type: ignore[operator]
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, handler)
+
+
+# ---- verbs -----------------------------------------------------------------------------------
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from .scenario import builtin_names, load
+
+    for name in builtin_names():
+        sc = load(name)
+        print(f"{name:<24} {sc.task:<12} {len(sc.vehicles)} vehicles  {sc.description}")
+    return EXIT_OK
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    for f in args.files:
+        sc = _load(f, args.set or [])
+        print(f"{f}: ok ({sc.name}: {sc.task}, {len(sc.vehicles)} vehicles, "
+              f"{len(sc.obstacles)} obstacles, {sc.duration:g} s)")
+    return EXIT_OK
+
+
+def cmd_world(args: argparse.Namespace) -> int:
+    from zfleet.middleware.pubsub import Node
+    from zfleet.world.server import WorldServer
+
+    from .scenario import world_spec
+
+    _setup_logging(args.verbose)
+    spec = world_spec(_load(args.scenario, _scenario_sets(args)))
+    out = Path(args.out or ".")
+    node = Node(_session(args), "world")
+    try:
+        server = WorldServer(node, spec, out)
+        _stop_on_signals(server.stop)
+        return server.run()
+    finally:
+        node.close()
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from zfleet.agents.agent import Agent
+    from zfleet.agents.factory import build_controller
+    from zfleet.middleware.pubsub import Node
+
+    from .scenario import ScenarioError, agent_spec
+
+    _setup_logging(args.verbose)
+    sc = _load(args.scenario, _scenario_sets(args))
+    try:
+        spec = agent_spec(sc, args.id)
+        controller = build_controller(spec)
+    except (ScenarioError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    node = Node(_session(args), args.id)
+    try:
+        agent = Agent(node, spec, controller)
+        _stop_on_signals(agent.stop)
+        return agent.run()
+    finally:
+        node.close()
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import threading
+
+    from zfleet.middleware.session import open_router
+
+    _setup_logging(args.verbose)
+    try:
+        router, endpoints = open_router(args.listen or (), config_file=args.zenoh_config)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    stop = threading.Event()
+    _stop_on_signals(stop.set)
+    print(f"zfleet router listening on {', '.join(endpoints)}", flush=True)
+    try:
+        stop.wait()
+    finally:
+        router.close()
+    return EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from .launcher import Launcher, default_out_dir
+
+    _setup_logging(args.verbose)
+    sc = _load(args.scenario, _scenario_sets(args))
+    out = Path(args.out) if args.out else default_out_dir(sc)
+    result = Launcher(sc, out, listen=args.listen or ()).run()
+    failed = {n: c for n, c in result.codes.items() if c != 0}
+    metrics = out / "metrics.json"
+    if metrics.is_file() and not args.no_report:
+        try:
+            from .report import write_report
+
+            print(f"zfleet: report {write_report(out)}")
+        except Exception as exc:  # a broken plot must not hide the run's result
+            logging.getLogger("zfleet.launch").error("report failed: %r", exc)
+            failed.setdefault("report", 1)
+    if metrics.is_file():
+        _print_summary(metrics)
+    if result.interrupted:
+        print("zfleet: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    if failed:
+        print(f"zfleet: failed: {', '.join(f'{n} (exit {c})' for n, c in failed.items())}",
+              file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _print_summary(path: Path) -> None:
+    import json
+
+    m = json.loads(path.read_text())
+    keys = ("formation_rms_m", "containment_error_max_m", "min_separation_m", "min_clearance_m",
+            "settling_time_s", "collisions", "ticks", "realtime_factor", "late_commands",
+            "decode_errors")
+    for k in keys:
+        v = m.get(k)
+        print(f"  {k:<26} {v:.4g}" if isinstance(v, float) else f"  {k:<26} {v}")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from .report import write_report
+
+    run = Path(args.run_dir)
+    if not (run / "metrics.json").is_file():
+        raise UsageError(f"{run}: not a run folder (no metrics.json)")
+    print(write_report(run))
+    return EXIT_OK
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from .report import compare
+
+    a, b = Path(args.run_a), Path(args.run_b)
+    for run in (a, b):
+        if not (run / "metrics.json").is_file():
+            raise UsageError(f"{run}: not a run folder (no metrics.json)")
+    out = Path(args.out) if args.out else Path("runs") / f"compare-{a.name}-vs-{b.name}"
+    print(compare(a, b, out))
+    return EXIT_OK
+
+
+# ---- parser ----------------------------------------------------------------------------------
+def _zenoh_flags(p: argparse.ArgumentParser, default_mode: str = "client") -> None:
+    g = p.add_argument_group("zenoh")
+    g.add_argument("--connect", action="append", metavar="EP",
+                   help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", action="append", metavar="EP", help="endpoint to listen on")
+    g.add_argument("--zmode", choices=["client", "peer", "router"], default=default_mode,
+                   help=f"zenoh session mode (default {default_mode})")
+    g.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file to start from")
+
+
+def _scenario_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--duration", type=float, metavar="S", help="sim seconds to run")
+    p.add_argument("--seed", type=int, metavar="N", help="seed of the disturbances")
+    p.add_argument("--mode", choices=["lockstep", "realtime"], help="clock mode")
+    p.add_argument("--fleet", metavar="NAME", help="fleet name (key-expression prefix)")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE",
+                   help="override a scenario field, e.g. --set clock.dt=0.02 "
+                        "--set vehicles.auv1.tau=0.2 (repeatable)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="zfleet",
+        description="Heterogeneous UAV/AUV fleet over Eclipse Zenoh: formation and containment "
+                    "control with flocking and local controllers, one process per agent.",
+        epilog="exit codes: 0 ok, 1 failure, 2 bad input, 3 world lost, 4 agents never came up, "
+               "130 interrupted",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
+
+    p = sub.add_parser("run", help="run a scenario: router + world + one process per agent",
+                       description="Start an embedded router, the world server and one process "
+                                   "per agent; supervise them; write the run folder and report.")
+    p.add_argument("scenario", metavar="NAME|FILE", help="built-in name or TOML file")
+    _scenario_flags(p)
+    p.add_argument("--out", metavar="DIR", help="run folder (default runs/<name>-<timestamp>)")
+    p.add_argument("--listen", action="append", metavar="EP",
+                   help="router endpoint (default tcp/127.0.0.1:<free port>)")
+    p.add_argument("--controller", choices=["baseline", "pid", "l1"],
+                   help="position law for every vehicle")
+    p.add_argument("--no-report", action="store_true", help="skip the figures and report.md")
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("world", help="the world server (clock, physics, obstacles, metrics)")
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE")
+    p.add_argument("--out", metavar="DIR", help="where trajectories.npz / metrics.json go")
+    _scenario_flags(p)
+    _zenoh_flags(p)
+    p.set_defaults(func=cmd_world)
+
+    p = sub.add_parser("agent", help="one agent: flocking + local controller for one vehicle")
+    p.add_argument("--id", required=True, help="vehicle id in the scenario")
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE")
+    p.add_argument("--controller", choices=["baseline", "pid", "l1"])
+    _scenario_flags(p)
+    _zenoh_flags(p)
+    p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("router", help="a standalone Zenoh router")
+    p.add_argument("--listen", action="append", metavar="EP",
+                   help="endpoint (default tcp/127.0.0.1:<free port>)")
+    p.add_argument("--zenoh-config", metavar="FILE")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("validate", help="check scenario files; errors name file, field, value")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE")
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser("report", help="(re)generate figures and report.md of a run folder")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser("compare", help="overlay two runs (e.g. L1 vs baseline)")
+    p.add_argument("run_a", metavar="RUN_A")
+    p.add_argument("run_b", metavar="RUN_B")
+    p.add_argument("-o", "--out", metavar="DIR")
+    p.set_defaults(func=cmd_compare)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UsageError as exc:
+        print(f"zfleet: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,351 @@
+"""6-DOF MARES AUV plant of the paper's Sec. 2.3 (Fossen), eqs. (9)-(18), batched over vehicles.
+
+Frames: NED world frame, FRD body frame with origin CO at the centre of buoyancy-ish reference
+point; ``r_g``/``r_b`` are the centres of gravity/buoyancy in body coordinates (z down, so a
+positive ``r_g[2]`` puts the CG below the CO: the vehicle is bottom-heavy and self-righting).
+
+State (N, 12): ``eta = [x, y, z, phi, theta, psi]`` then ``nu = [u, v, w, p, q, r]``.
+Input (N, 6): generalized body forces/moments ``tau = [X, Y, Z, K, M, N]`` (N, N m).
+
+Equations (Fossen, with an irrotational Earth-fixed current ``V_c``, ``nu_r = nu - nu_c``,
+``nu_c = [R1^T V_c, 0]``):
+
+* eq. (9): ``M_RB nu' + C_RB(nu) nu + M_A nu_r' + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau``
+  which is the paper's ``M nu' + C(nu) nu + D(nu) nu + g(eta) = tau`` when the current is zero;
+* eq. (10)-(12): ``M = M_RB + M_A``, ``M_RB = [[m I, -m S(r_g)], [m S(r_g), I_0]]``,
+  ``M_A = -[hydrodynamic derivatives]`` (Table 5, reading in docs/DYNAMICS.md);
+* eq. (13)-(14): ``C(nu) = [[0, -S(M11 nu1 + M12 nu2)], [-S(M11 nu1 + M12 nu2),
+  -S(M21 nu1 + M22 nu2)]]`` applied to M_RB and M_A separately;
+* eq. (15): ``D(nu) = diag(d_quad * |nu|) + diag(d_lin)``;
+* restoring forces g(eta) from W = m g and B = rho g V at r_g and r_b (Fossen eq. 4.6);
+* eq. (16)-(18): ``eta' = J(eta) nu`` with ``J = diag(R1, R2)``; eq. (17) in :func:`earth_frame`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from zfleet.world.model import Environment
+from zfleet.world.quadrotor import _I1, _I2, cross, euler_rates, rotation_zyx
+
+RHO_SEAWATER = 1025.0
+
+
+def _tup(*v: float) -> tuple[float, ...]:
+    return tuple(float(x) for x in v)
+
+
+@dataclass(frozen=True)
+class MaresParams:
+    """MARES parameters (Tables 3-5, SI). Added-mass entries are the hydrodynamic derivatives
+    (Xu' etc., the table's values with the signs of docs/DYNAMICS.md); ``M_A = -derivatives``.
+
+    ``volume`` defaults to ``m / rho_nominal`` (neutral buoyancy); the world may change ``rho``
+    (density uncertainty) without touching the volume. ``d_quad`` (kg/m, kg m^2) multiplies
+    diag(|nu|) in eq. (15) (1.0 = the paper's literal D); ``d_lin`` is an optional linear term.
+    ``tau_max`` are the per-component actuator limits.
+    """
+
+    m: float = 32.0
+    g: float = 9.81
+    rho: float = RHO_SEAWATER
+    volume: float = 32.0 / RHO_SEAWATER
+    length: float = 1.5
+    diameter: float = 0.2
+    ixx: float = 1.55e-1
+    iyy: float = 4.73
+    izz: float = 4.73
+    r_g: tuple[float, ...] = _tup(0.0, 0.0, 0.01)
+    r_b: tuple[float, ...] = _tup(0.0, 0.0, 0.0)
+    # diagonal hydrodynamic derivatives
+    x_udot: float = -1.74
+    y_vdot: float = -42.8
+    z_wdot: float = -41.2
+    k_pdot: float = -8.61e-3
+    m_qdot: float = -6.07
+    n_rdot: float = -6.40
+    # off-diagonal derivatives, as printed (symmetric pairs)
+    x_qdot: float = 3.05e-2  # = M_udot
+    y_pdot: float = 3.05e-2  # = K_vdot
+    y_rdot: float = 1.13e-1  # = N_vdot
+    z_qdot: float = 1.23e-1  # = M_wdot
+    d_quad: tuple[float, ...] = field(default_factory=lambda: _tup(1, 1, 1, 1, 1, 1))
+    d_lin: tuple[float, ...] = field(default_factory=lambda: _tup(0, 0, 0, 0, 0, 0))
+    tau_max: tuple[float, ...] = field(default_factory=lambda: _tup(60, 60, 60, 5, 15, 15))
+
+    @property
+    def weight(self) -> float:
+        """W = m g (N)."""
+        return self.m * self.g
+
+    @property
+    def buoyancy(self) -> float:
+        """B = rho g V (N)."""
+        return self.rho * self.g * self.volume
+
+
+def skew(a: np.ndarray) -> np.ndarray:
+    """S(a) with S(a) b = a x b (eq. (11)), for (N, 3) -> (N, 3, 3) or (3,) -> (3, 3)."""
+    a = np.asarray(a, float)
+    z = np.zeros_like(a[..., 0])
+    return np.stack(
+        [
+            np.stack([z, -a[..., 2], a[..., 1]], axis=-1),
+            np.stack([a[..., 2], z, -a[..., 0]], axis=-1),
+            np.stack([-a[..., 1], a[..., 0], z], axis=-1),
+        ],
+        axis=-2,
+    )
+
+
+def rigid_body_mass(p: MaresParams) -> np.ndarray:
+    """M_RB (eq. (10)), 6x6; the Table 4 inertia is taken about the body origin CO."""
+    s = skew(np.asarray(p.r_g))
+    m = np.zeros((6, 6))
+    m[:3, :3] = p.m * np.eye(3)
+    m[:3, 3:] = -p.m * s
+    m[3:, :3] = p.m * s
+    m[3:, 3:] = np.diag([p.ixx, p.iyy, p.izz])
+    return m
+
+
+def added_mass(p: MaresParams) -> np.ndarray:
+    """M_A = -[derivatives] (eq. (12)) with the Table 5 reading; symmetric by construction."""
+    der = np.diag([p.x_udot, p.y_vdot, p.z_wdot, p.k_pdot, p.m_qdot, p.n_rdot])
+    for (i, j), val in {(0, 4): p.x_qdot, (1, 3): p.y_pdot, (1, 5): p.y_rdot,
+                        (2, 4): p.z_qdot}.items():
+        der[i, j] = der[j, i] = val
+    return -der
+
+
+def coriolis_force(mass: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """C(nu) nu for the mass matrix ``mass`` (eq. (14)), batched: (N, 6) -> (N, 6).
+
+    With ``h1 = M11 nu1 + M12 nu2`` and ``h2 = M21 nu1 + M22 nu2``,
+    ``C(nu) nu = [nu2 x h1, nu1 x h1 + nu2 x h2]`` (``-S(h1) nu2 = nu2 x h1`` etc.).
+    """
+    h = nu @ mass.T
+    v1, v2 = nu[:, :3], nu[:, 3:]
+    h1, h2 = h[:, :3], h[:, 3:]
+    return np.hstack([np.cross(v2, h1), np.cross(v1, h1) + np.cross(v2, h2)])
+
+
+def coriolis_matrix(mass: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """C(nu) of eq. (14) as (N, 6, 6) matrices (skew-symmetric when ``mass`` is symmetric)."""
+    h = nu @ mass.T
+    s1, s2 = skew(h[:, :3]), skew(h[:, 3:])
+    c = np.zeros((nu.shape[0], 6, 6))
+    c[:, :3, 3:] = -s1
+    c[:, 3:, :3] = -s1
+    c[:, 3:, 3:] = -s2
+    return c
+
+
+def restoring(p: MaresParams, euler: np.ndarray) -> np.ndarray:
+    """g(eta): gravity and buoyancy in body coordinates (Fossen's eq. 4.6), (N, 3) -> (N, 6)."""
+    w, b = p.weight, p.buoyancy
+    xg, yg, zg = p.r_g
+    xb, yb, zb = p.r_b
+    cf, sf = np.cos(euler[:, 0]), np.sin(euler[:, 0])
+    ct, st = np.cos(euler[:, 1]), np.sin(euler[:, 1])
+    return np.stack(
+        [
+            (w - b) * st,
+            -(w - b) * ct * sf,
+            -(w - b) * ct * cf,
+            -(yg * w - yb * b) * ct * cf + (zg * w - zb * b) * ct * sf,
+            (zg * w - zb * b) * st + (xg * w - xb * b) * ct * cf,
+            -(xg * w - xb * b) * ct * sf - (yg * w - yb * b) * st,
+        ],
+        axis=1,
+    )
+
+
+def euler_rate_matrix(euler: np.ndarray) -> np.ndarray:
+    """R2(eta) of eq. (18): Euler rates = R2 @ (p, q, r), shape (N, 3, 3)."""
+    cf, sf = np.cos(euler[:, 0]), np.sin(euler[:, 0])
+    ct, tt = np.cos(euler[:, 1]), np.tan(euler[:, 1])
+    r = np.zeros((euler.shape[0], 3, 3))
+    r[:, 0, 0] = 1.0
+    r[:, 0, 1] = sf * tt
+    r[:, 0, 2] = cf * tt
+    r[:, 1, 1] = cf
+    r[:, 1, 2] = -sf
+    r[:, 2, 1] = sf / ct
+    r[:, 2, 2] = cf / ct
+    return r
+
+
+def kinematics_matrix(euler: np.ndarray) -> np.ndarray:
+    """J(eta) = diag(R1, R2) of eq. (18), shape (N, 6, 6)."""
+    j = np.zeros((euler.shape[0], 6, 6))
+    j[:, :3, :3] = rotation_zyx(euler)
+    j[:, 3:, 3:] = euler_rate_matrix(euler)
+    return j
+
+
+def kinematics_matrix_dot(euler: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """dJ/dt along the motion: R1' = R1 S(omega), R2' from the Euler rates, (N, 6, 6)."""
+    phi, theta = euler[:, 0], euler[:, 1]
+    eul_dot = euler_rates(euler, nu[:, 3:])
+    dphi, dtheta = eul_dot[:, 0], eul_dot[:, 1]
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, tt = np.cos(theta), np.tan(theta)
+    sec2 = 1.0 / ct**2
+    jd = np.zeros((euler.shape[0], 6, 6))
+    jd[:, :3, :3] = rotation_zyx(euler) @ skew(nu[:, 3:])
+    jd[:, 3, 4] = cf * tt * dphi + sf * sec2 * dtheta
+    jd[:, 3, 5] = -sf * tt * dphi + cf * sec2 * dtheta
+    jd[:, 4, 4] = -sf * dphi
+    jd[:, 4, 5] = -cf * dphi
+    jd[:, 5, 4] = cf / ct * dphi + sf * tt / ct * dtheta
+    jd[:, 5, 5] = -sf / ct * dphi + cf * tt / ct * dtheta
+    return jd
+
+
+class Mares:
+    """Batch of MARES AUVs, paper eqs. (9)-(18); implements ``VehicleModel`` (kind "auv")."""
+
+    kind = "auv"
+    state_dim = 12
+    input_dim = 6
+
+    def __init__(self, params: MaresParams | None = None) -> None:
+        self.params = params if params is not None else MaresParams()
+        p = self.params
+        self.m_rb = rigid_body_mass(p)
+        self.m_a = added_mass(p)
+        self.mass = self.m_rb + self.m_a
+        self._mass_inv = np.linalg.inv(self.mass)
+        self._d_quad = np.asarray(p.d_quad, float)
+        self._d_lin = np.asarray(p.d_lin, float)
+        self._tau_max = np.asarray(p.tau_max, float)
+        # restoring terms: g = [-(W - B) k, -(W r_g - B r_b) x k] with k = R1^T e3
+        self._dw = p.weight - p.buoyancy
+        self._moment_arm = (
+            p.weight * np.asarray(p.r_g, float) - p.buoyancy * np.asarray(p.r_b, float)
+        )[None, :]
+
+    def initial_state(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Level attitude, zero yaw, body velocity = the given NED velocity, zero rates."""
+        pos = np.atleast_2d(np.asarray(position, float))
+        vel = np.atleast_2d(np.asarray(velocity, float))
+        return np.hstack([pos, np.zeros_like(pos), vel, np.zeros_like(pos)])
+
+    def damping(self, nu: np.ndarray) -> np.ndarray:
+        """D(nu) nu of eq. (15) (diagonal quadratic + linear), (N, 6)."""
+        return (self._d_quad * np.abs(nu) + self._d_lin) * nu
+
+    def generalized_forces(
+        self, x: np.ndarray, env: Environment, rot: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Everything but tau and the inertia term: C, D, g and current terms, (N, 6).
+
+        ``C_RB(nu) nu + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) - M_A nu_c' - [R1^T F_ext, 0]``;
+        the body acceleration is ``nu' = M^-1 (tau - generalized_forces(x, env))``.
+        Written with one stacked cross product (numpy call overhead dominates at small N);
+        tests check it against the matrix forms :func:`coriolis_matrix` and :func:`restoring`.
+        """
+        nu = x[:, 6:]
+        if rot is None:
+            rot = rotation_zyx(x[:, 3:6])
+        rot_t = np.swapaxes(rot, 1, 2)
+        v_c = (rot_t @ env.current[:, :, None])[:, :, 0]  # R1^T V_c
+        nu_r = nu.copy()
+        nu_r[:, :3] -= v_c
+        h_rb = nu @ self.m_rb.T
+        h_a = nu_r @ self.m_a.T
+        w = nu[:, 3:]
+        n = x.shape[0]
+        a = np.empty((n, 5, 3))
+        b = np.empty((n, 5, 3))
+        a[:, 0] = w  # omega x (h_rb1 + h_a1): top of C_RB nu + C_A nu_r (eq. (14))
+        b[:, 0] = h_rb[:, :3] + h_a[:, :3]
+        a[:, 1] = w  # omega x (h_rb2 + h_a2)
+        b[:, 1] = h_rb[:, 3:] + h_a[:, 3:]
+        a[:, 2] = nu[:, :3]  # nu1 x h_rb1
+        b[:, 2] = h_rb[:, :3]
+        a[:, 3] = nu_r[:, :3]  # nu_r1 x h_a1
+        b[:, 3] = h_a[:, :3]
+        a[:, 4] = w  # omega x v_c = -d/dt(R1^T V_c)
+        b[:, 4] = v_c
+        c = a[..., _I1] * b[..., _I2] - a[..., _I2] * b[..., _I1]
+        k = rot[:, 2, :]  # R1^T e3: the down direction in body axes
+        f = self.damping(nu_r)
+        f[:, :3] += c[:, 0] - self._dw * k - (rot_t @ env.force[:, :, None])[:, :, 0]
+        f[:, 3:] += c[:, 1] + c[:, 2] + c[:, 3] - cross(self._moment_arm, k)
+        # - M_A nu_c' with nu_c' = [-omega x v_c, 0]
+        f += c[:, 4] @ self.m_a[:, :3].T
+        return f
+
+    def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
+        """[eta', nu'] with eta' = J(eta) nu (eq. (16), (18)) and nu' from eq. (9)."""
+        rot = rotation_zyx(x[:, 3:6])
+        out = np.empty_like(x)
+        out[:, 6:] = (u - self.generalized_forces(x, env, rot)) @ self._mass_inv.T
+        out[:, 0:3] = (rot @ x[:, 6:9, None])[:, :, 0]
+        out[:, 3:6] = euler_rates(x[:, 3:6], x[:, 9:12])
+        return out
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """tau clipped per component to +-tau_max."""
+        return np.clip(u, -self._tau_max, self._tau_max)
+
+    def hover_input(self, n: int) -> np.ndarray:
+        """tau that cancels the net weight (W - B) at level attitude; zero when neutral."""
+        tau = np.zeros((n, 6))
+        tau[:] = restoring(self.params, np.zeros((1, 3)))[0]
+        return tau
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 0:3]
+
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        """Earth-frame linear velocity R1(eta) nu1."""
+        return np.einsum("nij,nj->ni", rotation_zyx(x[:, 3:6]), x[:, 6:9])
+
+    def euler(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 3:6]
+
+    def omega(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 9:12]
+
+    def kinetic_energy(self, x: np.ndarray) -> np.ndarray:
+        """0.5 nu^T M nu per vehicle (N,) (the Lyapunov function of the unforced system)."""
+        nu = x[:, 6:]
+        return 0.5 * np.einsum("ni,ij,nj->n", nu, self.mass, nu)
+
+    def earth_frame(
+        self, eta: np.ndarray, nu: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(M_e, C_e, D_e, g_e) of eq. (17) for (N, 6) eta and nu, no current:
+
+        ``M_e = J^-T M J^-1``, ``C_e = J^-T (C(nu) - M J^-1 J') J^-1``, ``D_e = J^-T D(nu) J^-1``,
+        ``g_e = J^-T g(eta)``, so that ``M_e eta'' + C_e eta' + D_e eta' + g_e = J^-T tau``.
+        """
+        return earth_frame_terms(self.params, self.mass, self.m_rb, self.m_a, eta, nu)
+
+
+def earth_frame_terms(
+    p: MaresParams,
+    mass: np.ndarray,
+    m_rb: np.ndarray,
+    m_a: np.ndarray,
+    eta: np.ndarray,
+    nu: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. (17) for given mass matrices (see :meth:`Mares.earth_frame`)."""
+    eta = np.atleast_2d(eta)
+    nu = np.atleast_2d(nu)
+    j = kinematics_matrix(eta[:, 3:])
+    j_inv = np.linalg.inv(j)
+    j_inv_t = np.swapaxes(j_inv, 1, 2)
+    c = coriolis_matrix(m_rb, nu) + coriolis_matrix(m_a, nu)
+    d = np.einsum("ni,ij->nij", p.d_quad * np.abs(nu) + np.asarray(p.d_lin), np.eye(6))
+    m_e = j_inv_t @ mass @ j_inv
+    c_e = j_inv_t @ (c - mass @ j_inv @ kinematics_matrix_dot(eta[:, 3:], nu)) @ j_inv
+    d_e = j_inv_t @ d @ j_inv
+    g_e = np.einsum("nij,nj->ni", j_inv_t, restoring(p, eta[:, 3:]))
+    return m_e, c_e, d_e, g_e

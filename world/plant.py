@@ -1,0 +1,117 @@
+"""The plant: every vehicle's true dynamics, grouped by model so each group integrates batched."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from .model import DoubleIntegrator, Environment, VehicleModel, integrate
+from .spec import WorldSpec, WorldVehicle
+
+ModelFactory = Callable[[str, WorldSpec], VehicleModel]
+
+
+def _point(kind: str, spec: WorldSpec) -> VehicleModel:
+    return DoubleIntegrator(
+        kind,
+        max_accel=spec.max_accel.get(kind, 2.0),
+        input_gain=1.0 / spec.environment.inertia_scale,
+    )
+
+
+# model name -> factory(kind, spec) building the TRUE plant (uncertainty applied here).
+MODELS: dict[str, ModelFactory] = {"point": _point}
+
+
+class NonFiniteState(RuntimeError):
+    """A vehicle's state went NaN/inf: the run must stop, naming the vehicle and the tick."""
+
+
+class Group:
+    """Vehicles sharing one model instance, integrated together."""
+
+    def __init__(self, model: VehicleModel, index: np.ndarray, x: np.ndarray) -> None:
+        self.model = model
+        self.index = index
+        self.x = x
+
+
+class Plant:
+    """All vehicles of the world; ``x`` per group, inputs per vehicle in scenario order."""
+
+    def __init__(self, spec: WorldSpec) -> None:
+        self.spec = spec
+        self.vehicles: tuple[WorldVehicle, ...] = spec.vehicles
+        self.ids = [v.id for v in spec.vehicles]
+        keyed: dict[tuple[str, str], list[int]] = {}
+        for i, v in enumerate(spec.vehicles):
+            keyed.setdefault((v.kind, v.model), []).append(i)
+        self.groups: list[Group] = []
+        for (kind, name), idx in keyed.items():
+            if name not in MODELS:
+                raise ValueError(f"unknown vehicle model {name!r}; known: {', '.join(MODELS)}")
+            model = MODELS[name](kind, spec)
+            pos = np.array([spec.vehicles[i].start for i in idx], float)
+            x0 = model.initial_state(pos, np.zeros_like(pos))
+            self.groups.append(Group(model, np.array(idx), x0))
+
+    @property
+    def n(self) -> int:
+        return len(self.vehicles)
+
+    def input_dims(self) -> list[int]:
+        dims = [0] * self.n
+        for g in self.groups:
+            for i in g.index:
+                dims[i] = g.model.input_dim
+        return dims
+
+    def hover_inputs(self) -> list[np.ndarray]:
+        out: list[np.ndarray] = [np.zeros(0)] * self.n
+        for g in self.groups:
+            for row, i in zip(g.model.hover_input(len(g.index)), g.index, strict=True):
+                out[i] = row
+        return out
+
+    def step(
+        self, inputs: list[np.ndarray], wind: np.ndarray, current: np.ndarray, duration: float,
+        tick: int,
+    ) -> None:
+        """Advance every vehicle by ``duration`` with RK4 sub-steps <= physics_dt."""
+        for g in self.groups:
+            u = g.model.saturate(np.array([inputs[i] for i in g.index], float))
+            env = Environment(len(g.index))
+            env.wind = wind[g.index]
+            env.current = current[g.index]
+            x = integrate(g.model, g.x, u, env, duration, self.spec.physics_dt)
+            bad = ~np.all(np.isfinite(x), axis=1)
+            if np.any(bad):
+                who = [self.ids[i] for i in g.index[bad]]
+                raise NonFiniteState(f"vehicle {', '.join(who)} state is not finite at tick {tick}")
+            g.x = x
+
+    def _gather(self, fn: Callable[[VehicleModel, np.ndarray], np.ndarray]) -> np.ndarray:
+        out = np.zeros((self.n, 3))
+        for g in self.groups:
+            out[g.index] = fn(g.model, g.x)
+        return out
+
+    def positions(self) -> np.ndarray:
+        return self._gather(lambda m, x: m.position(x))
+
+    def velocities(self) -> np.ndarray:
+        return self._gather(lambda m, x: m.velocity(x))
+
+    def eulers(self) -> np.ndarray:
+        return self._gather(lambda m, x: m.euler(x))
+
+    def omegas(self) -> np.ndarray:
+        return self._gather(lambda m, x: m.omega(x))
+
+    def full_state(self, i: int) -> np.ndarray:
+        for g in self.groups:
+            hit = np.nonzero(g.index == i)[0]
+            if len(hit):
+                return g.x[hit[0]]
+        raise KeyError(i)

@@ -1,0 +1,204 @@
+"""6-DOF quadrotor plant of the paper's Sec. 2.2, eqs. (1)-(8), batched over vehicles.
+
+Frames: NED world frame (x north, y east, z down) and an FRD body frame (x forward, y right,
+z down). Thrust acts along -z_body. '+' configuration: rotor 1 front (+x_b), rotor 2 right
+(+y_b), rotor 3 back (-x_b), rotor 4 left (-y_b); rotors 1 and 3 spin about +z_b, rotors 2 and 4
+about -z_b, so Omega_r = Omega_1 - Omega_2 + Omega_3 - Omega_4 (the paper's eq. (6)).
+
+State (N, 12): ``[x, y, z, vx, vy, vz, phi, theta, psi, p, q, r]`` (NED position, NED velocity,
+ZYX Euler angles, body rates). Input (N, 4): rotor speeds Omega_1..4 in rad/s.
+
+Equations (``eta1`` = position, ``nu2`` = body rates, ``J1`` = body-to-NED rotation, eq. (2)):
+
+* eq. (1): ``m eta1'' = m g e3 - J1 e3 T - kt (eta1' - wind) + F_ext`` with ``T = sum f_i``
+  (eq. (4)), ``f_i = b Omega_i^2``;
+* eq. (5): ``I nu2' = -nu2 x I nu2 - IR (nu2 x e3) Omega_r - kr nu2 + tau``;
+* eq. (7) (mixer, signs restored for NED/FRD): ``tau_p = L (f4 - f2)``, ``tau_q = L (f1 - f3)``,
+  ``tau_r = d (-O1^2 + O2^2 - O3^2 + O4^2)``, i.e. ``(d/b)(-f1 + f2 - f3 + f4)``;
+* Euler kinematics: ``[phi, theta, psi]' = R2(eta) nu2`` (the same map as the paper's eq. (18)).
+
+The paper's ``d`` (Table 2, 7.5e-7 kg m^2 = N m s^2) is read as the rotor drag coefficient
+(reaction torque ``d Omega^2``), as in Bouabdallah's OS4 model the table comes from; the
+thrust coefficient ``b = 3.13e-5 N s^2`` is taken from the same source (hover at ~202 rad/s).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from zfleet.world.model import Environment
+
+
+@dataclass(frozen=True)
+class QuadrotorParams:
+    """Physical parameters (Table 2 of the paper, SI units) plus rotor limits.
+
+    ``b`` thrust coefficient (N s^2/rad^2), ``d`` rotor drag (reaction torque) coefficient
+    (N m s^2/rad^2), ``kt`` translational drag (N s/m), ``kr`` rotational drag (N m s/rad),
+    ``omega_max`` the highest rotor speed (rad/s; max thrust ~ 2.2 m g).
+    """
+
+    m: float = 0.52
+    g: float = 9.8
+    kt: float = 0.95
+    kr: float = 0.105
+    d: float = 7.5e-7
+    ix: float = 0.0069
+    iy: float = 0.0069
+    iz: float = 0.0129
+    L: float = 0.205
+    ir: float = 3.36e-5
+    b: float = 3.13e-5
+    omega_max: float = 300.0
+
+    @property
+    def inertia(self) -> np.ndarray:
+        """Diagonal of the body inertia tensor, shape (3,)."""
+        return np.array([self.ix, self.iy, self.iz])
+
+    @property
+    def hover_speed(self) -> float:
+        """Rotor speed (rad/s) at which the four rotors carry the weight: sqrt(m g / (4 b))."""
+        return float(np.sqrt(self.m * self.g / (4.0 * self.b)))
+
+    @property
+    def max_thrust(self) -> float:
+        """Total thrust with every rotor at ``omega_max`` (N)."""
+        return 4.0 * self.b * self.omega_max**2
+
+
+def mixer_matrix(L: float, b: float, d: float) -> np.ndarray:
+    """Eq. (7): ``[tau_p, tau_q, tau_r, T] = A @ [f1, f2, f3, f4]`` (rotor lifts in N).
+
+    The yaw row is ``d/b`` so that ``tau_r = d sum(+-Omega_i^2)`` with ``f_i = b Omega_i^2``.
+    """
+    k = d / b
+    return np.array(
+        [
+            [0.0, -L, 0.0, L],
+            [L, 0.0, -L, 0.0],
+            [-k, k, -k, k],
+            [1.0, 1.0, 1.0, 1.0],
+        ]
+    )
+
+
+_I1 = np.array([1, 2, 0])
+_I2 = np.array([2, 0, 1])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (N, 3) arrays (much faster than np.cross for small N)."""
+    return a[:, _I1] * b[:, _I2] - a[:, _I2] * b[:, _I1]
+
+
+def rotation_zyx(euler: np.ndarray) -> np.ndarray:
+    """Body-to-NED rotation J1 (eq. (2)) for (N, 3) ZYX Euler angles, shape (N, 3, 3)."""
+    cf, sf = np.cos(euler[:, 0]), np.sin(euler[:, 0])
+    ct, st = np.cos(euler[:, 1]), np.sin(euler[:, 1])
+    cp, sp = np.cos(euler[:, 2]), np.sin(euler[:, 2])
+    spsf, cpsf, cfst = sp * sf, cp * sf, cf * st
+    return np.stack(
+        [
+            cp * ct, -sp * cf + cp * st * sf, spsf + cp * cfst,
+            sp * ct, cp * cf + spsf * st, -cpsf + sp * cfst,
+            -st, ct * sf, cf * ct,
+        ],
+        axis=1,
+    ).reshape(-1, 3, 3)
+
+
+def euler_rates(euler: np.ndarray, omega: np.ndarray) -> np.ndarray:
+    """ZYX Euler angle rates from body rates, ``R2(eta) nu2`` (eq. (18)), shape (N, 3).
+
+    Singular at theta = +-pi/2 (not reached by these vehicles in normal flight).
+    """
+    phi, theta = euler[:, 0], euler[:, 1]
+    cf, sf = np.cos(phi), np.sin(phi)
+    ct, tt = np.cos(theta), np.tan(theta)
+    p, q, r = omega[:, 0], omega[:, 1], omega[:, 2]
+    return np.stack(
+        [p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct], axis=1
+    )
+
+
+class Quadrotor:
+    """Batch of quadrotors, paper eqs. (1)-(8); implements ``VehicleModel`` (kind "uav")."""
+
+    kind = "uav"
+    state_dim = 12
+    input_dim = 4
+
+    def __init__(self, params: QuadrotorParams | None = None) -> None:
+        self.params = params if params is not None else QuadrotorParams()
+        p = self.params
+        self._inertia = p.inertia
+        self._mix = mixer_matrix(p.L, p.b, p.d)
+
+    def initial_state(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+        """Level attitude, zero yaw and body rates, at the given NED positions/velocities."""
+        pos = np.atleast_2d(np.asarray(position, float))
+        vel = np.atleast_2d(np.asarray(velocity, float))
+        return np.hstack([pos, vel, np.zeros((pos.shape[0], 6))])
+
+    def forces(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Total thrust T (N,), body torques tau (N, 3) and Omega_r (N,) from rotor speeds u."""
+        p = self.params
+        f = p.b * u * u  # f_i = b Omega_i^2 (eq. (4))
+        wrench = f @ self._mix.T  # eq. (7)
+        omega_r = u[:, 0] - u[:, 1] + u[:, 2] - u[:, 3]  # eq. (6)
+        return wrench[:, 3], wrench[:, 0:3], omega_r
+
+    def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
+        """dx/dt from eqs. (1) (translation) and (5) (rotation); u is used as given."""
+        p = self.params
+        v = x[:, 3:6]
+        eul = x[:, 6:9]
+        w = x[:, 9:12]
+        thrust, tau, omega_r = self.forces(u)
+        phi, theta, psi = eul[:, 0], eul[:, 1], eul[:, 2]
+        cf, sf = np.cos(phi), np.sin(phi)
+        ct, st = np.cos(theta), np.sin(theta)
+        cp, sp = np.cos(psi), np.sin(psi)
+        out = np.empty_like(x)
+        out[:, 0:3] = v
+        # eq. (1): -J1 e3 T / m + g e3 - kt/m (v - wind) + F/m
+        a_t = thrust / p.m
+        out[:, 3:6] = (env.force - p.kt * (v - env.wind)) / p.m
+        out[:, 3] -= (sp * sf + cp * cf * st) * a_t
+        out[:, 4] -= (-cp * sf + sp * cf * st) * a_t
+        out[:, 5] -= cf * ct * a_t - p.g
+        # Euler kinematics (R2 of eq. (18))
+        q_, r_ = w[:, 1], w[:, 2]
+        out[:, 6] = w[:, 0] + (sf * q_ + cf * r_) * (st / ct)
+        out[:, 7] = cf * q_ - sf * r_
+        out[:, 8] = (sf * q_ + cf * r_) / ct
+        # eq. (5); the gyroscopic term IR (nu2 x e3) Omega_r with nu2 x e3 = (q, -p, 0)
+        wdot = tau - cross(w, w * self._inertia) - p.kr * w
+        g_r = p.ir * omega_r
+        wdot[:, 0] -= g_r * q_
+        wdot[:, 1] += g_r * w[:, 0]
+        out[:, 9:12] = wdot / self._inertia
+        return out
+
+    def saturate(self, u: np.ndarray) -> np.ndarray:
+        """Rotor speeds clipped to [0, omega_max]."""
+        return np.clip(u, 0.0, self.params.omega_max)
+
+    def hover_input(self, n: int) -> np.ndarray:
+        """All four rotors at the hover speed sqrt(m g / (4 b))."""
+        return np.full((n, 4), self.params.hover_speed)
+
+    def position(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 0:3]
+
+    def velocity(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 3:6]
+
+    def euler(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 6:9]
+
+    def omega(self, x: np.ndarray) -> np.ndarray:
+        return x[:, 9:12]

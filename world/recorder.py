@@ -1,0 +1,159 @@
+"""Ground-truth recording of a run and the metrics of metrics.json (DESIGN.md "Metrics")."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as m
+from .outputs import write_json, write_npz
+from .spec import WorldSpec
+
+
+class Recorder:
+    """Records positions and per-tick metrics; computes the summary at the end."""
+
+    def __init__(self, spec: WorldSpec, obstacles: np.ndarray) -> None:
+        self.spec = spec
+        self.obstacles = obstacles
+        vs = spec.vehicles
+        self.n = len(vs)
+        self.ids = [v.id for v in vs]
+        index = {v.id: i for i, v in enumerate(vs)}
+        self.leaders = np.array([i for i, v in enumerate(vs) if v.role == "leader"], int)
+        self.followers = np.array([i for i, v in enumerate(vs) if v.role == "follower"], int)
+        # desired = W @ positions + offsets, for followers (rows of W for leaders stay 0).
+        self.W = np.zeros((self.n, self.n))
+        self.offsets = np.zeros((self.n, 3))
+        for i, v in enumerate(vs):
+            if v.role != "follower":
+                continue
+            w = v.weights or (1.0 / len(v.leaders),) * len(v.leaders)
+            for lid, wj in zip(v.leaders, w, strict=True):
+                self.W[i, index[lid]] = wj
+            self.offsets[i] = v.offset
+        self.axes = list(spec.metrics.axes)
+        self.t: list[float] = []
+        self.pos: list[np.ndarray] = []
+        self.vel: list[np.ndarray] = []
+        self.eul: list[np.ndarray] = []
+        self.f_err: list[np.ndarray] = []
+        self.c_err: list[float] = []
+        self.sep: list[float] = []
+        self.clear: list[np.ndarray] = []
+        self.collisions = 0
+        self._close: set[tuple[int, int]] = set()
+        self._inside: set[tuple[int, int]] = set()
+
+    def desired(self, pos: np.ndarray) -> np.ndarray:
+        d = self.W @ pos + self.offsets
+        d[self.leaders] = np.nan
+        return d
+
+    def record(
+        self, t: float, pos: np.ndarray, vel: np.ndarray, eul: np.ndarray
+    ) -> dict[str, float]:
+        """Store one sample; returns the instantaneous metrics (for observers)."""
+        des = self.desired(pos)
+        f = m.formation_errors(pos[self.followers], des[self.followers], self.axes)
+        if self.spec.task == "containment" and len(self.leaders):
+            ax = self.axes
+            hull = m.hull_distance(pos[self.followers][:, ax], pos[self.leaders][:, ax])
+            c = float(hull.max(initial=0.0))
+        else:
+            c = float("nan")
+        sep = m.pairwise_min_distance(pos)
+        clearance = m.obstacle_clearance(pos, self.obstacles)
+        clear = clearance.min(axis=1, initial=np.inf)
+        close = m.close_pairs(pos, self.spec.metrics.collision_distance_m)
+        inside = set(zip(*np.nonzero(clearance < 0), strict=True))
+        self.collisions += len(close - self._close) + len(inside - self._inside)
+        self._close, self._inside = close, inside
+        self.t.append(t)
+        self.pos.append(pos.copy())
+        self.vel.append(vel.copy())
+        self.eul.append(eul.copy())
+        self.f_err.append(f)
+        self.c_err.append(c)
+        self.sep.append(sep)
+        self.clear.append(clear)
+        return {
+            "formation_error_m": m.rms(f),
+            "containment_error_m": c,
+            "min_separation_m": sep,
+            "min_clearance_m": float(clear.min(initial=np.inf)),
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        vs = self.spec.vehicles
+        pos = np.array(self.pos).reshape(-1, self.n, 3)
+        desired = np.array([self.desired(p) for p in pos]).reshape(-1, self.n, 3)
+        f_err = np.array(self.f_err).reshape(len(self.t), -1)
+        clear = np.array(self.clear).reshape(len(self.t), self.n)
+        return {
+            "t": np.array(self.t),
+            "ids": np.array(self.ids),
+            "kinds": np.array([v.kind for v in vs]),
+            "roles": np.array([v.role for v in vs]),
+            "task": np.array(self.spec.task),
+            "position": pos,
+            "velocity": np.array(self.vel).reshape(-1, self.n, 3),
+            "euler": np.array(self.eul).reshape(-1, self.n, 3),
+            "desired": desired,
+            "follower_error": f_err,
+            "formation_error": np.sqrt(np.mean(f_err**2, axis=1)) if f_err.size else
+            np.zeros(len(self.t)),
+            "containment_error": np.array(self.c_err),
+            "min_separation": np.array(self.sep),
+            "clearance": clear,
+            "min_clearance": clear.min(axis=1, initial=np.inf),
+            "obstacles": self.obstacles.reshape(-1, 5),
+            "axes": np.array(self.axes),
+        }
+
+    def summary(self, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The metrics of metrics.json, after settling where the definition says so."""
+        thr = self.spec.metrics.settle_threshold_m
+        f = arrays["formation_error"]
+        c = arrays["containment_error"]
+        settle_on = f if self.spec.task == "formation" else np.fmax(f, np.nan_to_num(c))
+        idx = m.settling_index(settle_on, thr) if len(f) else None
+        settled = idx is not None
+        start = idx if settled else int(len(f) * 0.75)
+        t = arrays["t"]
+        after = slice(start, None)
+        per_agent: dict[str, dict[str, Any]] = {}
+        fe = arrays["follower_error"]
+        pos = arrays["position"]
+        for col, i in enumerate(self.followers):
+            per_agent[self.ids[i]] = {"final_error_m": float(fe[-1, col]),
+                                      "rms_error_after_settling_m": m.rms(fe[after, col])}
+        for i, v in enumerate(self.spec.vehicles):
+            row = per_agent.setdefault(v.id, {})
+            steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1)
+            row.update(kind=v.kind, role=v.role, path_length_m=float(steps.sum()),
+                       min_clearance_m=float(arrays["clearance"][:, i].min(initial=np.inf)))
+        return {
+            "formation_rms_m": m.rms(f[after]),
+            "containment_error_max_m": (float(np.nanmax(c[after])) if
+                                        self.spec.task == "containment" else None),
+            "min_separation_m": float(arrays["min_separation"].min(initial=np.inf)),
+            "min_clearance_m": float(arrays["min_clearance"].min(initial=np.inf)),
+            "settling_time_s": float(t[idx]) if settled else None,
+            "settled": settled,
+            "collisions": int(self.collisions),
+            "per_agent": per_agent,
+        }
+
+    def write(self, out_dir: Path, extra: dict[str, Any]) -> dict[str, Any]:
+        arrays = self.arrays()
+        summary = self.summary(arrays)
+        per_agent = summary.pop("per_agent")
+        for aid, more in extra.pop("per_agent", {}).items():
+            per_agent.setdefault(aid, {}).update(more)
+        result = {**summary, **extra, "per_agent": per_agent}
+        write_npz(out_dir / "trajectories.npz", arrays)
+        write_json(out_dir / "metrics.json", result)
+        return result

@@ -1,0 +1,259 @@
+"""The world server: owns the clock, the plant, the obstacles and the ground truth.
+
+Lock-step (DESIGN.md "Clock"): publish every vehicle's state for tick k, wait for every live
+agent's command for tick k (up to ``step_timeout``; on timeout hold the last command and count a
+late command), push the commands through the actuator delay line, integrate, advance.
+Realtime: tick on the wall clock and use whatever commands have arrived by the tick's end.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.messages import (
+    AgentDiag,
+    ClockTick,
+    Command,
+    MetricsSample,
+    Obstacles,
+    ScenarioSummary,
+    VehicleState,
+    WorldStatus,
+)
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import CONTROL, LATCHED, SENSOR_DATA
+
+from .actuators import DelayLine
+from .environment import Disturbances
+from .plant import NonFiniteState, Plant
+from .recorder import Recorder
+from .spec import WorldSpec
+
+log = logging.getLogger("zfleet.world")
+EXIT_OK, EXIT_FAILED, EXIT_START_TIMEOUT = 0, 1, 4
+
+
+class WorldServer:
+    """Runs one scenario on one Zenoh node and writes trajectories.npz + metrics.json."""
+
+    def __init__(self, node: Node, spec: WorldSpec, out_dir: Path) -> None:
+        self.node = node
+        self.spec = spec
+        self.out_dir = out_dir
+        self.keys = k = FleetKeys(spec.fleet)
+        self.plant = Plant(spec)
+        self.ids = self.plant.ids
+        self.index = {vid: i for i, vid in enumerate(self.ids)}
+        self.dims = self.plant.input_dims()
+        obstacles = [(*o.center, o.radius, 1.0 if o.shape == "sphere" else 0.0)
+                     for o in spec.obstacles]
+        self.recorder = Recorder(spec, np.array(obstacles, float).reshape(-1, 5))
+        self.disturbances = Disturbances(spec.environment, self.plant.n, spec.seed)
+        hover = self.plant.hover_inputs()
+        self.delay = DelayLine(
+            DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), np.array(hover, float)
+        )
+        self.held = [h.copy() for h in hover]
+        self.late = np.zeros(self.plant.n, int)
+        self.received = np.zeros(self.plant.n, int)
+        self._cmds: dict[str, Command] = {}
+        self._diags: dict[str, AgentDiag] = {}
+        self._cond = threading.Condition()
+        self._stop = threading.Event()
+        self.clock_pub = node.publisher(k.clock, CONTROL)
+        self.state_pubs = [node.publisher(k.state(vid), CONTROL) for vid in self.ids]
+        self.metrics_pub = node.publisher(k.metrics, SENSOR_DATA)
+        self.status_pub = node.publisher(k.status, LATCHED)
+        self.obstacles_pub = node.publisher(k.obstacles, LATCHED)
+        self.scenario_pub = node.publisher(k.scenario, LATCHED)
+        node.subscriber(k.cmd("*"), Command, CONTROL, self._on_cmd)
+        node.subscriber(k.diag("*"), AgentDiag, CONTROL, self._on_diag)
+        self.agents = node.liveliness(k.alive("agent", "*"))
+        node.declare_token(k.alive("world", "world"))
+
+    # ---- inbound -------------------------------------------------------------------------
+    def _on_cmd(self, msg: Command, key: str) -> None:
+        vid = FleetKeys.last_chunk(key)
+        i = self.index.get(vid)
+        if i is None or msg.id != vid or len(msg.u) != self.dims[i]:
+            self.node.counters.add("rejected")
+            self.node.ratelog.warning("cmd", "rejected command on %s (id %r, %d values)",
+                                      key, msg.id, len(msg.u))
+            return
+        with self._cond:
+            old = self._cmds.get(vid)
+            if old is None or msg.k >= old.k:
+                self._cmds[vid] = msg
+                self._cond.notify_all()
+
+    def _on_diag(self, msg: AgentDiag, key: str) -> None:
+        if msg.id in self.index and msg.id == FleetKeys.last_chunk(key):
+            with self._cond:
+                self._diags[msg.id] = msg
+                self._cond.notify_all()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    # ---- outbound ------------------------------------------------------------------------
+    def _publish_states(self, k: int, t: float) -> None:
+        p = self.plant
+        pos, vel, eul, om = p.positions(), p.velocities(), p.eulers(), p.omegas()
+        self.clock_pub.put(ClockTick(k=k, t=t, dt=self.spec.dt))
+        for i, v in enumerate(self.spec.vehicles):
+            self.state_pubs[i].put(VehicleState(
+                k=k, t=t, id=v.id, kind=v.kind,
+                position=tuple(pos[i].tolist()), velocity=tuple(vel[i].tolist()),
+                euler=tuple(eul[i].tolist()), omega=tuple(om[i].tolist()),
+                x=tuple(p.full_state(i).tolist()),
+            ))
+
+    def _alive_agents(self) -> set[str]:
+        prefix = self.keys.alive("agent", "")
+        return {key[len(prefix):] for key in self.agents.alive if key.startswith(prefix)}
+
+    def _wait_commands(self, k: int, deadline: float) -> None:
+        def ready() -> bool:
+            live = self._alive_agents()
+            return all((c := self._cmds.get(a)) is not None and c.k >= k
+                       for a in self.ids if a in live)
+        with self._cond:
+            self._cond.wait_for(lambda: ready() or self._stop.is_set(),
+                                max(0.0, deadline - time.monotonic()))
+
+    def _collect_inputs(self, k: int) -> np.ndarray:
+        with self._cond:
+            cmds = dict(self._cmds)
+        for i, vid in enumerate(self.ids):
+            c = cmds.get(vid)
+            if c is not None and c.k == k:
+                self.held[i] = np.asarray(c.u, float)
+                self.received[i] += 1
+            else:
+                self.late[i] += 1
+                if c is not None and c.k > k:  # realtime: a fresher command is fine too
+                    self.held[i] = np.asarray(c.u, float)
+        return self.held
+
+    # ---- main loop -----------------------------------------------------------------------
+    def run(self) -> int:
+        spec = self.spec
+        self.obstacles_pub.put(Obstacles(obstacles=spec.obstacles))
+        roles = tuple((v.id, v.kind, v.role) for v in spec.vehicles)
+        self.scenario_pub.put(ScenarioSummary(name=spec.name, task=spec.task, vehicles=roles,
+                                              toml=spec.scenario_toml))
+        self.status_pub.put(WorldStatus(state="waiting"))
+        missing = self.agents.wait_for(
+            {self.keys.alive("agent", vid) for vid in self.ids}, spec.start_timeout)
+        if missing:
+            names = sorted(FleetKeys.last_chunk(m) for m in missing)
+            log.error("agents not up after %.0f s: %s", spec.start_timeout, ", ".join(names))
+            self.status_pub.put(WorldStatus(state="failed", detail="agents missing"))
+            return EXIT_START_TIMEOUT
+        self.status_pub.put(WorldStatus(state="running"))
+        log.info("all %d agents up; %s run of %.1f s at dt=%.3f s", len(self.ids), spec.mode,
+                 spec.duration, spec.dt)
+        ticks = int(round(spec.duration / spec.dt))
+        wall0 = time.monotonic()
+        next_progress = wall0 + 2.0
+        code, detail, k = EXIT_OK, "", 0
+        try:
+            for k in range(ticks):
+                if self._stop.is_set():
+                    detail = "stopped"
+                    break
+                t = k * spec.dt
+                self._step(k, t, wall0)
+                now = time.monotonic()
+                if now >= next_progress:
+                    next_progress = now + 2.0
+                    log.info("t=%.1f/%.1f s  rtf %.2fx  late %d", t + spec.dt, spec.duration,
+                             (t + spec.dt) / (now - wall0), int(self.late.sum()))
+            else:
+                k = ticks
+        except NonFiniteState as exc:
+            log.error("%s", exc)
+            code, detail = EXIT_FAILED, str(exc)
+        if code == EXIT_OK:  # the final state, after the last integration
+            p = self.plant
+            self.recorder.record(k * spec.dt, p.positions(), p.velocities(), p.eulers())
+        wall = time.monotonic() - wall0
+        self.status_pub.put(WorldStatus(state="done" if code == EXIT_OK else "failed", k=k,
+                                        t=k * spec.dt, detail=detail))
+        self._gather_final_diags(timeout=2.0)
+        result = self.recorder.write(self.out_dir, self._extra(k, wall, complete=not detail))
+        log.info("wrote %s (formation_rms %.3f m, %d late commands)", self.out_dir,
+                 result["formation_rms_m"], result["late_commands"])
+        return code
+
+    def _step(self, k: int, t: float, wall0: float) -> None:
+        spec = self.spec
+        p = self.plant
+        pos, vel = p.positions(), p.velocities()
+        inst = self.recorder.record(t, pos, vel, p.eulers())
+        if k % max(1, int(round(0.1 / spec.dt))) == 0:
+            self.metrics_pub.put(MetricsSample(k=k, t=t, **inst))
+        self._publish_states(k, t)
+        if spec.mode == "lockstep":
+            self._wait_commands(k, time.monotonic() + spec.step_timeout)
+        else:
+            deadline = wall0 + (k + 1) * spec.dt
+            self._wait_commands(k, deadline)
+            rest = deadline - time.monotonic()
+            if rest > 0:
+                time.sleep(rest)
+            else:
+                self.node.counters.add("overrun_ticks")
+        applied = self.delay.push(np.array(self._collect_inputs(k), float))
+        wind, current = self.disturbances.step(spec.dt)
+        p.step(list(applied), wind, current, spec.dt, k)
+
+    def _gather_final_diags(self, timeout: float) -> None:
+        live = self._alive_agents()
+        with self._cond:
+            self._cond.wait_for(
+                lambda: all((d := self._diags.get(a)) is not None and d.final for a in live),
+                timeout)
+
+    def _extra(self, ticks: int, wall: float, complete: bool) -> dict[str, Any]:
+        sim = ticks * self.spec.dt
+        counters = self.node.counters.snapshot()
+        per_agent: dict[str, dict[str, Any]] = {}
+        agent_decode = agent_rejected = 0
+        with self._cond:
+            diags = dict(self._diags)
+        for i, vid in enumerate(self.ids):
+            d = diags.get(vid)
+            row: dict[str, Any] = {"late_commands": int(self.late[i]),
+                                   "commands": int(self.received[i])}
+            if d is not None:
+                row["counters"] = dict(d.counters)
+                row["controller"] = dict(d.controller)
+                agent_decode += d.counters.get("decode_errors", 0)
+                agent_rejected += d.counters.get("rejected", 0)
+            per_agent[vid] = row
+        return {
+            "ticks": ticks,
+            "sim_time_s": sim,
+            "wall_time_s": wall,
+            "realtime_factor": sim / wall if wall > 0 else None,
+            "ticks_per_s": ticks / wall if wall > 0 else None,
+            "late_commands": int(self.late.sum()),
+            "decode_errors": counters.get("decode_errors", 0) + agent_decode,
+            "rejected": counters.get("rejected", 0) + agent_rejected,
+            "overrun_ticks": counters.get("overrun_ticks", 0),
+            "scenario": self.spec.name,
+            "task": self.spec.task,
+            "mode": self.spec.mode,
+            "seed": self.spec.seed,
+            "dt": self.spec.dt,
+            "complete": complete,
+            "per_agent": per_agent,
+        }
