@@ -133,6 +133,9 @@ class Agent:
 
     def run(self) -> int:
         """Serve ticks until the world is done, the world disappears, or stop() is called."""
+        spec = self.spec
+        log.info("%s: %s %s, neighbours [%s], law %s, model %s", spec.id, spec.kind, spec.role,
+                 ", ".join(spec.neighbours), spec.controller.law, spec.model)
         last_k = -1
         while not self._stop.is_set():
             try:
@@ -147,6 +150,8 @@ class Agent:
             if state.k % DIAG_EVERY == 0:
                 self._send_diag(state, final=False)
         self._send_diag(None, final=True)
+        log.info("%s: stopped after tick %d (%s)", spec.id, last_k,
+                 ", ".join(f"{k}={v}" for k, v in self.node.counters.snapshot().items()) or "ok")
         return self.exit_code
 
     def _send_diag(self, state: VehicleState | None, final: bool) -> None:

@@ -49,7 +49,8 @@ def obstacle_avoidance(
     """Eqs. (48)-(49): S_obs = 1/n_o sum_o ko xi_o (p_s - p_o)/|p_s - p_o|, xi_o = r0 - dist.
 
     ``obstacles`` rows are [x, y, z, radius, shape]; for a vertical cylinder (shape 0) only the
-    horizontal components count. Only obstacles within r0 of their surface push.
+    horizontal components count. Only obstacles within r0 of their surface push, and n_o counts
+    those (averaging over far obstacles too would weaken the push as the world gets bigger).
     """
     obs = np.atleast_2d(np.asarray(obstacles, float))
     if obs.size == 0:
@@ -59,8 +60,11 @@ def obstacle_avoidance(
     diff[cyl, 2] = 0.0
     centre = np.maximum(np.linalg.norm(diff, axis=1), 1e-6)
     surface = centre - obs[:, 3]
-    xi = np.where(surface <= r0, r0 - surface, 0.0)
-    return (ko * xi[:, None] * diff / centre[:, None]).sum(axis=0) / len(obs)
+    near = surface <= r0
+    if not np.any(near):
+        return np.zeros(3)
+    xi = np.where(near, r0 - surface, 0.0)
+    return (ko * xi[:, None] * diff / centre[:, None]).sum(axis=0) / int(near.sum())
 
 
 def total(

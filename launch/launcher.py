@@ -7,6 +7,7 @@ SIGTERM, then SIGKILL after a grace period; every pid is reaped before the launc
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import signal
@@ -111,6 +112,8 @@ class Launcher:
             for v in self.sc.vehicles:
                 self._spawn(v.id, ["agent", "--id", v.id, "--scenario", str(scenario_file),
                                    *connect], width)
+            (self.out_dir / "pids.json").write_text(
+                json.dumps({c.name: c.proc.pid for c in self.children}, indent=1))
             self._supervise(world)
         finally:
             self._stop_all()

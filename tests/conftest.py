@@ -1,0 +1,44 @@
+"""Shared helpers for multi-process tests: free ports, bounded waits, pid checks."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ZFLEET = [sys.executable, "-m", "zfleet.launch.cli"]
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead for our purposes
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def run_zfleet(args: list[str], timeout: float, **kw: object) -> subprocess.CompletedProcess:
+    return subprocess.run([*ZFLEET, *args], capture_output=True, text=True, timeout=timeout,
+                          **kw)  # type: ignore[arg-type]
+
+
+def assert_no_orphans(run_dir: Path) -> None:
+    pids = json.loads((run_dir / "pids.json").read_text())
+    alive = {name: pid for name, pid in pids.items() if pid_alive(pid)}
+    for pid in alive.values():  # clean up before failing
+        os.kill(pid, 9)
+    assert not alive, f"processes left behind: {alive}"
+
+
+@pytest.fixture
+def zfleet_cli():
+    return run_zfleet

@@ -1,0 +1,77 @@
+"""End to end: `zfleet run` with real processes over a real Zenoh router."""
+
+import json
+import signal
+import subprocess
+import time
+
+import numpy as np
+
+from .conftest import ZFLEET, assert_no_orphans, run_zfleet
+
+
+def test_formation_converges_and_leaves_no_process(tmp_path):
+    out = tmp_path / "run"
+    r = run_zfleet(["run", "formation", "--duration", "15", "--out", str(out), "--no-report"],
+                   timeout=240)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "router listening on tcp/127.0.0.1:" in r.stdout
+    assert "[auv1" in r.stdout and "[world" in r.stdout  # prefixed process output
+    assert_no_orphans(out)
+    m = json.loads((out / "metrics.json").read_text())
+    for key in ("formation_rms_m", "containment_error_max_m", "min_separation_m",
+                "min_clearance_m", "settling_time_s", "collisions", "ticks", "sim_time_s",
+                "wall_time_s", "realtime_factor", "late_commands", "decode_errors", "per_agent"):
+        assert key in m, key
+    assert m["ticks"] == 1500 and m["late_commands"] == 0 and m["decode_errors"] == 0
+    assert m["formation_rms_m"] < 0.3, m
+    assert m["settling_time_s"] is not None and m["settling_time_s"] < 12.0
+    assert m["collisions"] == 0
+    assert set(m["per_agent"]) == {"uav1", "auv1", "auv2", "auv3"}
+    tr = np.load(out / "trajectories.npz")
+    assert tr["position"].shape == (1501, 4, 3)
+    # the followers end near leader + offset
+    assert np.all(tr["follower_error"][-1] < 0.5)
+    assert (out / "scenario.toml").is_file()
+
+
+def test_lockstep_is_bit_reproducible(tmp_path):
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"r{i}"
+        r = run_zfleet(["run", "formation-disturbed", "--duration", "4", "--seed", "7",
+                        "--out", str(out), "--no-report"], timeout=240)
+        assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+        runs.append(np.load(out / "trajectories.npz"))
+    a, b = runs
+    assert a["position"].shape == b["position"].shape
+    assert np.array_equal(a["position"], b["position"])
+    assert np.array_equal(a["velocity"], b["velocity"])
+    # a different seed changes the disturbed trajectories
+    out = tmp_path / "r2"
+    r = run_zfleet(["run", "formation-disturbed", "--duration", "4", "--seed", "8",
+                    "--out", str(out), "--no-report"], timeout=240)
+    assert r.returncode == 0
+    assert not np.array_equal(np.load(out / "trajectories.npz")["position"], a["position"])
+
+
+def test_sigint_stops_everything(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([*ZFLEET, "run", "containment", "--duration", "600", "--out", str(out),
+                          "--no-report"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not (out / "pids.json").exists():
+            time.sleep(0.2)
+        time.sleep(3.0)
+        p.send_signal(signal.SIGINT)
+        code = p.wait(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert code == 130
+    assert_no_orphans(out)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and m["ticks"] < 60000
