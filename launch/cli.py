@@ -7,6 +7,7 @@ Exit codes: 0 success; 1 a process or the run failed; 2 bad input (scenario, fla
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import signal
 import sys
@@ -14,6 +15,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+# Modules that add verbs: each has add_parser(subparsers) and sets func= on its parsers.
+EXTRA_VERBS: tuple[str, ...] = ()
 
 
 class UsageError(Exception):
@@ -283,6 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="(re)generate figures and report.md of a run folder")
     p.add_argument("run_dir", metavar="RUN_DIR")
     p.set_defaults(func=cmd_report)
+
+    for verb_module in EXTRA_VERBS:
+        importlib.import_module(verb_module).add_parser(sub)
 
     p = sub.add_parser("compare", help="overlay two runs (e.g. L1 vs baseline)")
     p.add_argument("run_a", metavar="RUN_A")

@@ -45,7 +45,7 @@ class Vehicle(_Strict, frozen=True, kw_only=True):
     id: str
     kind: VehicleKind
     role: Literal["leader", "follower"]
-    model: str = "point"
+    model: str | None = None
     start: Vec3
     tau: float = 0.1
     offset: Vec3 = (0.0, 0.0, 0.0)
@@ -72,6 +72,9 @@ class Scenario(_Strict, frozen=True, kw_only=True):
     environment: EnvironmentSpec = EnvironmentSpec()
     metrics: MetricsSpec = MetricsSpec()
     max_accel: dict[str, float] = msgspec.field(default_factory=lambda: {"uav": 3.0, "auv": 1.0})
+    # vehicle model per kind, unless a vehicle names its own: "point" is the placeholder
+    models: dict[str, str] = msgspec.field(
+        default_factory=lambda: {"uav": "quadrotor", "auv": "mares"})
     neighbour_timeout: float = 2.0
 
 
@@ -228,6 +231,11 @@ def _check(sc: Scenario, label: str) -> None:
             raise bad(f"vehicles[{i}].id", str(exc)) from None
         if ids.count(v.id) > 1:
             raise bad(f"{where}.id", f"duplicate id {v.id!r}")
+        model = model_of(sc, v)
+        if model not in KNOWN_MODELS[v.kind]:
+            field = f"{where}.model" if v.model else f"models.{v.kind}"
+            known = list(KNOWN_MODELS[v.kind])
+            raise bad(field, f"{model!r} is not a {v.kind} model ({known})")
         if not 0 <= v.tau < 5:
             raise bad(f"{where}.tau", f"must be in [0, 5) s, got {v.tau}")
         if v.role == "follower" and sc.task == "formation":
@@ -273,6 +281,14 @@ def _drop_none(obj: Any) -> Any:
 
 
 # ---------------------------------------------------------------------------------------------
+KNOWN_MODELS = {"uav": ("quadrotor", "point"), "auv": ("mares", "point")}
+
+
+def model_of(sc: Scenario, v: Vehicle) -> str:
+    """The vehicle's model name: its own, else the scenario's default for its kind."""
+    return v.model or sc.models.get(v.kind, "point")
+
+
 def _leader_weights(sc: Scenario, v: Vehicle) -> tuple[tuple[str, ...], tuple[float, ...]]:
     if v.role != "follower":
         return (), ()
@@ -290,7 +306,7 @@ def world_spec(sc: Scenario) -> WorldSpec:
     vehicles = []
     for v in sc.vehicles:
         leaders, weights = _leader_weights(sc, v)
-        vehicles.append(WorldVehicle(id=v.id, kind=v.kind, role=v.role, model=v.model,
+        vehicles.append(WorldVehicle(id=v.id, kind=v.kind, role=v.role, model=model_of(sc, v),
                                      start=v.start, tau=v.tau, leaders=leaders, weights=weights,
                                      offset=v.offset))
     return WorldSpec(
@@ -324,8 +340,9 @@ def agent_spec(sc: Scenario, vid: str) -> AgentSpec:
     leaders, weights = _leader_weights(sc, v)
     cruise = -sc.uav_altitude if v.kind == "uav" else sc.auv_depth
     return AgentSpec(
-        id=v.id, kind=v.kind, role=v.role, model=v.model, fleet=sc.fleet, mode=sc.clock.mode,
-        dt=sc.clock.dt, tau=v.tau, cruise_z=cruise, neighbours=neighbours_of(sc, vid),
+        id=v.id, kind=v.kind, role=v.role, model=model_of(sc, v), fleet=sc.fleet,
+        mode=sc.clock.mode, dt=sc.clock.dt, tau=v.tau, cruise_z=cruise,
+        neighbours=neighbours_of(sc, vid),
         leaders=leaders, weights=weights, offset=v.offset,
         path=sc.path if v.role == "leader" else None, flocking=sc.flocking,
         controller=v.controller or sc.controller, neighbour_timeout=sc.neighbour_timeout,

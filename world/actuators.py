@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -10,27 +11,29 @@ import numpy as np
 class DelayLine:
     """Delays per-vehicle commands by a whole number of control ticks.
 
-    ``push(u)`` stores the commands issued at tick k and returns the ones to apply at tick k,
-    i.e. those issued at k - d with d = round(tau / dt) per vehicle; before the line fills it
-    returns ``initial`` (the hover / zero input).
+    ``push(u)`` stores the commands issued at tick k (one vector per vehicle; vehicles of
+    different kinds have inputs of different sizes) and returns the ones to apply at tick k,
+    i.e. those issued at k - d_i with d_i = round(tau_i / dt); before the line fills it returns
+    ``initial`` (the hover / zero input).
     """
 
-    def __init__(self, delays_ticks: np.ndarray, initial: np.ndarray) -> None:
+    def __init__(self, delays_ticks: Sequence[int] | np.ndarray,
+                 initial: Sequence[np.ndarray]) -> None:
         self.delays = np.asarray(delays_ticks, int)
         if np.any(self.delays < 0):
             raise ValueError("actuator delay must be >= 0")
-        self.initial = np.array(initial, float)
-        self._depth = int(self.delays.max(initial=0)) + 1
-        self._buf: deque[np.ndarray] = deque(maxlen=self._depth)
+        if len(initial) != len(self.delays):
+            raise ValueError("one initial input per vehicle")
+        self.initial = [np.array(u, float) for u in initial]
+        self._buf: deque[list[np.ndarray]] = deque(maxlen=int(self.delays.max(initial=0)) + 1)
 
     @staticmethod
-    def ticks(tau: np.ndarray | float, dt: float) -> np.ndarray:
+    def ticks(tau: Sequence[float] | np.ndarray | float, dt: float) -> np.ndarray:
         return np.rint(np.asarray(tau, float) / dt).astype(int)
 
-    def push(self, u: np.ndarray) -> np.ndarray:
-        self._buf.appendleft(np.array(u, float))
-        out = self.initial.copy()
+    def push(self, u: Sequence[np.ndarray]) -> list[np.ndarray]:
+        self._buf.appendleft([np.array(x, float) for x in u])
+        out = []
         for i, d in enumerate(self.delays):
-            if d < len(self._buf):
-                out[i] = self._buf[d][i]
+            out.append(self._buf[d][i] if d < len(self._buf) else self.initial[i])
         return out

@@ -73,7 +73,7 @@ class MaresParams:
     z_qdot: float = 1.23e-1  # = M_wdot
     d_quad: tuple[float, ...] = field(default_factory=lambda: _tup(1, 1, 1, 1, 1, 1))
     d_lin: tuple[float, ...] = field(default_factory=lambda: _tup(0, 0, 0, 0, 0, 0))
-    tau_max: tuple[float, ...] = field(default_factory=lambda: _tup(60, 60, 60, 5, 15, 15))
+    tau_max: tuple[float, ...] = field(default_factory=lambda: _tup(60, 60, 60, 5, 30, 30))
 
     @property
     def weight(self) -> float:

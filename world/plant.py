@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
 
+from .mares import Mares, MaresParams
 from .model import DoubleIntegrator, Environment, VehicleModel, integrate
+from .quadrotor import Quadrotor, QuadrotorParams
 from .spec import WorldSpec, WorldVehicle
 
 ModelFactory = Callable[[str, WorldSpec], VehicleModel]
@@ -20,8 +23,23 @@ def _point(kind: str, spec: WorldSpec) -> VehicleModel:
     )
 
 
+def _quadrotor(kind: str, spec: WorldSpec) -> VehicleModel:
+    """The paper's quadrotor (Table 2); the true inertia is scaled by inertia_scale."""
+    p, s = QuadrotorParams(), spec.environment.inertia_scale
+    return Quadrotor(dataclasses.replace(p, ix=p.ix * s, iy=p.iy * s, iz=p.iz * s))
+
+
+def _mares(kind: str, spec: WorldSpec) -> VehicleModel:
+    """MARES (Tables 3-5); the true water density and inertia differ from the nominal ones
+    (the paper's disturbed cases)."""
+    p, env = MaresParams(), spec.environment
+    s = env.inertia_scale
+    return Mares(dataclasses.replace(p, rho=p.rho * env.density_scale, ixx=p.ixx * s,
+                                     iyy=p.iyy * s, izz=p.izz * s))
+
+
 # model name -> factory(kind, spec) building the TRUE plant (uncertainty applied here).
-MODELS: dict[str, ModelFactory] = {"point": _point}
+MODELS: dict[str, ModelFactory] = {"point": _point, "quadrotor": _quadrotor, "mares": _mares}
 
 
 class NonFiniteState(RuntimeError):

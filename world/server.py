@@ -58,7 +58,7 @@ class WorldServer:
         self.disturbances = Disturbances(spec.environment, self.plant.n, spec.seed)
         hover = self.plant.hover_inputs()
         self.delay = DelayLine(
-            DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), np.array(hover, float)
+            DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), hover
         )
         self.held = [h.copy() for h in hover]
         self.late = np.zeros(self.plant.n, int)
@@ -211,9 +211,9 @@ class WorldServer:
                 time.sleep(rest)
             else:
                 self.node.counters.add("overrun_ticks")
-        applied = self.delay.push(np.array(self._collect_inputs(k), float))
+        applied = self.delay.push(self._collect_inputs(k))
         wind, current = self.disturbances.step(spec.dt)
-        p.step(list(applied), wind, current, spec.dt, k)
+        p.step(applied, wind, current, spec.dt, k)
 
     def _gather_final_diags(self, timeout: float) -> None:
         live = self._alive_agents()
