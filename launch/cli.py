@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import logging
 import signal
 import sys
@@ -16,7 +17,11 @@ from pathlib import Path
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 # Modules that add verbs: each has add_parser(subparsers) and sets func= on its parsers.
-EXTRA_VERBS: tuple[str, ...] = ()
+EXTRA_VERBS: tuple[str, ...] = (
+    "zfleet.launch.observe",   # zfleet observe
+    "zfleet.launch.compose",   # zfleet compose
+    "zfleet.launch.topic",     # zfleet topic echo / pub / list
+)
 
 
 class UsageError(Exception):
@@ -288,7 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     for verb_module in EXTRA_VERBS:
-        importlib.import_module(verb_module).add_parser(sub)
+        if importlib.util.find_spec(verb_module) is not None:
+            importlib.import_module(verb_module).add_parser(sub)
 
     p = sub.add_parser("compare", help="overlay two runs (e.g. L1 vs baseline)")
     p.add_argument("run_a", metavar="RUN_A")
