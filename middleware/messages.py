@@ -7,13 +7,17 @@ rejects a wrong length at the edge.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import msgspec
 
 SCHEMA_VERSION = 1
 
-Vec3 = tuple[float, float, float]
+# Finite and bounded: NaN and +-inf fail these bounds, so they are rejected at decode time.
+Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
+Vec3 = tuple[Finite, Finite, Finite]
+Id = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+Tick = Annotated[int, msgspec.Meta(ge=-1, le=2**53)]
 VehicleKind = Literal["uav", "auv"]
 
 
@@ -26,9 +30,9 @@ class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=F
 class ClockTick(Message, frozen=True, kw_only=True):
     """World clock: tick ``k`` at sim time ``t`` (seconds); ``dt`` is the control period."""
 
-    k: int
-    t: float
-    dt: float
+    k: Tick
+    t: Finite
+    dt: Finite
 
 
 class VehicleState(Message, frozen=True, kw_only=True):
@@ -38,23 +42,23 @@ class VehicleState(Message, frozen=True, kw_only=True):
     ``x`` is the model's full state vector, for controllers that need more than the above.
     """
 
-    k: int
-    t: float
-    id: str
+    k: Tick
+    t: Finite
+    id: Id
     kind: VehicleKind
     position: Vec3
     velocity: Vec3
     euler: Vec3 = (0.0, 0.0, 0.0)
     omega: Vec3 = (0.0, 0.0, 0.0)
-    x: tuple[float, ...] = ()
+    x: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=64)] = ()
 
 
 class SharedState(Message, frozen=True, kw_only=True):
     """What an agent shares with its peers (the paper's position + velocity), at tick k."""
 
-    k: int
-    t: float
-    id: str
+    k: Tick
+    t: Finite
+    id: Id
     position: Vec3
     velocity: Vec3
 
@@ -62,10 +66,10 @@ class SharedState(Message, frozen=True, kw_only=True):
 class Command(Message, frozen=True, kw_only=True):
     """Actuator command of one agent for tick k; ``u`` is interpreted by the vehicle model."""
 
-    k: int
-    t: float
-    id: str
-    u: tuple[float, ...]
+    k: Tick
+    t: Finite
+    id: Id
+    u: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=16)]
 
 
 class Obstacle(msgspec.Struct, frozen=True, kw_only=True):
@@ -73,13 +77,13 @@ class Obstacle(msgspec.Struct, frozen=True, kw_only=True):
 
     shape: Literal["cylinder", "sphere"] = "cylinder"
     center: Vec3
-    radius: float
+    radius: Annotated[float, msgspec.Meta(gt=0, le=1e6)]
 
 
 class Obstacles(Message, frozen=True, kw_only=True):
     """Every obstacle of the world (published TRANSIENT_LOCAL: late joiners get it)."""
 
-    obstacles: tuple[Obstacle, ...]
+    obstacles: Annotated[tuple[Obstacle, ...], msgspec.Meta(max_length=1024)]
 
 
 class WorldStatus(Message, frozen=True, kw_only=True):
@@ -114,9 +118,9 @@ class MetricsSample(Message, frozen=True, kw_only=True):
 class AgentDiag(Message, frozen=True, kw_only=True):
     """An agent's own counters and controller internals, sent periodically and at the end."""
 
-    k: int
-    t: float
-    id: str
+    k: Tick
+    t: Finite
+    id: Id
     counters: dict[str, int] = {}
     controller: dict[str, float] = {}
     final: bool = False

@@ -1,0 +1,54 @@
+"""Messages validate at the edge: non-finite floats, wrong lengths, bad ids are rejected."""
+
+import math
+
+import msgspec
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from zfleet.middleware.messages import Command, SharedState, VehicleState
+
+DEC = msgspec.msgpack.Decoder(SharedState)
+
+
+def _raw(**over):
+    base = {"k": 3, "t": 0.03, "id": "auv1", "position": [1.0, 2.0, 3.0],
+            "velocity": [0.0, 0.0, 0.0]}
+    base.update(over)
+    return msgspec.msgpack.encode(base)
+
+
+def test_valid_round_trip():
+    msg = SharedState(k=1, t=0.5, id="a", position=(1.0, 2.0, 3.0), velocity=(0.0, 0.0, 0.0))
+    assert DEC.decode(msgspec.msgpack.encode(msg)) == msg
+
+
+@pytest.mark.parametrize("over", [
+    {"position": [math.nan, 0.0, 0.0]},
+    {"velocity": [0.0, math.inf, 0.0]},
+    {"position": [1.0, 2.0]},
+    {"id": "../../etc"},
+    {"id": "x" * 65},
+    {"k": -5},
+    {"t": "soon"},
+])
+def test_hostile_fields_rejected(over):
+    with pytest.raises(msgspec.ValidationError):
+        DEC.decode(_raw(**over))
+
+
+def test_command_length_is_bounded():
+    dec = msgspec.msgpack.Decoder(Command)
+    with pytest.raises(msgspec.ValidationError):
+        dec.decode(msgspec.msgpack.encode({"k": 1, "t": 0.0, "id": "a", "u": [0.0] * 17}))
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=256))
+def test_random_bytes_never_escape_as_other_errors(data):
+    for t in (SharedState, VehicleState, Command):
+        try:
+            msgspec.msgpack.decode(data, type=t)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            pass
