@@ -101,6 +101,11 @@ class L1Params:
     max_accel: float = 10.0
     bandwidth: float | None = None
     predictor_gain: float = 10.0
+    # theta^T x with x = [p - p0, v] ("state", the paper's literal eq. 24) or x = [0, v]
+    # ("velocity"): a vehicle's unknown forces depend on its velocity (drag, added mass), not
+    # on where it is; the position regressor grows with distance travelled and drives theta_hat
+    # to spurious values (measured: MARES depth error 1.24 m vs 0.002 m, see docs/L1.md).
+    regressor: Literal["state", "velocity"] = "velocity"
 
     def __post_init__(self) -> None:
         lo, hi = self.omega_bounds
@@ -380,6 +385,8 @@ class L1Law:
 
     # -- internals --------------------------------------------------------------------------
     def _regressor_x(self, x: np.ndarray) -> np.ndarray:
+        if self.params.regressor == "velocity":
+            return np.stack([np.zeros_like(x[:, 0]), x[:, 1]], axis=1)
         return np.stack([x[:, 0] - self._p0, x[:, 1]], axis=1)
 
     def _next_delayed(self, u_now: np.ndarray) -> np.ndarray:

@@ -157,8 +157,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     _setup_logging(args.verbose)
     sc = _load(args.scenario, _scenario_sets(args))
     out = Path(args.out) if args.out else default_out_dir(sc)
-    result = Launcher(sc, out, listen=args.listen or ()).run()
+    result = Launcher(sc, out, listen=args.listen or (), observers=_observers(args, sc, out)).run()
     failed = {n: c for n, c in result.codes.items() if c != 0}
+    for name, code in result.optional_codes.items():  # observers never fail a run
+        if code not in (0, None):
+            logging.getLogger("zfleet.launch").warning("%s exited with code %s", name, code)
     metrics = out / "metrics.json"
     if metrics.is_file() and not args.no_report:
         try:
@@ -178,6 +181,22 @@ def cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _observers(args: argparse.Namespace, sc: object, out: Path) -> list[tuple[str, list[str]]]:
+    """The observer children ``--observe`` / ``--record`` ask for: (name, zfleet argv)."""
+    from .observe import observer_args
+
+    fleet = str(getattr(sc, "fleet", "default"))
+    sinks: list[tuple[str, list[str]]] = []
+    mode = getattr(args, "observe", None)
+    if mode == "spawn":
+        sinks.append(("observer", ["--spawn"]))
+    elif mode == "web":
+        sinks.append(("observer", ["--serve-web"]))
+    if mode == "save" or getattr(args, "record", False):
+        sinks.append(("recorder", ["--save", str(out / "recording.rrd")]))
+    return [(name, observer_args(fleet, (), sink)) for name, sink in sinks]
 
 
 def _print_summary(path: Path) -> None:
@@ -257,6 +276,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["baseline", "pid", "l1"],
                    help="position law for every vehicle")
     p.add_argument("--no-report", action="store_true", help="skip the figures and report.md")
+    p.add_argument("--observe", choices=["spawn", "web", "save"],
+                   help="start a read-only rerun observer with the fleet: spawn a viewer, serve "
+                        "a web viewer, or save <run>/recording.rrd (docs/OBSERVER.md)")
+    p.add_argument("--record", action="store_true",
+                   help="save <run>/recording.rrd (replay: rerun <run>/recording.rrd)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="the world server (clock, physics, obstacles, metrics)")

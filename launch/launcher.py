@@ -35,6 +35,7 @@ class Child:
     proc: subprocess.Popen[bytes]
     pump: threading.Thread | None = None
     code: int | None = None
+    optional: bool = False  # an observer: its exit code never fails the run
 
 
 @dataclass
@@ -42,6 +43,7 @@ class RunResult:
     out_dir: Path
     codes: dict[str, int | None] = field(default_factory=dict)
     interrupted: bool = False
+    optional_codes: dict[str, int | None] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -70,8 +72,10 @@ class Launcher:
     """Starts and supervises the processes of one run."""
 
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
-                 grace: float = 5.0) -> None:
+                 grace: float = 5.0, observers: Sequence[tuple[str, list[str]]] = ()) -> None:
         self.sc = sc
+        # (name, zfleet argv without --connect): read-only observers, supervised but optional
+        self.observers = list(observers)
         self.out_dir = out_dir
         self.listen = list(listen)
         self.grace = grace
@@ -106,7 +110,10 @@ class Launcher:
                   flush=True)
             print(f"zfleet: run folder {self.out_dir}", flush=True)
             connect = ["--connect", endpoints[0]]
-            width = max([5] + [len(v.id) for v in self.sc.vehicles])
+            width = max([5] + [len(v.id) for v in self.sc.vehicles]
+                        + [len(n) for n, _ in self.observers])
+            for name, args in self.observers:  # first, so they see the run from its start
+                self._spawn(name, [*args, *connect], width).optional = True
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
                                           "--out", str(self.out_dir), *connect], width)
             for v in self.sc.vehicles:
@@ -120,7 +127,8 @@ class Launcher:
             for s, h in old.items():
                 signal.signal(s, h)
             router.close()
-        result.codes = {c.name: c.code for c in self.children}
+        result.codes = {c.name: c.code for c in self.children if not c.optional}
+        result.optional_codes = {c.name: c.code for c in self.children if c.optional}
         result.interrupted = self._interrupted.is_set()
         return result
 

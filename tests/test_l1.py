@@ -97,6 +97,7 @@ def run(kind: str, ref: str = "step") -> tuple[dict[str, np.ndarray], PositionLa
         "l1_pw_undelayed": lambda: L1Law(L1Params(adaptation="piecewise",
                                                   predictor_input="undelayed")),
         "l1_ae0": lambda: L1Law(L1Params(predictor_gain=0.0)),
+        "l1_state": lambda: L1Law(L1Params(regressor="state")),
     }
     law = laws[kind]()
     res = simulate(law, step_ref if ref == "step" else ramp_ref)
@@ -213,8 +214,10 @@ def test_l1_step_beats_pd():
 def test_l1_ramp_beats_pd():
     pd = steady(run("pd", "ramp")[0])
     l1 = steady(run("l1", "ramp")[0])
+    l1_state = steady(run("l1_state", "ramp")[0])
     assert pd > 0.5
-    assert l1 < 0.01 * pd  # measured 0.0010 m vs 0.92 m
+    assert l1 < 0.1 * pd  # velocity regressor (default): measured 0.056 m vs 0.92 m
+    assert l1_state < 0.01 * pd  # the paper's state regressor: measured 0.0010 m
 
 
 def test_l1_bounded_at_gamma_1e4_100hz():
