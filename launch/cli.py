@@ -64,12 +64,23 @@ def _session(args: argparse.Namespace):  # noqa: ANN202 - zenoh.Session
         raise UsageError(str(exc)) from None
 
 
+_EARLY_STOP: list[int] = []
+
+
+def _early_handler(signum: int, _frame: object) -> None:
+    """Installed first thing in main(): a stop request that arrives while the process is still
+    importing numpy / zenoh is remembered, not fatal, so the world still writes its outputs."""
+    _EARLY_STOP.append(signum)
+
+
 def _stop_on_signals(stop: object) -> None:
     def handler(_signum: int, _frame: object) -> None:
         stop()  # type: ignore[operator]
 
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, handler)
+    if _EARLY_STOP:
+        stop()  # type: ignore[operator]
 
 
 # ---- verbs -----------------------------------------------------------------------------------
@@ -329,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _early_handler)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -72,7 +72,7 @@ class Launcher:
     """Starts and supervises the processes of one run."""
 
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
-                 grace: float = 5.0, observers: Sequence[tuple[str, list[str]]] = ()) -> None:
+                 grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = ()) -> None:
         self.sc = sc
         # (name, zfleet argv without --connect): read-only observers, supervised but optional
         self.observers = list(observers)
@@ -81,6 +81,7 @@ class Launcher:
         self.grace = grace
         self.children: list[Child] = []
         self._interrupted = threading.Event()
+        self._force = threading.Event()
 
     def _spawn(self, name: str, args: list[str], width: int) -> Child:
         cmd = [sys.executable, "-m", "zfleet.launch.cli", *args]
@@ -95,7 +96,12 @@ class Launcher:
         return child
 
     def _on_signal(self, signum: int, _frame: object) -> None:
-        log.warning("received %s: stopping the fleet", signal.Signals(signum).name)
+        if self._interrupted.is_set():
+            log.warning("second %s: killing the fleet now", signal.Signals(signum).name)
+            self._force.set()
+            return
+        log.warning("received %s: stopping the fleet (again to kill at once)",
+                    signal.Signals(signum).name)
         self._interrupted.set()
 
     def run(self) -> RunResult:
@@ -157,7 +163,8 @@ class Launcher:
                 except ProcessLookupError:
                     pass
             end = time.monotonic() + wait
-            while time.monotonic() < end and any(c.proc.poll() is None for c in alive):
+            while (time.monotonic() < end and not (self._force.is_set() and sig != signal.SIGKILL)
+                   and any(c.proc.poll() is None for c in alive)):
                 time.sleep(0.05)
         for c in self.children:
             c.code = c.proc.wait()

@@ -34,7 +34,7 @@ class Clock(_Strict, frozen=True, kw_only=True):
     mode: Literal["lockstep", "realtime"] = "lockstep"
     dt: float = 0.01
     physics_dt: float = 0.002
-    step_timeout: float = 2.0
+    step_timeout: float = 10.0
     start_timeout: float = 30.0
 
 

@@ -3,6 +3,7 @@
 import json
 import signal
 import subprocess
+import threading
 import time
 
 import numpy as np
@@ -60,11 +61,15 @@ def test_sigint_stops_everything(tmp_path):
     p = subprocess.Popen([*ZFLEET, "run", "containment", "--duration", "600", "--out", str(out),
                           "--no-report"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
+                              daemon=True)
+    reader.start()
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (out / "pids.json").exists():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not any("rtf" in line for line in lines):
             time.sleep(0.2)
-        time.sleep(3.0)
+        assert any("rtf" in line for line in lines), "".join(lines)[-3000:]
         p.send_signal(signal.SIGINT)
         code = p.wait(timeout=60)
     finally:

@@ -90,7 +90,7 @@ class Recorder:
         vs = self.spec.vehicles
         pos = np.array(self.pos).reshape(-1, self.n, 3)
         desired = np.array([self.desired(p) for p in pos]).reshape(-1, self.n, 3)
-        f_err = np.array(self.f_err).reshape(len(self.t), -1)
+        f_err = np.array(self.f_err).reshape(len(self.t), len(self.followers))
         clear = np.array(self.clear).reshape(len(self.t), self.n)
         return {
             "t": np.array(self.t),
@@ -128,16 +128,17 @@ class Recorder:
         fe = arrays["follower_error"]
         pos = arrays["position"]
         for col, i in enumerate(self.followers):
-            per_agent[self.ids[i]] = {"final_error_m": float(fe[-1, col]),
-                                      "rms_error_after_settling_m": m.rms(fe[after, col])}
+            per_agent[self.ids[i]] = {
+                "final_error_m": float(fe[-1, col]) if len(fe) else None,
+                "rms_error_after_settling_m": m.rms(fe[after, col])}
         for i, v in enumerate(self.spec.vehicles):
             row = per_agent.setdefault(v.id, {})
-            steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1)
-            row.update(kind=v.kind, role=v.role, path_length_m=float(steps.sum()),
+            steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1) if len(pos) else []
+            row.update(kind=v.kind, role=v.role, path_length_m=float(np.sum(steps)),
                        min_clearance_m=float(arrays["clearance"][:, i].min(initial=np.inf)))
         return {
             "formation_rms_m": m.rms(f[after]),
-            "containment_error_max_m": (float(np.nanmax(c[after])) if
+            "containment_error_max_m": (float(np.nanmax(c[after], initial=0.0)) if
                                         self.spec.task == "containment" else None),
             "min_separation_m": float(arrays["min_separation"].min(initial=np.inf)),
             "min_clearance_m": float(arrays["min_clearance"].min(initial=np.inf)),

@@ -150,13 +150,18 @@ class WorldServer:
         self.scenario_pub.put(ScenarioSummary(name=spec.name, task=spec.task, vehicles=roles,
                                               toml=spec.scenario_toml))
         self.status_pub.put(WorldStatus(state="waiting"))
-        missing = self.agents.wait_for(
-            {self.keys.alive("agent", vid) for vid in self.ids}, spec.start_timeout)
+        wanted = {self.keys.alive("agent", vid) for vid in self.ids}
+        end = time.monotonic() + spec.start_timeout
+        missing = wanted
+        while missing and not self._stop.is_set() and time.monotonic() < end:
+            missing = self.agents.wait_for(wanted, min(0.2, max(0.0, end - time.monotonic())))
         if missing:
             names = sorted(FleetKeys.last_chunk(m) for m in missing)
-            log.error("agents not up after %.0f s: %s", spec.start_timeout, ", ".join(names))
-            self.status_pub.put(WorldStatus(state="failed", detail="agents missing"))
-            return EXIT_START_TIMEOUT
+            why = "stopped" if self._stop.is_set() else f"not up after {spec.start_timeout:.0f} s"
+            log.error("agents %s: %s", why, ", ".join(names))
+            self.status_pub.put(WorldStatus(state="failed", detail=f"agents {why}"))
+            self.recorder.write(self.out_dir, self._extra(0, 0.0, complete=False))
+            return EXIT_OK if self._stop.is_set() else EXIT_START_TIMEOUT
         self.status_pub.put(WorldStatus(state="running"))
         log.info("all %d agents up; %s run of %.1f s at dt=%.3f s", len(self.ids), spec.mode,
                  spec.duration, spec.dt)
@@ -181,6 +186,9 @@ class WorldServer:
         except NonFiniteState as exc:
             log.error("%s", exc)
             code, detail = EXIT_FAILED, str(exc)
+        except Exception as exc:  # a bug must still leave a valid, incomplete run folder
+            log.exception("world failed at tick %d", k)
+            code, detail = EXIT_FAILED, f"{type(exc).__name__}: {exc}"
         if code == EXIT_OK:  # the final state, after the last integration
             p = self.plant
             self.recorder.record(k * spec.dt, p.positions(), p.velocities(), p.eulers())

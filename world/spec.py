@@ -51,7 +51,7 @@ class WorldSpec(msgspec.Struct, frozen=True, kw_only=True):
     dt: float = 0.01
     physics_dt: float = 0.002
     duration: float = 60.0
-    step_timeout: float = 2.0
+    step_timeout: float = 10.0
     start_timeout: float = 30.0
     seed: int = 0
     vehicles: tuple[WorldVehicle, ...]
