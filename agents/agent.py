@@ -3,8 +3,11 @@
 Lock-step protocol (DESIGN.md "Clock"): on the world's state for tick k the agent publishes its
 shared state for tick k, then computes its command from its neighbours' shared states of tick
 k - 1 (waiting for them up to ``neighbour_timeout``), and publishes the command for tick k.
-Using k - 1 for every neighbour, whatever arrived first, is what makes runs bit-reproducible.
-In realtime mode it uses the latest neighbour data it has and never waits.
+Using k - 1 for every neighbour, whatever arrived first, is what makes runs bit-reproducible;
+the scenario's fault plan (drops, delays, partitions) is applied to those tick indices, so
+faulty lock-step runs are reproducible too. In realtime mode it uses the latest neighbour data
+it has and never waits. Neighbours whose liveliness token is gone are not waited for; a
+follower that loses leaders re-targets to the remaining ones (or its backup leader).
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ import threading
 
 import numpy as np
 
+from zfleet.middleware.faults import FaultPlan, TickStore
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
     AgentDiag,
+    ChaosRequest,
     Command,
     Obstacles,
     SharedState,
@@ -29,55 +34,12 @@ from zfleet.middleware.qos import CONTROL, LATCHED, TABLE6
 
 from . import flocking
 from .control import Cascade, Reference
-from .guidance import Path, convex_combination
+from .guidance import Path, convex_combination, project_into_hull
 from .spec import AgentSpec
 
 log = logging.getLogger("zfleet.agent")
 EXIT_OK, EXIT_WORLD_LOST = 0, 3
 DIAG_EVERY = 100
-
-
-class NeighbourTable:
-    """Shared states of the neighbours, a few ticks deep, for exact-tick lookup."""
-
-    def __init__(self, ids: tuple[str, ...], keep: int = 8) -> None:
-        self.ids = ids
-        self.keep = keep
-        self._by_id: dict[str, dict[int, SharedState]] = {i: {} for i in ids}
-        self._cond = threading.Condition()
-
-    def put(self, msg: SharedState) -> None:
-        with self._cond:
-            table = self._by_id.get(msg.id)
-            if table is None:
-                return
-            table[msg.k] = msg
-            if len(table) > self.keep:
-                for old in sorted(table)[: len(table) - self.keep]:
-                    del table[old]
-            self._cond.notify_all()
-
-    def latest(self, nid: str) -> SharedState | None:
-        with self._cond:
-            table = self._by_id[nid]
-            return table[max(table)] if table else None
-
-    def at_tick(self, k: int, timeout: float) -> tuple[dict[str, SharedState], int]:
-        """Every neighbour's sample of tick k (waiting up to ``timeout``); falls back to the
-        latest sample for those that did not deliver it. Returns (samples, missing count)."""
-        with self._cond:
-            self._cond.wait_for(lambda: all(k in self._by_id[i] for i in self.ids), timeout)
-            out: dict[str, SharedState] = {}
-            missing = 0
-            for i in self.ids:
-                table = self._by_id[i]
-                if k in table:
-                    out[i] = table[k]
-                else:
-                    missing += 1
-                    if table:
-                        out[i] = table[max(table)]
-            return out, missing
 
 
 class Agent:
@@ -89,7 +51,14 @@ class Agent:
         self.controller = controller
         self.keys = FleetKeys(spec.fleet)
         self.path = Path(spec.path) if spec.path is not None else None
-        self.neighbours = NeighbourTable(spec.neighbours)
+        self.plan = FaultPlan(spec.faults, seed=spec.seed, dt=spec.dt)
+        # a neighbour shares tick k only if the world's state k reached it
+        self.neighbours = TickStore(
+            spec.id, spec.neighbours, self.plan,
+            produced=lambda src, k: not self.plan.dropped("world", src, k))
+        self.alive: set[str] = set(spec.neighbours)  # optimistic until liveliness says more
+        self._leader_lost_logged: set[str] = set()
+        self._shape = np.zeros(3)  # containment: desired point minus the leaders' centroid
         self.obstacles = np.zeros((0, 5))
         self._states: queue.Queue[VehicleState] = queue.Queue()
         self._stop = threading.Event()
@@ -105,12 +74,33 @@ class Agent:
             node.subscriber(k.shared(nid), SharedState, TABLE6, self._on_shared)
         node.subscriber(k.obstacles, Obstacles, LATCHED, self._on_obstacles)
         node.subscriber(k.status, WorldStatus, LATCHED, self._on_status)
+        node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
         node.liveliness(k.alive("world", "*"), self._on_world_alive)
+        node.liveliness(k.alive("agent", "*"), self._on_agent_alive)
         # Declared last: when the world sees this token, every subscription above exists.
         node.declare_token(k.alive("agent", spec.id))
 
-    def _on_shared(self, msg: SharedState, _key: str) -> None:
-        self.neighbours.put(msg)
+    def _on_shared(self, msg: SharedState, key: str) -> None:
+        if msg.id != FleetKeys.last_chunk(key):
+            self.node.counters.add("rejected")
+            self.node.ratelog.warning("shared-id", "shared state on %s claims id %r", key, msg.id)
+            return
+        self.neighbours.put(msg.id, msg.k, msg)
+
+    def _on_chaos(self, msg: ChaosRequest, _key: str) -> None:
+        if msg.fault.kind in ("drop", "delay", "partition"):
+            self.plan.add(msg.fault)
+            log.warning("%s: runtime fault %s from %s", self.spec.id, msg.fault.kind, msg.origin)
+
+    def _on_agent_alive(self, key: str, up: bool) -> None:
+        aid = FleetKeys.last_chunk(key)
+        if aid not in self.spec.neighbours:
+            return
+        if up:
+            self.alive.add(aid)
+        else:
+            self.alive.discard(aid)
+            log.warning("%s: neighbour %s lost (liveliness)", self.spec.id, aid)
 
     def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
         rows = [(*o.center, o.radius, 1.0 if o.shape == "sphere" else 0.0) for o in msg.obstacles]
@@ -176,12 +166,7 @@ class Agent:
             SharedState(k=state.k, t=state.t, id=spec.id, position=state.position,
                         velocity=state.velocity)
         )
-        if spec.mode == "lockstep":
-            nbrs, missing = self.neighbours.at_tick(max(state.k - 1, 0), spec.neighbour_timeout)
-            if missing:
-                self.node.counters.add("neighbour_timeouts", missing)
-        else:
-            nbrs = {i: m for i in spec.neighbours if (m := self.neighbours.latest(i))}
+        nbrs = self.gather(state.k)
         ref = self.reference(state, nbrs)
         u = self.controller.command(state, ref, spec.dt)
         if not np.all(np.isfinite(u)):
@@ -190,22 +175,65 @@ class Agent:
             u = np.zeros_like(u)
         self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=tuple(map(float, u))))
 
+    def gather(self, k: int) -> dict[str, SharedState]:
+        """Every live neighbour's shared state for use at tick k (tick k-1, or what the fault
+        plan leaves of it). Lock-step waits for it; realtime takes what has arrived."""
+        spec = self.spec
+        want = max(k - 1, 0)
+        wait = spec.neighbour_timeout if spec.mode == "lockstep" else 0.0
+        before = self.neighbours.dropped
+        out: dict[str, SharedState] = {}
+        for nid in spec.neighbours:
+            if nid not in self.alive:
+                continue
+            msg, on_time = self.neighbours.pick(nid, want, wait)
+            if msg is None:  # nothing that old (we just (re)started): the newest will do
+                msg = self.neighbours.latest(nid)
+            if msg is not None:
+                out[nid] = msg  # type: ignore[assignment]
+            if not on_time and spec.mode == "lockstep":
+                self.node.counters.add("neighbour_timeouts")
+        if self.neighbours.dropped > before:
+            self.node.counters.add("fault_dropped", self.neighbours.dropped - before)
+        return out
+
     def desired(self, t: float, nbrs: dict[str, SharedState]) -> tuple[np.ndarray, np.ndarray]:
-        """Desired point and its velocity (NED) from the path or the leaders' shared states."""
+        """Desired point and its velocity (NED) from the path or the leaders' shared states.
+
+        Degradation when leaders are lost: formation -> the backup leader, else hold station;
+        containment -> keep the star's offset from the leaders' centroid, translated with the
+        remaining leaders' centroid and projected into their hull (renormalising the weights
+        instead would collapse several followers onto one point).
+        """
         spec = self.spec
         off = np.asarray(spec.offset, float)
         if self.path is not None:
             pos2, vel2 = self.path.at(t)
             p_d = np.array([pos2[0], pos2[1], spec.cruise_z]) + off
             return p_d, np.array([vel2[0], vel2[1], 0.0])
-        leaders = [nbrs[i] for i in spec.leaders if i in nbrs]
-        if len(leaders) < len(spec.leaders) or not leaders:
-            return np.full(3, np.nan), np.zeros(3)
-        lp = np.array([m.position for m in leaders])
-        lv = np.array([m.velocity for m in leaders])
-        w = spec.weights or (1.0 / len(leaders),) * len(leaders)
-        p_d = convex_combination(lp, w) + off
-        v_d = convex_combination(lv, w)
+        w = np.asarray(spec.weights or (1.0 / len(spec.leaders),) * len(spec.leaders))
+        live = [i for i, lid in enumerate(spec.leaders) if lid in nbrs]
+        lost = set(spec.leaders) - {spec.leaders[i] for i in live}
+        for lid in lost - self._leader_lost_logged:
+            log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
+        self._leader_lost_logged = lost
+        if not live:
+            backup = spec.backup_leader
+            if backup and backup in nbrs:
+                m = nbrs[backup]
+                p_d = np.asarray(m.position, float) + off
+                p_d[2] = spec.cruise_z + off[2]
+                return p_d, np.array([m.velocity[0], m.velocity[1], 0.0])
+            return np.full(3, np.nan), np.zeros(3)  # hold station
+        lp = np.array([nbrs[spec.leaders[i]].position for i in live], float)
+        lv = np.array([nbrs[spec.leaders[i]].velocity for i in live], float)
+        if len(live) == len(spec.leaders):
+            p_d, v_d = convex_combination(lp, w) + off, convex_combination(lv, w)
+            self._shape = p_d - lp.mean(axis=0)  # the star's offset from the centroid
+        else:
+            p_d = lp.mean(axis=0) + self._shape
+            p_d[:2] = project_into_hull(p_d[:2], lp[:, :2], margin=0.5)
+            v_d = lv.mean(axis=0)
         p_d[2] = spec.cruise_z + off[2]
         v_d[2] = 0.0
         return p_d, v_d

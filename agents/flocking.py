@@ -18,16 +18,21 @@ CYLINDER, SPHERE = 0, 1
 def separation(p_s: np.ndarray, p_j: np.ndarray, k: float, d0: float) -> np.ndarray:
     """Eqs. (44)-(45): S_sep = 1/n sum_j k xi_j (p_s - p_j)/|p_s - p_j|.
 
-    xi_j = 1/|p_s - p_j| - 1/d0 when |p_s - p_j| <= d0, else 0. ``p_j`` is (n, 3).
+    xi_j = 1/|p_s - p_j| - 1/d0 when |p_s - p_j| <= d0, else 0. ``p_j`` is (n, 3); n counts
+    the neighbours within d0 (averaging over far ones too would make the push weaker the more
+    neighbours an agent has, exactly when crowding is likeliest).
     """
     p_j = np.atleast_2d(p_j)
     if len(p_j) == 0:
         return np.zeros(3)
     diff = p_s - p_j
     dist = np.linalg.norm(diff, axis=1)
+    near = dist <= d0
+    if not np.any(near):
+        return np.zeros(3)
     safe = np.maximum(dist, 1e-6)
-    xi = np.where(dist <= d0, 1.0 / safe - 1.0 / d0, 0.0)
-    return (k * xi[:, None] * diff / safe[:, None]).sum(axis=0) / len(p_j)
+    xi = np.where(near, 1.0 / safe - 1.0 / d0, 0.0)
+    return (k * xi[:, None] * diff / safe[:, None]).sum(axis=0) / int(near.sum())
 
 
 def alignment(v_s: np.ndarray, v_j: np.ndarray) -> np.ndarray:

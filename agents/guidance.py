@@ -39,3 +39,42 @@ def convex_combination(
     """sum_j w_j p_j: a containment follower's desired point inside its leaders' hull."""
     w = np.asarray(weights, float)
     return (w[:, None] * np.asarray(points, float)).sum(axis=0)
+
+
+def project_into_hull(point: np.ndarray, vertices: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """The nearest point to a 2-D ``point`` inside the convex hull of ``vertices``, pulled
+    ``margin`` metres towards the hull's centroid when it had to be moved (degenerate hulls:
+    the nearest point of the segment, or the single vertex)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    p = np.asarray(point, float)
+    v = np.atleast_2d(np.asarray(vertices, float))
+    centre = v.mean(axis=0)
+    if len(v) >= 3:
+        try:
+            hull = ConvexHull(v)
+        except QhullError:
+            hull = None
+        if hull is not None:
+            if np.all(hull.equations[:, :2] @ p + hull.equations[:, 2] <= 0):
+                return p
+            ring = v[hull.vertices]
+            edges = [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
+        else:
+            order = np.argsort((v - v[0]) @ (v[-1] - v[0]))
+            edges = [(v[order[0]], v[order[-1]])]
+    elif len(v) == 2:
+        edges = [(v[0], v[1])]
+    else:
+        return v[0].copy()
+    best, best_d = p, np.inf
+    for a, b in edges:
+        ab = b - a
+        s = 0.0 if not ab.any() else float(np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0))
+        q = a + s * ab
+        d = float(np.linalg.norm(p - q))
+        if d < best_d:
+            best, best_d = q, d
+    towards = centre - best
+    n = float(np.linalg.norm(towards))
+    return best + (towards / n) * min(margin, n) if n > 0 else best

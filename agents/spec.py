@@ -6,6 +6,7 @@ from typing import Literal
 
 import msgspec
 
+from zfleet.middleware.faults import Fault
 from zfleet.middleware.messages import Vec3, VehicleKind
 
 
@@ -64,3 +65,6 @@ class AgentSpec(msgspec.Struct, frozen=True, kw_only=True):
     flocking: FlockingGains = FlockingGains()
     controller: ControllerSpec = ControllerSpec()
     neighbour_timeout: float = 2.0
+    backup_leader: str | None = None
+    seed: int = 0
+    faults: tuple[Fault, ...] = ()

@@ -15,17 +15,16 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from .errors import UsageError
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 # Modules that add verbs: each has add_parser(subparsers) and sets func= on its parsers.
 EXTRA_VERBS: tuple[str, ...] = (
     "zfleet.launch.observe",   # zfleet observe
     "zfleet.launch.compose",   # zfleet compose
     "zfleet.launch.topic",     # zfleet topic echo / pub / list
+    "zfleet.launch.chaos",     # zfleet chaos drop / delay / partition / kill / freeze
 )
-
-
-class UsageError(Exception):
-    """Bad input a person must fix; printed without a traceback, exit code 2."""
 
 
 def _setup_logging(verbose: bool = False) -> None:
@@ -168,7 +167,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     _setup_logging(args.verbose)
     sc = _load(args.scenario, _scenario_sets(args))
     out = Path(args.out) if args.out else default_out_dir(sc)
-    result = Launcher(sc, out, listen=args.listen or (), observers=_observers(args, sc, out)).run()
+    result = Launcher(sc, out, listen=args.listen or (), observers=_observers(args, sc, out),
+                      secure=getattr(args, "secure", False)).run()
     failed = {n: c for n, c in result.codes.items() if c != 0}
     for name, code in result.optional_codes.items():  # observers never fail a run
         if code not in (0, None):
@@ -287,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["baseline", "pid", "l1"],
                    help="position law for every vehicle")
     p.add_argument("--no-report", action="store_true", help="skip the figures and report.md")
+    p.add_argument("--secure", action="store_true",
+                   help="mutual TLS with per-role certificates (made in <run>/secure) and a "
+                        "router access-control list (docs/SECURITY.md)")
     p.add_argument("--observe", choices=["spawn", "web", "save"],
                    help="start a read-only rerun observer with the fleet: spawn a viewer, serve "
                         "a web viewer, or save <run>/recording.rrd (docs/OBSERVER.md)")

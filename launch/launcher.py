@@ -19,9 +19,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
+import msgspec
+
+from zfleet.middleware.faults import Fault
+from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.messages import ChaosRequest, ClockTick
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import CONTROL, SENSOR_DATA
 from zfleet.middleware.session import open_router
+from zfleet.world.outputs import write_json
 
 from .scenario import Scenario, to_toml
 
@@ -36,6 +44,8 @@ class Child:
     pump: threading.Thread | None = None
     code: int | None = None
     optional: bool = False  # an observer: its exit code never fails the run
+    args: list[str] = field(default_factory=list)
+    replaced: bool = False  # a restarted agent's earlier incarnation
 
 
 @dataclass
@@ -72,23 +82,36 @@ class Launcher:
     """Starts and supervises the processes of one run."""
 
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
-                 grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = ()) -> None:
+                 grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
+                 secure: bool = False) -> None:
         self.sc = sc
         # (name, zfleet argv without --connect): read-only observers, supervised but optional
         self.observers = list(observers)
         self.out_dir = out_dir
         self.listen = list(listen)
         self.grace = grace
+        self.secure = secure  # mutual TLS + router ACL (launch/secure.py)
+        self._secure: Any = None
         self.children: list[Child] = []
         self._interrupted = threading.Event()
         self._force = threading.Event()
+        self._lock = threading.Lock()
+        self._width = 5
+        self.sim_time = 0.0
+        self._process_faults: list[Fault] = [f for f in sc.faults if f.kind in ("crash", "freeze")]
+        self._thaw: list[tuple[float, Child]] = []
+        self.executed: list[dict[str, Any]] = []
+        self.restarts: dict[str, int] = {}
+        self.downtime: dict[str, float] = {}
+        self.down_since: dict[str, float] = {}
 
     def _spawn(self, name: str, args: list[str], width: int) -> Child:
-        cmd = [sys.executable, "-m", "zfleet.launch.cli", *args]
+        cmd = [sys.executable, "-m", "zfleet.launch.cli", *args,
+               *(self._secure.child_args(name) if self._secure is not None else ())]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, env=env, start_new_session=True)
-        child = Child(name, proc)
+        child = Child(name, proc, args=list(args))
         assert proc.stdout is not None
         child.pump = threading.Thread(target=_pump, args=(name, proc.stdout, width), daemon=True)
         child.pump.start()
@@ -108,7 +131,15 @@ class Launcher:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         scenario_file = self.out_dir / "scenario.toml"
         scenario_file.write_text(to_toml(self.sc))
-        router, endpoints = open_router(self.listen)
+        if self.secure:
+            from .secure import for_scenario
+
+            self._secure = for_scenario(self.sc, self.out_dir, self.listen)
+            router, endpoints = open_router(self._secure.listen,
+                                            config_file=self._secure.router_config)
+        else:
+            router, endpoints = open_router(self.listen)
+        node = Node(router, "launcher")  # owns the router session; closed last
         result = RunResult(self.out_dir)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
@@ -116,8 +147,11 @@ class Launcher:
                   flush=True)
             print(f"zfleet: run folder {self.out_dir}", flush=True)
             connect = ["--connect", endpoints[0]]
-            width = max([5] + [len(v.id) for v in self.sc.vehicles]
-                        + [len(n) for n, _ in self.observers])
+            width = self._width = max([5] + [len(v.id) for v in self.sc.vehicles]
+                                      + [len(n) for n, _ in self.observers])
+            keys = FleetKeys(self.sc.fleet)
+            node.subscriber(keys.clock, ClockTick, SENSOR_DATA, self._on_clock)
+            node.subscriber(keys.chaos, ChaosRequest, CONTROL, self._on_chaos)
             for name, args in self.observers:  # first, so they see the run from its start
                 self._spawn(name, [*args, *connect], width).optional = True
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
@@ -125,30 +159,129 @@ class Launcher:
             for v in self.sc.vehicles:
                 self._spawn(v.id, ["agent", "--id", v.id, "--scenario", str(scenario_file),
                                    *connect], width)
-            (self.out_dir / "pids.json").write_text(
-                json.dumps({c.name: c.proc.pid for c in self.children}, indent=1))
+            self._write_pids()
             self._supervise(world)
         finally:
+            for _, c in self._thaw:  # never leave a frozen process behind
+                if c.proc.poll() is None:
+                    os.killpg(c.proc.pid, signal.SIGCONT)
             self._stop_all()
+            self._write_pids()
+            self._merge_fault_report()
             for s, h in old.items():
                 signal.signal(s, h)
-            router.close()
-        result.codes = {c.name: c.code for c in self.children if not c.optional}
+            node.close()
+        result.codes = {c.name: c.code for c in self.children if not c.optional
+                        and not c.replaced}
         result.optional_codes = {c.name: c.code for c in self.children if c.optional}
         result.interrupted = self._interrupted.is_set()
         return result
 
     def _supervise(self, world: Child) -> None:
-        """Wait for the world to finish; an agent dying early is reported but not fatal."""
+        """Wait for the world to finish; apply process faults; restart agents per policy.
+
+        An agent that dies is restarted under ``supervision.restart`` (on-failure: a non-zero
+        exit or a kill; always: any exit before the world is done) after ``backoff * 2^n`` s,
+        at most ``max_restarts`` times; otherwise it is reported and the world treats its
+        vehicle as uncontrolled. The new process recovers its vehicle's state from the world.
+        """
+        sup = self.sc.supervision
         reported: set[str] = set()
+        pending: dict[str, float] = {}  # agent -> wall time of its restart
         while not self._interrupted.is_set():
             if world.proc.poll() is not None:
                 return
-            for c in self.children:
-                if c is not world and c.name not in reported and c.proc.poll() not in (None, 0):
+            self._apply_process_faults()
+            now = time.monotonic()
+            for c in list(self.children):
+                if c is world or c.optional or c.replaced or c.proc.poll() is None:
+                    continue
+                code = c.proc.returncode
+                failed = code != 0
+                restart = sup.restart == "always" or (sup.restart == "on-failure" and failed)
+                n = self.restarts.get(c.name, 0)
+                if restart and n < sup.max_restarts and c.name not in pending:
+                    delay = sup.backoff * 2**n
+                    log.warning("%s exited with code %s: restart %d/%d in %.1f s", c.name, code,
+                                n + 1, sup.max_restarts, delay)
+                    pending[c.name] = now + delay
+                    self.down_since.setdefault(c.name, now)
+                elif c.name not in reported and c.name not in pending and failed:
                     reported.add(c.name)
-                    log.warning("%s exited early with code %s", c.name, c.proc.returncode)
+                    log.warning("%s exited early with code %s", c.name, code)
+            for name, when in list(pending.items()):
+                if now >= when:
+                    del pending[name]
+                    old = next(c for c in self.children if c.name == name and not c.replaced)
+                    old.replaced = True
+                    self.restarts[name] = self.restarts.get(name, 0) + 1
+                    self._spawn(name, old.args, self._width)
+                    self.downtime[name] = self.downtime.get(name, 0.0) + (
+                        time.monotonic() - self.down_since.pop(name, now))
+                    self._write_pids()
             time.sleep(0.05)
+
+    # ---- faults ----------------------------------------------------------------------------
+    def _on_clock(self, msg: ClockTick, _key: str) -> None:
+        self.sim_time = msg.t
+
+    def _on_chaos(self, msg: ChaosRequest, _key: str) -> None:
+        if msg.fault.kind in ("crash", "freeze"):
+            with self._lock:
+                self._process_faults.append(
+                    msgspec.structs.replace(msg.fault, start=min(msg.fault.start, self.sim_time)))
+            log.warning("chaos request from %s: %s %s", msg.origin, msg.fault.kind,
+                        ", ".join(msg.fault.agents))
+
+    def _live_child(self, name: str) -> Child | None:
+        return next((c for c in self.children if c.name == name and not c.replaced
+                     and c.proc.poll() is None), None)
+
+    def _apply_process_faults(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            due = [f for f in self._process_faults if f.start <= self.sim_time]
+            self._process_faults = [f for f in self._process_faults if f not in due]
+        for f in due:
+            for name in f.agents:
+                c = self._live_child(name)
+                if c is None:
+                    log.warning("fault %s: no running process %r", f.kind, name)
+                    continue
+                sig = signal.SIGKILL if f.kind == "crash" else signal.SIGSTOP
+                log.warning("fault: %s %s at t=%.2f s", f.kind, name, self.sim_time)
+                os.killpg(c.proc.pid, sig)
+                self.executed.append({"kind": f.kind, "target": name, "t": self.sim_time})
+                if f.kind == "freeze":
+                    self._thaw.append((now + f.duration, c))
+                    self.downtime[name] = self.downtime.get(name, 0.0) + f.duration
+        for when, c in list(self._thaw):
+            if now >= when:
+                self._thaw.remove((when, c))
+                if c.proc.poll() is None:
+                    os.killpg(c.proc.pid, signal.SIGCONT)
+                    log.warning("fault: thawed %s", c.name)
+
+    def _write_pids(self) -> None:
+        pids: dict[str, Any] = {}
+        for c in self.children:
+            if c.name in pids:
+                pids[f"{c.name}#{sum(k.startswith(c.name) for k in pids)}"] = c.proc.pid
+            else:
+                pids[c.name] = c.proc.pid
+        (self.out_dir / "pids.json").write_text(json.dumps(pids, indent=1))
+
+    def _merge_fault_report(self) -> None:
+        """Add the launcher's share (process faults, restarts, downtime) to metrics.json."""
+        path = self.out_dir / "metrics.json"
+        if not path.is_file():
+            return
+        metrics = json.loads(path.read_text())
+        faults = metrics.setdefault("faults", {})
+        faults["process_faults"] = self.executed
+        faults["restarts"] = self.restarts
+        faults["downtime_s"] = {k: round(v, 3) for k, v in self.downtime.items()}
+        write_json(path, metrics)
 
     def _stop_all(self) -> None:
         """Let agents finish on their own (the world said done), then TERM, then KILL."""

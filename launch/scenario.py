@@ -17,6 +17,7 @@ from typing import Any, Literal
 import msgspec
 
 from zfleet.agents.spec import AgentSpec, ControllerSpec, FlockingGains, PathSpec
+from zfleet.middleware.faults import Fault, check_fault
 from zfleet.middleware.keys import check_name
 from zfleet.middleware.messages import Obstacle, Vec3, VehicleKind
 from zfleet.world.spec import EnvironmentSpec, MetricsSpec, WorldSpec, WorldVehicle
@@ -50,8 +51,23 @@ class Vehicle(_Strict, frozen=True, kw_only=True):
     tau: float = 0.1
     offset: Vec3 = (0.0, 0.0, 0.0)
     leader: str | None = None
+    backup_leader: str | None = None
     weights: dict[str, float] | None = None
     controller: ControllerSpec | None = None
+
+
+class Supervision(_Strict, frozen=True, kw_only=True):
+    """What the launcher does when an agent process dies.
+
+    ``restart``: never | on-failure (non-zero exit or killed) | always; restarts wait
+    ``backoff`` * 2^n seconds, at most ``max_restarts`` per agent. ``uncontrolled``: the input
+    the world applies to a vehicle whose agent is not alive.
+    """
+
+    restart: Literal["never", "on-failure", "always"] = "never"
+    max_restarts: int = 3
+    backoff: float = 1.0
+    uncontrolled: Literal["zero", "hold", "hover"] = "zero"
 
 
 class Scenario(_Strict, frozen=True, kw_only=True):
@@ -76,6 +92,8 @@ class Scenario(_Strict, frozen=True, kw_only=True):
     models: dict[str, str] = msgspec.field(
         default_factory=lambda: {"uav": "quadrotor", "auv": "mares"})
     neighbour_timeout: float = 2.0
+    faults: tuple[Fault, ...] = ()
+    supervision: Supervision = Supervision()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -250,6 +268,21 @@ def _check(sc: Scenario, label: str) -> None:
             w = list(v.weights.values())
             if any(x < 0 for x in w) or abs(sum(w) - 1.0) > 1e-6:
                 raise bad(f"{where}.weights", f"must be >= 0 and sum to 1, got {w}")
+    nodes = set(ids) | {"world"}
+    for j, f in enumerate(sc.faults):
+        problem = check_fault(f)
+        if problem:
+            name, _, text = problem.partition(": ")
+            raise bad(f"faults[{j}].{name}", text)
+        unknown = sorted(set(f.agents) - nodes)
+        if unknown:
+            raise bad(f"faults[{j}].agents", f"unknown nodes {unknown} (known: {sorted(nodes)})")
+        if f.kind == "partition" and "world" in f.agents:
+            raise bad(f"faults[{j}].agents", "partition the agents, not the world")
+    for i, v in enumerate(sc.vehicles):
+        if v.backup_leader is not None and v.backup_leader not in leaders:
+            raise bad(f"vehicles[{i}] ({v.id}).backup_leader",
+                      f"{v.backup_leader!r} is not a leader ({leaders})")
     for j, o in enumerate(sc.obstacles):
         if not o.radius > 0:
             raise bad(f"obstacles[{j}].radius", f"must be > 0, got {o.radius}")
@@ -315,6 +348,7 @@ def world_spec(sc: Scenario) -> WorldSpec:
         step_timeout=sc.clock.step_timeout, start_timeout=sc.clock.start_timeout, seed=sc.seed,
         vehicles=tuple(vehicles), obstacles=sc.obstacles, environment=sc.environment,
         metrics=sc.metrics, max_accel=sc.max_accel, scenario_toml=to_toml(sc),
+        faults=sc.faults, uncontrolled=sc.supervision.uncontrolled,
     )
 
 
@@ -346,4 +380,5 @@ def agent_spec(sc: Scenario, vid: str) -> AgentSpec:
         leaders=leaders, weights=weights, offset=v.offset,
         path=sc.path if v.role == "leader" else None, flocking=sc.flocking,
         controller=v.controller or sc.controller, neighbour_timeout=sc.neighbour_timeout,
+        backup_leader=v.backup_leader, seed=sc.seed, faults=sc.faults,
     )

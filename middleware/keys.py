@@ -61,6 +61,11 @@ class FleetKeys:
     def shared(self, agent: str = "*") -> str:
         return f"{self.root}/shared/{agent}"
 
+    @property
+    def chaos(self) -> str:
+        """Control key for runtime faults: only the launcher and `zfleet chaos` publish here."""
+        return f"{self.root}/control/chaos"
+
     def diag(self, agent: str = "*") -> str:
         return f"{self.root}/diag/{agent}"
 

@@ -11,7 +11,11 @@ from typing import Annotated, Literal
 
 import msgspec
 
+from .faults import Fault
+
 SCHEMA_VERSION = 1
+# Subscribers drop (and count as decode errors) any payload larger than this, undecoded.
+MAX_PAYLOAD_BYTES = 1 << 20
 
 # Finite and bounded: NaN and +-inf fail these bounds, so they are rejected at decode time.
 Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
@@ -92,7 +96,7 @@ class WorldStatus(Message, frozen=True, kw_only=True):
     state: Literal["waiting", "running", "done", "failed"]
     k: int = 0
     t: float = 0.0
-    detail: str = ""
+    detail: Annotated[str, msgspec.Meta(max_length=4096)] = ""
 
 
 class ScenarioSummary(Message, frozen=True, kw_only=True):
@@ -121,6 +125,14 @@ class AgentDiag(Message, frozen=True, kw_only=True):
     k: Tick
     t: Finite
     id: Id
-    counters: dict[str, int] = {}
-    controller: dict[str, float] = {}
+    counters: Annotated[dict[str, int], msgspec.Meta(max_length=256)] = {}
+    controller: Annotated[dict[str, float], msgspec.Meta(max_length=256)] = {}
     final: bool = False
+
+
+class ChaosRequest(Message, frozen=True, kw_only=True):
+    """A runtime fault from `zfleet chaos`: link faults are applied by every process from
+    ``fault.start`` (sim time), crash / freeze by the launcher at once."""
+
+    fault: Fault
+    origin: Id = "chaos"

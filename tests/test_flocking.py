@@ -16,9 +16,13 @@ def test_separation_inside_d0_pushes_away_with_eq45_gain():
 def test_separation_outside_d0_is_zero_and_averages_over_n():
     far = flocking.separation(np.zeros(3), np.array([[3.0, 0, 0]]), k=10.0, d0=2.0)
     np.testing.assert_allclose(far, 0.0)
-    # two neighbours: one at 1 m (push 5 along -y), one far: mean over n = 2 -> 2.5
+    # two neighbours: one at 1 m (push 5 along -y), one far: n counts those within d0 -> 5
     s = flocking.separation(np.zeros(3), np.array([[0, 1.0, 0], [10.0, 0, 0]]), k=10.0, d0=2.0)
-    np.testing.assert_allclose(s, [0, -2.5, 0])
+    np.testing.assert_allclose(s, [0, -5.0, 0])
+    # two within d0: the mean of their pushes
+    s = flocking.separation(np.zeros(3), np.array([[0, 1.0, 0], [0, -1.0, 0.0]]), k=10.0,
+                            d0=2.0)
+    np.testing.assert_allclose(s, [0, 0, 0])
 
 
 def test_separation_no_neighbours():

@@ -14,11 +14,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 
+from zfleet.middleware.faults import Fault, FaultPlan, TickStore
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
     AgentDiag,
+    ChaosRequest,
     ClockTick,
     Command,
     MetricsSample,
@@ -61,9 +64,17 @@ class WorldServer:
             DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), hover
         )
         self.held = [h.copy() for h in hover]
+        self.tick = 0
+        self.idle = hover if spec.uncontrolled == "hover" else [np.zeros_like(h) for h in hover]
         self.late = np.zeros(self.plant.n, int)
         self.received = np.zeros(self.plant.n, int)
-        self._cmds: dict[str, Command] = {}
+        self.uncontrolled = np.zeros(self.plant.n, int)
+        self.faulted = np.zeros(self.plant.n, int)
+        self.plan = FaultPlan(spec.faults, seed=spec.seed, dt=spec.dt)
+        self.injected: list[Fault] = list(spec.faults)
+        # the world expects agent a's command k only if a received its state k
+        self.cmds = TickStore("world", self.ids, self.plan,
+                              produced=lambda a, k: not self.plan.dropped("world", a, k))
         self._diags: dict[str, AgentDiag] = {}
         self._cond = threading.Condition()
         self._stop = threading.Event()
@@ -75,23 +86,21 @@ class WorldServer:
         self.scenario_pub = node.publisher(k.scenario, LATCHED)
         node.subscriber(k.cmd("*"), Command, CONTROL, self._on_cmd)
         node.subscriber(k.diag("*"), AgentDiag, CONTROL, self._on_diag)
-        self.agents = node.liveliness(k.alive("agent", "*"))
+        node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
+        self.agents = node.liveliness(k.alive("agent", "*"), lambda _k, _up: self.cmds.notify())
         node.declare_token(k.alive("world", "world"))
 
     # ---- inbound -------------------------------------------------------------------------
     def _on_cmd(self, msg: Command, key: str) -> None:
         vid = FleetKeys.last_chunk(key)
         i = self.index.get(vid)
-        if i is None or msg.id != vid or len(msg.u) != self.dims[i]:
+        if (i is None or msg.id != vid or len(msg.u) != self.dims[i]
+                or msg.k > self.tick + 1):  # a command from the future is forged or broken
             self.node.counters.add("rejected")
             self.node.ratelog.warning("cmd", "rejected command on %s (id %r, %d values)",
                                       key, msg.id, len(msg.u))
             return
-        with self._cond:
-            old = self._cmds.get(vid)
-            if old is None or msg.k >= old.k:
-                self._cmds[vid] = msg
-                self._cond.notify_all()
+        self.cmds.put(vid, msg.k, msg)
 
     def _on_diag(self, msg: AgentDiag, key: str) -> None:
         if msg.id in self.index and msg.id == FleetKeys.last_chunk(key):
@@ -99,8 +108,15 @@ class WorldServer:
                 self._diags[msg.id] = msg
                 self._cond.notify_all()
 
+    def _on_chaos(self, msg: ChaosRequest, _key: str) -> None:
+        if msg.fault.kind in ("drop", "delay", "partition"):
+            self.plan.add(msg.fault)
+            self.injected.append(msg.fault)
+            log.warning("runtime fault %s from %s: %s", msg.fault.kind, msg.origin, msg.fault)
+
     def stop(self) -> None:
         self._stop.set()
+        self.cmds.notify()
 
     # ---- outbound ------------------------------------------------------------------------
     def _publish_states(self, k: int, t: float) -> None:
@@ -108,6 +124,9 @@ class WorldServer:
         pos, vel, eul, om = p.positions(), p.velocities(), p.eulers(), p.omegas()
         self.clock_pub.put(ClockTick(k=k, t=t, dt=self.spec.dt))
         for i, v in enumerate(self.spec.vehicles):
+            if not self.plan.empty and self.plan.dropped("world", v.id, k):
+                self.node.counters.add("fault_dropped")
+                continue
             self.state_pubs[i].put(VehicleState(
                 k=k, t=t, id=v.id, kind=v.kind,
                 position=tuple(pos[i].tolist()), velocity=tuple(vel[i].tolist()),
@@ -120,26 +139,39 @@ class WorldServer:
         return {key[len(prefix):] for key in self.agents.alive if key.startswith(prefix)}
 
     def _wait_commands(self, k: int, deadline: float) -> None:
+        """Until every live agent's command for tick k (as the fault plan leaves it) is in."""
         def ready() -> bool:
+            if self._stop.is_set():
+                return True
             live = self._alive_agents()
-            return all((c := self._cmds.get(a)) is not None and c.k >= k
-                       for a in self.ids if a in live)
-        with self._cond:
-            self._cond.wait_for(lambda: ready() or self._stop.is_set(),
-                                max(0.0, deadline - time.monotonic()))
+            for a in self.ids:
+                if a in live:
+                    want = self.cmds.wanted_tick(a, k)
+                    if want is not None and not self.cmds.has(a, want):
+                        return False
+            return True
+        self.cmds.wait_until(ready, max(0.0, deadline - time.monotonic()))
 
-    def _collect_inputs(self, k: int) -> np.ndarray:
-        with self._cond:
-            cmds = dict(self._cmds)
+    def _collect_inputs(self, k: int) -> list[np.ndarray]:
+        live = self._alive_agents()
         for i, vid in enumerate(self.ids):
-            c = cmds.get(vid)
-            if c is not None and c.k == k:
-                self.held[i] = np.asarray(c.u, float)
-                self.received[i] += 1
-            else:
+            if vid not in live:
+                self.uncontrolled[i] += 1
+                if self.spec.uncontrolled != "hold":
+                    self.held[i] = self.idle[i].copy()
+                continue
+            want = self.cmds.wanted_tick(vid, k)
+            c = self.cmds.get(vid, want)
+            if c is None:
                 self.late[i] += 1
-                if c is not None and c.k > k:  # realtime: a fresher command is fine too
-                    self.held[i] = np.asarray(c.u, float)
+                continue
+            self.held[i] = np.asarray(c.u, float)  # type: ignore[attr-defined]
+            if c.k == k:  # type: ignore[attr-defined]
+                self.received[i] += 1
+            elif want == k:
+                self.late[i] += 1
+            else:
+                self.faulted[i] += 1
         return self.held
 
     # ---- main loop -----------------------------------------------------------------------
@@ -203,6 +235,7 @@ class WorldServer:
 
     def _step(self, k: int, t: float, wall0: float) -> None:
         spec = self.spec
+        self.tick = k
         p = self.plant
         pos, vel = p.positions(), p.velocities()
         inst = self.recorder.record(t, pos, vel, p.eulers())
@@ -234,18 +267,21 @@ class WorldServer:
         sim = ticks * self.spec.dt
         counters = self.node.counters.snapshot()
         per_agent: dict[str, dict[str, Any]] = {}
-        agent_decode = agent_rejected = 0
+        agent_decode = agent_rejected = agent_dropped = 0
         with self._cond:
             diags = dict(self._diags)
         for i, vid in enumerate(self.ids):
             d = diags.get(vid)
             row: dict[str, Any] = {"late_commands": int(self.late[i]),
-                                   "commands": int(self.received[i])}
+                                   "commands": int(self.received[i]),
+                                   "uncontrolled_ticks": int(self.uncontrolled[i]),
+                                   "fault_held_commands": int(self.faulted[i])}
             if d is not None:
                 row["counters"] = dict(d.counters)
                 row["controller"] = dict(d.controller)
                 agent_decode += d.counters.get("decode_errors", 0)
                 agent_rejected += d.counters.get("rejected", 0)
+                agent_dropped += d.counters.get("fault_dropped", 0)
             per_agent[vid] = row
         return {
             "ticks": ticks,
@@ -263,5 +299,11 @@ class WorldServer:
             "seed": self.spec.seed,
             "dt": self.spec.dt,
             "complete": complete,
+            "faults": {
+                "injected": [msgspec.to_builtins(f) for f in self.injected],
+                "dropped_messages": counters.get("fault_dropped", 0) + agent_dropped,
+                "held_commands": int(self.faulted.sum()),
+                "uncontrolled_ticks": int(self.uncontrolled.sum()),
+            },
             "per_agent": per_agent,
         }

@@ -6,6 +6,7 @@ from typing import Literal
 
 import msgspec
 
+from zfleet.middleware.faults import Fault
 from zfleet.middleware.messages import Obstacle, Vec3, VehicleKind
 
 
@@ -60,3 +61,5 @@ class WorldSpec(msgspec.Struct, frozen=True, kw_only=True):
     metrics: MetricsSpec = MetricsSpec()
     max_accel: dict[str, float] = msgspec.field(default_factory=lambda: {"uav": 3.0, "auv": 1.0})
     scenario_toml: str = ""
+    faults: tuple[Fault, ...] = ()
+    uncontrolled: Literal["zero", "hold", "hover"] = "zero"

@@ -1,0 +1,312 @@
+"""One process of a two-process pub/sub benchmark: ``python -m bench.peer ROLE BACKEND CFG``.
+
+Roles: ``echo`` (returns every ping), ``ping`` (measures round trips), ``sink`` (counts),
+``source`` (sends ``n`` messages back to back). Backends: ``zfleet`` (typed Node pub/sub with
+the Table 6 profile), ``raw`` (zenoh-python put / declare_subscriber on the same bytes), ``dds``
+(CycloneDDS-python, RELIABLE + KEEP_ALL, an IdlStruct with the same fields).
+
+Protocol with the parent (bench.pubsub): the child prints one JSON line ``{"ready": true}``
+once its entities exist, then reads ``go`` / ``quit`` lines on stdin, and prints its result
+as one JSON line. Times are CLOCK_MONOTONIC (system-wide, comparable across processes).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import msgspec
+
+from .payload import dds_sample, dds_type, sample_bytes, sample_state
+
+PING, PONG, DATA = "bench/ping", "bench/pong", "bench/data"
+
+
+def emit(obj: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(obj) + "\n")
+    sys.stdout.flush()
+
+
+class Stdin:
+    """Reads control lines from the parent on a thread; ``wait(word)`` blocks for one."""
+
+    def __init__(self) -> None:
+        self._seen: set[str] = set()
+        self._cond = threading.Condition()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in sys.stdin:
+            with self._cond:
+                self._seen.add(line.strip())
+                self._cond.notify_all()
+        with self._cond:  # parent gone: behave as if told to quit
+            self._seen.add("quit")
+            self._cond.notify_all()
+
+    def wait(self, word: str, timeout: float | None = None) -> bool:
+        with self._cond:
+            return self._cond.wait_for(lambda: word in self._seen or "quit" in self._seen,
+                                       timeout)
+
+    def has(self, word: str) -> bool:
+        with self._cond:
+            return word in self._seen
+
+
+# ---- backends ---------------------------------------------------------------------------
+# Each backend offers: sender(key) -> send(i), echoer(in_key, out_key), subscribe(key, cb),
+# wait_matched(n, timeout) and close(). ``cb`` gets no argument (the message is consumed).
+
+
+class ZenohBackend:
+    """zfleet typed pub/sub (typed=True) or raw zenoh-python on the same session config."""
+
+    def __init__(self, cfg: dict[str, Any], typed: bool) -> None:
+        import zenoh
+
+        from zfleet.middleware.pubsub import Node
+        from zfleet.middleware.session import open_session
+
+        self.zenoh = zenoh
+        self.typed = typed
+        if cfg["topology"] == "router":
+            self.session = open_session("client", connect=cfg["connect"])
+        else:
+            self.session = open_session("peer", connect=cfg.get("connect", ()),
+                                        listen=cfg.get("listen", ()))
+        self.node = Node(self.session, "bench")
+        self._raw: list[Any] = []
+
+    def _raw_pub(self, key: str) -> Any:
+        z = self.zenoh
+        pub = self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,
+                                             reliability=z.Reliability.RELIABLE)
+        self._raw.append(pub)
+        return pub
+
+    def sender(self, key: str) -> Callable[[int], None]:
+        if self.typed:
+            from zfleet.middleware.qos import TABLE6
+
+            pub = self.node.publisher(key, TABLE6)
+            base = sample_state()
+            replace = msgspec.structs.replace
+            return lambda i: pub.put(replace(base, k=i))
+        raw = self._raw_pub(key)
+        payload = sample_bytes()
+        return lambda i: raw.put(payload)
+
+    def subscribe(self, key: str, cb: Callable[[], None]) -> None:
+        if self.typed:
+            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.qos import TABLE6
+
+            self.node.subscriber(key, VehicleState, TABLE6, lambda _m, _k: cb())
+        else:
+            def on_sample(sample: Any) -> None:
+                sample.payload.to_bytes()
+                cb()
+            self._raw.append(self.session.declare_subscriber(key, on_sample))
+
+    def echoer(self, in_key: str, out_key: str) -> None:
+        if self.typed:
+            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.qos import TABLE6
+
+            pub = self.node.publisher(out_key, TABLE6)
+            self.node.subscriber(in_key, VehicleState, TABLE6, lambda m, _k: pub.put(m))
+        else:
+            raw = self._raw_pub(out_key)
+            self._raw.append(self.session.declare_subscriber(
+                in_key, lambda s: raw.put(s.payload.to_bytes())))
+
+    def wait_matched(self, n: int, timeout: float) -> None:
+        return None  # the parent waits a settle time instead
+
+    def close(self) -> None:
+        for e in reversed(self._raw):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self.node.close()
+
+
+class DdsBackend:
+    """CycloneDDS-python, RELIABLE + KEEP_ALL + VOLATILE on both ends."""
+
+    def __init__(self, cfg: dict[str, Any]) -> None:
+        from cyclonedds.core import Listener, Policy, Qos
+        from cyclonedds.domain import DomainParticipant
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        self.cls = dds_type()
+        self.qos = Qos(Policy.Reliability.Reliable(duration(seconds=10)),
+                       Policy.History.KeepAll, Policy.Durability.Volatile)
+        self.dp = DomainParticipant(cfg["domain"])
+        self._Listener, self._Topic = Listener, Topic
+        self._Writer, self._Reader = DataWriter, DataReader
+        self._topics: dict[str, Any] = {}
+        self.writers: list[Any] = []
+        self.readers: list[Any] = []
+
+    def _topic(self, key: str) -> Any:
+        name = key.replace("/", "_")
+        if name not in self._topics:
+            self._topics[name] = self._Topic(self.dp, name, self.cls)
+        return self._topics[name]
+
+    def _writer(self, key: str) -> Any:
+        w = self._Writer(self.dp, self._topic(key), qos=self.qos)
+        self.writers.append(w)
+        return w
+
+    def _reader(self, key: str, on_data: Callable[[Any], None]) -> Any:
+        listener = self._Listener(on_data_available=on_data)
+        r = self._Reader(self.dp, self._topic(key), qos=self.qos, listener=listener)
+        self.readers.append(r)
+        return r
+
+    def sender(self, key: str) -> Callable[[int], None]:
+        w = self._writer(key)
+        cls = self.cls
+        base = dds_sample(cls)
+        fields = {f: getattr(base, f) for f in
+                  ("v", "t", "id", "kind", "position", "velocity", "euler", "omega", "x")}
+        return lambda i: w.write(cls(k=i, **fields))
+
+    def subscribe(self, key: str, cb: Callable[[], None]) -> None:
+        def on_data(reader: Any) -> None:
+            for _ in reader.take(N=256):
+                cb()
+        self._reader(key, on_data)
+
+    def echoer(self, in_key: str, out_key: str) -> None:
+        w = self._writer(out_key)
+
+        def on_data(reader: Any) -> None:
+            for s in reader.take(N=256):
+                w.write(s)
+        self._reader(in_key, on_data)
+
+    def wait_matched(self, n: int, timeout: float) -> None:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if all(len(w.get_matched_subscriptions()) >= n for w in self.writers) and all(
+                    len(r.get_matched_publications()) >= 1 for r in self.readers):
+                return
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        return None
+
+
+def make_backend(name: str, cfg: dict[str, Any]) -> ZenohBackend | DdsBackend:
+    if name == "dds":
+        return DdsBackend(cfg)
+    return ZenohBackend(cfg, typed=name == "zfleet")
+
+
+# ---- roles ------------------------------------------------------------------------------
+def role_echo(b: ZenohBackend | DdsBackend, ctl: Stdin, cfg: dict[str, Any]) -> None:
+    b.echoer(PING, PONG)
+    emit({"ready": True})
+    ctl.wait("quit")
+    emit({"done": True})
+
+
+def role_ping(b: ZenohBackend | DdsBackend, ctl: Stdin, cfg: dict[str, Any]) -> None:
+    got = threading.Event()
+    b.subscribe(PONG, got.set)
+    send = b.sender(PING)
+    emit({"ready": True})
+    ctl.wait("go")
+    b.wait_matched(1, 10.0)
+    end = time.monotonic() + 15.0  # handshake: until the first pong comes back
+    while time.monotonic() < end:
+        got.clear()
+        send(0)
+        if got.wait(0.1):
+            break
+    else:
+        emit({"error": "no pong within 15 s"})
+        return
+    time.sleep(0.05)
+    rtts: list[int] = []
+    timeouts = 0
+    clock = time.perf_counter_ns
+    for i in range(cfg["warmup"] + cfg["n"]):
+        got.clear()
+        t0 = clock()
+        send(i)
+        if not got.wait(1.0):
+            timeouts += 1
+            continue
+        if i >= cfg["warmup"]:
+            rtts.append(clock() - t0)
+        if cfg.get("gap_s"):
+            time.sleep(cfg["gap_s"])
+    emit({"rtt_ns": rtts, "timeouts": timeouts})
+
+
+def role_sink(b: ZenohBackend | DdsBackend, ctl: Stdin, cfg: dict[str, Any]) -> None:
+    n = cfg["n"]
+    state = {"count": 0, "first": 0, "last": 0}
+    done = threading.Event()
+    clock = time.monotonic_ns
+
+    def on_msg() -> None:
+        now = clock()
+        if state["count"] == 0:
+            state["first"] = now
+        state["count"] += 1
+        state["last"] = now
+        if state["count"] >= n:
+            done.set()
+
+    b.subscribe(DATA, on_msg)
+    emit({"ready": True})
+    while not done.wait(0.1):
+        if ctl.has("quit"):
+            break
+    emit({"count": state["count"], "first_ns": state["first"], "last_ns": state["last"]})
+    ctl.wait("quit")
+
+
+def role_source(b: ZenohBackend | DdsBackend, ctl: Stdin, cfg: dict[str, Any]) -> None:
+    send = b.sender(DATA)
+    emit({"ready": True})
+    ctl.wait("go")
+    b.wait_matched(cfg["nsubs"], 10.0)
+    t0 = time.monotonic_ns()
+    for i in range(cfg["n"]):
+        send(i)
+    t1 = time.monotonic_ns()
+    emit({"start_ns": t0, "end_ns": t1})
+    ctl.wait("quit")
+
+
+ROLES = {"echo": role_echo, "ping": role_ping, "sink": role_sink, "source": role_source}
+
+
+def main(argv: list[str]) -> int:
+    role, backend, cfg = argv[0], argv[1], json.loads(argv[2])
+    ctl = Stdin()
+    b = make_backend(backend, cfg)
+    try:
+        ROLES[role](b, ctl, cfg)
+    finally:
+        b.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

@@ -1,0 +1,99 @@
+"""``zfleet chaos``: inject faults into a running fleet through its control key.
+
+Link faults (drop, delay, partition) are applied by every process of the fleet from a common
+sim time (the fleet's current time plus a short lead, so all of them switch on the same tick);
+kill and freeze are executed by the launcher, which holds the pids. Exit codes: 0 sent,
+1 no fleet answered (no clock seen), 2 bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import time
+
+from zfleet.middleware.faults import Fault, check_fault
+from zfleet.middleware.keys import FleetKeys, check_name
+from zfleet.middleware.messages import ChaosRequest, ClockTick
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import CONTROL, SENSOR_DATA
+from zfleet.middleware.session import open_session
+
+from .errors import UsageError
+
+LEAD_S = 0.5
+
+
+def _fault(args: argparse.Namespace, start: float) -> Fault:
+    span = float("inf") if args.for_ is None else args.for_
+    if args.action == "drop":
+        return Fault(kind="drop", links=tuple(args.targets), rate=args.rate, start=start,
+                     duration=span)
+    if args.action == "delay":
+        return Fault(kind="delay", links=tuple(args.targets), delay=args.delay,
+                     jitter=args.jitter, start=start, duration=span)
+    if args.action == "partition":
+        return Fault(kind="partition", agents=tuple(args.targets), start=start, duration=span)
+    if args.action == "kill":
+        return Fault(kind="crash", agents=tuple(args.targets), start=start)
+    return Fault(kind="freeze", agents=tuple(args.targets), start=start,
+                 duration=5.0 if args.for_ is None else args.for_)
+
+
+def cmd_chaos(args: argparse.Namespace) -> int:
+    try:
+        check_name(args.fleet, "fleet")
+        problem = check_fault(_fault(args, 0.0))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if problem:
+        raise UsageError(f"chaos {args.action}: {problem}")
+    keys = FleetKeys(args.fleet)
+    node = Node(open_session("client", connect=args.connect or ()), "chaos")
+    try:
+        seen = threading.Event()
+        now: list[float] = [0.0]
+
+        def on_clock(msg: ClockTick, _key: str) -> None:
+            now[0] = msg.t
+            seen.set()
+
+        node.subscriber(keys.clock, ClockTick, SENSOR_DATA, on_clock)
+        pub = node.publisher(keys.chaos, CONTROL)
+        if not seen.wait(args.wait):
+            print(f"zfleet chaos: no clock on {keys.clock} within {args.wait:g} s: "
+                  "is a fleet running there?")
+            return 1
+        time.sleep(0.2)  # let the publisher's declaration reach every subscriber
+        fault = _fault(args, now[0] + LEAD_S)
+        pub.put(ChaosRequest(fault=fault, origin="chaos"))
+        span = "" if fault.duration == float("inf") else f" for {fault.duration:g} s"
+        print(f"zfleet chaos: {fault.kind} {', '.join(fault.links or fault.agents)} from "
+              f"t={fault.start:.2f} s{span}")
+        time.sleep(0.3)
+        return 0
+    finally:
+        node.close()
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "chaos", help="inject a fault into a running fleet (drop, delay, partition, kill, freeze)",
+        description="Examples: zfleet chaos drop 'auv1->auv2' --rate 0.5 --for 5 ; "
+                    "zfleet chaos partition uav1 --for 3 ; zfleet chaos kill auv3 ; "
+                    "zfleet chaos freeze auv2 --for 4",
+    )
+    p.add_argument("action", choices=["drop", "delay", "partition", "kill", "freeze"])
+    p.add_argument("targets", nargs="+", metavar="TARGET",
+                   help="'src->dst' link patterns (drop, delay) or node names")
+    p.add_argument("--rate", type=float, default=1.0, help="drop probability (default 1)")
+    p.add_argument("--delay", type=float, default=0.1, help="delay in s (default 0.1)")
+    p.add_argument("--jitter", type=float, default=0.0, help="extra uniform delay in s")
+    p.add_argument("--for", dest="for_", type=float, metavar="S",
+                   help="sim seconds the fault lasts (freeze: wall seconds; default: forever, "
+                        "freeze 5)")
+    p.add_argument("--connect", action="append", metavar="EP",
+                   help="the fleet's router endpoint (printed by zfleet run)")
+    p.add_argument("--fleet", default="default")
+    p.add_argument("--wait", type=float, default=10.0, help="s to wait for the fleet's clock")
+    p.set_defaults(func=cmd_chaos)

@@ -1,0 +1,133 @@
+"""Zenoh access control for a fleet: who may put on which key (the router enforces it).
+
+Model (default deny, explicit allow; see docs/SECURITY.md):
+
+* every principal may *read*: declare (liveliness) subscribers, send queries and liveliness
+  queries (ingress), and receive puts, deletes, replies, tokens and queries (egress) on the
+  fleet's keys;
+* a principal may *write* (put, delete, declare a queryable, reply, declare a liveliness token)
+  only on the keys it owns, plus the ``<key>/@adv/**`` sub-keys the advanced publisher of each
+  such key uses for its cache and heartbeats;
+* the world owns ``world/**``, ``state/*`` and ``metrics`` and its token ``alive/world/world``;
+  agent ``<id>`` owns ``cmd/<id>``, ``shared/<id>``, ``diag/<id>`` and ``alive/agent/<id>``;
+  an observer owns nothing;
+* every principal may declare QoS discovery tokens (``@zfqos/**``, metadata only).
+
+Principals are matched by the common name of their client certificate (mutual TLS), and, when
+given, also by their zenoh username (``transport/auth/usrpwd``): both must match.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from .keys import FleetKeys, check_name
+
+DISCOVERY_ROOT = "@zfqos"  # QoS discovery tokens of middleware/pubsub.py
+READ_INGRESS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
+                "query")
+READ_EGRESS = ("put", "delete", "reply", "query", "liveliness_token", "declare_subscriber",
+               "declare_queryable", "declare_liveliness_subscriber", "liveliness_query")
+WRITE_INGRESS = ("put", "delete", "declare_queryable", "reply")
+TOKEN_INGRESS = ("liveliness_token",)
+
+WORLD_CN = "world"
+OBSERVER_CN = "observer"
+
+
+def agent_cn(agent_id: str) -> str:
+    """Certificate common name (and username) of agent ``agent_id``: ``agent-<id>``."""
+    return f"agent-{check_name(agent_id, 'agent id')}"
+
+
+@dataclass(frozen=True)
+class Principal:
+    """One identity of the fleet and the keys it may write.
+
+    ``name`` is the certificate common name; ``username`` (optional) must match as well.
+    ``writes`` are data key expressions (their ``/@adv/**`` sub-keys are added);
+    ``tokens`` are liveliness token key expressions.
+    """
+
+    name: str
+    writes: tuple[str, ...] = ()
+    tokens: tuple[str, ...] = ()
+    username: str | None = None
+    role: str = field(default="", compare=False)
+
+
+def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
+                     observers: Sequence[str] = (OBSERVER_CN,),
+                     usernames: bool = False) -> list[Principal]:
+    """The world, one principal per agent and read-only observers, for fleet ``keys``."""
+    world = Principal(WORLD_CN, writes=(f"{keys.root}/world/**", keys.state("*"), keys.metrics),
+                      tokens=(keys.alive("world", "world"),),
+                      username=WORLD_CN if usernames else None, role="world")
+    out = [world]
+    for aid in agent_ids:
+        cn = agent_cn(aid)
+        out.append(Principal(cn, writes=(keys.cmd(aid), keys.shared(aid), keys.diag(aid)),
+                             tokens=(keys.alive("agent", aid),),
+                             username=cn if usernames else None, role="agent"))
+    for name in observers:
+        out.append(Principal(check_name(name, "observer name"),
+                             username=name if usernames else None, role="observer"))
+    return out
+
+
+def _with_adv(keyexprs: Iterable[str]) -> list[str]:
+    """Each key expression and its advanced-publisher sub-keys (``<ke>/@adv/**``)."""
+    out: list[str] = []
+    for ke in keyexprs:
+        base = ke[: -len("/**")] if ke.endswith("/**") else ke
+        out += [ke, f"{base}/**/@adv/**" if ke.endswith("/**") else f"{ke}/@adv/**"]
+    return out
+
+
+def _rule(rid: str, messages: Sequence[str], flows: Sequence[str],
+          key_exprs: Sequence[str]) -> dict[str, Any]:
+    return {"id": rid, "permission": "allow", "flows": list(flows), "messages": list(messages),
+            "key_exprs": list(key_exprs)}
+
+
+def access_control(keys: FleetKeys, principals: Sequence[Principal]) -> dict[str, Any]:
+    """The ``access_control`` section of the router's zenoh config (JSON-serialisable)."""
+    read_keys = [f"{keys.root}/**", f"{keys.root}/**/@adv/**", f"@{keys.root}/**",
+                 f"{DISCOVERY_ROOT}/**"]
+    rules = [
+        _rule("read-ingress", READ_INGRESS, ["ingress"], read_keys),
+        _rule("read-egress", READ_EGRESS, ["egress"], read_keys),
+        _rule("discovery-tokens", TOKEN_INGRESS, ["ingress"], [f"{DISCOVERY_ROOT}/**"]),
+    ]
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    names = [p.name for p in principals]
+    if len(set(names)) != len(names):
+        raise ValueError(f"duplicate principal names in {names}")
+    for p in principals:
+        sid = f"subject-{p.name}"
+        subject: dict[str, Any] = {"id": sid, "cert_common_names": [p.name]}
+        if p.username is not None:
+            subject["usernames"] = [p.username]
+        subjects.append(subject)
+        own: list[str] = ["read-ingress", "read-egress", "discovery-tokens"]
+        if p.writes:
+            rules.append(_rule(f"write-{p.name}", WRITE_INGRESS, ["ingress"],
+                               _with_adv(p.writes)))
+            own.append(f"write-{p.name}")
+        if p.tokens:
+            rules.append(_rule(f"tokens-{p.name}", TOKEN_INGRESS, ["ingress"], list(p.tokens)))
+            own.append(f"tokens-{p.name}")
+        policies.append({"id": f"policy-{p.name}", "rules": own, "subjects": [sid]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def may_put(principal: Principal, key: str) -> bool:
+    """Whether ``principal`` owns ``key`` (a concrete key), by zenoh key-expression rules."""
+    import zenoh
+
+    k = zenoh.KeyExpr(key)
+    return any(zenoh.KeyExpr(ke).includes(k) for ke in _with_adv(principal.writes))

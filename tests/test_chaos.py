@@ -1,0 +1,144 @@
+"""Chaos end to end: scheduled faults are reproducible, crashes are survived and restarted,
+leaders lost are re-targeted, and `zfleet chaos` reaches a running fleet."""
+
+import json
+import subprocess
+import threading
+import time
+
+import numpy as np
+
+from .conftest import ZFLEET, assert_no_orphans, run_zfleet
+
+POINT = ["--set", "models.uav=point", "--set", "models.auv=point"]
+
+
+def _scenario(tmp_path, base, body):
+    f = tmp_path / "s.toml"
+    f.write_text(f'extends = "{base}"\nname = "chaos-test"\n' + body)
+    return str(f)
+
+
+def test_lockstep_with_drops_and_delays_is_reproducible(tmp_path):
+    sc = _scenario(tmp_path, "formation", """
+[[faults]]
+kind = "drop"
+links = ["uav1->auv*", "auv1->*"]
+rate = 0.4
+start = 1.0
+duration = 2.0
+
+[[faults]]
+kind = "delay"
+links = ["auv2->world"]
+delay = 0.05
+jitter = 0.03
+start = 0.5
+duration = 2.0
+""")
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"r{i}"
+        r = run_zfleet(["run", sc, "--duration", "4", "--out", str(out), "--no-report", *POINT],
+                       timeout=240)
+        assert r.returncode == 0, r.stdout[-3000:]
+        runs.append((np.load(out / "trajectories.npz"), json.loads((out / "metrics.json")
+                                                                    .read_text())))
+    (a, ma), (b, mb) = runs
+    assert np.array_equal(a["position"], b["position"])
+    assert ma["faults"]["dropped_messages"] > 50
+    assert ma["faults"]["dropped_messages"] == mb["faults"]["dropped_messages"]
+    assert ma["faults"]["held_commands"] > 0  # the delayed auv2 -> world link
+    assert [f["kind"] for f in ma["faults"]["injected"]] == ["drop", "delay"]
+    assert ma["late_commands"] == 0 and ma["collisions"] == 0
+
+
+def test_crashed_agent_is_restarted_and_recovers(tmp_path):
+    sc = _scenario(tmp_path, "formation", """
+[supervision]
+restart = "on-failure"
+max_restarts = 2
+backoff = 0.5
+uncontrolled = "zero"
+
+[[faults]]
+kind = "crash"
+agents = ["auv2"]
+start = 3.0
+""")
+    out = tmp_path / "run"
+    # realtime: the fleet goes on at wall-clock pace while auv2 restarts (a few seconds)
+    r = run_zfleet(["run", sc, "--duration", "30", "--mode", "realtime", "--set", "clock.dt=0.02",
+                    "--out", str(out), "--no-report", *POINT], timeout=300)
+    assert r.returncode == 0, r.stdout[-4000:]
+    assert "fault: crash auv2" in r.stderr and "restart 1/2" in r.stderr
+    assert_no_orphans(out)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["faults"]["restarts"] == {"auv2": 1}
+    assert m["faults"]["downtime_s"]["auv2"] > 0.4
+    assert m["per_agent"]["auv2"]["uncontrolled_ticks"] > 0
+    assert m["collisions"] == 0
+    row = m["per_agent"]["auv2"]
+    assert row["commands"] > 3.0 / 0.02 + 100  # commands again after its restart
+    assert r.stdout.count("auv2: auv follower") == 2  # started twice
+    tr = np.load(out / "trajectories.npz")
+    err = tr["follower_error"][:, 1]  # auv2's error: it drifted while down, then closes in
+    worst = int(np.argmax(err))
+    assert err[-1] < 0.5 * err[worst] and worst < len(err) - 100
+
+
+def test_lost_leader_is_retargeted_without_collision(tmp_path):
+    sc = _scenario(tmp_path, "containment", """
+[supervision]
+uncontrolled = "hover"
+
+[[faults]]
+kind = "crash"
+agents = ["uav1"]
+start = 4.0
+""")
+    out = tmp_path / "run"
+    r = run_zfleet(["run", sc, "--duration", "15", "--out", str(out), "--no-report", *POINT],
+                   timeout=300)
+    assert r.returncode == 1  # a crash nobody restarted is a failure ...
+    assert "uav1 (exit -9)" in r.stderr
+    assert "leader uav1 unavailable: re-targeting" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is True and m["collisions"] == 0  # ... that the fleet survived
+    assert_no_orphans(out)
+
+
+def test_chaos_cli_against_a_running_fleet(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "15",
+                          "--set", "clock.dt=0.02", "--out", str(out), "--no-report", *POINT],
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
+                     daemon=True).start()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
+            time.sleep(0.2)
+        ep = next(x for x in lines if "router listening on" in x).split()[4]
+        r = subprocess.run([*ZFLEET, "chaos", "drop", "auv1->auv2", "--rate", "0.5", "--for",
+                            "3", "--connect", ep], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        assert "drop auv1->auv2" in r.stdout
+        r = subprocess.run([*ZFLEET, "chaos", "freeze", "auv3", "--for", "1", "--connect", ep],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        code = p.wait(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert code == 0, "".join(lines)[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert any(f["kind"] == "drop" for f in m["faults"]["injected"])
+    assert m["per_agent"]["auv2"]["counters"].get("fault_dropped", 0) > 0
+    assert [f["target"] for f in m["faults"]["process_faults"]] == ["auv3"]
+    assert_no_orphans(out)
+    bad = subprocess.run([*ZFLEET, "chaos", "drop", "nolink"], capture_output=True, text=True,
+                         timeout=60)
+    assert bad.returncode == 2 and "links" in bad.stderr

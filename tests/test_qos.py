@@ -1,0 +1,364 @@
+"""DDS QoS over Zenoh: profiles, RxO rules, ownership, deadline, lifespan, durability, blocking.
+
+Real Zenoh sessions: an in-process router and client sessions on loopback.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import msgspec
+import pytest
+
+from zfleet.middleware.events import IncompatibleQos, OwnershipChanged, QosEvent
+from zfleet.middleware.messages import SharedState
+from zfleet.middleware.ownership import OwnershipArbiter
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import (
+    LATCHED,
+    PROFILES,
+    SENSOR_DATA,
+    TABLE6,
+    Durability,
+    History,
+    Ownership,
+    QoSProfile,
+    Reliability,
+    incompatible_policies,
+)
+from zfleet.middleware.session import free_port, open_router, open_session, tcp_endpoint
+
+EXCL = QoSProfile(ownership=Ownership.EXCLUSIVE, depth=1)
+
+
+@pytest.fixture
+def fleet():
+    router, eps = open_router()
+    nodes = []
+
+    def client(name, **kw):
+        n = Node(open_session("client", connect=eps), name, **kw)
+        nodes.append(n)
+        return n
+
+    yield client, eps
+    for n in nodes:
+        n.close()
+    router.close()
+
+
+def _wait(pred, timeout=5.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()
+
+
+def _st(k, who="a"):
+    return SharedState(k=k, t=k * 0.01, id=who, position=(0.0, 0.0, 0.0), velocity=(0, 0, 0))
+
+
+class _Pump:
+    """Publishes ``_st(k, who)`` at ``hz`` from a thread until stopped."""
+
+    def __init__(self, pub, who, hz=50.0):
+        self.pub, self.who, self.period = pub, who, 1.0 / hz
+        self.run = threading.Event()
+        self.run.set()
+        self._stop = threading.Event()
+        self._t = threading.Thread(target=self._loop, daemon=True)
+        self._t.start()
+
+    def _loop(self):
+        k = 0
+        while not self._stop.wait(self.period):
+            if self.run.is_set():
+                self.pub.put(_st(k, self.who))
+                k += 1
+
+    def stop(self):
+        self._stop.set()
+        self._t.join(2)
+
+
+# ---- pure logic ----------------------------------------------------------------------------
+def test_profiles_tokens_and_table6():
+    t6 = PROFILES["table6"]
+    assert (t6.durability, t6.reliability, t6.history, t6.ownership) == (
+        Durability.VOLATILE, Reliability.RELIABLE, History.KEEP_ALL, Ownership.SHARED)
+    for q in [*PROFILES.values(), QoSProfile(deadline=0.25, lifespan=1.5, lease=2.0,
+                                             ownership=Ownership.EXCLUSIVE, ownership_strength=7)]:
+        assert QoSProfile.from_token(q.to_token()) == q.replace(max_blocking_time=0.1)
+    with pytest.raises(ValueError, match="deadline"):
+        QoSProfile(deadline=0)
+
+
+def test_rxo_rules():
+    be, rel = SENSOR_DATA, QoSProfile()
+    assert incompatible_policies(offered=be, requested=rel) == ["reliability"]
+    assert incompatible_policies(offered=rel, requested=be) == []
+    assert incompatible_policies(offered=rel, requested=LATCHED) == ["durability"]
+    assert incompatible_policies(offered=LATCHED, requested=rel) == []
+    assert incompatible_policies(rel.replace(deadline=1.0), rel.replace(deadline=0.5)) == [
+        "deadline"]
+    assert incompatible_policies(rel.replace(deadline=0.5), rel.replace(deadline=1.0)) == []
+    assert incompatible_policies(rel, rel.replace(deadline=1.0)) == ["deadline"]
+    assert incompatible_policies(rel, EXCL) == ["ownership"]
+
+
+def test_arbiter_strength_ties_and_deadline():
+    arb = OwnershipArbiter(deadline=0.5)
+    ok, ch = arb.offer("k", "w3", 3, 0.0)
+    assert ok and ch.owner == "w3" and ch.previous == ""
+    ok, ch = arb.offer("k", "w4", 4, 0.1)
+    assert ok and ch.owner == "w4" and ch.previous == "w3"
+    assert arb.offer("k", "w3", 3, 0.2)[0] is False
+    assert arb.offer("k", "a4", 4, 0.25)[0] is True  # tie on strength: smaller id wins
+    assert arb.offer("k", "w3", 3, 0.5)[0] is False
+    assert [c.owner for c in arb.tick(0.8)] == ["w3"]  # a4, w4 missed the deadline
+    assert arb.forget("w3", 1.0, "gone")[0].owner == ""
+
+
+# ---- over Zenoh --------------------------------------------------------------------------------
+def test_transient_local_late_joiner_gets_last_depth_per_key(fleet):
+    client, _ = fleet
+    a = client("a")
+    q = LATCHED.replace(depth=3)
+    pubs = {w: a.publisher(f"zfleet/t/late/{w}", q) for w in ("a", "b")}
+    for k in range(10):
+        for w, p in pubs.items():
+            p.put(_st(k, w))
+    time.sleep(0.2)
+    t0 = time.monotonic()
+    late = client("late")
+    got: dict[str, list[int]] = {}
+    late.subscriber("zfleet/t/late/*", SharedState, q,
+                    lambda m, k: got.setdefault(k, []).append(m.k))
+    vol = []
+    late.subscriber("zfleet/t/late/*", SharedState, QoSProfile(), lambda m, k: vol.append(m))
+    assert _wait(lambda: sum(map(len, got.values())) >= 6)
+    took = time.monotonic() - t0
+    time.sleep(0.3)
+    assert got == {"zfleet/t/late/a": [7, 8, 9], "zfleet/t/late/b": [7, 8, 9]}
+    assert vol == []  # a VOLATILE late joiner gets none of the old samples
+    print(f"late joiner got 2 keys x 3 samples in {took * 1000:.0f} ms")
+
+
+def test_exclusive_only_stronger_then_failover_on_close(fleet):
+    client, _ = fleet
+    reader = client("reader")
+    events: list[QosEvent] = []
+    seen: list[tuple[str, float]] = []
+    sub = reader.subscriber("zfleet/t/lead/*", SharedState, EXCL,
+                            lambda m, k: seen.append((f"{k}:{m.id}", time.monotonic())),
+                            on_event=events.append)
+    weak, strong = client("weak"), client("strong")
+    p3 = weak.publisher("zfleet/t/lead/x", EXCL.replace(ownership_strength=3))
+    p4 = strong.publisher("zfleet/t/lead/x", EXCL.replace(ownership_strength=4))
+    other = weak.publisher("zfleet/t/lead/y", EXCL.replace(ownership_strength=3))
+    pumps = [_Pump(p3, "weak"), _Pump(p4, "strong"), _Pump(other, "weak")]
+    try:
+        assert _wait(lambda: sub.owner("zfleet/t/lead/x") == p4.id)
+        time.sleep(0.5)
+        seen.clear()
+        time.sleep(0.5)
+        names = {s for s, _ in seen}
+        assert names == {"zfleet/t/lead/x:strong", "zfleet/t/lead/y:weak"}  # different keys: both
+        pumps[1].stop()
+        t0 = time.monotonic()
+        strong.close()
+        assert _wait(lambda: any(s == "zfleet/t/lead/x:weak" and t > t0 for s, t in seen), 5.0)
+        failover = min(t for s, t in seen if s == "zfleet/t/lead/x:weak" and t > t0) - t0
+    finally:
+        for p in pumps:
+            p.stop()
+    changes = [e for e in events if isinstance(e, OwnershipChanged) and e.key.endswith("/x")]
+    assert changes[-1].owner == p3.id and "token" in changes[-1].reason
+    assert reader.counters.get("ownership_dropped") > 0
+    assert failover < 2.0
+    print(f"failover after close: {failover * 1000:.0f} ms")
+
+
+def test_exclusive_failover_when_owner_misses_deadline_and_back(fleet):
+    client, _ = fleet
+    reader = client("reader")
+    seen: list[str] = []
+    q = EXCL.replace(deadline=0.3)
+    sub = reader.subscriber("zfleet/t/dl/x", SharedState, q, lambda m, k: seen.append(m.id))
+    w = client("w")
+    p3 = w.publisher("zfleet/t/dl/x", q.replace(ownership_strength=3, deadline=0.2))
+    p4 = w.publisher("zfleet/t/dl/x", q.replace(ownership_strength=4, deadline=0.2))
+    weak, strong = _Pump(p3, "weak"), _Pump(p4, "strong")
+    try:
+        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p4.id and "strong" in seen)
+        strong.run.clear()
+        t0 = time.monotonic()
+        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p3.id, 2.0)
+        took = time.monotonic() - t0
+        assert 0.25 < took < 1.0
+        assert _wait(lambda: p4.deadline_missed >= 1)  # the writer side saw it too
+        seen.clear()
+        strong.run.set()
+        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p4.id, 2.0)
+        time.sleep(0.2)
+        assert seen[-1] == "strong"
+    finally:
+        weak.stop()
+        strong.stop()
+    print(f"deadline failover: {took * 1000:.0f} ms (deadline 300 ms)")
+
+
+def test_deadline_missed_both_sides(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    q = QoSProfile(deadline=0.1)
+    sub = b.subscriber("zfleet/t/d/a", SharedState, q)
+    pub = a.publisher("zfleet/t/d/a", q)
+    time.sleep(0.3)
+    for k in range(5):
+        pub.put(_st(k))
+        time.sleep(0.02)
+    assert sub.deadline_missed == 0 and pub.deadline_missed == 0
+    time.sleep(0.45)
+    assert 3 <= sub.deadline_missed <= 5 and 3 <= pub.deadline_missed <= 5
+    assert b.counters.get("deadline_missed") == sub.deadline_missed
+    assert a.counters.get("deadline_missed") == pub.deadline_missed
+
+
+def test_lifespan_expiry(fleet):
+    client, _ = fleet
+    a = client("a")
+    q = LATCHED.replace(lifespan=0.3, depth=2)
+    pub = a.publisher("zfleet/t/ls/a", q)
+    live = client("live").subscriber("zfleet/t/ls/a", SharedState, q)
+    time.sleep(0.3)
+    pub.put(_st(1))
+    assert _wait(lambda: live.latest("zfleet/t/ls/a") is not None)
+    time.sleep(0.5)
+    assert live.latest("zfleet/t/ls/a") is None  # expired in the reader's queue
+    late_node = client("late")
+    got = []
+    late_node.subscriber("zfleet/t/ls/a", SharedState, q, lambda m, k: got.append(m))
+    time.sleep(0.8)
+    assert got == []  # the cached sample is past its lifespan
+    pub.put(_st(2))
+    assert _wait(lambda: [m.k for m in got] == [2])
+
+
+def test_incompatible_qos_both_sides_no_data(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    rev: list[QosEvent] = []
+    wev: list[QosEvent] = []
+    got = []
+    b.subscriber("zfleet/t/ix/*", SharedState, QoSProfile(), lambda m, k: got.append(m),
+                 on_event=rev.append)
+    b.subscriber("zfleet/t/ix/*", SharedState, EXCL.replace(reliability=Reliability.BEST_EFFORT),
+                 on_event=rev.append)
+    pub = a.publisher("zfleet/t/ix/a", SENSOR_DATA, on_event=wev.append)
+    assert _wait(lambda: len(rev) >= 2 and len(wev) >= 2)
+    for k in range(5):
+        pub.put(_st(k))
+    time.sleep(0.3)
+    assert got == []
+    pols = sorted(e.policy for e in rev if isinstance(e, IncompatibleQos))
+    assert pols == ["ownership", "reliability"]
+    assert sorted(e.policy for e in wev if isinstance(e, IncompatibleQos)) == pols
+    assert a.counters.get("incompatible_qos") == 2 and b.counters.get("incompatible_qos") == 2
+    assert all(e.side == "writer" for e in wev) and all(e.side == "reader" for e in rev)
+
+
+class Blob(msgspec.Struct):
+    data: bytes
+
+
+_FROZEN_READER = """
+import sys, time
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.session import open_router
+from zfleet.middleware.qos import SENSOR_DATA
+import msgspec
+s, eps = open_router([sys.argv[1]])
+n = Node(s, "reader")
+n.subscriber("zfleet/t/blk/*", msgspec.Raw, SENSOR_DATA)
+print("ready", flush=True)
+sys.stdin.readline()
+n.close()
+"""
+
+
+def test_best_effort_never_blocks_reliable_keep_all_blocks():
+    """The reader is a separate process, frozen with SIGSTOP: its socket fills up."""
+    ep = tcp_endpoint(free_port())
+    proc = subprocess.Popen([sys.executable, "-c", _FROZEN_READER, ep], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    wnode = None
+    try:
+        assert proc.stdout.readline().strip() == "ready"
+        wnode = Node(open_session("client", connect=[ep]), "w")
+        drop = wnode.publisher("zfleet/t/blk/drop", SENSOR_DATA)
+        block = wnode.publisher("zfleet/t/blk/block", TABLE6.replace(max_blocking_time=0.05))
+        time.sleep(0.3)
+        os.kill(proc.pid, signal.SIGSTOP)
+        big = Blob(data=b"x" * 200_000)
+        worst_drop = 0.0
+        for _ in range(100):
+            t = time.monotonic()
+            drop.put(big)
+            worst_drop = max(worst_drop, time.monotonic() - t)
+        threading.Timer(1.0, os.kill, (proc.pid, signal.SIGCONT)).start()
+        t0 = time.monotonic()
+        results = [block.put(big) for _ in range(100)]
+        took_block = time.monotonic() - t0
+        assert worst_drop < 0.5 < took_block and drop.sent == 100
+        assert block.blocking_timeouts >= 1 and results.count(False) == block.blocking_timeouts
+        assert wnode.counters.get("blocking_timeout") == block.blocking_timeouts
+        print(f"worst DROP put {worst_drop * 1000:.1f} ms; 100 BLOCK puts {took_block:.2f} s, "
+              f"{block.blocking_timeouts} blocking_timeout events")
+    finally:
+        os.kill(proc.pid, signal.SIGCONT)
+        if wnode is not None:
+            wnode.close()
+        proc.stdin.write("\n")
+        proc.stdin.flush()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def test_exclusive_failover_when_owner_process_is_killed(fleet):
+    """The strong writer is a separate ``zfleet topic pub`` process; SIGKILL it."""
+    client, eps = fleet
+    reader = client("reader")
+    seen: list[tuple[str, float]] = []
+    reader.subscriber("zfleet/t/kill/x", SharedState, EXCL,
+                      lambda m, k: seen.append((m.id, time.monotonic())))
+    data = msgspec.json.encode(_st(0, "strong")).decode()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "zfleet.launch.cli", "topic", "pub", "zfleet/t/kill/x",
+         "--data", data, "--ownership", "exclusive", "--strength", "4", "--rate", "20",
+         "--count", "0", "--connect", eps[0]], stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
+    weak = _Pump(client("weak").publisher("zfleet/t/kill/x", EXCL.replace(ownership_strength=3)),
+                 "weak", hz=20)
+    try:
+        assert _wait(lambda: any(w == "strong" for w, _ in seen), 10.0)
+        time.sleep(0.3)
+        recent = [w for w, t in seen if t > time.monotonic() - 0.25]
+        assert recent and set(recent) == {"strong"}
+        t0 = time.monotonic()
+        proc.kill()
+        assert _wait(lambda: any(w == "weak" and t > t0 for w, t in seen), 5.0)
+        failover = min(t for w, t in seen if w == "weak" and t > t0) - t0
+    finally:
+        weak.stop()
+        proc.kill()
+        proc.wait(5)
+    assert failover < 2.0
+    print(f"failover after SIGKILL of the owner process: {failover * 1000:.0f} ms")
