@@ -141,6 +141,75 @@ def cmd_agent(args: argparse.Namespace) -> int:
         node.close()
 
 
+def cmd_agents(args: argparse.Namespace) -> int:
+    """Several agents in one process: each its own Node, Zenoh session and liveliness token,
+    each ``run()`` in its own thread. SIGTERM / SIGINT stop them all; the exit code is the
+    first non-zero agent code (1 if an agent raised), else 0."""
+    import threading
+
+    from zfleet.agents.agent import Agent
+    from zfleet.agents.factory import build_controller
+    from zfleet.middleware.pubsub import Node
+
+    from .scenario import ScenarioError, agent_spec
+
+    _setup_logging(args.verbose)
+    ids = [x.strip() for x in args.ids.split(",") if x.strip()]
+    if not ids or len(set(ids)) != len(ids):
+        raise UsageError(f"--ids {args.ids!r}: give distinct, comma-separated vehicle ids")
+    sc = _load(args.scenario, _scenario_sets(args))
+    try:
+        built = [(s, build_controller(s)) for s in (agent_spec(sc, i) for i in ids)]
+    except (ScenarioError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    agents: list[Agent] = []
+    nodes: list[Node] = []
+    stopping = threading.Event()
+
+    def stop_all() -> None:
+        stopping.set()
+        for a in agents:
+            a.stop()
+
+    _stop_on_signals(stop_all)
+    codes: dict[str, int] = {}
+
+    def serve(agent: Agent) -> None:
+        try:
+            codes[agent.spec.id] = agent.run()
+        except Exception:
+            logging.getLogger("zfleet.agent").exception("%s: agent failed", agent.spec.id)
+            codes[agent.spec.id] = EXIT_FAILED
+
+    threads: list[threading.Thread] = []
+    try:
+        for spec, controller in built:
+            if stopping.is_set():
+                break
+            node = Node(_session(args), spec.id)
+            nodes.append(node)
+            agent = Agent(node, spec, controller)
+            agents.append(agent)
+            if stopping.is_set():  # a signal between the handler's loop and the append
+                agent.stop()
+            t = threading.Thread(target=serve, args=(agent,), name=f"agent-{spec.id}",
+                                 daemon=True)
+            t.start()
+            threads.append(t)
+        while any(t.is_alive() for t in threads):
+            for t in threads:
+                t.join(timeout=0.2)  # short joins: the main thread keeps handling signals
+    finally:
+        stop_all()
+        for t in threads:
+            t.join(timeout=5.0)
+        for node in nodes:
+            node.close()
+    failed = [codes.get(i, EXIT_FAILED) for i in ids[: len(threads)]
+              if codes.get(i, EXIT_FAILED) != EXIT_OK]
+    return failed[0] if failed else EXIT_OK
+
+
 def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
@@ -166,9 +235,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     _setup_logging(args.verbose)
     sc = _load(args.scenario, _scenario_sets(args))
+    per = int(getattr(args, "agents_per_process", 1) or 1)
+    if per < 1:
+        raise UsageError(f"--agents-per-process {per}: must be >= 1")
+    if per > 1 and getattr(args, "secure", False):
+        raise UsageError("--secure gives every agent process its own certificate: "
+                         "use it with --agents-per-process 1")
     out = Path(args.out) if args.out else default_out_dir(sc)
     result = Launcher(sc, out, listen=args.listen or (), observers=_observers(args, sc, out),
-                      secure=getattr(args, "secure", False)).run()
+                      secure=getattr(args, "secure", False), agents_per_process=per).run()
     failed = {n: c for n, c in result.codes.items() if c != 0}
     for name, code in result.optional_codes.items():  # observers never fail a run
         if code not in (0, None):
@@ -287,6 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", choices=["baseline", "pid", "l1"],
                    help="position law for every vehicle")
     p.add_argument("--no-report", action="store_true", help="skip the figures and report.md")
+    p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
+                   help="host K agents per process (`zfleet agents`; each still its own Zenoh "
+                        "session and liveliness token); default 1: one process per agent")
     p.add_argument("--secure", action="store_true",
                    help="mutual TLS with per-role certificates (made in <run>/secure) and a "
                         "router access-control list (docs/SECURITY.md)")
@@ -311,6 +389,15 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_flags(p)
     _zenoh_flags(p)
     p.set_defaults(func=cmd_agent)
+
+    p = sub.add_parser("agents", help="several agents in one process, one thread and one "
+                                      "Zenoh session each")
+    p.add_argument("--ids", required=True, metavar="ID,ID,...", help="vehicle ids to host")
+    p.add_argument("--scenario", required=True, metavar="NAME|FILE")
+    p.add_argument("--controller", choices=["baseline", "pid", "l1"])
+    _scenario_flags(p)
+    _zenoh_flags(p)
+    p.set_defaults(func=cmd_agents)
 
     p = sub.add_parser("router", help="a standalone Zenoh router")
     p.add_argument("--listen", action="append", metavar="EP",

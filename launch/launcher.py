@@ -3,6 +3,8 @@
 Every child runs ``python -m zfleet.launch.cli world|agent ...`` in its own process group; its
 output is prefixed with its name. On Ctrl-C / SIGTERM, or when the world finishes, children get
 SIGTERM, then SIGKILL after a grace period; every pid is reaped before the launcher returns.
+With ``agents_per_process`` K > 1 the vehicles are hosted K per child (``zfleet agents --ids``,
+children ``agents-0``, ``agents-1``, ...); supervision, restarts and pids are per child.
 """
 
 from __future__ import annotations
@@ -83,8 +85,11 @@ class Launcher:
 
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
                  grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
-                 secure: bool = False) -> None:
+                 secure: bool = False, agents_per_process: int = 1) -> None:
         self.sc = sc
+        # K > 1: vehicles are hosted K per child ``agents-<i>`` (``zfleet agents --ids ...``)
+        self.agents_per_process = max(1, int(agents_per_process))
+        self.group_of: dict[str, str] = {}  # vehicle id -> the child that hosts it
         # (name, zfleet argv without --connect): read-only observers, supervised but optional
         self.observers = list(observers)
         self.out_dir = out_dir
@@ -147,7 +152,8 @@ class Launcher:
                   flush=True)
             print(f"zfleet: run folder {self.out_dir}", flush=True)
             connect = ["--connect", endpoints[0]]
-            width = self._width = max([5] + [len(v.id) for v in self.sc.vehicles]
+            groups = self.agent_groups()
+            width = self._width = max([5] + [len(n) for n in groups]
                                       + [len(n) for n, _ in self.observers])
             keys = FleetKeys(self.sc.fleet)
             node.subscriber(keys.clock, ClockTick, SENSOR_DATA, self._on_clock)
@@ -156,9 +162,12 @@ class Launcher:
                 self._spawn(name, [*args, *connect], width).optional = True
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
                                           "--out", str(self.out_dir), *connect], width)
-            for v in self.sc.vehicles:
-                self._spawn(v.id, ["agent", "--id", v.id, "--scenario", str(scenario_file),
-                                   *connect], width)
+            for name, ids in groups.items():
+                if self.agents_per_process == 1:
+                    args = ["agent", "--id", ids[0]]
+                else:
+                    args = ["agents", "--ids", ",".join(ids)]
+                self._spawn(name, [*args, "--scenario", str(scenario_file), *connect], width)
             self._write_pids()
             self._supervise(world)
         finally:
@@ -176,6 +185,18 @@ class Launcher:
         result.optional_codes = {c.name: c.code for c in self.children if c.optional}
         result.interrupted = self._interrupted.is_set()
         return result
+
+    def agent_groups(self) -> dict[str, list[str]]:
+        """Child name -> the vehicle ids it hosts: each vehicle alone (named by its id) when
+        ``agents_per_process`` is 1, else ``agents-0``, ``agents-1``, ... with K ids each."""
+        ids = [v.id for v in self.sc.vehicles]
+        per = self.agents_per_process
+        if per == 1:
+            groups = {i: [i] for i in ids}
+        else:
+            groups = {f"agents-{n}": ids[j:j + per] for n, j in enumerate(range(0, len(ids), per))}
+        self.group_of = {i: name for name, members in groups.items() for i in members}
+        return groups
 
     def _supervise(self, world: Child) -> None:
         """Wait for the world to finish; apply process faults; restart agents per policy.
@@ -244,7 +265,10 @@ class Launcher:
             self._process_faults = [f for f in self._process_faults if f not in due]
         for f in due:
             for name in f.agents:
-                c = self._live_child(name)
+                host = self.group_of.get(name, name)
+                if host != name:
+                    log.warning("fault %s on %s hits its whole process %s", f.kind, name, host)
+                c = self._live_child(host)
                 if c is None:
                     log.warning("fault %s: no running process %r", f.kind, name)
                     continue

@@ -319,6 +319,7 @@ class Subscriber(_Entity, Generic[T]):
         self.qos = qos
         self._keyexpr = zenoh.KeyExpr(key)
         self._decoder = msgspec.msgpack.Decoder(msg_type)
+        self._attachments: dict[bytes, tuple[str, int, float | None]] = {}
         self._callback = callback
         self._info_callback = info_callback
         self._lock = threading.Lock()
@@ -428,10 +429,16 @@ class Subscriber(_Entity, Generic[T]):
         writer, strength, lifespan = "", 0, None
         att = sample.attachment
         if att is not None:
-            try:
-                writer, strength, lifespan = _attach_decoder.decode(att.to_bytes())
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
-                writer = ""
+            raw = att.to_bytes()
+            cached = self._attachments.get(raw)  # a writer sends the same bytes every time
+            if cached is None:
+                try:
+                    cached = _attach_decoder.decode(raw)
+                except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+                    cached = ("", 0, None)
+                if len(self._attachments) < 1024:
+                    self._attachments[raw] = cached
+            writer, strength, lifespan = cached
         if writer and writer in self._incompatible:
             self._node.counters.add("incompatible_dropped")
             return

@@ -31,9 +31,28 @@ class DelayLine:
     def ticks(tau: Sequence[float] | np.ndarray | float, dt: float) -> np.ndarray:
         return np.rint(np.asarray(tau, float) / dt).astype(int)
 
+    @property
+    def min_delay(self) -> int:
+        return int(self.delays.min()) if len(self.delays) else 0
+
     def push(self, u: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Store tick k's commands and return the inputs to apply over tick k."""
+        self.store(u)
+        return self._select(0)
+
+    def peek(self) -> list[np.ndarray]:
+        """The inputs to apply over tick k *before* tick k's commands are stored: possible when
+        every delay is at least one tick (they were issued at k - d <= k - 1)."""
+        if self.min_delay < 1:
+            raise ValueError("peek() needs every actuator delay >= 1 tick")
+        return self._select(1)
+
+    def store(self, u: Sequence[np.ndarray]) -> None:
         self._buf.appendleft([np.array(x, float) for x in u])
+
+    def _select(self, shift: int) -> list[np.ndarray]:
         out = []
         for i, d in enumerate(self.delays):
-            out.append(self._buf[d][i] if d < len(self._buf) else self.initial[i])
+            j = d - shift
+            out.append(self._buf[j][i] if 0 <= j < len(self._buf) else self.initial[i])
         return out

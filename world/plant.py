@@ -73,6 +73,7 @@ class Plant:
             pos = np.array([spec.vehicles[i].start for i in idx], float)
             x0 = model.initial_state(pos, np.zeros_like(pos))
             self.groups.append(Group(model, np.array(idx), x0))
+        self._where = {int(i): (g, row) for g in self.groups for row, i in enumerate(g.index)}
 
     @property
     def n(self) -> int:
@@ -128,8 +129,6 @@ class Plant:
         return self._gather(lambda m, x: m.omega(x))
 
     def full_state(self, i: int) -> np.ndarray:
-        for g in self.groups:
-            hit = np.nonzero(g.index == i)[0]
-            if len(hit):
-                return g.x[hit[0]]
-        raise KeyError(i)
+        """Vehicle i's state vector in its model's layout."""
+        g, row = self._where[i]
+        return g.x[row]

@@ -131,8 +131,13 @@ class Recorder:
             per_agent[self.ids[i]] = {
                 "final_error_m": float(fe[-1, col]) if len(fe) else None,
                 "rms_error_after_settling_m": m.rms(fe[after, col])}
+        depth_err = []
         for i, v in enumerate(self.spec.vehicles):
             row = per_agent.setdefault(v.id, {})
+            if v.cruise_z is not None and len(pos):
+                dz = pos[after, i, 2] - v.cruise_z
+                row["z_rms_after_settling_m"] = m.rms(dz)
+                depth_err.append(dz)
             steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1) if len(pos) else []
             row.update(kind=v.kind, role=v.role, path_length_m=float(np.sum(steps)),
                        min_clearance_m=float(arrays["clearance"][:, i].min(initial=np.inf)))
@@ -145,6 +150,9 @@ class Recorder:
             "settling_time_s": float(t[idx]) if settled else None,
             "settled": settled,
             "collisions": int(self.collisions),
+            # altitude / depth hold of every vehicle after settling (where L1 removes the
+            # buoyancy / weight error the nominal model does not know)
+            "z_rms_m": m.rms(np.concatenate(depth_err)) if depth_err else None,
             "per_agent": per_agent,
         }
 

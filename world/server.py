@@ -242,6 +242,13 @@ class WorldServer:
         if k % max(1, int(round(0.1 / spec.dt))) == 0:
             self.metrics_pub.put(MetricsSample(k=k, t=t, **inst))
         self._publish_states(k, t)
+        # With every actuator delay >= 1 tick, the input applied over tick k was issued at
+        # k - 1 or earlier: integrate now, while the agents compute tick k (same numbers, the
+        # world's physics and the agents' control overlap instead of alternating).
+        overlap = self.delay.min_delay >= 1
+        if overlap:
+            wind, current = self.disturbances.step(spec.dt)
+            p.step(self.delay.peek(), wind, current, spec.dt, k)
         if spec.mode == "lockstep":
             self._wait_commands(k, time.monotonic() + spec.step_timeout)
         else:
@@ -252,9 +259,13 @@ class WorldServer:
                 time.sleep(rest)
             else:
                 self.node.counters.add("overrun_ticks")
-        applied = self.delay.push(self._collect_inputs(k))
-        wind, current = self.disturbances.step(spec.dt)
-        p.step(applied, wind, current, spec.dt, k)
+        inputs = self._collect_inputs(k)
+        if overlap:
+            self.delay.store(inputs)
+        else:
+            applied = self.delay.push(inputs)
+            wind, current = self.disturbances.step(spec.dt)
+            p.step(applied, wind, current, spec.dt, k)
 
     def _gather_final_diags(self, timeout: float) -> None:
         live = self._alive_agents()

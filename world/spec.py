@@ -22,6 +22,7 @@ class WorldVehicle(msgspec.Struct, frozen=True, kw_only=True):
     leaders: tuple[str, ...] = ()
     weights: tuple[float, ...] = ()
     offset: Vec3 = (0.0, 0.0, 0.0)
+    cruise_z: float | None = None  # the altitude / depth it should hold (NED z)
 
 
 class EnvironmentSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

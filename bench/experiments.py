@@ -1,0 +1,145 @@
+"""Controller and network experiments (issues 4 and 7): ``python -m bench.experiments``.
+
+A. L1 vs baseline on the six built-in scenarios;
+B. actuator-delay sweep tau in {0, 0.05, 0.1, 0.2} s on containment-disturbed, L1 vs baseline;
+C. degradation: formation RMS and containment error vs drop rate on the agents' shared-state
+   links (0, 10, 30, 50, 70 %), L1 vs baseline, as a table and docs/degradation.png.
+
+Every run is a real `zfleet run` (lock-step, real models); results are appended to
+runs/experiments.json as they come, so an interrupted sweep keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+SIX = ["formation", "formation-disturbed", "formation-obstacles", "containment",
+       "containment-disturbed", "containment-obstacles"]
+LAWS = ["baseline", "l1"]
+TAUS = [0.0, 0.05, 0.1, 0.2]
+RATES = [0.0, 0.1, 0.3, 0.5, 0.7]
+KEYS = ["formation_rms_m", "containment_error_max_m", "z_rms_m", "settling_time_s",
+        "min_separation_m", "collisions", "late_commands", "realtime_factor"]
+AGENT_LINKS = ["uav*->auv*", "auv*->auv*", "uav*->uav*", "auv*->uav*"]
+
+
+def run(scenario: str, law: str, duration: float, extra: list[str]) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        cmd = [sys.executable, "-m", "zfleet.launch.cli", "run", scenario, "--controller", law,
+               "--duration", str(duration), "--out", str(out), "--no-report", *extra]
+        t0 = time.monotonic()
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=1800)
+        m = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").exists() \
+            else {}
+        return {"scenario": scenario, "law": law, "duration": duration, "extra": extra,
+                "code": r.returncode, "wall_s": time.monotonic() - t0,
+                **{k: m.get(k) for k in KEYS},
+                "dropped": (m.get("faults") or {}).get("dropped_messages")}
+
+
+def plan(duration: float) -> list[tuple[str, str, str, list[str]]]:
+    jobs: list[tuple[str, str, str, list[str]]] = []
+    for sc in SIX:
+        for law in LAWS:
+            jobs.append(("A", sc, law, []))
+    for tau in TAUS:
+        for law in LAWS:
+            sets = []
+            for vid in ("uav1", "uav2", "uav3", "uav4", "auv1", "auv2", "auv3", "auv4", "auv5"):
+                sets += ["--set", f"vehicles.{vid}.tau={tau}"]
+            jobs.append((f"B tau={tau}", "containment-disturbed", law, sets))
+    for rate in RATES:
+        for law in LAWS:
+            f = tempfile.NamedTemporaryFile("w", suffix=".toml", delete=False)
+            links = ", ".join(f'"{x}"' for x in AGENT_LINKS)
+            f.write(f'extends = "containment"\nname = "containment-drop-{rate}"\n'
+                    f'[[faults]]\nkind = "drop"\nlinks = [{links}]\nrate = {rate}\n'
+                    f'start = 0.0\n' if rate > 0 else 'extends = "containment"\n')
+            f.close()
+            jobs.append((f"C rate={rate}", f.name, law, []))
+    return jobs
+
+
+def fmt(v: Any) -> str:
+    if v is None:
+        return "—"
+    return f"{v:.3g}" if isinstance(v, float) else str(v)
+
+
+def report(results: list[dict[str, Any]]) -> list[str]:
+    out = ["# Experiments: L1 vs baseline, delay sweep, degradation under loss", "",
+           "Command: `.venv/bin/python -m bench.experiments` (lock-step, real models, "
+           f"{results[0]['duration'] if results else '?'} s sim per run).", ""]
+    head = ["set", "scenario", "law", *KEYS, "dropped msgs", "exit"]
+    out.append("| " + " | ".join(head) + " |")
+    out.append("|" + "|".join(["---"] * 3 + ["---:"] * (len(head) - 3)) + "|")
+    for r in results:
+        name = Path(r["scenario"]).stem if r["scenario"].endswith(".toml") else r["scenario"]
+        out.append("| " + " | ".join([r["set"], name, r["law"], *(fmt(r[k]) for k in KEYS),
+                                      fmt(r["dropped"]), str(r["code"])]) + " |")
+    return out + [""]
+
+
+def plot(results: list[dict[str, Any]], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 3.8), dpi=120)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    for law, style in (("baseline", "o--"), ("l1", "s-")):
+        rows = sorted((float(r["set"].split("=")[1]), r) for r in results
+                      if r["set"].startswith("C") and r["law"] == law)
+        if not rows:
+            continue
+        x = [100 * a for a, _ in rows]
+        axes[0].plot(x, [r["formation_rms_m"] for _, r in rows], style, label=law)
+        axes[1].plot(x, [r["containment_error_max_m"] for _, r in rows], style, label=law)
+    for ax, title in zip(axes, ("formation RMS after settling [m]",
+                                "containment error max after settling [m]"), strict=True):
+        ax.set_xlabel("drop rate on agent-to-agent links [%]")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.suptitle("containment: degradation under message loss (lock-step, seeded drops)")
+    fig.tight_layout()
+    fig.savefig(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--only", help="run only sets starting with this letter (A, B or C)")
+    args = ap.parse_args()
+    store = ROOT / "runs" / "experiments.json"
+    store.parent.mkdir(exist_ok=True)
+    results: list[dict[str, Any]] = []
+    for label, sc, law, extra in plan(args.duration):
+        if args.only and not label.startswith(args.only):
+            continue
+        r = run(sc, law, args.duration, extra)
+        r["set"] = label
+        results.append(r)
+        store.write_text(json.dumps(results, indent=1))
+        print(f"{label:<12} {Path(sc).stem:<24} {law:<8} rms {fmt(r['formation_rms_m']):>6} "
+              f"cont {fmt(r['containment_error_max_m']):>6} z {fmt(r['z_rms_m']):>6} "
+              f"rtf {fmt(r['realtime_factor'])} exit {r['code']}", flush=True)
+    md = report(results)
+    if any(r["set"].startswith("C") for r in results):
+        plot(results, ROOT / "docs" / "degradation.png")
+        md += ["![degradation](degradation.png)", ""]
+    (ROOT / "docs" / "EXPERIMENTS.md").write_text("\n".join(md))
+    print("wrote docs/EXPERIMENTS.md")
+
+
+if __name__ == "__main__":
+    main()
