@@ -6,9 +6,13 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.session import open_router, open_session
 
 ZFLEET = [sys.executable, "-m", "zfleet.launch.cli"]
 
@@ -40,5 +44,27 @@ def assert_no_orphans(run_dir: Path) -> None:
 
 
 @pytest.fixture
-def zfleet_cli():
-    return run_zfleet
+def fleet():
+    """An in-process router and a factory of client Nodes connected to it: (client, endpoints)."""
+    router, eps = open_router()
+    nodes = []
+
+    def client(name, **kw):
+        n = Node(open_session("client", connect=eps), name, **kw)
+        nodes.append(n)
+        return n
+
+    yield client, eps
+    for n in nodes:
+        n.close()
+    router.close()
+
+
+def wait_until(pred, timeout=5.0):
+    """Poll pred() every 10 ms for up to ``timeout`` s; its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.01)
+    return pred()

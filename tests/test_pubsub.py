@@ -7,34 +7,9 @@ import msgspec
 import pytest
 
 from zfleet.middleware.messages import Obstacle, Obstacles, SharedState
-from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import LATCHED, TABLE6, QoSProfile, profile
-from zfleet.middleware.session import open_router, open_session
 
-
-@pytest.fixture
-def fleet():
-    router, eps = open_router()
-    nodes = []
-
-    def client(name):
-        n = Node(open_session("client", connect=eps), name)
-        nodes.append(n)
-        return n
-
-    yield client, router
-    for n in nodes:
-        n.close()
-    router.close()
-
-
-def _wait(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
+from .conftest import wait_until
 
 
 def _state(k):
@@ -50,13 +25,13 @@ def test_typed_roundtrip_in_order(fleet):
     time.sleep(0.3)
     for k in range(100):
         pub.put(_state(k))
-    assert _wait(lambda: len(got) == 100)
+    assert wait_until(lambda: len(got) == 100)
     assert [m.k for m, _ in got] == list(range(100))
     assert got[0][1] == "zfleet/t/shared/a" and got[0][0].position == (1.0, 2.0, 3.0)
 
 
 def test_bad_payloads_are_counted_never_raised(fleet):
-    client, router = fleet
+    client, _ = fleet
     a, b = client("a"), client("b")
     got = []
     sub = b.subscriber("zfleet/t/shared/*", SharedState, TABLE6, lambda m, k: got.append(m))
@@ -69,8 +44,8 @@ def test_bad_payloads_are_counted_never_raised(fleet):
         raw.put("zfleet/t/shared/a", g)
     pub = a.publisher("zfleet/t/shared/a", TABLE6)
     pub.put(_state(7))
-    assert _wait(lambda: len(got) == 1)
-    assert _wait(lambda: sub.decode_errors == len(garbage))
+    assert wait_until(lambda: len(got) == 1)
+    assert wait_until(lambda: sub.decode_errors == len(garbage))
     assert b.counters.get("decode_errors") == len(garbage)
 
 
@@ -86,7 +61,7 @@ def test_callback_exception_is_counted(fleet):
     time.sleep(0.3)
     pub.put(_state(1))
     pub.put(_state(2))
-    assert _wait(lambda: b.counters.get("callback_errors") == 2)
+    assert wait_until(lambda: b.counters.get("callback_errors") == 2)
 
 
 def test_transient_local_late_joiner_gets_last_sample(fleet):
@@ -98,7 +73,7 @@ def test_transient_local_late_joiner_gets_last_sample(fleet):
     late = client("late")
     got = []
     late.subscriber("zfleet/t/world/obstacles", Obstacles, LATCHED, lambda m, k: got.append(m))
-    assert _wait(lambda: len(got) == 1)
+    assert wait_until(lambda: len(got) == 1)
     assert got[0].obstacles[0].radius == 3.0
 
 
@@ -112,8 +87,8 @@ def test_keep_last_depth_per_key(fleet):
     for k in range(10):
         pa.put(_state(k))
     pb.put(_state(99))
-    assert _wait(lambda: sub.latest("zfleet/t/s/b") is not None)
-    assert _wait(lambda: [m.k for m in sub.history("zfleet/t/s/a")] == [7, 8, 9])
+    assert wait_until(lambda: sub.latest("zfleet/t/s/b") is not None)
+    assert wait_until(lambda: [m.k for m in sub.history("zfleet/t/s/a")] == [7, 8, 9])
 
 
 def test_liveliness_tracks_tokens(fleet):
@@ -123,7 +98,7 @@ def test_liveliness_tracks_tokens(fleet):
     a.declare_token("@zfleet/t/alive/agent/a")
     assert not watcher.wait_for({"@zfleet/t/alive/agent/a"}, 5.0)
     a.close()
-    assert _wait(lambda: "@zfleet/t/alive/agent/a" not in watcher.alive)
+    assert wait_until(lambda: "@zfleet/t/alive/agent/a" not in watcher.alive)
 
 
 def test_profiles_by_name_and_table6():

@@ -29,34 +29,13 @@ from zfleet.middleware.qos import (
     Reliability,
     incompatible_policies,
 )
-from zfleet.middleware.session import free_port, open_router, open_session, tcp_endpoint
+from zfleet.middleware.session import free_port, open_session, tcp_endpoint
+
+from .conftest import wait_until
 
 EXCL = QoSProfile(ownership=Ownership.EXCLUSIVE, depth=1)
 
 
-@pytest.fixture
-def fleet():
-    router, eps = open_router()
-    nodes = []
-
-    def client(name, **kw):
-        n = Node(open_session("client", connect=eps), name, **kw)
-        nodes.append(n)
-        return n
-
-    yield client, eps
-    for n in nodes:
-        n.close()
-    router.close()
-
-
-def _wait(pred, timeout=5.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.01)
-    return pred()
 
 
 def _st(k, who="a"):
@@ -141,7 +120,7 @@ def test_transient_local_late_joiner_gets_last_depth_per_key(fleet):
                     lambda m, k: got.setdefault(k, []).append(m.k))
     vol = []
     late.subscriber("zfleet/t/late/*", SharedState, QoSProfile(), lambda m, k: vol.append(m))
-    assert _wait(lambda: sum(map(len, got.values())) >= 6)
+    assert wait_until(lambda: sum(map(len, got.values())) >= 6)
     took = time.monotonic() - t0
     time.sleep(0.3)
     assert got == {"zfleet/t/late/a": [7, 8, 9], "zfleet/t/late/b": [7, 8, 9]}
@@ -163,7 +142,7 @@ def test_exclusive_only_stronger_then_failover_on_close(fleet):
     other = weak.publisher("zfleet/t/lead/y", EXCL.replace(ownership_strength=3))
     pumps = [_Pump(p3, "weak"), _Pump(p4, "strong"), _Pump(other, "weak")]
     try:
-        assert _wait(lambda: sub.owner("zfleet/t/lead/x") == p4.id)
+        assert wait_until(lambda: sub.owner("zfleet/t/lead/x") == p4.id)
         time.sleep(0.5)
         seen.clear()
         time.sleep(0.5)
@@ -172,7 +151,7 @@ def test_exclusive_only_stronger_then_failover_on_close(fleet):
         pumps[1].stop()
         t0 = time.monotonic()
         strong.close()
-        assert _wait(lambda: any(s == "zfleet/t/lead/x:weak" and t > t0 for s, t in seen), 5.0)
+        assert wait_until(lambda: any(s == "zfleet/t/lead/x:weak" and t > t0 for s, t in seen), 5.0)
         failover = min(t for s, t in seen if s == "zfleet/t/lead/x:weak" and t > t0) - t0
     finally:
         for p in pumps:
@@ -195,16 +174,16 @@ def test_exclusive_failover_when_owner_misses_deadline_and_back(fleet):
     p4 = w.publisher("zfleet/t/dl/x", q.replace(ownership_strength=4, deadline=0.2))
     weak, strong = _Pump(p3, "weak"), _Pump(p4, "strong")
     try:
-        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p4.id and "strong" in seen)
+        assert wait_until(lambda: sub.owner("zfleet/t/dl/x") == p4.id and "strong" in seen)
         strong.run.clear()
         t0 = time.monotonic()
-        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p3.id, 2.0)
+        assert wait_until(lambda: sub.owner("zfleet/t/dl/x") == p3.id, 2.0)
         took = time.monotonic() - t0
         assert 0.25 < took < 1.0
-        assert _wait(lambda: p4.deadline_missed >= 1)  # the writer side saw it too
+        assert wait_until(lambda: p4.deadline_missed >= 1)  # the writer side saw it too
         seen.clear()
         strong.run.set()
-        assert _wait(lambda: sub.owner("zfleet/t/dl/x") == p4.id, 2.0)
+        assert wait_until(lambda: sub.owner("zfleet/t/dl/x") == p4.id, 2.0)
         time.sleep(0.2)
         assert seen[-1] == "strong"
     finally:
@@ -238,7 +217,7 @@ def test_lifespan_expiry(fleet):
     live = client("live").subscriber("zfleet/t/ls/a", SharedState, q)
     time.sleep(0.3)
     pub.put(_st(1))
-    assert _wait(lambda: live.latest("zfleet/t/ls/a") is not None)
+    assert wait_until(lambda: live.latest("zfleet/t/ls/a") is not None)
     time.sleep(0.5)
     assert live.latest("zfleet/t/ls/a") is None  # expired in the reader's queue
     late_node = client("late")
@@ -247,7 +226,7 @@ def test_lifespan_expiry(fleet):
     time.sleep(0.8)
     assert got == []  # the cached sample is past its lifespan
     pub.put(_st(2))
-    assert _wait(lambda: [m.k for m in got] == [2])
+    assert wait_until(lambda: [m.k for m in got] == [2])
 
 
 def test_incompatible_qos_both_sides_no_data(fleet):
@@ -261,7 +240,7 @@ def test_incompatible_qos_both_sides_no_data(fleet):
     b.subscriber("zfleet/t/ix/*", SharedState, EXCL.replace(reliability=Reliability.BEST_EFFORT),
                  on_event=rev.append)
     pub = a.publisher("zfleet/t/ix/a", SENSOR_DATA, on_event=wev.append)
-    assert _wait(lambda: len(rev) >= 2 and len(wev) >= 2)
+    assert wait_until(lambda: len(rev) >= 2 and len(wev) >= 2)
     for k in range(5):
         pub.put(_st(k))
     time.sleep(0.3)
@@ -283,6 +262,7 @@ from zfleet.middleware.pubsub import Node
 from zfleet.middleware.session import open_router
 from zfleet.middleware.qos import SENSOR_DATA
 import msgspec
+
 s, eps = open_router([sys.argv[1]])
 n = Node(s, "reader")
 n.subscriber("zfleet/t/blk/*", msgspec.Raw, SENSOR_DATA)
@@ -348,13 +328,13 @@ def test_exclusive_failover_when_owner_process_is_killed(fleet):
     weak = _Pump(client("weak").publisher("zfleet/t/kill/x", EXCL.replace(ownership_strength=3)),
                  "weak", hz=20)
     try:
-        assert _wait(lambda: any(w == "strong" for w, _ in seen), 10.0)
+        assert wait_until(lambda: any(w == "strong" for w, _ in seen), 10.0)
         time.sleep(0.3)
         recent = [w for w, t in seen if t > time.monotonic() - 0.25]
         assert recent and set(recent) == {"strong"}
         t0 = time.monotonic()
         proc.kill()
-        assert _wait(lambda: any(w == "weak" and t > t0 for w, t in seen), 5.0)
+        assert wait_until(lambda: any(w == "weak" and t > t0 for w, t in seen), 5.0)
         failover = min(t for w, t in seen if w == "weak" and t > t0) - t0
     finally:
         weak.stop()
