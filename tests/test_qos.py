@@ -342,3 +342,51 @@ def test_exclusive_failover_when_owner_process_is_killed(fleet):
         proc.wait(5)
     assert failover < 2.0
     print(f"failover after SIGKILL of the owner process: {failover * 1000:.0f} ms")
+
+
+_STRONG_WRITER = """
+import sys, time
+import msgspec
+from zfleet.middleware.messages import SharedState
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import QoSProfile, Ownership, lease_overrides
+from zfleet.middleware.session import open_session
+lease = float(sys.argv[2])
+n = Node(open_session("client", connect=[sys.argv[1]], overrides=lease_overrides(lease)), "strong")
+pub = n.publisher("zfleet/t/stop/x", QoSProfile(ownership=Ownership.EXCLUSIVE,
+                                                 ownership_strength=4, depth=1))
+k = 0
+while True:
+    pub.put(SharedState(k=k, t=0.0, id="strong", position=(0, 0, 0), velocity=(0, 0, 0)))
+    k += 1
+    time.sleep(0.05)
+"""
+
+
+@pytest.mark.parametrize("lease", [1.0, 2.0])
+def test_exclusive_failover_when_owner_is_frozen_is_bounded_by_its_lease(fleet, lease):
+    """SIGSTOP the strong writer: its liveliness token stays until the router misses its
+    keep-alives for one lease, then the weak writer owns the key."""
+    client, eps = fleet
+    reader = client("reader")
+    seen: list[tuple[str, float]] = []
+    reader.subscriber("zfleet/t/stop/x", SharedState, EXCL,
+                      lambda m, k: seen.append((m.id, time.monotonic())))
+    proc = subprocess.Popen([sys.executable, "-c", _STRONG_WRITER, eps[0], str(lease)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    weak = _Pump(client("weak").publisher("zfleet/t/stop/x", EXCL.replace(ownership_strength=3)),
+                 "weak", hz=20)
+    try:
+        assert wait_until(lambda: any(w == "strong" for w, _ in seen), 15.0)
+        time.sleep(0.5)
+        t0 = time.monotonic()
+        os.kill(proc.pid, signal.SIGSTOP)
+        assert wait_until(lambda: any(w == "weak" and t > t0 for w, t in seen), 4 * lease + 5)
+        failover = min(t for w, t in seen if w == "weak" and t > t0) - t0
+    finally:
+        weak.stop()
+        os.kill(proc.pid, signal.SIGCONT)
+        proc.kill()
+        proc.wait(5)
+    print(f"failover after SIGSTOP of the owner, lease {lease} s: {failover * 1000:.0f} ms")
+    assert 0.3 * lease < failover < 2.0 * lease + 0.5
