@@ -62,6 +62,7 @@ class Agent:
         self.obstacles = np.zeros((0, 5))
         self._states: queue.Queue[VehicleState] = queue.Queue()
         self._stop = threading.Event()
+        self._world_done = threading.Event()
         self._world_seen = False
         self._initialised = False
         self.exit_code = EXIT_OK
@@ -108,12 +109,21 @@ class Agent:
 
     def _on_status(self, msg: WorldStatus, _key: str) -> None:
         if msg.state in ("done", "failed"):
+            self._world_done.set()
             self.stop()
 
     def _on_world_alive(self, _key: str, up: bool) -> None:
         if up:
             self._world_seen = True
-        elif self._world_seen:
+        elif self._world_seen and not self._world_done.is_set():
+            # the token can vanish just before the world's "done" status arrives: give the
+            # status a moment before calling it a loss
+            timer = threading.Timer(2.0, self._world_lost)
+            timer.daemon = True
+            timer.start()
+
+    def _world_lost(self) -> None:
+        if not self._world_done.is_set():
             log.warning("%s: world went away, stopping", self.spec.id)
             self.exit_code = EXIT_WORLD_LOST
             self.stop()

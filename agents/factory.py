@@ -27,7 +27,8 @@ def _pid(spec: AgentSpec) -> PositionLaw:
 def _l1(spec: AgentSpec) -> PositionLaw:
     """The modified L1 law (Sec. 3.1); logs the L1 condition of eq. (38) at start."""
     c = spec.controller
-    params = L1Params(tau=spec.tau, control_period=spec.dt, kp=c.kp, kd=c.kd)
+    params = L1Params(tau=spec.tau, control_period=spec.dt, kp=c.kp, kd=c.kd,
+                      adaptation=c.adaptation)
     norm, holds = l1_condition(params, params.theta_bound)
     msg = "%s: L1 condition ||G||_L1 L = %.3g * %.3g = %.3g (%s)"
     args = (spec.id, norm, params.theta_bound, norm * params.theta_bound,

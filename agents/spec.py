@@ -41,6 +41,8 @@ class PathSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
 
 class ControllerSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     law: Literal["baseline", "pid", "l1"] = "baseline"
+    # L1 adaptation: the paper's projection law (eq. 29) or the piecewise-constant law
+    adaptation: Literal["projection", "piecewise"] = "projection"
     kp: float = 1.0
     kd: float = 3.0
     ki: float = 0.1

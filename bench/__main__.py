@@ -21,6 +21,7 @@ from pathlib import Path
 
 from . import codec, pubsub, scenarios
 from . import profile as prof_mod
+from . import scale as scale_mod
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -123,7 +124,8 @@ def targets(res: dict[str, pubsub.Result], scen: list[scenarios.ScenarioResult]
 
 def tables(res: list[pubsub.Result], subs: tuple[int, ...], scen: list[scenarios.ScenarioResult],
            codecs: list[codec.CodecResult], tg: list[Target], prof: prof_mod.Profile | None,
-           prof_rtf: float | None, md: bool) -> list[str]:
+           prof_rtf: float | None, md: bool,
+           scale: list[scale_mod.ScaleResult] | None = None) -> list[str]:
     """The report, as Markdown tables (md=True) or aligned text for the terminal."""
     out: list[str] = []
 
@@ -190,6 +192,10 @@ def tables(res: list[pubsub.Result], subs: tuple[int, ...], scen: list[scenarios
                 _f(s.ticks, 0), _f(s.wall_s, 2), _f(s.ticks_per_s, 1),
                 _f(s.realtime_factor, 2, "x"), _f(s.late_commands, 0), _f(s.launch_s, 1)]
                for s in scen])
+    if scale:
+        h("1c. Scale: N agents of `swarm`, K per process (`python -m bench.scale`)")
+        table(scale_mod.HEAD, scale_mod.rows(scale))
+        out.extend([*scale_mod.verdicts(scale), ""])
     if codecs:
         h("1d. Codec: encode + decode of one VehicleState (best of 5 x 20k, typed back)")
         ref = codecs[0].total_us
@@ -283,6 +289,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-scenarios", action="store_true")
     ap.add_argument("--no-codec", action="store_true")
     ap.add_argument("--no-profile", action="store_true")
+    ap.add_argument("--scale", action="store_true",
+                    help="also run 1c, N agents K per process (bench/scale.py; minutes)")
+    ap.add_argument("--scale-ns", default=",".join(map(str, scale_mod.NS)),
+                    help="fleet sizes of --scale")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "BENCHMARKS.md",
                     help="Markdown report (default docs/BENCHMARKS.md); '-' for none")
     a = ap.parse_args(argv)
@@ -310,6 +320,11 @@ def main(argv: list[str] | None = None) -> int:
     if not a.no_scenarios:
         print(f"1b. scenarios ({a.duration:g} s sim each, lock-step) ...", flush=True)
         scen = scenarios.run(a.duration)
+    scale: list[scale_mod.ScaleResult] = []
+    if a.scale:
+        print("1c. scale (swarm, K agents per process) ...", flush=True)
+        scale = scale_mod.run(tuple(int(x) for x in a.scale_ns.split(",") if x),
+                              duration=min(a.duration, 4.0))
     prof: prof_mod.Profile | None = None
     prof_rtf: float | None = None
     findings = ""
@@ -324,12 +339,14 @@ def main(argv: list[str] | None = None) -> int:
 
     tg = targets({r.label: r for r in res}, scen)
     print()
-    print("\n".join(tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=False)))
+    print("\n".join(tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=False,
+                           scale=scale)))
     if findings:
         print(findings)
     elapsed = time.monotonic() - t_start
     if str(a.out) != "-":
-        write_md(a.out, tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=True), info,
+        write_md(a.out, tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=True,
+                               scale=scale), info,
                  command, elapsed, findings)
         print(f"wrote {a.out} ({elapsed:.0f} s)")
     return 0

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+GENERATED = ("swarm",)  # built-ins that are fleet generators, measured by bench/scale.py
 
 
 @dataclass
@@ -70,7 +71,7 @@ def run(duration: float, only: list[str] | None = None, log: object = print
     results = []
     with tempfile.TemporaryDirectory(prefix="zfleet-bench-") as tmp:
         for name, n in builtin():
-            if only and name not in only:
+            if (only and name not in only) or (not only and name in GENERATED):
                 continue
             r = run_one(name, n, duration, Path(tmp))
             results.append(r)

@@ -1,0 +1,244 @@
+"""Part 1c: scale. N agents of the generated ``swarm`` packed K per process.
+
+For every N (total vehicles: 4 leaders + N - 4 followers, k-nearest follower graph) one
+``zfleet run swarm --agents-per-process K`` with K = ceil(N / processes), in lock-step and (for
+small enough N) realtime. Reported per run: real-time factor (world metrics), CPU per agent-tick
+(utime + stime of the whole run from ``os.times()`` children, minus what every process of the
+run had used, read from /proc, when the world started ticking; divided by N * ticks; the whole
+run including start-up is reported too), messages per tick counted from the graph (N states +
+the shared-state edges + N commands + 1 clock tick; the all-to-all count is shown beside it),
+and late ticks (the world's late commands + realtime overruns).
+
+Once an N takes longer than ``--budget`` wall seconds (or fails) in a mode, the larger N of that
+mode are skipped and reported as such. ``python -m bench.scale [--ns 10,50,100] [--duration S]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import subprocess
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .scenarios import ROOT, zfleet_bin
+
+CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+NS = (10, 50, 100, 200, 500)
+PROCESSES = 8
+DT = 0.02
+
+
+@dataclass
+class ScaleResult:
+    n: int
+    k: int
+    mode: str
+    processes: int = 0
+    ticks: int | None = None
+    realtime_factor: float | None = None
+    cpu_us_per_agent_tick: float | None = None  # run loop only
+    cpu_whole_us_per_agent_tick: float | None = None  # start-up and shutdown included
+    msgs_per_tick: int = 0
+    msgs_per_tick_all: int = 0  # the same fleet with an all-to-all follower graph
+    late: int | None = None
+    startup_s: float | None = None  # launch until the world's first tick
+    wall_s: float | None = None  # the whole `zfleet run`
+    skipped: str | None = None
+    error: str | None = None
+
+
+def messages_per_tick(n: int, graph: str = "k_nearest") -> int:
+    """States + shared-state deliveries (graph edges) + commands + the clock tick."""
+    from zfleet.launch.scenario import graph_edges, load
+
+    sc = load("swarm", [f"swarm.followers={n - 4}", f'graph.follower_neighbours="{graph}"'])
+    return 2 * len(sc.vehicles) + graph_edges(sc) + 1
+
+
+def _cpu_s(pids: list[int]) -> float:
+    """utime + stime (s) of the live processes among ``pids``."""
+    total = 0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14, 15)
+    return total / CLK_TCK
+
+
+def run_one(n: int, k: int, mode: str, duration: float, root: Path,
+            timeout: float = 180.0) -> ScaleResult:
+    """One swarm run of ``n`` vehicles, ``k`` per agent process."""
+    res = ScaleResult(n, k, mode, processes=math.ceil(n / k))
+    res.msgs_per_tick = messages_per_tick(n)
+    res.msgs_per_tick_all = messages_per_tick(n, "all")
+    out = root / f"n{n}-{mode}"
+    cmd = [*zfleet_bin(), "run", "swarm", "--set", f"swarm.followers={n - 4}",
+           "--set", f"clock.dt={DT}", "--set", "clock.physics_dt=0.01", "--mode", mode,
+           "--duration", str(duration), "--agents-per-process", str(k), "--out", str(out),
+           "--no-report"]
+    before = os.times()
+    t0 = time.monotonic()
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    marks: dict[str, float] = {}
+    tail: list[str] = []
+
+    def pids() -> list[int]:
+        try:
+            return [proc.pid, *json.loads((out / "pids.json").read_text()).values()]
+        except (OSError, ValueError):
+            return [proc.pid]
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            tail[:] = [*tail[-5:], line.rstrip()]
+            if "start" not in marks and re.search(r"zfleet\.world: all \d+ agents up", line):
+                marks["start"], marks["start_cpu"] = time.monotonic(), _cpu_s(pids())
+
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        proc.wait(timeout=60)
+        res.error = f"timeout after {timeout:.0f} s"
+    reader.join(timeout=5)
+    res.wall_s = time.monotonic() - t0
+    after = os.times()
+    metrics = out / "metrics.json"
+    if res.error is None and (proc.returncode != 0 or not metrics.is_file()):
+        res.error = f"exit {proc.returncode}: {' | '.join(tail[-3:])}"
+    if not metrics.is_file():
+        return res
+    m = json.loads(metrics.read_text())
+    res.ticks, res.realtime_factor = m.get("ticks"), m.get("realtime_factor")
+    res.late = int(m.get("late_commands") or 0) + int(m.get("overrun_ticks") or 0)
+    if "start" in marks:
+        res.startup_s = marks["start"] - t0
+    if res.ticks:
+        agent_ticks = n * res.ticks
+        whole = (after.children_user - before.children_user
+                 + after.children_system - before.children_system)
+        res.cpu_whole_us_per_agent_tick = 1e6 * whole / agent_ticks
+        if "start" in marks:  # everything after the first tick (the short shutdown included)
+            res.cpu_us_per_agent_tick = 1e6 * (whole - marks["start_cpu"]) / agent_ticks
+    return res
+
+
+def run(ns: tuple[int, ...] = NS, duration: float = 4.0, processes: int = PROCESSES,
+        budget: float = 60.0, realtime_max: int = 100, log: object = print
+        ) -> list[ScaleResult]:
+    """Lock-step for every N (realtime too up to ``realtime_max``), skipping what won't fit."""
+    results: list[ScaleResult] = []
+    over: dict[str, str] = {}  # mode -> why larger N are skipped
+    with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
+        for n in ns:
+            for mode in ("lockstep", "realtime"):
+                if mode == "realtime" and n > realtime_max:
+                    continue
+                k = max(1, math.ceil(n / processes))
+                if mode in over:
+                    r = ScaleResult(n, k, mode, processes=math.ceil(n / k),
+                                    msgs_per_tick=messages_per_tick(n),
+                                    msgs_per_tick_all=messages_per_tick(n, "all"),
+                                    skipped=over[mode])
+                else:
+                    r = run_one(n, k, mode, duration, Path(tmp), timeout=2 * budget)
+                    if r.error is not None:
+                        over[mode] = f"N={n} failed"
+                    elif r.wall_s is not None and r.wall_s > budget:
+                        over[mode] = f"N={n} took {r.wall_s:.0f} s > {budget:.0f} s"
+                results.append(r)
+                if callable(log):
+                    log("  " + line(r))
+    return results
+
+
+def _f(x: float | None, nd: int = 1) -> str:
+    return "-" if x is None else f"{x:,.{nd}f}"
+
+
+def line(r: ScaleResult) -> str:
+    """A one-line summary of one run."""
+    head = f"N={r.n:<4} K={r.k:<3} {r.mode:<8}"
+    if r.skipped:
+        return f"{head} skipped: {r.skipped}"
+    s = (f"{head} rtf {_f(r.realtime_factor, 2)}x  cpu {_f(r.cpu_us_per_agent_tick, 0)} us/"
+         f"agent-tick  msgs/tick {r.msgs_per_tick}  late {r.late}  wall {_f(r.wall_s)} s")
+    return s + (f"  ERROR {r.error}" if r.error else "")
+
+
+HEAD = ["N", "K", "processes", "mode", "ticks", "real-time factor", "CPU us / agent-tick",
+        "CPU us / agent-tick (whole run)", "msgs / tick", "msgs / tick (all-to-all)",
+        "late ticks", "start-up s", "wall s"]
+
+
+def rows(results: list[ScaleResult]) -> list[list[str]]:
+    """Table rows (strings) in :data:`HEAD` order."""
+    out = []
+    for r in results:
+        if r.skipped:
+            out.append([str(r.n), str(r.k), str(r.processes + 1), r.mode,
+                        f"skipped: {r.skipped}", *["-"] * 3, str(r.msgs_per_tick),
+                        str(r.msgs_per_tick_all), "-", "-", "-"])
+            continue
+        name = r.mode + (f" (error: {r.error[:50]})" if r.error else "")
+        out.append([str(r.n), str(r.k), str(r.processes + 1), name, _f(r.ticks, 0),
+                    _f(r.realtime_factor, 2) + "x", _f(r.cpu_us_per_agent_tick, 0),
+                    _f(r.cpu_whole_us_per_agent_tick, 0), str(r.msgs_per_tick),
+                    str(r.msgs_per_tick_all), _f(r.late, 0), _f(r.startup_s), _f(r.wall_s)])
+    return out
+
+
+def verdicts(results: list[ScaleResult]) -> list[str]:
+    """The issue's scale targets, PASS / MISS / N/A, one line each."""
+    rt = next((r for r in results if r.n == 100 and r.mode == "realtime" and not r.skipped),
+              None)
+    if rt is None or rt.ticks is None:
+        a = "N/A   100 agents at 50 Hz realtime, no late ticks: not run"
+    else:
+        ok = rt.late == 0 and (rt.realtime_factor or 0) >= 0.99
+        a = (f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
+             f"{rt.late} late of {rt.ticks}, rtf {_f(rt.realtime_factor, 2)}x")
+    big = next((r for r in results if r.n == 500 and r.mode == "lockstep"), None)
+    if big is None or big.skipped or big.ticks is None:
+        why = big.skipped if big and big.skipped else "not run"
+        b = f"N/A   500 agents lock-step ({why}; the 30 s run is done by hand, BENCHMARKS.md)"
+    else:
+        b = (f"{'PASS' if not big.error else 'MISS'}  500 agents lock-step completed "
+             f"{big.ticks} ticks at rtf {_f(big.realtime_factor, 2)}x")
+    return [f"- {a}", f"- {b}"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.scale", description=__doc__.splitlines()[0])
+    ap.add_argument("--ns", default=",".join(map(str, NS)), help="fleet sizes, e.g. 10,50,100")
+    ap.add_argument("--duration", type=float, default=4.0, help="sim seconds per run")
+    ap.add_argument("--processes", type=int, default=PROCESSES, help="agent processes per run")
+    ap.add_argument("--budget", type=float, default=60.0,
+                    help="skip larger N once a run takes longer than this many wall seconds")
+    ap.add_argument("--realtime-max", type=int, default=100, help="largest N run in realtime")
+    a = ap.parse_args(argv)
+    ns = tuple(int(x) for x in a.ns.split(",") if x)
+    res = run(ns, a.duration, a.processes, a.budget, a.realtime_max)
+    print()
+    print("  ".join(HEAD))
+    for r in rows(res):
+        print("  ".join(r))
+    print("\n".join(verdicts(res)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
