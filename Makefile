@@ -26,7 +26,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
-	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench
+	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench && $(BIN)/python -m bench.physics
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

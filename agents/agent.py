@@ -30,7 +30,7 @@ from zfleet.middleware.messages import (
     WorldStatus,
 )
 from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, LATCHED, TABLE6
+from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
 
 from . import flocking
 from .control import Cascade, Reference
@@ -67,14 +67,18 @@ class Agent:
         self._initialised = False
         self.exit_code = EXIT_OK
         k = self.keys
-        self.cmd_pub = node.publisher(k.cmd(spec.id), CONTROL)
-        self.shared_pub = node.publisher(k.shared(spec.id), TABLE6)
-        self.diag_pub = node.publisher(k.diag(spec.id), CONTROL)
-        node.subscriber(k.state(spec.id), VehicleState, CONTROL, lambda m, _k: self._states.put(m))
+        def q(topic: str) -> QoSProfile:
+            return topic_profile(spec.qos, topic)
+
+        self.cmd_pub = node.publisher(k.cmd(spec.id), q("cmd"))
+        self.shared_pub = node.publisher(k.shared(spec.id), q("shared"))
+        self.diag_pub = node.publisher(k.diag(spec.id), q("diag"))
+        node.subscriber(k.state(spec.id), VehicleState, q("state"),
+                        lambda m, _k: self._states.put(m))
         for nid in spec.neighbours:
-            node.subscriber(k.shared(nid), SharedState, TABLE6, self._on_shared)
-        node.subscriber(k.obstacles, Obstacles, LATCHED, self._on_obstacles)
-        node.subscriber(k.status, WorldStatus, LATCHED, self._on_status)
+            node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
+        node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
+        node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
         node.liveliness(k.alive("world", "*"), self._on_world_alive)
         node.liveliness(k.alive("agent", "*"), self._on_agent_alive)

@@ -70,3 +70,4 @@ class AgentSpec(msgspec.Struct, frozen=True, kw_only=True):
     backup_leader: str | None = None
     seed: int = 0
     faults: tuple[Fault, ...] = ()
+    qos: dict[str, str] = {}  # topic -> QoS profile name (TOPIC_DEFAULTS otherwise)

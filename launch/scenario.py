@@ -22,6 +22,7 @@ from zfleet.agents.spec import AgentSpec, ControllerSpec, FlockingGains, PathSpe
 from zfleet.middleware.faults import Fault, check_fault
 from zfleet.middleware.keys import check_name
 from zfleet.middleware.messages import Obstacle, Vec3, VehicleKind
+from zfleet.middleware.qos import PROFILES, TOPIC_DEFAULTS
 from zfleet.world.spec import EnvironmentSpec, MetricsSpec, WorldSpec, WorldVehicle
 
 
@@ -124,6 +125,9 @@ class Scenario(_Strict, frozen=True, kw_only=True):
     neighbour_timeout: float = 2.0
     faults: tuple[Fault, ...] = ()
     supervision: Supervision = Supervision()
+    # QoS profile per topic (state, cmd, clock, diag, shared, obstacles, scenario, status,
+    # metrics), by name (table6, control, latched, sensor_data, default, leader)
+    qos: dict[str, str] = {}
     graph: Graph = Graph()
 
 
@@ -299,6 +303,11 @@ def _check(sc: Scenario, label: str) -> None:
             w = list(v.weights.values())
             if any(x < 0 for x in w) or abs(sum(w) - 1.0) > 1e-6:
                 raise bad(f"{where}.weights", f"must be >= 0 and sum to 1, got {w}")
+    for topic, name in sc.qos.items():
+        if topic not in TOPIC_DEFAULTS:
+            raise bad(f"qos.{topic}", f"unknown topic; topics: {', '.join(TOPIC_DEFAULTS)}")
+        if name not in PROFILES:
+            raise bad(f"qos.{topic}", f"unknown profile {name!r}; profiles: {', '.join(PROFILES)}")
     nodes = set(ids) | {"world"}
     for j, f in enumerate(sc.faults):
         problem = check_fault(f)
@@ -448,7 +457,7 @@ def world_spec(sc: Scenario) -> WorldSpec:
         step_timeout=sc.clock.step_timeout, start_timeout=sc.clock.start_timeout, seed=sc.seed,
         vehicles=tuple(vehicles), obstacles=sc.obstacles, environment=sc.environment,
         metrics=sc.metrics, max_accel=sc.max_accel, scenario_toml=to_toml(sc),
-        faults=sc.faults, uncontrolled=sc.supervision.uncontrolled,
+        faults=sc.faults, uncontrolled=sc.supervision.uncontrolled, qos=sc.qos,
     )
 
 
@@ -520,5 +529,5 @@ def agent_spec(sc: Scenario, vid: str) -> AgentSpec:
         leaders=leaders, weights=weights, offset=v.offset,
         path=sc.path if v.role == "leader" else None, flocking=sc.flocking,
         controller=v.controller or sc.controller, neighbour_timeout=sc.neighbour_timeout,
-        backup_leader=v.backup_leader, seed=sc.seed, faults=sc.faults,
+        backup_leader=v.backup_leader, seed=sc.seed, faults=sc.faults, qos=sc.qos,
     )

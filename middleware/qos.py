@@ -216,3 +216,22 @@ def profile(name: str) -> QoSProfile:
         return PROFILES[name]
     except KeyError:
         raise ValueError(f"unknown QoS profile {name!r}; known: {', '.join(PROFILES)}") from None
+
+
+# Which profile each fleet topic uses unless a scenario's [qos] table says otherwise.
+TOPIC_DEFAULTS: dict[str, str] = {
+    "state": "control",      # world -> agent, lock-step: nothing may be lost
+    "cmd": "control",        # agent -> world
+    "clock": "control",
+    "diag": "control",
+    "shared": "table6",      # agent <-> agent: the paper's Table 6
+    "obstacles": "latched",  # late joiners get them
+    "scenario": "latched",
+    "status": "latched",
+    "metrics": "sensor_data",
+}
+
+
+def topic_profile(overrides: dict[str, str], topic: str) -> QoSProfile:
+    """The profile of ``topic``: the scenario's choice, else TOPIC_DEFAULTS."""
+    return profile(overrides.get(topic, TOPIC_DEFAULTS[topic]))

@@ -95,3 +95,13 @@ def test_cli_validate_exit_code_2_no_traceback(tmp_path):
     r = subprocess.run([*ZFLEET, "run", "formation", "--set", "nonsense"], capture_output=True,
                        text=True, timeout=60)
     assert r.returncode == 2 and "dotted.path=value" in r.stderr
+
+
+def test_qos_per_topic_is_validated_and_compiled(tmp_path):
+    sc = S.load("formation", ["qos.shared='sensor_data'", "qos.metrics='default'"])
+    assert S.world_spec(sc).qos == {"shared": "sensor_data", "metrics": "default"}
+    assert S.agent_spec(sc, "auv1").qos["shared"] == "sensor_data"
+    msg, _ = _bad(tmp_path, 'extends = "formation"\n[qos]\nshared = "fastest"\n')
+    assert "qos.shared" in msg and "fastest" in msg and "table6" in msg
+    msg, _ = _bad(tmp_path, 'extends = "formation"\n[qos]\nvideo = "table6"\n')
+    assert "qos.video" in msg and "unknown topic" in msg

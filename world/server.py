@@ -31,7 +31,7 @@ from zfleet.middleware.messages import (
     WorldStatus,
 )
 from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, LATCHED, SENSOR_DATA
+from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
 
 from .actuators import DelayLine
 from .environment import Disturbances
@@ -78,14 +78,17 @@ class WorldServer:
         self._diags: dict[str, AgentDiag] = {}
         self._cond = threading.Condition()
         self._stop = threading.Event()
-        self.clock_pub = node.publisher(k.clock, CONTROL)
-        self.state_pubs = [node.publisher(k.state(vid), CONTROL) for vid in self.ids]
-        self.metrics_pub = node.publisher(k.metrics, SENSOR_DATA)
-        self.status_pub = node.publisher(k.status, LATCHED)
-        self.obstacles_pub = node.publisher(k.obstacles, LATCHED)
-        self.scenario_pub = node.publisher(k.scenario, LATCHED)
-        node.subscriber(k.cmd("*"), Command, CONTROL, self._on_cmd)
-        node.subscriber(k.diag("*"), AgentDiag, CONTROL, self._on_diag)
+        def q(topic: str) -> QoSProfile:
+            return topic_profile(spec.qos, topic)
+
+        self.clock_pub = node.publisher(k.clock, q("clock"))
+        self.state_pubs = [node.publisher(k.state(vid), q("state")) for vid in self.ids]
+        self.metrics_pub = node.publisher(k.metrics, q("metrics"))
+        self.status_pub = node.publisher(k.status, q("status"))
+        self.obstacles_pub = node.publisher(k.obstacles, q("obstacles"))
+        self.scenario_pub = node.publisher(k.scenario, q("scenario"))
+        node.subscriber(k.cmd("*"), Command, q("cmd"), self._on_cmd)
+        node.subscriber(k.diag("*"), AgentDiag, q("diag"), self._on_diag)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
         self.agents = node.liveliness(k.alive("agent", "*"), lambda _k, _up: self.cmds.notify())
         node.declare_token(k.alive("world", "world"))

@@ -63,4 +63,5 @@ class WorldSpec(msgspec.Struct, frozen=True, kw_only=True):
     max_accel: dict[str, float] = msgspec.field(default_factory=lambda: {"uav": 3.0, "auv": 1.0})
     scenario_toml: str = ""
     faults: tuple[Fault, ...] = ()
+    qos: dict[str, str] = {}  # topic -> QoS profile name (TOPIC_DEFAULTS otherwise)
     uncontrolled: Literal["zero", "hold", "hover"] = "zero"
