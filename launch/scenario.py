@@ -40,6 +40,8 @@ class Clock(_Strict, frozen=True, kw_only=True):
     physics_dt: float = 0.002
     step_timeout: float = 10.0
     start_timeout: float = 30.0
+    # integrate tick k while the agents compute it (possible when every tau >= dt; same numbers)
+    overlap: bool = True
 
 
 class Vehicle(_Strict, frozen=True, kw_only=True):
@@ -455,6 +457,7 @@ def world_spec(sc: Scenario) -> WorldSpec:
         name=sc.name, task=sc.task, fleet=sc.fleet, mode=sc.clock.mode, dt=sc.clock.dt,
         physics_dt=sc.clock.physics_dt, duration=sc.duration,
         step_timeout=sc.clock.step_timeout, start_timeout=sc.clock.start_timeout, seed=sc.seed,
+        overlap=sc.clock.overlap,
         vehicles=tuple(vehicles), obstacles=sc.obstacles, environment=sc.environment,
         metrics=sc.metrics, max_accel=sc.max_accel, scenario_toml=to_toml(sc),
         faults=sc.faults, uncontrolled=sc.supervision.uncontrolled, qos=sc.qos,

@@ -80,3 +80,15 @@ def test_sigint_stops_everything(tmp_path):
     assert_no_orphans(out)
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False and m["ticks"] < 60000
+
+
+def test_overlapped_physics_gives_the_same_trajectories(tmp_path):
+    """World physics integrated while agents compute (clock.overlap) changes nothing."""
+    runs = []
+    for overlap in ("true", "false"):
+        out = tmp_path / overlap
+        r = run_zfleet(["run", "formation-disturbed", "--duration", "3", "--out", str(out),
+                        "--no-report", "--set", f"clock.overlap={overlap}"], timeout=240)
+        assert r.returncode == 0, r.stdout[-3000:]
+        runs.append(np.load(out / "trajectories.npz")["position"])
+    assert np.array_equal(runs[0], runs[1])

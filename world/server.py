@@ -248,7 +248,7 @@ class WorldServer:
         # With every actuator delay >= 1 tick, the input applied over tick k was issued at
         # k - 1 or earlier: integrate now, while the agents compute tick k (same numbers, the
         # world's physics and the agents' control overlap instead of alternating).
-        overlap = self.delay.min_delay >= 1
+        overlap = spec.overlap and self.delay.min_delay >= 1
         if overlap:
             wind, current = self.disturbances.step(spec.dt)
             p.step(self.delay.peek(), wind, current, spec.dt, k)

@@ -55,6 +55,7 @@ class WorldSpec(msgspec.Struct, frozen=True, kw_only=True):
     duration: float = 60.0
     step_timeout: float = 10.0
     start_timeout: float = 30.0
+    overlap: bool = True
     seed: int = 0
     vehicles: tuple[WorldVehicle, ...]
     obstacles: tuple[Obstacle, ...] = ()
