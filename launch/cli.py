@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import importlib.util
 import logging
 import signal
 import sys
@@ -418,8 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_report)
 
     for verb_module in EXTRA_VERBS:
-        if importlib.util.find_spec(verb_module) is not None:
-            importlib.import_module(verb_module).add_parser(sub)
+        importlib.import_module(verb_module).add_parser(sub)
 
     p = sub.add_parser("compare", help="overlay two runs (e.g. L1 vs baseline)")
     p.add_argument("run_a", metavar="RUN_A")
