@@ -265,6 +265,8 @@ class AuvAllocator:
     def restoring(self, euler: np.ndarray) -> np.ndarray:
         """Nominal g(eta) (W = m g, B = rho g V at r_g, r_b)."""
         n = self.nominal
+        # Same g(eta) as world/mares.py:restoring, on NOMINAL parameters: agents never import
+        # the world's plant (an agent must run against real hardware); change both together.
         w, b = n.m * n.g, n.rho * n.g * n.volume
         xg, yg, zg = n.r_g
         xb, yb, zb = n.r_b

@@ -144,7 +144,11 @@ def coriolis_matrix(mass: np.ndarray, nu: np.ndarray) -> np.ndarray:
 
 
 def restoring(p: MaresParams, euler: np.ndarray) -> np.ndarray:
-    """g(eta): gravity and buoyancy in body coordinates (Fossen's eq. 4.6), (N, 3) -> (N, 6)."""
+    """g(eta): gravity and buoyancy in body coordinates (Fossen's eq. 4.6), (N, 3) -> (N, 6).
+
+    agents/outer_loops.py repeats this formula on nominal parameters (agents may not import
+    the plant); change both together.
+    """
     w, b = p.weight, p.buoyancy
     xg, yg, zg = p.r_g
     xb, yb, zb = p.r_b
