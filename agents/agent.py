@@ -21,6 +21,7 @@ import numpy as np
 from zfleet.middleware.faults import FaultPlan, TickStore
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
+    TRACKING_MAX_S,
     AgentDiag,
     ChaosRequest,
     Command,
@@ -65,6 +66,9 @@ class Agent:
         self._world_done = threading.Event()
         self._world_seen = False
         self._initialised = False
+        self._p_d: np.ndarray | None = None  # this tick's desired point (own reference)
+        self._track_sq: list[float] = []  # per whole second: sum of |p - p_d|^2
+        self._track_n: list[int] = []
         self.exit_code = EXIT_OK
         k = self.keys
         def q(topic: str) -> QoSProfile:
@@ -158,6 +162,28 @@ class Agent:
                  ", ".join(f"{k}={v}" for k, v in self.node.counters.snapshot().items()) or "ok")
         return self.exit_code
 
+    def law_name(self) -> str:
+        c = self.spec.controller
+        return f"l1/{c.adaptation}" if c.law == "l1" else c.law
+
+    def tracking_ms(self) -> tuple[float, ...]:
+        """Mean squared distance to the own desired point per whole second of sim time."""
+        return tuple(s / n if n else 0.0 for s, n in zip(self._track_sq, self._track_n,
+                                                          strict=True))
+
+    def _track(self, t: float, p: np.ndarray) -> None:
+        if self._p_d is None or not np.all(np.isfinite(self._p_d)):
+            return
+        sec = int(t)
+        if sec >= TRACKING_MAX_S:
+            return
+        while len(self._track_sq) <= sec:
+            self._track_sq.append(0.0)
+            self._track_n.append(0)
+        d = p - self._p_d
+        self._track_sq[sec] += float(d @ d)
+        self._track_n[sec] += 1
+
     def _send_diag(self, state: VehicleState | None, final: bool) -> None:
         self.diag_pub.put(
             AgentDiag(
@@ -167,6 +193,8 @@ class Agent:
                 counters=self.node.counters.snapshot(),
                 controller=self.controller.diagnostics(),
                 final=final,
+                law=self.law_name(),
+                tracking_ms=self.tracking_ms() if final else (),
             )
         )
 
@@ -182,6 +210,7 @@ class Agent:
         )
         nbrs = self.gather(state.k)
         ref = self.reference(state, nbrs)
+        self._track(state.t, np.asarray(state.position, float))
         u = self.controller.command(state, ref, spec.dt)
         if not np.all(np.isfinite(u)):
             self.node.counters.add("nonfinite_commands")
@@ -258,7 +287,10 @@ class Agent:
         v = np.asarray(state.velocity, float)
         p_d, v_d = self.desired(state.t, nbrs)
         if not np.all(np.isfinite(p_d)):  # no leader data yet: hold station
+            self._p_d = None
             p_d, v_d = p.copy(), np.zeros(3)
+        else:
+            self._p_d = p_d
         others = list(nbrs.values())
         p_j = np.array([m.position for m in others]).reshape(-1, 3)
         v_j = np.array([m.velocity for m in others]).reshape(-1, 3)

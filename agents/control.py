@@ -13,6 +13,7 @@ Control is a cascade of two parts:
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -65,6 +66,14 @@ class Allocator(Protocol):
         ...
 
 
+class RealisingAllocator(Allocator, Protocol):
+    """An allocator that can say what acceleration an input produces at a measured state."""
+
+    def realised(self, state: VehicleState, u: np.ndarray) -> np.ndarray:
+        """Nominal NED acceleration that input ``u`` produces at ``state``."""
+        ...
+
+
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """``v`` scaled down so that its Euclidean norm is at most ``limit``."""
     n = float(np.linalg.norm(v))
@@ -112,20 +121,40 @@ class PointAllocator:
 
 
 class Cascade:
-    """Position law followed by the vehicle's allocator: what an agent runs each tick."""
+    """Position law followed by the vehicle's allocator: what an agent runs each tick.
 
-    def __init__(self, law: PositionLaw, allocator: Allocator) -> None:
+    With ``delay_steps`` (the actuator delay in ticks) the cascade keeps the inputs it issued;
+    if the law takes a realised acceleration (``law.realised``, the L1 law) and the allocator
+    can compute one (``allocator.realised``), every tick it tells the law the acceleration that
+    the input the plant applied over the last period (issued ``delay_steps`` ticks before it)
+    produced at the measured states, averaged over the period's two ends.
+    """
+
+    def __init__(self, law: PositionLaw, allocator: Allocator, delay_steps: int = 0) -> None:
         self.law = law
         self.allocator = allocator
+        self._inputs: deque[np.ndarray] = deque(maxlen=max(0, delay_steps) + 1)
+        self._prev: VehicleState | None = None
+        self._observe = getattr(law, "realised", None)
+        self._realise = getattr(allocator, "realised", None)
 
     def reset(self, state: VehicleState) -> None:
         self.law.reset(state)
         self.allocator.reset(state)
+        self._inputs.clear()
+        self._prev = None
 
     def command(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
+        if (self._observe is not None and self._realise is not None and self._prev is not None
+                and len(self._inputs) == self._inputs.maxlen):
+            applied = self._inputs[0]
+            a_end = self._realise(state, applied)
+            self._observe(0.5 * (self._realise(self._prev, applied) + a_end))
         a = self.law.accel(state, ref, dt)
         u, achieved = self.allocator.allocate(state, a, ref.yaw, dt)
         self.law.applied(achieved)
+        self._inputs.append(np.asarray(u, float))
+        self._prev = state
         return u
 
     def diagnostics(self) -> dict[str, float]:

@@ -28,7 +28,7 @@ def _l1(spec: AgentSpec) -> PositionLaw:
     """The modified L1 law (Sec. 3.1); logs the L1 condition of eq. (38) at start."""
     c = spec.controller
     params = L1Params(tau=spec.tau, control_period=spec.dt, kp=c.kp, kd=c.kd,
-                      adaptation=c.adaptation)
+                      adaptation=c.adaptation, predictor_input=c.predictor_input)
     norm, holds = l1_condition(params, params.theta_bound)
     msg = "%s: L1 condition ||G||_L1 L = %.3g * %.3g = %.3g (%s)"
     args = (spec.id, norm, params.theta_bound, norm * params.theta_bound,
@@ -54,4 +54,5 @@ def build_controller(spec: AgentSpec) -> Cascade:
     alloc = ALLOCATORS.get(spec.model)
     if alloc is None:
         raise ValueError(f"model {spec.model!r} has no allocator; known: {sorted(ALLOCATORS)}")
-    return Cascade(law(spec), alloc(spec))
+    delay_steps = int(round(spec.tau / spec.dt)) if spec.dt > 0 else 0
+    return Cascade(law(spec), alloc(spec), delay_steps=delay_steps)

@@ -51,7 +51,7 @@ from zfleet.agents.control import Reference, clip_norm
 from zfleet.middleware.messages import VehicleState
 
 AdaptationKind = Literal["projection", "piecewise"]
-PredictorInput = Literal["delayed", "undelayed"]
+PredictorInput = Literal["delayed", "undelayed", "realised"]
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,13 @@ class L1Params:
         ``round(tau / control_period)`` past commands.
     adaptation: ``"projection"`` (eq. 29, integrated exactly) or ``"piecewise"`` (L1Quad law).
     predictor_input: ``"delayed"`` drives the predictor with ``u(t - tau)`` (the modified law);
-        ``"undelayed"`` with ``u(t)`` (the unmodified law, kept to show why it fails).
+        ``"undelayed"`` with ``u(t)`` (the unmodified law, kept to show why it fails);
+        ``"realised"`` with the acceleration the actuators produce over the last period, which
+        the vehicle's allocator computes from the measured attitude and the input issued tau
+        earlier (:meth:`L1Law.realised`; falls back to ``u(t - tau)`` when none is given). For a
+        quadrotor the commanded acceleration reaches the plant through the attitude loop as
+        well as the delay: a predictor driven by ``u(t - tau)`` sees that lag as uncertainty,
+        and at ``k = 1e3`` the compensation of it limit-cycles (docs/L1.md, "Realised input").
     q: the diagonal of Q in ``A_m^T P + P A_m = -Q`` (eq. 30).
     kp, kd: baseline PD gains; ``A_m = [[0, 1], [-kp, -kd]]``.
     a_s: ``A_s = -a_s I`` of the piecewise law (Hurwitz).
@@ -92,7 +98,7 @@ class L1Params:
     tau: float = 0.1
     control_period: float = 0.01
     adaptation: AdaptationKind = "projection"
-    predictor_input: PredictorInput = "delayed"
+    predictor_input: PredictorInput = "realised"
     q: tuple[float, float] = (1.0, 1.0)
     kp: float = 1.0
     kd: float = 2.0
@@ -124,8 +130,8 @@ class L1Params:
         if self.adaptation not in ("projection", "piecewise"):
             raise ValueError(f"L1Params.adaptation: 'projection' or 'piecewise', "
                              f"got {self.adaptation!r}")
-        if self.predictor_input not in ("delayed", "undelayed"):
-            raise ValueError(f"L1Params.predictor_input: 'delayed' or 'undelayed', "
+        if self.predictor_input not in ("delayed", "undelayed", "realised"):
+            raise ValueError(f"L1Params.predictor_input: 'delayed', 'undelayed' or 'realised', "
                              f"got {self.predictor_input!r}")
 
     @property
@@ -304,6 +310,8 @@ class L1Law:
         self._w_mid = 0.5 * (p.omega_bounds[0] + p.omega_bounds[1])
         self._w_half = 0.5 * (p.omega_bounds[1] - p.omega_bounds[0])
         self._buffer = _Buffer(p.delay_steps)
+        self._realised: np.ndarray | None = None
+        self._x_prev: np.ndarray | None = None
         self._ready = False
 
     # -- PositionLaw ------------------------------------------------------------------------
@@ -320,6 +328,8 @@ class L1Law:
         self.u_ad = np.zeros(3)
         self.pred_err = np.zeros((3, 2))
         self._buffer.fill(np.zeros(3))
+        self._realised = None
+        self._x_prev = None
         self._ready = True
 
     def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
@@ -335,7 +345,14 @@ class L1Law:
         x = np.stack([pos, vel], axis=1)  # (3, 2)
         u_bl = (np.asarray(ref.acceleration, float) + self.kg * np.asarray(ref.position, float)
                 + prm.kd * np.asarray(ref.velocity, float) + x @ self.km)
-        u_d = self._buffer.delayed() if prm.predictor_input == "delayed" else self._buffer.newest()
+        realised = self._realised if prm.predictor_input == "realised" else None
+        self._realised = None
+        if realised is not None:
+            u_d = realised
+        elif prm.predictor_input == "undelayed":
+            u_d = self._buffer.newest()
+        else:
+            u_d = self._buffer.delayed()
         h = float(dt) if dt > 0.0 else prm.control_period
 
         if prm.adaptation == "projection":
@@ -345,7 +362,9 @@ class L1Law:
                    + (self.omega_hat - 1.0) * u_bl)
             w_eff = self.omega_hat
         else:
-            if not first:
+            if not first and self._x_prev is not None:
+                # propagate the predictor over the last period with the input it had, then adapt
+                self._predict_piecewise(self._x_prev, u_d, h)
                 self._adapt_piecewise(x, h)
             eta = self.sigma_pw[:, 1]
             w_eff = np.full(3, prm.omega0)
@@ -355,10 +374,16 @@ class L1Law:
         decay = np.exp(-pole * h)
         self.u_ad = clip_norm(decay * self.u_ad + (1.0 - decay) * target, prm.u_ad_max)
         u = clip_norm(u_bl + self.u_ad, prm.max_accel)
-        if prm.adaptation == "piecewise":
-            self._predict_piecewise(x, self._next_delayed(u), h)
+        self._x_prev = x
         self._buffer.push(u)
         return u
+
+    def realised(self, accel: np.ndarray) -> None:
+        """Told the acceleration the actuators produced over the last period (NED, from the
+        allocator's nominal model); used by the next :meth:`accel` when ``predictor_input`` is
+        ``"realised"``, ignored otherwise."""
+        if self.params.predictor_input == "realised":
+            self._realised = np.asarray(accel, float).copy()
 
     def applied(self, accel: np.ndarray) -> None:
         """Record what the allocator really commanded: that is what the plant gets tau later."""
@@ -389,24 +414,19 @@ class L1Law:
             return np.stack([np.zeros_like(x[:, 0]), x[:, 1]], axis=1)
         return np.stack([x[:, 0] - self._p0, x[:, 1]], axis=1)
 
-    def _next_delayed(self, u_now: np.ndarray) -> np.ndarray:
-        """Input the plant applies over the coming period (for the piecewise predictor)."""
-        if self.params.predictor_input == "undelayed":
-            return u_now
-        items = self._buffer.items
-        return items[1] if len(items) > 1 else u_now
-
     def _adapt_projection(self, x: np.ndarray, u_d: np.ndarray, h: float) -> None:
         """Predictor + eq. (29) over the last period, exactly, then projection of increments."""
         p = self.params
         # relative to the reset position p0 (A_m [p0, 0] = [0, -kp p0] cancels the kp p0 of the
         # known term kp p + kd v): same dynamics, better scaled expm(M h)
-        xr = self._regressor_x(x)
         shift = np.stack([self._p0, np.zeros(3)], axis=1)
-        phi = np.column_stack([u_d, xr, np.ones(3)])
-        known = -(xr @ self.km)
+        xm = x - shift  # the measured state, relative to p0
+        # the regressor choice changes only what theta multiplies, never the measured state:
+        # the predictor error x - xhat always compares positions too
+        phi = np.column_stack([u_d, self._regressor_x(x), np.ones(3)])
+        known = -(xm @ self.km)
         est0 = np.column_stack([self.omega_hat, self.theta_hat, self.sigma_hat])
-        xhat_r, est = _exact_step(self.xhat - shift, est0, xr, phi, known, self.am, self.pb,
+        xhat_r, est = _exact_step(self.xhat - shift, est0, xm, phi, known, self.am, self.pb,
                                   self.gammas, h, p.predictor_gain)
         self.xhat = xhat_r + shift
         w_old = (self.omega_hat - self._w_mid)[:, None]

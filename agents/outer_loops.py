@@ -152,6 +152,16 @@ class QuadrotorAllocator:
         tau = self._inertia * alpha + _cross(w, iw)
         return self.rotor_speeds(thrust, tau), achieved
 
+    def realised(self, state: VehicleState, u: np.ndarray) -> np.ndarray:
+        """Nominal NED acceleration of rotor speeds ``u`` at the measured attitude (eq. (1) in
+        still air): ``-J1 e3 T / m + g e3 - kt v / m`` with ``T = b sum(Omega_i^2)`` (eq. 4)."""
+        n = self.nominal
+        w = np.asarray(u, float)
+        thrust = n.b * float(w @ w)
+        r3 = _rot(np.asarray(state.euler, float))[:, 2]
+        v = np.asarray(state.velocity, float)
+        return -r3 * (thrust / n.m) + np.array([0.0, 0.0, n.g]) - (n.kt / n.m) * v
+
     def rotor_speeds(self, thrust: float, tau: np.ndarray) -> np.ndarray:
         """Inverse mixer (eq. (7)) with torque scaling to respect 0 <= f_i <= b omega_max^2."""
         n = self.nominal
@@ -310,6 +320,19 @@ class AuvAllocator:
         if gn.compensate:
             tau = tau + self.bias(eul, nu, gn.cancel_righting)
         tau = np.clip(tau, -self._tau_max, self._tau_max)
-        nu_dot_hat = self._mass_inv @ (tau - self.bias(eul, nu, True))
-        achieved = rot @ (nu_dot_hat[:3] + _cross(w, v_b))
-        return tau, achieved
+        return tau, self._accel(rot, v_b, w, nu, eul, tau)
+
+    def _accel(self, rot: np.ndarray, v_b: np.ndarray, w: np.ndarray, nu: np.ndarray,
+               eul: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """NED acceleration ``R1 (nu1' + omega x nu1)`` with ``nu' = M^-1 (tau - C nu - D nu - g)``
+        (eq. (9) on nominal parameters)."""
+        nu_dot = self._mass_inv @ (tau - self.bias(eul, nu, True))
+        return rot @ (nu_dot[:3] + _cross(w, v_b))
+
+    def realised(self, state: VehicleState, u: np.ndarray) -> np.ndarray:
+        """Nominal NED acceleration the generalized forces ``u`` produce at the measured state."""
+        eul = np.asarray(state.euler, float)
+        w = np.asarray(state.omega, float)
+        rot = _rot(eul)
+        v_b = rot.T @ np.asarray(state.velocity, float)
+        return self._accel(rot, v_b, w, np.concatenate([v_b, w]), eul, np.asarray(u, float))

@@ -43,6 +43,10 @@ class ControllerSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     law: Literal["baseline", "pid", "l1"] = "baseline"
     # L1 adaptation: the paper's projection law (eq. 29) or the piecewise-constant law
     adaptation: Literal["projection", "piecewise"] = "projection"
+    # what drives the L1 predictor: the acceleration the allocator computes the actuators
+    # realise ("realised", default; the delayed command where the model cannot say), the
+    # delayed command u(t - tau) (the paper's modified law), or the undelayed one
+    predictor_input: Literal["realised", "delayed", "undelayed"] = "realised"
     kp: float = 1.0
     kd: float = 3.0
     ki: float = 0.1

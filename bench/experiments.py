@@ -26,8 +26,8 @@ SIX = ["formation", "formation-disturbed", "formation-obstacles", "containment",
 LAWS = ["baseline", "l1"]
 TAUS = [0.0, 0.05, 0.1, 0.2]
 RATES = [0.0, 0.1, 0.3, 0.5, 0.7]
-KEYS = ["formation_rms_m", "containment_error_max_m", "z_rms_m", "settling_time_s",
-        "min_separation_m", "collisions", "late_commands", "realtime_factor"]
+KEYS = ["tracking_rms_m", "formation_rms_m", "containment_error_max_m", "z_rms_m",
+        "settling_time_s", "min_separation_m", "collisions", "late_commands", "realtime_factor"]
 AGENT_LINKS = ["uav*->auv*", "auv*->auv*", "uav*->uav*", "auv*->uav*"]
 
 
@@ -49,7 +49,7 @@ def run(scenario: str, law: str, duration: float, extra: list[str]) -> dict[str,
 def plan(duration: float) -> list[tuple[str, str, str, list[str]]]:
     jobs: list[tuple[str, str, str, list[str]]] = []
     for sc in SIX:
-        for law in LAWS:
+        for law in [*LAWS, "pid"]:
             jobs.append(("A", sc, law, []))
     for tau in TAUS:
         for law in LAWS:
@@ -122,13 +122,18 @@ def main() -> None:
     args = ap.parse_args()
     store = ROOT / "runs" / "experiments.json"
     store.parent.mkdir(exist_ok=True)
-    results: list[dict[str, Any]] = []
+    # runs of other sets (--only) are kept from the last sweep of the same duration
+    old = json.loads(store.read_text()) if store.exists() else []
+    results: list[dict[str, Any]] = [
+        r for r in old if args.only and not r["set"].startswith(args.only)
+        and r.get("duration") == args.duration]
     for label, sc, law, extra in plan(args.duration):
         if args.only and not label.startswith(args.only):
             continue
         r = run(sc, law, args.duration, extra)
         r["set"] = label
         results.append(r)
+        results.sort(key=lambda x: (x["set"][0], x["set"]))
         store.write_text(json.dumps(results, indent=1))
         print(f"{label:<12} {Path(sc).stem:<24} {law:<8} rms {fmt(r['formation_rms_m']):>6} "
               f"cont {fmt(r['containment_error_max_m']):>6} z {fmt(r['z_rms_m']):>6} "

@@ -16,6 +16,8 @@ from .faults import Fault
 SCHEMA_VERSION = 1
 # Subscribers drop (and count as decode errors) any payload larger than this, undecoded.
 MAX_PAYLOAD_BYTES = 1 << 20
+# Longest run (s) whose per-second tracking error an agent reports (AgentDiag.tracking_ms).
+TRACKING_MAX_S = 86400
 
 # Finite and bounded: NaN and +-inf fail these bounds, so they are rejected at decode time.
 Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
@@ -128,6 +130,11 @@ class AgentDiag(Message, frozen=True, kw_only=True):
     counters: Annotated[dict[str, int], msgspec.Meta(max_length=256)] = {}
     controller: Annotated[dict[str, float], msgspec.Meta(max_length=256)] = {}
     final: bool = False
+    # position law in use ("baseline", "pid", "l1/projection", "l1/piecewise")
+    law: Annotated[str, msgspec.Meta(max_length=64)] = ""
+    # final diag only: mean squared distance (m^2) to the agent's own desired point, per whole
+    # second of sim time (index = second), so the world can take the RMS after settling
+    tracking_ms: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=TRACKING_MAX_S)] = ()
 
 
 class ChaosRequest(Message, frozen=True, kw_only=True):

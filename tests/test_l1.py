@@ -216,7 +216,7 @@ def test_l1_ramp_beats_pd():
     l1 = steady(run("l1", "ramp")[0])
     l1_state = steady(run("l1_state", "ramp")[0])
     assert pd > 0.5
-    assert l1 < 0.1 * pd  # velocity regressor (default): measured 0.056 m vs 0.92 m
+    assert l1 < 0.01 * pd  # velocity regressor (default): measured 0.0011 m vs 0.92 m
     assert l1_state < 0.01 * pd  # the paper's state regressor: measured 0.0010 m
 
 

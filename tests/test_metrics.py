@@ -44,3 +44,15 @@ def test_settling_index():
     assert m.settling_index(e, 0.5) == 4
     assert m.settling_index(np.array([0.1, 0.2]), 0.5) == 0
     assert m.settling_index(np.array([0.1, 0.9]), 0.5) is None
+
+
+def test_tracking_rms_after_settling_per_agent_and_pooled():
+    from zfleet.world.recorder import tracking_rms
+
+    rows = {"a": {"tracking_ms": [100.0, 4.0, 4.0]}, "b": {"tracking_ms": [9.0, 1.0, 1.0]},
+            "c": {"law": "baseline"}}
+    pooled = tracking_rms(rows, start_s=1.2)  # seconds 1 and 2 only
+    assert rows["a"]["tracking_rms_m"] == 2.0 and rows["b"]["tracking_rms_m"] == 1.0
+    assert "tracking_ms" not in rows["a"] and "tracking_rms_m" not in rows["c"]
+    assert pooled == np.sqrt((4 + 4 + 1 + 1) / 4)
+    assert tracking_rms({"c": {}}, 0.0) is None

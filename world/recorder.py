@@ -162,7 +162,28 @@ class Recorder:
         per_agent = summary.pop("per_agent")
         for aid, more in extra.pop("per_agent", {}).items():
             per_agent.setdefault(aid, {}).update(more)
+        t = arrays["t"]
+        start = summary["settling_time_s"]
+        if start is None:
+            start = 0.75 * float(t[-1]) if len(t) else 0.0
+        summary["tracking_rms_m"] = tracking_rms(per_agent, start)
         result = {**summary, **extra, "per_agent": per_agent}
         write_npz(out_dir / "trajectories.npz", arrays)
         write_json(out_dir / "metrics.json", result)
         return result
+
+
+def tracking_rms(per_agent: dict[str, dict[str, Any]], start_s: float) -> float | None:
+    """Each agent's RMS distance to its own desired point from ``start_s`` on (its row gets
+    ``tracking_rms_m``, the per-second ``tracking_ms`` it reported is dropped); returns the
+    RMS over all agents that reported, or None if none did."""
+    first = int(start_s)
+    pooled: list[float] = []
+    for row in per_agent.values():
+        ms = row.pop("tracking_ms", None)
+        if ms is None:
+            continue
+        after = [float(v) for v in ms[first:]] or [float(v) for v in ms[-1:]]
+        row["tracking_rms_m"] = float(np.sqrt(np.mean(after))) if after else None
+        pooled.extend(after)
+    return float(np.sqrt(np.mean(pooled))) if pooled else None

@@ -293,6 +293,8 @@ class WorldServer:
             if d is not None:
                 row["counters"] = dict(d.counters)
                 row["controller"] = dict(d.controller)
+                row["law"] = d.law
+                row["tracking_ms"] = list(d.tracking_ms)
                 agent_decode += d.counters.get("decode_errors", 0)
                 agent_rejected += d.counters.get("rejected", 0)
                 agent_dropped += d.counters.get("fault_dropped", 0)
