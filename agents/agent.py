@@ -85,7 +85,10 @@ class Agent:
         node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
         node.liveliness(k.alive("world", "*"), self._on_world_alive)
-        node.liveliness(k.alive("agent", "*"), self._on_agent_alive)
+        # one watcher per neighbour, not alive/agent/*: start-up events grow with the graph's
+        # edges instead of N^2 (issue 9)
+        for nid in spec.neighbours:
+            node.liveliness(k.alive("agent", nid), self._on_agent_alive)
         # Declared last: when the world sees this token, every subscription above exists.
         node.declare_token(k.alive("agent", spec.id))
 

@@ -21,7 +21,8 @@ def _baseline(spec: AgentSpec) -> PositionLaw:
 
 def _pid(spec: AgentSpec) -> PositionLaw:
     c = spec.controller
-    return PIDLaw(kp=c.kp, kd=c.kd, ki=c.ki)
+    # the agent's reference is a velocity field (flocking): integrate the velocity error
+    return PIDLaw(kp=c.kp, kd=c.kd, ki=c.ki, integrate="velocity")
 
 
 def _l1(spec: AgentSpec) -> PositionLaw:

@@ -9,7 +9,13 @@ from zfleet.middleware.messages import VehicleState
 
 
 class PIDLaw:
-    """a = a_ref + kp e_p + kd e_v + ki int(e_p), per NED axis, a PositionLaw.
+    """a = a_ref + kp e_p + kd e_v + ki int(e), per NED axis, a PositionLaw.
+
+    ``integrate`` names the error e the integrator sees: ``"position"`` (e = e_p, the textbook
+    PID on a position reference) or ``"velocity"`` (e = e_v): the agents give a velocity field
+    (``Reference.position`` = the measured position, so e_p = 0), and a PID integrating e_p there
+    would only ever integrate its anti-windup excess and keep the residue as a bias (measured:
+    formation RMS 0.475 m vs 0.068 m for the PD).
 
     Anti-windup, both: back-calculation (``applied`` feeds the saturation excess
     ``achieved - desired`` back into the integrator with gain ``k_aw``) and a clamp of the
@@ -23,7 +29,11 @@ class PIDLaw:
         ki: float = 0.4,
         i_limit: float = 2.0,
         k_aw: float = 1.0,
+        integrate: str = "position",
     ) -> None:
+        if integrate not in ("position", "velocity"):
+            raise ValueError(f"PIDLaw.integrate: 'position' or 'velocity', got {integrate!r}")
+        self.integrate = integrate
         if min(kp, kd, ki, i_limit) <= 0.0 or k_aw < 0.0:
             raise ValueError(f"PIDLaw: gains must be > 0 (k_aw >= 0), got kp={kp} kd={kd} "
                              f"ki={ki} i_limit={i_limit} k_aw={k_aw}")
@@ -46,7 +56,7 @@ class PIDLaw:
     def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
         e_p = np.asarray(ref.position, float) - np.asarray(state.position, float)
         e_v = np.asarray(ref.velocity, float) - np.asarray(state.velocity, float)
-        self.integral = self.integral + dt * e_p
+        self.integral = self.integral + dt * (e_p if self.integrate == "position" else e_v)
         lim = self.i_limit / self.ki
         self.integral = np.clip(self.integral, -lim, lim)
         self._dt = dt

@@ -62,3 +62,27 @@ def test_pid_integral_clamped_and_reset():
     assert law.diagnostics()["pid_integral_norm"] == 0.0
     with pytest.raises(ValueError):
         PIDLaw(ki=0.0)
+
+
+def test_velocity_integrator_removes_a_constant_force_under_a_velocity_field():
+    """Agents' references are velocity fields (position = measured): integrate e_v there."""
+    from zfleet.agents.control import Reference
+    from zfleet.middleware.messages import VehicleState
+
+    def run(law):
+        p, v, dt = 0.0, 0.0, 0.01
+        for k in range(3000):
+            s = VehicleState(k=k, t=k * dt, id="a", kind="uav", position=(p, 0.0, 0.0),
+                             velocity=(v, 0.0, 0.0))
+            v_ref = 1.0 * (2.0 - p)  # velocity field towards x = 2
+            a = law.accel(s, Reference(position=np.array([p, 0.0, 0.0]),
+                                       velocity=np.array([v_ref, 0.0, 0.0])), dt)
+            law.applied(a)
+            v += dt * (a[0] - 0.3)  # constant disturbance
+            p += dt * v
+        return abs(p - 2.0)
+
+    pd_like = run(PIDLaw(kp=1.0, kd=3.0, ki=0.1))  # e_p = 0: integrates nothing
+    pi = run(PIDLaw(kp=1.0, kd=3.0, ki=0.5, integrate="velocity"))
+    assert pd_like > 0.09  # 0.3 / 3 = 0.1 m of steady error
+    assert pi < 0.2 * pd_like, (pd_like, pi)
