@@ -13,6 +13,7 @@ $(BIN)/python:
 
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/python -m zfleet.world.fast
 	touch $(STAMP)
 
 demo: $(STAMP)

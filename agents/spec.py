@@ -49,7 +49,7 @@ class ControllerSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     predictor_input: Literal["realised", "delayed", "undelayed"] = "realised"
     kp: float = 1.0
     kd: float = 3.0
-    ki: float = 0.1
+    ki: float = 1.0  # PID: integral of the velocity error (the agents give a velocity field)
     max_accel: float = 2.0
 
 

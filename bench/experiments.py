@@ -69,6 +69,11 @@ def plan(duration: float) -> list[tuple[str, str, str, list[str]]]:
     return jobs
 
 
+def _key(label: str, scenario: str, law: str) -> tuple[str, str, str]:
+    """What identifies a run across sweeps (sets B and C: the label; set A: the scenario)."""
+    return label, scenario if label == "A" else "", law
+
+
 def fmt(v: Any) -> str:
     if v is None:
         return "—"
@@ -119,17 +124,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--only", help="run only sets starting with this letter (A, B or C)")
+    ap.add_argument("--laws", help="run only these laws, comma-separated (e.g. pid)")
     args = ap.parse_args()
     store = ROOT / "runs" / "experiments.json"
     store.parent.mkdir(exist_ok=True)
-    # runs of other sets (--only) are kept from the last sweep of the same duration
+    laws = set(args.laws.split(",")) if args.laws else None
+    jobs = [j for j in plan(args.duration) if (not args.only or j[0].startswith(args.only))
+            and (laws is None or j[2] in laws)]
+    # runs not repeated now (--only, --laws) are kept from the last sweep of the same duration
     old = json.loads(store.read_text()) if store.exists() else []
+    again = {_key(label, sc, law) for label, sc, law, _ in jobs}
     results: list[dict[str, Any]] = [
-        r for r in old if args.only and not r["set"].startswith(args.only)
-        and r.get("duration") == args.duration]
-    for label, sc, law, extra in plan(args.duration):
-        if args.only and not label.startswith(args.only):
-            continue
+        r for r in old if r.get("duration") == args.duration
+        and _key(r["set"], r["scenario"], r["law"]) not in again]
+    for label, sc, law, extra in jobs:
         r = run(sc, law, args.duration, extra)
         r["set"] = label
         results.append(r)

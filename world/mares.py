@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from zfleet.world import fast
 from zfleet.world.model import Environment
 from zfleet.world.quadrotor import _I1, _I2, cross, euler_rates, rotation_zyx
 
@@ -210,13 +211,18 @@ def kinematics_matrix_dot(euler: np.ndarray, nu: np.ndarray) -> np.ndarray:
 
 
 class Mares:
-    """Batch of MARES AUVs, paper eqs. (9)-(18); implements ``VehicleModel`` (kind "auv")."""
+    """Batch of MARES AUVs, paper eqs. (9)-(18); implements ``VehicleModel`` (kind "auv").
+
+    ``jit``: evaluate the derivative and the RK4 loop with the compiled kernels of
+    :mod:`zfleet.world.kernels` (None = when numba is available and ``ZFLEET_NO_JIT`` is
+    unset; False = always :meth:`derivative_numpy`, the reference).
+    """
 
     kind = "auv"
     state_dim = 12
     input_dim = 6
 
-    def __init__(self, params: MaresParams | None = None) -> None:
+    def __init__(self, params: MaresParams | None = None, jit: bool | None = None) -> None:
         self.params = params if params is not None else MaresParams()
         p = self.params
         self.m_rb = rigid_body_mass(p)
@@ -231,6 +237,7 @@ class Mares:
         self._moment_arm = (
             p.weight * np.asarray(p.r_g, float) - p.buoyancy * np.asarray(p.r_b, float)
         )[None, :]
+        self.jit = fast.resolve(jit)
 
     def initial_state(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Level attitude, zero yaw, body velocity = the given NED velocity, zero rates."""
@@ -284,8 +291,38 @@ class Mares:
         f += c[:, 4] @ self.m_a[:, :3].T
         return f
 
+    def _kernel_args(self, x: np.ndarray, u: np.ndarray, env: Environment) -> tuple | None:
+        """(kernels module, kernel arguments) when ``jit`` and the kernels load, else None."""
+        k = fast.kernels() if self.jit else None
+        if k is None:
+            return None
+        n = x.shape[0]
+        return k, (fast.rows(x, n, 12), fast.rows(u, n, 6), fast.rows(env.current, n, 3),
+                   fast.rows(env.force, n, 3), self.m_rb, self.m_a, self._mass_inv,
+                   self._d_quad, self._d_lin, float(self._dw), self._moment_arm[0])
+
     def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
-        """[eta', nu'] with eta' = J(eta) nu (eq. (16), (18)) and nu' from eq. (9)."""
+        """[eta', nu'] (eqs. (9), (16), (18)): the compiled kernel when ``jit``, else the
+        numpy reference :meth:`derivative_numpy`."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return self.derivative_numpy(x, u, env)
+        return ka[0].mares_derivative(*ka[1])
+
+    def integrate_steps(
+        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
+    ) -> np.ndarray | None:
+        """``steps`` RK4 steps of ``h`` in one compiled call, or None without the kernels."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return None
+        return ka[0].mares_integrate(*ka[1], int(steps), float(h))
+
+    def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
+        """[eta', nu'] with eta' = J(eta) nu (eq. (16), (18)) and nu' from eq. (9).
+
+        The numpy reference (and the fallback without numba) of the compiled kernels.
+        """
         rot = rotation_zyx(x[:, 3:6])
         out = np.empty_like(x)
         out[:, 6:] = (u - self.generalized_forces(x, env, rot)) @ self._mass_inv.T

@@ -85,9 +85,19 @@ def integrate(
     duration: float,
     max_dt: float,
 ) -> np.ndarray:
-    """Integrate over ``duration`` with RK4 sub-steps no longer than ``max_dt``."""
+    """Integrate over ``duration`` with RK4 sub-steps no longer than ``max_dt``.
+
+    A model with an ``integrate_steps(x, u, env, steps, h)`` method (the compiled kernels of
+    :mod:`zfleet.world.kernels`) runs all the sub-steps in one call; it returns None when its
+    kernels are off, and the sub-steps then go through :func:`rk4_step` and ``derivative``.
+    """
     steps = max(1, int(np.ceil(duration / max_dt - 1e-9)))
     h = duration / steps
+    fused = getattr(model, "integrate_steps", None)
+    if fused is not None:
+        out = fused(x, u, env, steps, h)
+        if out is not None:
+            return out
     for _ in range(steps):
         x = rk4_step(model, x, u, env, h)
     return x

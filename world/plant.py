@@ -74,6 +74,15 @@ class Plant:
             x0 = model.initial_state(pos, np.zeros_like(pos))
             self.groups.append(Group(model, np.array(idx), x0))
         self._where = {int(i): (g, row) for g in self.groups for row, i in enumerate(g.index)}
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Load (or compile) the models' numba kernels now, before the clock starts: one
+        throw-away sub-step of every group at its initial state (nothing is kept)."""
+        for g in self.groups:
+            n = len(g.index)
+            integrate(g.model, g.x.copy(), g.model.hover_input(n), Environment(n),
+                      self.spec.physics_dt, self.spec.physics_dt)
 
     @property
     def n(self) -> int:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from zfleet.world import fast
 from zfleet.world.model import Environment
 
 
@@ -125,17 +126,24 @@ def euler_rates(euler: np.ndarray, omega: np.ndarray) -> np.ndarray:
 
 
 class Quadrotor:
-    """Batch of quadrotors, paper eqs. (1)-(8); implements ``VehicleModel`` (kind "uav")."""
+    """Batch of quadrotors, paper eqs. (1)-(8); implements ``VehicleModel`` (kind "uav").
+
+    ``jit``: evaluate the derivative and the RK4 loop with the compiled kernels of
+    :mod:`zfleet.world.kernels` (None = when numba is available and ``ZFLEET_NO_JIT`` is
+    unset; False = always :meth:`derivative_numpy`, the reference).
+    """
 
     kind = "uav"
     state_dim = 12
     input_dim = 4
 
-    def __init__(self, params: QuadrotorParams | None = None) -> None:
+    def __init__(self, params: QuadrotorParams | None = None, jit: bool | None = None) -> None:
         self.params = params if params is not None else QuadrotorParams()
         p = self.params
         self._inertia = p.inertia
         self._mix = mixer_matrix(p.L, p.b, p.d)
+        self.jit = fast.resolve(jit)
+        self._prm = np.array([p.m, p.g, p.kt, p.kr, p.ir, p.ix, p.iy, p.iz], np.float64)
 
     def initial_state(self, position: np.ndarray, velocity: np.ndarray) -> np.ndarray:
         """Level attitude, zero yaw and body rates, at the given NED positions/velocities."""
@@ -151,8 +159,36 @@ class Quadrotor:
         omega_r = u[:, 0] - u[:, 1] + u[:, 2] - u[:, 3]  # eq. (6)
         return wrench[:, 3], wrench[:, 0:3], omega_r
 
+    def _kernel_args(self, x: np.ndarray, u: np.ndarray, env: Environment) -> tuple | None:
+        """(kernels module, kernel arguments) when ``jit`` and the kernels load, else None."""
+        k = fast.kernels() if self.jit else None
+        if k is None:
+            return None
+        n = x.shape[0]
+        return k, (fast.rows(x, n, 12), fast.rows(u, n, 4), fast.rows(env.wind, n, 3),
+                   fast.rows(env.force, n, 3), self.params.b, self._mix, self._prm)
+
     def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
-        """dx/dt from eqs. (1) (translation) and (5) (rotation); u is used as given."""
+        """dx/dt (eqs. (1), (5)): the compiled kernel when ``jit``, else the numpy reference."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return self.derivative_numpy(x, u, env)
+        return ka[0].quad_derivative(*ka[1])
+
+    def integrate_steps(
+        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
+    ) -> np.ndarray | None:
+        """``steps`` RK4 steps of ``h`` in one compiled call, or None without the kernels."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return None
+        return ka[0].quad_integrate(*ka[1], int(steps), float(h))
+
+    def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
+        """dx/dt from eqs. (1) (translation) and (5) (rotation); u is used as given.
+
+        The numpy reference (and the fallback without numba) of the compiled kernels.
+        """
         p = self.params
         v = x[:, 3:6]
         eul = x[:, 6:9]

@@ -1,0 +1,112 @@
+"""Whether the compiled (numba) physics kernels of :mod:`zfleet.world.kernels` are used.
+
+The kernels are an optional fast path: every model keeps its numpy ``derivative_numpy`` as the
+reference, and falls back to it when numba is not importable or when ``ZFLEET_NO_JIT=1``.
+numba is imported lazily, on the first compiled call, so processes that never integrate
+(agents, the CLI) do not pay for it. Compiled code is cached on disk (``cache=True``): next to
+the source when that is writable, else under ``NUMBA_CACHE_DIR`` (set here to a per-user
+temporary folder when the user did not choose one and the source folder is read-only).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import logging
+import os
+import tempfile
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+
+log = logging.getLogger("zfleet.world")
+
+_kernels: ModuleType | None = None
+_failed = False
+
+
+def jit_requested() -> bool:
+    """False when the environment forces the numpy path (``ZFLEET_NO_JIT`` = 1/true/yes)."""
+    return os.environ.get("ZFLEET_NO_JIT", "").strip().lower() not in ("1", "true", "yes")
+
+
+def jit_available() -> bool:
+    """numba is installed, not disabled by ``ZFLEET_NO_JIT`` and did not fail to load."""
+    return jit_requested() and not _failed and importlib.util.find_spec("numba") is not None
+
+
+def _ensure_cache_dir() -> None:
+    """Point numba's cache at a writable folder if the in-tree ``__pycache__`` is not."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    here = Path(__file__).resolve().parent
+    cache = here / "__pycache__"
+    try:
+        cache.mkdir(exist_ok=True)
+        writable = os.access(cache, os.W_OK)
+    except OSError:
+        writable = False
+    if not writable:
+        fallback = Path(tempfile.gettempdir()) / f"zfleet-numba-{os.getuid()}"
+        fallback.mkdir(parents=True, exist_ok=True)
+        os.environ["NUMBA_CACHE_DIR"] = str(fallback)
+
+
+def kernels() -> ModuleType | None:
+    """The compiled kernels module, or None (numpy path) when the JIT is not available."""
+    global _kernels, _failed
+    if _kernels is not None:
+        return _kernels
+    if not jit_available():
+        return None
+    try:
+        _ensure_cache_dir()
+        from zfleet.world import kernels as k
+    except Exception as exc:  # a broken numba install must not stop the world
+        _failed = True
+        log.warning("numba kernels unavailable (%s); using the numpy physics", exc)
+        return None
+    _kernels = k
+    return k
+
+
+def resolve(jit: bool | None) -> bool:
+    """A model's ``jit`` argument: None = use the kernels when available; True = require them."""
+    if jit is None:
+        return jit_available()
+    if jit and not jit_available():
+        raise RuntimeError("numba kernels requested (jit=True) but not available "
+                           "(numba not installed, or ZFLEET_NO_JIT=1)")
+    return bool(jit)
+
+
+def rows(a: np.ndarray, n: int, k: int) -> np.ndarray:
+    """``a`` as a C-contiguous float64 (n, k) array (broadcast if needed) for the kernels."""
+    a = np.asarray(a, np.float64)
+    if a.shape != (n, k):
+        a = np.broadcast_to(a, (n, k))
+    return np.ascontiguousarray(a)
+
+
+def warm_cache() -> bool:
+    """Compile (or load) every kernel once, so the first world of a fresh install does not pay
+    the compile time inside a run; True if the kernels are in use (``make`` calls this)."""
+    from zfleet.world.mares import Mares
+    from zfleet.world.model import Environment, integrate
+    from zfleet.world.quadrotor import Quadrotor
+
+    if kernels() is None:
+        return False
+    for model in (Quadrotor(), Mares()):
+        x = model.initial_state(np.zeros((1, 3)), np.zeros((1, 3)))
+        integrate(model, x, model.hover_input(1), Environment(1), 0.01, 0.002)
+    return True
+
+
+if __name__ == "__main__":
+    import time
+
+    t0 = time.monotonic()
+    used = warm_cache()
+    print(f"zfleet: physics kernels {'ready' if used else 'not used (numpy path)'} "
+          f"in {time.monotonic() - t0:.1f} s")
