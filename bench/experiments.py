@@ -88,9 +88,28 @@ def report(results: list[dict[str, Any]]) -> list[str]:
     out.append("| " + " | ".join(head) + " |")
     out.append("|" + "|".join(["---"] * 3 + ["---:"] * (len(head) - 3)) + "|")
     for r in results:
-        name = Path(r["scenario"]).stem if r["scenario"].endswith(".toml") else r["scenario"]
+        name = ("containment (generated)" if r["scenario"].endswith(".toml")
+                else r["scenario"])
         out.append("| " + " | ".join([r["set"], name, r["law"], *(fmt(r[k]) for k in KEYS),
                                       fmt(r["dropped"]), str(r["code"])]) + " |")
+    return out + [""] + ratios(results)
+
+
+def ratios(results: list[dict[str, Any]]) -> list[str]:
+    """L1 / baseline ratios of tracking RMSE and formation RMS per scenario (sets A and B)."""
+    by = {(r["set"], r["scenario"], r["law"]): r for r in results}
+    out = ["L1 / baseline, same scenario and seed (below 1: L1 better):", "",
+           "| set | scenario | tracking_rms_m L1/baseline | formation_rms_m L1/baseline |"
+           " z_rms_m L1/baseline |", "|---|---|---:|---:|---:|"]
+    for (label, sc, law), r in by.items():
+        base = by.get((label, sc, "baseline"))
+        if law != "l1" or base is None or label.startswith("C"):
+            continue
+        cells = []
+        for k in ("tracking_rms_m", "formation_rms_m", "z_rms_m"):
+            a, b = r.get(k), base.get(k)
+            cells.append(f"{a / b:.2f}" if a is not None and b else "—")
+        out.append(f"| {label} | {sc} | " + " | ".join(cells) + " |")
     return out + [""]
 
 
@@ -125,12 +144,15 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--only", help="run only sets starting with this letter (A, B or C)")
     ap.add_argument("--laws", help="run only these laws, comma-separated (e.g. pid)")
+    ap.add_argument("--report-only", action="store_true",
+                    help="run nothing: rewrite docs/EXPERIMENTS.md from runs/experiments.json")
     args = ap.parse_args()
     store = ROOT / "runs" / "experiments.json"
     store.parent.mkdir(exist_ok=True)
     laws = set(args.laws.split(",")) if args.laws else None
-    jobs = [j for j in plan(args.duration) if (not args.only or j[0].startswith(args.only))
-            and (laws is None or j[2] in laws)]
+    jobs = [] if args.report_only else [
+        j for j in plan(args.duration) if (not args.only or j[0].startswith(args.only))
+        and (laws is None or j[2] in laws)]
     # runs not repeated now (--only, --laws) are kept from the last sweep of the same duration
     old = json.loads(store.read_text()) if store.exists() else []
     again = {_key(label, sc, law) for label, sc, law, _ in jobs}

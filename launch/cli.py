@@ -52,12 +52,18 @@ def _load(source: str, sets: Sequence[str]):  # noqa: ANN202 - Scenario, importe
         raise UsageError(str(exc)) from None
 
 
-def _session(args: argparse.Namespace):  # noqa: ANN202 - zenoh.Session
+def _session(args: argparse.Namespace,  # noqa: ANN202 - zenoh.Session
+             connect_timeout_s: float | None = None):
+    """The process's Zenoh session. ``connect_timeout_s`` (a client's wait for its router)
+    defaults to 10 s; agents use the scenario's ``clock.start_timeout``: hundreds of sessions
+    opening at once on a loaded machine take longer than 10 s to be accepted."""
     from zfleet.middleware.session import open_session
 
+    overrides = ({"connect/timeout_ms": int(connect_timeout_s * 1000)}
+                 if connect_timeout_s and args.zmode == "client" else None)
     try:
         return open_session(args.zmode, connect=args.connect or (), listen=args.listen or (),
-                            config_file=args.zenoh_config)
+                            config_file=args.zenoh_config, overrides=overrides)
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from None
 
@@ -131,7 +137,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
         controller = build_controller(spec)
     except (ScenarioError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    node = Node(_session(args), args.id)
+    node = Node(_session(args, sc.clock.start_timeout), args.id)
     try:
         agent = Agent(node, spec, controller)
         _stop_on_signals(agent.stop)
@@ -185,7 +191,7 @@ def cmd_agents(args: argparse.Namespace) -> int:
         for spec, controller in built:
             if stopping.is_set():
                 break
-            node = Node(_session(args), spec.id)
+            node = Node(_session(args, sc.clock.start_timeout), spec.id)
             nodes.append(node)
             agent = Agent(node, spec, controller)
             agents.append(agent)

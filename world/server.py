@@ -188,8 +188,14 @@ class WorldServer:
         wanted = {self.keys.alive("agent", vid) for vid in self.ids}
         end = time.monotonic() + spec.start_timeout
         missing = wanted
+        next_query = time.monotonic() + 2.0
         while missing and not self._stop.is_set() and time.monotonic() < end:
             missing = self.agents.wait_for(wanted, min(0.2, max(0.0, end - time.monotonic())))
+            if missing and time.monotonic() >= next_query:
+                # the subscriber's history query can come back partial when hundreds of agents
+                # start at once on a loaded machine: ask again for the tokens that exist now
+                self._query_agent_tokens()
+                next_query = time.monotonic() + 2.0
         if missing:
             names = sorted(FleetKeys.last_chunk(m) for m in missing)
             why = "stopped" if self._stop.is_set() else f"not up after {spec.start_timeout:.0f} s"
@@ -269,6 +275,23 @@ class WorldServer:
             applied = self.delay.push(inputs)
             wind, current = self.disturbances.step(spec.dt)
             p.step(applied, wind, current, spec.dt, k)
+
+    def _query_agent_tokens(self) -> None:
+        """Add every agent liveliness token the router knows now to ``self.agents``."""
+        try:
+            replies = self.node.session.liveliness().get(self.keys.alive("agent", "*"),
+                                                        timeout=5.0)
+            found = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        except Exception as exc:  # a failed query is retried on the next round
+            log.debug("liveliness query failed: %r", exc)
+            return
+        with self.agents._cond:
+            new = found - self.agents.alive
+            self.agents.alive |= found
+            self.agents._cond.notify_all()
+        if new:
+            log.info("liveliness query found %d agent(s) the subscription had not", len(new))
+            self.cmds.notify()
 
     def _gather_final_diags(self, timeout: float) -> None:
         live = self._alive_agents()
