@@ -87,6 +87,10 @@ def report(results: list[dict[str, Any]]) -> list[str]:
     head = ["set", "scenario", "law", *KEYS, "dropped msgs", "exit"]
     out.append("| " + " | ".join(head) + " |")
     out.append("|" + "|".join(["---"] * 3 + ["---:"] * (len(head) - 3)) + "|")
+    order = {law: i for i, law in enumerate(["baseline", "pid", "l1"])}
+    results = sorted(results, key=lambda r: (
+        r["set"][0], r["set"], SIX.index(r["scenario"]) if r["scenario"] in SIX else 0,
+        order.get(r["law"], 9)))
     for r in results:
         name = ("containment (generated)" if r["scenario"].endswith(".toml")
                 else r["scenario"])
