@@ -13,8 +13,10 @@ follower that loses leaders re-targets to the remaining ones (or its backup lead
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -35,7 +37,7 @@ from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
 
 from . import flocking
 from .control import Cascade, Reference
-from .guidance import Path, convex_combination, project_into_hull
+from .guidance import Path, convex_combination_rows, project_into_hull
 from .spec import AgentSpec
 
 log = logging.getLogger("zfleet.agent")
@@ -59,14 +61,19 @@ class Agent:
             produced=lambda src, k: not self.plan.dropped("world", src, k))
         self.alive: set[str] = set(spec.neighbours)  # optimistic until liveliness says more
         self._leader_lost_logged: set[str] = set()
-        self._shape = np.zeros(3)  # containment: desired point minus the leaders' centroid
+        # containment: desired point minus the leaders' centroid
+        self._shape: Sequence[float] = (0.0, 0.0, 0.0)
         self.obstacles = np.zeros((0, 5))
+        self._obstacle_rows: list[list[float]] = []  # self.obstacles as rows of floats
+        self._obstacle_src = self.obstacles  # ... of this array
+        self._offset = tuple(float(x) for x in spec.offset)
+        self._weights: tuple[float, ...] | None = None  # the leaders' (default: equal)
         self._states: queue.Queue[VehicleState] = queue.Queue()
         self._stop = threading.Event()
         self._world_done = threading.Event()
         self._world_seen = False
         self._initialised = False
-        self._p_d: np.ndarray | None = None  # this tick's desired point (own reference)
+        self._p_d: Sequence[float] | None = None  # this tick's desired point (own reference)
         self._track_sq: list[float] = []  # per whole second: sum of |p - p_d|^2
         self._track_n: list[int] = []
         self.exit_code = EXIT_OK
@@ -174,8 +181,9 @@ class Agent:
         return tuple(s / n if n else 0.0 for s, n in zip(self._track_sq, self._track_n,
                                                           strict=True))
 
-    def _track(self, t: float, p: np.ndarray) -> None:
-        if self._p_d is None or not np.all(np.isfinite(self._p_d)):
+    def _track(self, t: float, p: Sequence[float]) -> None:
+        p_d = self._p_d
+        if p_d is None or not _finite(p_d):
             return
         sec = int(t)
         if sec >= TRACKING_MAX_S:
@@ -183,8 +191,8 @@ class Agent:
         while len(self._track_sq) <= sec:
             self._track_sq.append(0.0)
             self._track_n.append(0)
-        d = p - self._p_d
-        self._track_sq[sec] += float(d @ d)
+        dx, dy, dz = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
+        self._track_sq[sec] += dx * dx + dy * dy + dz * dz
         self._track_n[sec] += 1
 
     def _send_diag(self, state: VehicleState | None, final: bool) -> None:
@@ -213,13 +221,14 @@ class Agent:
         )
         nbrs = self.gather(state.k)
         ref = self.reference(state, nbrs)
-        self._track(state.t, np.asarray(state.position, float))
+        self._track(state.t, _floats(state.position))
         u = self.controller.command(state, ref, spec.dt)
-        if not np.all(np.isfinite(u)):
+        values = _floats(u)
+        if not _finite(values):
             self.node.counters.add("nonfinite_commands")
             self.node.ratelog.warning("nonfinite", "%s: non-finite command %s", spec.id, u)
-            u = np.zeros_like(u)
-        self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=tuple(map(float, u))))
+            values = [0.0] * len(values)
+        self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=tuple(values)))
 
     def gather(self, k: int) -> dict[str, SharedState]:
         """Every live neighbour's shared state for use at tick k (tick k-1, or what the fault
@@ -251,53 +260,97 @@ class Agent:
         remaining leaders' centroid and projected into their hull (renormalising the weights
         instead would collapse several followers onto one point).
         """
+        p_d, v_d = self._desired(t, nbrs)
+        return np.array(p_d, float), np.array(v_d, float)
+
+    def _desired(self, t: float,
+                 nbrs: dict[str, SharedState]) -> tuple[Sequence[float], Sequence[float]]:
+        """:meth:`desired` as float sequences (the per-tick path: numpy only once leaders are
+        lost)."""
         spec = self.spec
-        off = np.asarray(spec.offset, float)
+        off = self._offset
         if self.path is not None:
-            pos2, vel2 = self.path.at(t)
-            p_d = np.array([pos2[0], pos2[1], spec.cruise_z]) + off
-            return p_d, np.array([vel2[0], vel2[1], 0.0])
-        w = np.asarray(spec.weights or (1.0 / len(spec.leaders),) * len(spec.leaders))
-        live = [i for i, lid in enumerate(spec.leaders) if lid in nbrs]
-        lost = set(spec.leaders) - {spec.leaders[i] for i in live}
-        for lid in lost - self._leader_lost_logged:
-            log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
-        self._leader_lost_logged = lost
+            x, y, vx, vy = self.path.at_xy(t)
+            return (x + off[0], y + off[1], spec.cruise_z + off[2]), (vx, vy, 0.0)
+        if self._weights is None:
+            self._weights = tuple(float(x) for x in (
+                spec.weights or (1.0 / len(spec.leaders),) * len(spec.leaders)))
+        w = self._weights
+        leaders = spec.leaders
+        live = [i for i, lid in enumerate(leaders) if lid in nbrs]
+        if len(live) < len(leaders) or self._leader_lost_logged:
+            lost = set(leaders) - {leaders[i] for i in live}
+            for lid in lost - self._leader_lost_logged:
+                log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
+            self._leader_lost_logged = lost
         if not live:
             backup = spec.backup_leader
             if backup and backup in nbrs:
                 m = nbrs[backup]
-                p_d = np.asarray(m.position, float) + off
-                p_d[2] = spec.cruise_z + off[2]
-                return p_d, np.array([m.velocity[0], m.velocity[1], 0.0])
-            return np.full(3, np.nan), np.zeros(3)  # hold station
-        lp = np.array([nbrs[spec.leaders[i]].position for i in live], float)
-        lv = np.array([nbrs[spec.leaders[i]].velocity for i in live], float)
-        if len(live) == len(spec.leaders):
-            p_d, v_d = convex_combination(lp, w) + off, convex_combination(lv, w)
-            self._shape = p_d - lp.mean(axis=0)  # the star's offset from the centroid
-        else:
-            p_d = lp.mean(axis=0) + self._shape
-            p_d[:2] = project_into_hull(p_d[:2], lp[:, :2], margin=0.5)
-            v_d = lv.mean(axis=0)
-        p_d[2] = spec.cruise_z + off[2]
-        v_d[2] = 0.0
-        return p_d, v_d
+                p = m.position
+                return ((p[0] + off[0], p[1] + off[1], spec.cruise_z + off[2]),
+                        (m.velocity[0], m.velocity[1], 0.0))
+            return (math.nan,) * 3, (0.0, 0.0, 0.0)  # hold station
+        if len(live) == len(leaders):
+            lp = [nbrs[lid].position for lid in leaders]
+            lv = [nbrs[lid].velocity for lid in leaders]
+            cx, cy, cz = convex_combination_rows(lp, w)
+            vx, vy, _ = convex_combination_rows(lv, w)
+            p_d = (cx + off[0], cy + off[1], cz + off[2])
+            n = len(lp)
+            mx = my = mz = 0.0
+            for px, py, pz in lp:
+                mx += px
+                my += py
+                mz += pz
+            # the star's offset from the centroid
+            self._shape = (p_d[0] - mx / n, p_d[1] - my / n, p_d[2] - mz / n)
+            return (p_d[0], p_d[1], spec.cruise_z + off[2]), (vx, vy, 0.0)
+        lpa = np.array([nbrs[leaders[i]].position for i in live], float)
+        lva = np.array([nbrs[leaders[i]].velocity for i in live], float)
+        p_da = lpa.mean(axis=0) + np.asarray(self._shape, float)
+        p_da[:2] = project_into_hull(p_da[:2], lpa[:, :2], margin=0.5)
+        v_da = lva.mean(axis=0)
+        p_da[2] = spec.cruise_z + off[2]
+        v_da[2] = 0.0
+        return p_da.tolist(), v_da.tolist()
 
     def reference(self, state: VehicleState, nbrs: dict[str, SharedState]) -> Reference:
         """Flocking law (eq. 49) as a velocity reference around the desired point."""
-        p = np.asarray(state.position, float)
-        v = np.asarray(state.velocity, float)
-        p_d, v_d = self.desired(state.t, nbrs)
-        if not np.all(np.isfinite(p_d)):  # no leader data yet: hold station
+        p = _floats(state.position)
+        v = _floats(state.velocity)
+        p_d, v_d = self._desired(state.t, nbrs)
+        if not _finite(p_d):  # no leader data yet: hold station
             self._p_d = None
-            p_d, v_d = p.copy(), np.zeros(3)
+            p_d, v_d = p, (0.0, 0.0, 0.0)
         else:
             self._p_d = p_d
-        others = list(nbrs.values())
-        p_j = np.array([m.position for m in others]).reshape(-1, 3)
-        v_j = np.array([m.velocity for m in others]).reshape(-1, 3)
+        obstacles = self.obstacles  # (replaced whole by _on_obstacles)
+        if obstacles is not self._obstacle_src:
+            self._obstacle_rows = obstacles.reshape(-1, 5).tolist()
+            self._obstacle_src = obstacles
+        others = nbrs.values()
+        p_j = [m.position for m in others]
+        v_j = [m.velocity for m in others]
         g = self.spec.flocking
-        u_r = flocking.total(g, p, v, p_d, p_j, v_j, self.obstacles)
-        v_ref = flocking.velocity_reference(g, v_d, u_r)
-        return Reference(position=p, velocity=v_ref)
+        if len(p_j) <= flocking.ROWS_MAX and len(self._obstacle_rows) <= flocking.ROWS_MAX:
+            u_r = flocking.total_rows(g, p, v, p_d, p_j, v_j, self._obstacle_rows)
+        else:  # many rows: the vectorised law
+            u_r = flocking.total(g, np.asarray(p, float), np.asarray(v, float),
+                                 np.asarray(p_d, float), np.array(p_j, float).reshape(-1, 3),
+                                 np.array(v_j, float).reshape(-1, 3), obstacles).tolist()
+        v_ref = flocking.velocity_reference_rows(g, v_d, u_r)
+        return Reference(position=np.array(p, float), velocity=np.array(v_ref, float))
+
+
+def _floats(v: object) -> Sequence[float]:
+    """A vector (tuple from a message, array from a controller) as a sequence of floats."""
+    if type(v) is tuple and v and type(v[0]) is float:  # a message's vector
+        return v
+    if type(v) is np.ndarray:
+        return v.astype(float, copy=False).tolist()
+    return [float(x) for x in v]  # type: ignore[attr-defined]
+
+
+def _finite(v: Sequence[float]) -> bool:
+    return all(map(math.isfinite, v))

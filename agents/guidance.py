@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 
 import numpy as np
@@ -19,18 +20,31 @@ class Path:
         seg = np.diff(pts, axis=0)
         self.lengths = np.linalg.norm(seg, axis=1)
         self.cum = np.concatenate([[0.0], np.cumsum(self.lengths)])
+        self._pts = [tuple(p) for p in pts.tolist()]
+        self._cum = self.cum.tolist()
+        self._lengths = self.lengths.tolist()
 
     def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(position (2,), velocity (2,)) at time t."""
+        x, y, vx, vy = self.at_xy(t)
+        return np.array([x, y]), np.array([vx, vy])
+
+    def at_xy(self, t: float) -> tuple[float, float, float, float]:
+        """:meth:`at` on floats, (x, y, vx, vy): the agent's per-tick path (issue 9)."""
         s = max(0.0, t - self.spec.start_time) * self.spec.speed
-        if len(self.points) == 1 or s >= self.cum[-1]:
-            return self.points[-1].copy(), np.zeros(2)
-        i = int(np.searchsorted(self.cum, s, side="right") - 1)
-        i = min(max(i, 0), len(self.lengths) - 1)
-        direction = (self.points[i + 1] - self.points[i]) / max(self.lengths[i], 1e-12)
-        pos = self.points[i] + direction * (s - self.cum[i])
-        vel = direction * self.spec.speed if t >= self.spec.start_time else np.zeros(2)
-        return pos, vel
+        pts, cum, lengths = self._pts, self._cum, self._lengths
+        if len(pts) == 1 or s >= cum[-1]:
+            return pts[-1][0], pts[-1][1], 0.0, 0.0
+        i = bisect.bisect_right(cum, s) - 1
+        i = min(max(i, 0), len(lengths) - 1)
+        (ax, ay), (bx, by) = pts[i], pts[i + 1]
+        norm = max(lengths[i], 1e-12)
+        dx, dy = (bx - ax) / norm, (by - ay) / norm
+        along = s - cum[i]
+        x, y = ax + dx * along, ay + dy * along
+        if t >= self.spec.start_time:
+            return x, y, dx * self.spec.speed, dy * self.spec.speed
+        return x, y, 0.0, 0.0
 
 
 def convex_combination(
@@ -39,6 +53,18 @@ def convex_combination(
     """sum_j w_j p_j: a containment follower's desired point inside its leaders' hull."""
     w = np.asarray(weights, float)
     return (w[:, None] * np.asarray(points, float)).sum(axis=0)
+
+
+def convex_combination_rows(
+    points: Sequence[Sequence[float]], weights: Sequence[float]
+) -> tuple[float, float, float]:
+    """:func:`convex_combination` of 3-D points given as float rows (no numpy call)."""
+    sx = sy = sz = 0.0
+    for w, (x, y, z) in zip(weights, points, strict=True):
+        sx += w * x
+        sy += w * y
+        sz += w * z
+    return sx, sy, sz
 
 
 def project_into_hull(point: np.ndarray, vertices: np.ndarray, margin: float = 0.0) -> np.ndarray:

@@ -1,5 +1,8 @@
 """Part 1a: two-process pub/sub latency and throughput, zfleet vs raw zenoh vs CycloneDDS.
 
+``python -m bench`` runs it with everything else; ``python -m bench.pubsub`` runs it alone
+(``--cases``, ``--repeat N`` for medians of interleaved rounds; ``--help``).
+
 Every case spawns fresh ``python -m bench.peer`` processes. Zenoh cases run in one of two
 topologies, the same for zfleet and raw zenoh: ``router`` (both processes are clients of a
 router in this process, as ``zfleet run`` deploys them) and ``p2p`` (two peers, one listening on
@@ -8,6 +11,7 @@ loopback, no router). CycloneDDS is brokerless and runs on loopback only, unicas
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import statistics
@@ -219,27 +223,45 @@ def throughput(case: Case, router_ep: str | None, n: int, nsubs: int, domain: in
     res.send_rate[nsubs] = n / send if send > 0 else 0.0
 
 
+ALL_CASES = ("zfleet@router", "raw@router", "zfleet@p2p", "raw@p2p", "dds")
+
+
+def parse_case(label: str) -> Case:
+    """``zfleet@router`` -> Case("zfleet", "router"); ``dds`` -> Case("dds", "dds")."""
+    if label == "dds":
+        return Case("dds", "dds")
+    backend, _, topology = label.partition("@")
+    if backend not in ("zfleet", "raw") or topology not in ("router", "p2p"):
+        raise ValueError(f"unknown case {label!r}; known: {', '.join(ALL_CASES)}")
+    return Case(backend, topology)
+
+
 def run_all(n_ping: int, warmup: int, n_msgs: int, subs: tuple[int, ...],
-            with_dds: bool, log: Any = print, dds_msgs: int = 4000) -> list[Result]:
+            with_dds: bool, log: Any = print, dds_msgs: int = 4000,
+            cases: list[Case] | None = None) -> list[Result]:
     """Every case, in the same run, interleaved: latency first, then throughput. DDS sends
-    fewer messages (``dds_msgs``): at its rate here 20k would take ~20 s per case."""
+    fewer messages (``dds_msgs``): at its rate here 20k would take ~20 s per case.
+    ``n_ping=0`` / ``n_msgs=0`` skip latency / throughput."""
     from zfleet.middleware.session import open_router
 
-    cases = [Case("zfleet", "router"), Case("raw", "router"),
-             Case("zfleet", "p2p"), Case("raw", "p2p")]
-    if with_dds:
-        cases.append(Case("dds", "dds"))
+    if cases is None:
+        cases = [parse_case(c) for c in ALL_CASES if c != "dds" or with_dds]
+    elif not with_dds:
+        cases = [c for c in cases if c.backend != "dds"]
     domain = 20 + os.getpid() % 180
     router, endpoints = open_router()
     try:
         results: dict[str, Result] = {}
         for case in cases:
+            if not n_ping:
+                results[case.label] = Result(case.label)
+                continue
             t0 = time.monotonic()
             results[case.label] = latency(case, endpoints[0], n_ping, warmup, domain)
             r = results[case.label]
             log(f"  latency    {case.label:<14} p50 {_fmt(r.p50_us)} us  "
                 f"p99 {_fmt(r.p99_us)} us  ({time.monotonic() - t0:.1f} s){_err(r)}")
-        for nsubs in subs:
+        for nsubs in subs if n_msgs else ():
             for case in cases:
                 t0 = time.monotonic()
                 r = results[case.label]
@@ -260,3 +282,79 @@ def _fmt(x: float | None, nd: int = 1) -> str:
 
 def _err(r: Result) -> str:
     return f"  ERROR {r.error}" if r.error else ""
+
+
+# Ratios reported by ``python -m bench.pubsub`` (name, numerator, denominator, metric).
+RATIOS = (
+    ("throughput zfleet/raw router", "zfleet@router", "raw@router", "tput"),
+    ("throughput zfleet/raw p2p", "zfleet@p2p", "raw@p2p", "tput"),
+    ("throughput zfleet router/dds", "zfleet@router", "dds", "tput"),
+    ("throughput zfleet p2p/dds", "zfleet@p2p", "dds", "tput"),
+    ("p50 zfleet/raw router", "zfleet@router", "raw@router", "p50"),
+    ("p50 zfleet/raw p2p", "zfleet@p2p", "raw@p2p", "p50"),
+    ("p99 zfleet/raw router", "zfleet@router", "raw@router", "p99"),
+    ("p99 zfleet/raw p2p", "zfleet@p2p", "raw@p2p", "p99"),
+)
+
+
+def _metric(r: Result | None, metric: str) -> float | None:
+    if r is None or r.error:
+        return None
+    if metric == "tput":
+        return r.throughput.get(1)
+    return r.p50_us if metric == "p50" else r.p99_us
+
+
+def ratios(res: dict[str, Result]) -> dict[str, float]:
+    """The RATIOS that this run measured (both sides present, same run)."""
+    out: dict[str, float] = {}
+    for name, num, den, metric in RATIOS:
+        a, b = _metric(res.get(num), metric), _metric(res.get(den), metric)
+        if a is not None and b:
+            out[name] = a / b
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.pubsub",
+                                 description="Part 1a alone: two-process pub/sub latency and "
+                                             "throughput, zfleet vs raw zenoh vs CycloneDDS.")
+    ap.add_argument("--pings", type=int, default=2000, help="round trips per case (0: none)")
+    ap.add_argument("--msgs", type=int, default=20000,
+                    help="messages per throughput case (0: none)")
+    ap.add_argument("--subs", default="1", help="subscriber counts, e.g. 1,3")
+    ap.add_argument("--cases", default=",".join(ALL_CASES),
+                    help=f"comma-separated, from {','.join(ALL_CASES)}")
+    ap.add_argument("--no-dds", action="store_true")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds (every case once per round); medians of the ratios")
+    a = ap.parse_args(argv)
+    try:
+        cases = [parse_case(c.strip()) for c in a.cases.split(",") if c.strip()]
+    except ValueError as exc:
+        ap.error(str(exc))
+    with_dds = not a.no_dds and any(c.backend == "dds" for c in cases)
+    if with_dds and (why := dds_available()):
+        print(f"dds skipped: {why}")
+        with_dds = False
+    subs = tuple(int(x) for x in a.subs.split(",") if x)
+    rounds: list[dict[str, float]] = []
+    for i in range(a.repeat):
+        print(f"round {i + 1}/{a.repeat}, loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+              flush=True)
+        res = run_all(a.pings, max(10, a.pings // 10), a.msgs, subs, with_dds, cases=cases)
+        rounds.append(ratios({r.label: r for r in res}))
+        for name, value in rounds[-1].items():
+            print(f"  {name:<30} {value:.2f}x")
+    if a.repeat > 1:
+        print(f"median of {a.repeat} rounds:")
+        for name, *_ in RATIOS:
+            values = [r[name] for r in rounds if name in r]
+            if values:
+                print(f"  {name:<30} {statistics.median(values):.2f}x  "
+                      f"(min {min(values):.2f}, max {max(values):.2f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

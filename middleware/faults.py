@@ -91,16 +91,23 @@ class FaultPlan:
         self.dt = dt
         self._lock = threading.Lock()
         self.faults: list[Fault] = list(faults)
+        # the link faults with their indices, rebuilt when self.faults grows (it is asked per
+        # neighbour per tick; issue 9)
+        self._links: tuple[tuple[int, Fault], ...] = ()
+        self._links_of = -1  # len(self.faults) that _links was built for
 
     def add(self, fault: Fault) -> None:
         """Add a runtime fault (from `zfleet chaos`)."""
         with self._lock:
             self.faults.append(fault)
 
-    def _link_faults(self) -> list[tuple[int, Fault]]:
-        with self._lock:
-            return [(i, f) for i, f in enumerate(self.faults)
-                    if f.kind in ("drop", "delay", "partition")]
+    def _link_faults(self) -> tuple[tuple[int, Fault], ...]:
+        if self._links_of != len(self.faults):
+            with self._lock:
+                links = tuple((i, f) for i, f in enumerate(self.faults)
+                              if f.kind in ("drop", "delay", "partition"))
+                self._links, self._links_of = links, len(self.faults)
+        return self._links
 
     @property
     def empty(self) -> bool:
@@ -149,19 +156,45 @@ class TickStore:
         # state to src was dropped); a sample that was never produced is never waited for.
         self.produced = produced or (lambda _src, _tick: True)
         self._by_src: dict[str, dict[int, object]] = {s: {} for s in sources}
-        self._cond = threading.Condition()
+        # the sources whose table holds its ticks in increasing order (the usual arrival
+        # order): trimming then drops the first entries instead of sorting every put
+        self._in_order: dict[str, int] = {}  # source -> its newest tick
+        # the condition's own (re-entrant) lock, taken directly where nothing waits: the
+        # Condition's Python-level __enter__/__exit__ cost ~1 us per put and pick (issue 9)
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._waiting = 0  # threads in pick()/wait_until(): put() notifies only if any
         self.dropped = 0
 
     def put(self, src: str, k: int, sample: object) -> bool:
-        with self._cond:
+        with self._lock:
             table = self._by_src.get(src)
             if table is None:
                 return False
+            newest = self._in_order.get(src)
+            if not table:
+                self._in_order[src] = k
+            elif newest is not None and k not in table:
+                if k > newest:
+                    self._in_order[src] = k
+                else:
+                    del self._in_order[src]
             table[k] = sample
             if len(table) > self.keep:
-                for old in sorted(table)[: len(table) - self.keep]:
-                    del table[old]
-            self._cond.notify_all()
+                if src in self._in_order:
+                    while len(table) > self.keep:
+                        del table[next(iter(table))]
+                else:
+                    for old in sorted(table)[: len(table) - self.keep]:
+                        del table[old]
+                    # back in order (in place: pick() may be waiting on this dict)
+                    items = sorted(table.items())
+                    table.clear()
+                    table.update(items)
+                    if items:
+                        self._in_order[src] = items[-1][0]
+            if self._waiting:
+                self._cond.notify_all()
             return True
 
     def wanted_tick(self, src: str, k: int) -> int | None:
@@ -192,10 +225,16 @@ class TickStore:
             self.dropped += 1
         if want is None:
             return None, True
-        with self._cond:
+        with self._lock:
             table = self._by_src[src]
+            if want in table:
+                return table[want], True
             if alive:
-                self._cond.wait_for(lambda: want in table, timeout)
+                self._waiting += 1
+                try:
+                    self._cond.wait_for(lambda: want in table, timeout)
+                finally:
+                    self._waiting -= 1
             if want in table:
                 return table[want], True
             older = [t for t in table if t <= want]
@@ -205,7 +244,7 @@ class TickStore:
         """The sample src sent at tick k, else its newest one before k (None if none)."""
         if k is None:
             return None
-        with self._cond:
+        with self._lock:
             table = self._by_src.get(src) or {}
             if k in table:
                 return table[k]
@@ -213,13 +252,17 @@ class TickStore:
             return table[max(older)] if older else None
 
     def has(self, src: str, k: int) -> bool:
-        with self._cond:
+        with self._lock:
             return k in self._by_src.get(src, {})
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Wait (on this store's condition) until predicate() holds; True if it does."""
-        with self._cond:
-            return self._cond.wait_for(predicate, timeout)
+        with self._lock:
+            self._waiting += 1
+            try:
+                return self._cond.wait_for(predicate, timeout)
+            finally:
+                self._waiting -= 1
 
     def notify(self) -> None:
         """Wake waiters (e.g. when a source's liveliness changes)."""
@@ -227,6 +270,6 @@ class TickStore:
             self._cond.notify_all()
 
     def latest(self, src: str) -> object | None:
-        with self._cond:
+        with self._lock:
             table = self._by_src.get(src) or {}
             return table[max(table)] if table else None

@@ -67,6 +67,11 @@ class OwnershipArbiter:
     def offer(self, key: str, writer: str, strength: int, now: float) -> tuple[bool, Change | None]:
         """A sample of ``key`` from ``writer``: returns (deliver it?, ownership change)."""
         with self._lock:
+            if self._owner.get(key) == writer and self._strength.get(writer) == strength:
+                # The owner's own sample: nobody else became eligible (their samples, tokens and
+                # leases re-arbitrate when they change; time only makes writers ineligible).
+                self._last[key][writer] = now
+                return True, None
             self._strength[writer] = strength
             if writer not in self._alive:
                 self._alive[writer] = True

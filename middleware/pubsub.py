@@ -10,15 +10,24 @@ QoS beyond what Zenoh offers natively is enforced here (docs/QOS.md has the tabl
   ``@zfqos/<w|r>/<entity id>/<QoSProfile.to_token()>/<key>``; the other side checks the DDS
   request-vs-offered rules and raises ``incompatible_qos`` (a reader then drops that writer's
   samples);
-- every sample carries a Zenoh attachment ``[writer id, ownership strength, lifespan]``
-  (msgpack), never inside the msgspec payload;
+- every sample carries a Zenoh attachment: an 8-byte little-endian sequence number followed by
+  ``[writer id, ownership strength, lifespan, flags]`` (msgpack, the same bytes for every sample
+  of a writer), never inside the msgspec payload;
+- Zenoh *advanced* publishers / subscribers (cache, history, miss recovery) are used only where
+  the profile needs them: TRANSIENT_LOCAL (late joiners), and RELIABLE + KEEP_LAST, whose
+  writers DROP under congestion and recover from the cache. RELIABLE + KEEP_ALL writers BLOCK
+  instead, lose nothing, and are plain Zenoh publishers; their readers (and any RELIABLE reader
+  of a writer without miss detection) raise ``sample_lost`` on gaps of the attachment sequence;
 - EXCLUSIVE ownership, deadline, lifespan and MANUAL_BY_TOPIC leases are enforced on the reader
-  side, deadline and lease also on the writer side, by one timer thread per node.
+  side, deadline and lease also on the writer side, by one QoS timer thread per process
+  (:data:`TIMER`, shared by every node; it runs while a node has something to check).
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import struct
 import threading
 import time
 from collections import defaultdict, deque
@@ -51,15 +60,24 @@ T = TypeVar("T", bound=msgspec.Struct)
 log = logging.getLogger("zfleet.pubsub")
 
 DISCOVERY_ROOT = "@zfqos"
-# Samples a RELIABLE KEEP_ALL writer keeps for miss recovery (KEEP_LAST keeps ``depth``).
+# Samples a TRANSIENT_LOCAL KEEP_ALL writer keeps for late joiners (KEEP_LAST keeps ``depth``).
 KEEP_ALL_RECOVERY_CACHE = 64
-# Sporadic heartbeat period of RELIABLE writers (last-sample miss detection), seconds.
+# Sporadic heartbeat period of advanced RELIABLE writers (last-sample miss detection), seconds.
 HEARTBEAT_S = 0.5
 TICK_S = 0.01
 EventCallback = Callable[[QosEvent], None]
 # Events logged as (rate-limited) warnings; the others (liveliness, ownership) at debug level.
 _WARN_EVENTS = frozenset({"deadline_missed", "sample_lost", "blocking_timeout", "liveliness_lost",
                           "lifespan_expired"})
+# Attachment: sequence number (u64 LE, first sample 1), then the writer's constant msgpack part.
+_SEQ = struct.Struct("<Q")
+SEQ_BYTES = _SEQ.size
+# Attachment flags: the writer is an advanced publisher with Zenoh sample-miss detection.
+FLAG_MISS_DETECTION = 1
+# Distinct writers a subscriber remembers attachments of (a bound against garbage senders).
+MAX_WRITERS = 1024
+_monotonic = time.monotonic
+_wall = time.time
 
 
 class Counters:
@@ -103,6 +121,18 @@ def _reliability(qos: QoSProfile) -> zenoh.Reliability:
     return zenoh.Reliability.BEST_EFFORT
 
 
+def uses_advanced(qos: QoSProfile) -> bool:
+    """Whether a writer / reader of ``qos`` is a Zenoh advanced publisher / subscriber.
+
+    TRANSIENT_LOCAL needs the cache and history query; RELIABLE + KEEP_LAST writers DROP under
+    congestion, so they keep a cache for miss recovery. RELIABLE + KEEP_ALL writers BLOCK (they
+    lose nothing) and BEST_EFFORT promises nothing: both are plain Zenoh entities.
+    """
+    if qos.durability is Durability.TRANSIENT_LOCAL:
+        return True
+    return qos.reliability is Reliability.RELIABLE and not qos.blocks_when_congested
+
+
 def _entity_id(gid: Any) -> str:
     return f"{gid.zid}.{gid.eid}"
 
@@ -122,7 +152,68 @@ def _min_opt(a: float | None, b: float | None) -> float | None:
     return a if b is None else min(a, b)
 
 
-_attach_decoder = msgspec.msgpack.Decoder(tuple[str, int, float | None])
+_attach_decoder = msgspec.msgpack.Decoder(tuple[str, int, float | None, int])
+
+
+class QosTimer:
+    """The process-wide QoS timer: one thread ticks every registered node each ``period``.
+
+    Nodes register when they first have something to check (a deadline, a lease, an EXCLUSIVE
+    arbiter with a deadline) and unregister on close; the thread starts with the first node
+    and stops (joined, unless it is the caller) when the last one leaves.
+    """
+
+    def __init__(self, period: float = TICK_S) -> None:
+        self.period = period
+        self._lock = threading.Lock()
+        self._nodes: tuple[Node, ...] = ()  # replaced, never mutated: read without the lock
+        self._thread: threading.Thread | None = None
+        self._stop: threading.Event | None = None
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None
+
+    def add(self, node: Node) -> None:
+        with self._lock:
+            if node in self._nodes:
+                return
+            self._nodes = (*self._nodes, node)
+            if self._thread is None:
+                self._stop = threading.Event()
+                self._thread = threading.Thread(target=self._run, args=(self._stop,),
+                                                daemon=True, name="zfleet-qos")
+                self._thread.start()
+
+    def remove(self, node: Node) -> None:
+        with self._lock:
+            if node not in self._nodes:
+                return
+            self._nodes = tuple(n for n in self._nodes if n is not node)
+            if self._nodes or self._thread is None:
+                return
+            thread, stop = self._thread, self._stop
+            self._thread = self._stop = None
+        assert stop is not None
+        stop.set()
+        if thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+
+    def _run(self, stop: threading.Event) -> None:
+        while not stop.wait(self.period):
+            now = _monotonic()
+            for node in self._nodes:
+                node._tick(now)
+
+    def _after_fork(self) -> None:
+        self._lock = threading.Lock()
+        self._nodes = ()
+        self._thread = self._stop = None
+
+
+TIMER = QosTimer()
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=TIMER._after_fork)
 
 
 class _Entity:
@@ -131,6 +222,7 @@ class _Entity:
     role = "?"
     key: str
     qos: QoSProfile
+    needs_tick = False  # whether the QoS timer must call _tick
 
     def __init__(self, node: Node, on_event: EventCallback | None) -> None:
         self._node = node
@@ -162,7 +254,7 @@ class _Entity:
         raise NotImplementedError
 
     def _tick(self, now: float) -> None:
-        """Timer hook (deadline, lease); called every TICK_S by the node's timer thread."""
+        """Timer hook (deadline, lease); called every TICK_S by the QoS timer thread."""
 
     def undeclare(self) -> None:
         self._node._forget(self)
@@ -177,7 +269,7 @@ class Publisher(_Entity, Generic[T]):
 
     ``put`` returns False when it blocked longer than ``qos.max_blocking_time`` (the sample was
     still sent: Zenoh cannot abort a blocked put without closing the transport); that also raises
-    a ``blocking_timeout`` event.
+    a ``blocking_timeout`` event. Concurrent ``put`` calls on one publisher are safe.
     """
 
     role = "w"
@@ -187,14 +279,16 @@ class Publisher(_Entity, Generic[T]):
         super().__init__(node, on_event)
         self.key = key
         self.qos = qos
-        self._encoder = msgspec.msgpack.Encoder()
+        self._encode = msgspec.msgpack.Encoder().encode
         common: dict[str, Any] = {
             "congestion_control": _congestion(qos),
             "reliability": _reliability(qos),
         }
         reliable = qos.reliability is Reliability.RELIABLE
         latched = qos.durability is Durability.TRANSIENT_LOCAL
-        if reliable or latched:
+        self.advanced = uses_advanced(qos)
+        miss_detection = self.advanced and reliable
+        if self.advanced:
             depth = qos.depth if qos.history is History.KEEP_LAST else KEEP_ALL_RECOVERY_CACHE
             self._pub: Any = zext.declare_advanced_publisher(
                 node.session,
@@ -206,15 +300,27 @@ class Publisher(_Entity, Generic[T]):
                     ),
                 ),
                 sample_miss_detection=(zext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S)
-                                       if reliable else None),
+                                       if miss_detection else None),
                 publisher_detection=latched,
                 **common,
             )
         else:
             self._pub = node.session.declare_publisher(key, **common)
+        self._zput = self._pub.put
         self.id = _entity_id(self._pub.id)
         strength = qos.ownership_strength if qos.ownership is Ownership.EXCLUSIVE else 0
-        self._attachment = msgspec.msgpack.encode((self.id, strength, qos.lifespan))
+        flags = FLAG_MISS_DETECTION if miss_detection else 0
+        # The constant part of the attachment; put() prefixes the sequence number.
+        self._attach_tail = msgspec.msgpack.encode((self.id, strength, qos.lifespan, flags))
+        self._seq = 0
+        self._seq_lock = threading.RLock()
+        self._pack_seq = _SEQ.pack
+        self._timed = qos.blocks_when_congested  # only BLOCK puts can block
+        self._manual = (qos.lease is not None
+                        and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC)
+        self._deadline = qos.deadline
+        self._max_blocking = qos.max_blocking_time
+        self.needs_tick = self._deadline is not None or self._manual
         self.sent = 0
         self.blocking_timeouts = 0
         self.deadline_missed = 0
@@ -225,24 +331,46 @@ class Publisher(_Entity, Generic[T]):
         self._declare_discovery()
         node._register(self)
 
+    @property
+    def sequence(self) -> int:
+        """The sequence number of the last sample put (0 before the first)."""
+        return self._seq
+
     def put(self, msg: T) -> bool:
         """Publish ``msg``; False if the put blocked longer than ``max_blocking_time``."""
-        payload = self._encoder.encode(msg)
-        t0 = time.monotonic()
-        self._pub.put(payload, attachment=self._attachment)
-        t1 = time.monotonic()
-        self.sent += 1
-        self._last_put = t1
-        if self.qos.deadline is not None:
-            self._deadline_next = t1 + self.qos.deadline
-        self._lease_lost = False
+        payload = self._encode(msg)
+        # The lock keeps sequence numbers in sending order when threads share a publisher
+        # (uncontended acquire/release: ~0.1 us; ``with`` costs twice that). Reentrant: a
+        # signal handler may put again.
+        lock = self._seq_lock
+        lock.acquire()
+        try:
+            seq = self._seq = self._seq + 1
+            attachment = self._pack_seq(seq) + self._attach_tail
+            if self._timed:
+                t0 = _monotonic()
+                self._zput(payload, attachment=attachment)
+                t1 = _monotonic()
+            else:
+                self._zput(payload, attachment=attachment)
+                t0 = t1 = 0.0
+            self.sent += 1
+        finally:
+            lock.release()
+        if self._deadline is not None or self._manual:
+            now = t1 or _monotonic()
+            self._last_put = now
+            if self._deadline is not None:
+                self._deadline_next = now + self._deadline
+            self._lease_lost = False
         blocked = t1 - t0
-        if blocked > self.qos.max_blocking_time and self.qos.blocks_when_congested:
-            self.blocking_timeouts += 1
+        if blocked > self._max_blocking:  # only BLOCK puts are timed
+            with self._seq_lock:
+                self.blocking_timeouts += 1
+                total = self.blocking_timeouts
             self._emit(BlockingTimeout(
                 side="writer", key=self.key, policy="reliability", t=time.time(),
-                blocked=blocked, max_blocking_time=self.qos.max_blocking_time,
-                total_count=self.blocking_timeouts))
+                blocked=blocked, max_blocking_time=self._max_blocking, total_count=total))
             return False
         return True
 
@@ -267,9 +395,8 @@ class Publisher(_Entity, Generic[T]):
                                       t=time.time(), deadline=dl,
                                       total_count=self.deadline_missed, writer=self.id))
         lease = self.qos.lease
-        if (lease is not None and self.qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
-                and self._last_put is not None and not self._lease_lost
-                and now - self._last_put > lease):
+        if (self._manual and lease is not None and self._last_put is not None
+                and not self._lease_lost and now - self._last_put > lease):
             self._lease_lost = True
             self.liveliness_lost += 1
             self._emit(LivelinessLost(side="writer", key=self.key, policy="liveliness",
@@ -290,6 +417,19 @@ class _WriterState:
         self.alive = True
         self.last: float | None = None
         self.matched = False
+
+
+class _WriterInfo:
+    """What a subscriber knows from one writer's attachment (cached by its constant part)."""
+
+    __slots__ = ("writer", "strength", "span", "check_seq", "seq")
+
+    def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool) -> None:
+        self.writer = writer
+        self.strength = strength
+        self.span = span  # min(reader, writer) lifespan
+        self.check_seq = check_seq  # this reader detects gaps of this writer itself
+        self.seq = 0  # last sequence number seen (0: none yet)
 
 
 class Subscriber(_Entity, Generic[T]):
@@ -318,8 +458,12 @@ class Subscriber(_Entity, Generic[T]):
         self.key = key
         self.qos = qos
         self._keyexpr = zenoh.KeyExpr(key)
-        self._decoder = msgspec.msgpack.Decoder(msg_type)
-        self._attachments: dict[bytes, tuple[str, int, float | None]] = {}
+        # A key without wildcards only ever matches itself: no per-sample key string.
+        self._fixed_key = "" if "*" in key else str(self._keyexpr)
+        self._decode = msgspec.msgpack.Decoder(msg_type).decode
+        self._infos: dict[bytes, _WriterInfo] = {}  # attachment tail -> writer info
+        self._info_tails: dict[str, bytes] = {}  # writer id -> attachment tail
+        self._anonymous = _WriterInfo("", 0, qos.lifespan, False)
         self._callback = callback
         self._info_callback = info_callback
         self._lock = threading.Lock()
@@ -327,6 +471,7 @@ class Subscriber(_Entity, Generic[T]):
         self._depth = depth
         self._per_key: dict[str, deque[tuple[float | None, T]]] = {}
         self._writers: dict[str, _WriterState] = {}
+        self._deadline = qos.deadline
         self._deadline_next: dict[str, float] = {}
         self._arbiter = (OwnershipArbiter(qos.deadline)
                          if qos.ownership is Ownership.EXCLUSIVE else None)
@@ -340,9 +485,24 @@ class Subscriber(_Entity, Generic[T]):
         self._miss: Any = None
         reliable = qos.reliability is Reliability.RELIABLE
         latched = qos.durability is Durability.TRANSIENT_LOCAL
-        # VOLATILE readers drop samples written before they existed (source timestamps).
-        self._volatile_since = None if latched else time.time()
-        if reliable or latched:
+        self.advanced = uses_advanced(qos)
+        self._reliable = reliable
+        self._recovers = self.advanced and reliable  # Zenoh miss detection + recovery
+        # An advanced VOLATILE reader drops samples written before it existed (source
+        # timestamps): miss recovery would replay the writers' caches to it. Plain readers
+        # never get replays.
+        self._volatile_since = time.time() if self.advanced and not latched else None
+        # Per-sample work that is only done when some policy needs it.
+        self._need_time = (self._volatile_since is not None or info_callback is not None
+                           or (depth > 0 and qos.lifespan is not None))
+        self._track = (qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
+                       and qos.lease is not None)  # per-writer last-sample times (leases)
+        self.needs_tick = self._deadline is not None or self._track
+        # No per-sample policy at all (but a writer's lifespan, incompatible writers and leases
+        # learnt later, checked per sample): the fast path of _on_sample.
+        self._plain = (callback is not None and not self._need_time and not depth
+                       and self._deadline is None and self._arbiter is None)
+        if self.advanced:
             history = (zext.HistoryConfig(detect_late_publishers=True, max_samples=qos.depth,
                                           max_age=qos.lifespan) if latched else None)
             self._sub: Any = zext.declare_advanced_subscriber(
@@ -369,6 +529,9 @@ class Subscriber(_Entity, Generic[T]):
             self._incompatible.discard(remote)
             with self._lock:
                 w = self._writers.pop(remote, None)
+                tail = self._info_tails.pop(remote, None)
+                if tail is not None:
+                    self._infos.pop(tail, None)
             if w is not None and w.matched and w.alive:
                 self._liveliness(remote, False, "token gone")
             if self._arbiter is not None:
@@ -378,6 +541,11 @@ class Subscriber(_Entity, Generic[T]):
         if bad:
             self._remote_incompatible(remote, key, qos, self.qos, bad)
             return
+        if (not self._track and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
+                and qos.lease is not None):
+            self._track = True  # this writer's lease is checked from now on
+            self.needs_tick = True
+            self._node._start_ticking(self)
         with self._lock:
             w = self._writers.get(remote)
             if w is None:
@@ -415,52 +583,102 @@ class Subscriber(_Entity, Generic[T]):
             return self.qos.lease
         return None
 
-    def _on_miss(self, miss: Any) -> None:
-        writer = _entity_id(miss.source)
+    def _lost(self, writer: str, count: int) -> None:
         with self._lock:
-            self.samples_lost += int(miss.nb)
+            self.samples_lost += count
             total = self.samples_lost
         self._emit(SampleLost(side="reader", key=self.key, policy="reliability", t=time.time(),
-                              writer=writer, count=int(miss.nb), total_count=total))
+                              writer=writer, count=count, total_count=total))
+
+    def _on_miss(self, miss: Any) -> None:
+        self._lost(_entity_id(miss.source), int(miss.nb))
 
     # ---- samples -----------------------------------------------------------------------------
+    def _writer_info(self, raw: bytes) -> _WriterInfo:
+        """Decode (once per writer) the constant part of an attachment."""
+        tail = raw[SEQ_BYTES:]
+        try:
+            if len(raw) <= SEQ_BYTES:
+                raise ValueError("short attachment")
+            writer, strength, lifespan, flags = _attach_decoder.decode(tail)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
+            info = self._anonymous
+        else:
+            # Gaps are this reader's to detect unless Zenoh's miss detection covers the pair.
+            check = self._reliable and not (self._recovers and flags & FLAG_MISS_DETECTION)
+            info = _WriterInfo(writer, strength, _min_opt(self.qos.lifespan, lifespan), check)
+        with self._lock:
+            if len(self._infos) < MAX_WRITERS:
+                self._infos[tail] = info
+                if info.writer:
+                    self._info_tails[info.writer] = tail
+        return info
+
+    def _bad_payload(self, key: str, exc: Exception) -> None:
+        self.decode_errors += 1
+        self._node.counters.add("decode_errors")
+        self._node.ratelog.warning(f"decode:{key}", "undecodable payload on %s: %s", key, exc)
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        writer, strength, lifespan = "", 0, None
+        # The hot path: every policy test below is one attribute check when it is off.
+        key = self._fixed_key or str(sample.key_expr)
         att = sample.attachment
-        if att is not None:
+        if att is None:
+            info = self._anonymous
+        else:
             raw = att.to_bytes()
-            cached = self._attachments.get(raw)  # a writer sends the same bytes every time
-            if cached is None:
-                try:
-                    cached = _attach_decoder.decode(raw)
-                except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError):
-                    cached = ("", 0, None)
-                if len(self._attachments) < 1024:
-                    self._attachments[raw] = cached
-            writer, strength, lifespan = cached
-        if writer and writer in self._incompatible:
+            info = self._infos.get(raw[SEQ_BYTES:]) or self._writer_info(raw)
+            if info.check_seq:
+                seq = _SEQ.unpack_from(raw)[0]
+                last = info.seq
+                if seq > last:
+                    info.seq = seq
+                    if last and seq != last + 1:
+                        self._lost(info.writer, seq - last - 1)
+        if self._plain and info.span is None and not self._incompatible and not self._track:
+            # No policy to apply to this sample: decode and deliver (the common case).
+            data = sample.payload.to_bytes()
+            if len(data) > MAX_PAYLOAD_BYTES:  # size cap before any decoding
+                self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
+                                                  f"{MAX_PAYLOAD_BYTES} cap"))
+                return
+            try:
+                msg = self._decode(data)
+            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
+                self._bad_payload(key, exc)
+                return
+            self.received += 1
+            try:
+                self._callback(msg, key)  # type: ignore[misc]  # _plain: there is one
+            except Exception as exc:  # never raise into Zenoh's thread
+                self._callback_failed(key, exc)
+            return
+        writer = info.writer
+        if self._incompatible and writer in self._incompatible:
             self._node.counters.add("incompatible_dropped")
             return
         src_time: float | None = None
-        ts = sample.timestamp
-        if ts is not None:
-            src_time = ts.get_time().timestamp()
-        if (self._volatile_since is not None and src_time is not None
-                and src_time < self._volatile_since):
-            # Miss recovery replays a writer's cache to new readers: VOLATILE must not see it.
-            self._node.counters.add("volatile_dropped")
-            return
-        span = _min_opt(self.qos.lifespan, lifespan)
-        if span is not None and src_time is not None:
-            age = time.time() - src_time
-            if age > span:
-                self._node.counters.add("lifespan_dropped")
-                self._emit(LifespanExpired(side="reader", key=key, policy="lifespan",
-                                           t=time.time(), writer=writer, age=age, lifespan=span))
-                return
-        now = time.monotonic()
-        if writer:
+        span = info.span
+        if self._need_time or span is not None:
+            ts = sample.timestamp
+            if ts is not None:
+                src_time = ts.get_time_as_ntp64().as_secs_f64()
+                if self._volatile_since is not None and src_time < self._volatile_since:
+                    # Miss recovery replays a writer's cache to new readers: VOLATILE must not
+                    # see it.
+                    self._node.counters.add("volatile_dropped")
+                    return
+                if span is not None:
+                    age = _wall() - src_time
+                    if age > span:
+                        self._node.counters.add("lifespan_dropped")
+                        self._emit(LifespanExpired(side="reader", key=key, policy="lifespan",
+                                                   t=_wall(), writer=writer, age=age,
+                                                   lifespan=span))
+                        return
+        arbiter = self._arbiter
+        now = _monotonic() if (self._track or arbiter is not None or self._deadline) else 0.0
+        if self._track and writer:
             back = False
             with self._lock:
                 w = self._writers.get(writer)
@@ -471,45 +689,45 @@ class Subscriber(_Entity, Generic[T]):
                     w.alive = back = True
             if back:
                 self._liveliness(writer, True, "sample after lease expiry")
-                if self._arbiter is not None:
-                    self._ownership(self._arbiter.set_alive(writer, True, now, "writer back"))
-        if self._arbiter is not None:
-            accept, change = self._arbiter.offer(key, writer, strength, now)
+                if arbiter is not None:
+                    self._ownership(arbiter.set_alive(writer, True, now, "writer back"))
+        if arbiter is not None:
+            accept, change = arbiter.offer(key, writer, info.strength, now)
             if change is not None:
                 self._ownership([change])
             if not accept:
                 self._node.counters.add("ownership_dropped")
                 return
         data = sample.payload.to_bytes()
+        if len(data) > MAX_PAYLOAD_BYTES:  # size cap before any decoding
+            self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
+                                              f"{MAX_PAYLOAD_BYTES} cap"))
+            return
         try:
-            if len(data) > MAX_PAYLOAD_BYTES:  # size cap before any decoding
-                raise ValueError(f"{len(data)} bytes is over the {MAX_PAYLOAD_BYTES} cap")
-            msg = self._decoder.decode(data)
+            msg = self._decode(data)
         except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
-            self.decode_errors += 1
-            self._node.counters.add("decode_errors")
-            self._node.ratelog.warning(f"decode:{key}", "undecodable payload on %s: %s", key, exc)
+            self._bad_payload(key, exc)
             return
         self.received += 1
-        if self._depth or self.qos.deadline is not None:
+        if self._depth:
+            q = self._per_key.get(key)
+            if q is None:
+                q = self._per_key.setdefault(key, deque(maxlen=self._depth))
+            q.append((src_time, msg))  # deque.append is atomic; readers copy with tuple()
+        if self._deadline is not None:
             with self._lock:
-                if self._depth:
-                    q = self._per_key.get(key)
-                    if q is None:
-                        q = self._per_key[key] = deque(maxlen=self._depth)
-                    q.append((src_time, msg))
-                if self.qos.deadline is not None:
-                    self._deadline_next[key] = now + self.qos.deadline
+                self._deadline_next[key] = now + self._deadline
         try:
             if self._callback is not None:
                 self._callback(msg, key)
             if self._info_callback is not None:
-                self._info_callback(msg, SampleInfo(key, writer, strength, src_time))
+                self._info_callback(msg, SampleInfo(key, writer, info.strength, src_time))
         except Exception as exc:  # never raise into Zenoh's thread
-            self._node.counters.add("callback_errors")
-            self._node.ratelog.warning(
-                f"callback:{self.key}", "callback for %s failed: %r", key, exc
-            )
+            self._callback_failed(key, exc)
+
+    def _callback_failed(self, key: str, exc: Exception) -> None:
+        self._node.counters.add("callback_errors")
+        self._node.ratelog.warning(f"callback:{self.key}", "callback for %s failed: %r", key, exc)
 
     def _tick(self, now: float) -> None:
         dl = self.qos.deadline
@@ -525,22 +743,26 @@ class Subscriber(_Entity, Generic[T]):
             for key in missed:
                 self._emit(DeadlineMissed(side="reader", key=key, policy="deadline",
                                           t=time.time(), deadline=dl, total_count=total))
-        expired: list[str] = []
-        with self._lock:
-            for wid, w in self._writers.items():
-                lease = self._lease_of(w)
-                if lease is not None and w.alive and w.last is not None and now - w.last > lease:
-                    w.alive = False
-                    expired.append(wid)
-        for wid in expired:
-            self._liveliness(wid, False, "lease expired")
-            if self._arbiter is not None:
-                self._ownership(self._arbiter.set_alive(wid, False, now, "owner's lease expired"))
+        if self._track:
+            expired: list[str] = []
+            with self._lock:
+                for wid, w in self._writers.items():
+                    lease = self._lease_of(w)
+                    if (lease is not None and w.alive and w.last is not None
+                            and now - w.last > lease):
+                        w.alive = False
+                        expired.append(wid)
+            for wid in expired:
+                self._liveliness(wid, False, "lease expired")
+                if self._arbiter is not None:
+                    self._ownership(self._arbiter.set_alive(wid, False, now,
+                                                            "owner's lease expired"))
         if self._arbiter is not None:
             self._ownership(self._arbiter.tick(now))
 
     def _live(self, key: str) -> list[T]:
-        q = self._per_key.get(key, ())
+        # tuple() copies the deque atomically (the sample thread appends without a lock).
+        q = tuple(self._per_key.get(key, ()))
         span = self.qos.lifespan
         if span is None:
             return [m for _, m in q]
@@ -549,19 +771,22 @@ class Subscriber(_Entity, Generic[T]):
 
     def latest(self, key: str) -> T | None:
         """Last sample received on ``key`` (KEEP_LAST only; None once past its lifespan)."""
-        with self._lock:
-            live = self._live(key)
-            return live[-1] if live else None
+        if self.qos.lifespan is None:
+            q = self._per_key.get(key)
+            try:
+                return q[-1][1] if q else None
+            except IndexError:  # pragma: no cover - deques never shrink
+                return None
+        live = self._live(key)
+        return live[-1] if live else None
 
     def history(self, key: str) -> list[T]:
         """The kept samples of ``key``, oldest first (KEEP_LAST only; expired ones left out)."""
-        with self._lock:
-            return self._live(key)
+        return self._live(key)
 
     def keys(self) -> list[str]:
         """The keys (instances) seen so far under KEEP_LAST."""
-        with self._lock:
-            return list(self._per_key)
+        return list(self._per_key)
 
     def owner(self, key: str) -> str:
         """The writer id owning ``key`` under EXCLUSIVE ownership ("" if none / SHARED)."""
@@ -634,8 +859,9 @@ class Node:
         self._reg_lock = threading.Lock()
         self._discovery: Any = None
         self._known: dict[str, tuple[str, str, QoSProfile, str]] = {}  # token key -> parsed
-        self._timer: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._ticking: tuple[_Entity, ...] = ()  # entities the QoS timer checks (replaced)
+        self._tick_lock = threading.RLock()  # held while the timer ticks this node
+        self._timer = TIMER
         self._closed = False
 
     # ---- QoS plumbing ------------------------------------------------------------------------
@@ -667,20 +893,37 @@ class Node:
             if self._discovery is None:
                 self._discovery = self.session.liveliness().declare_subscriber(
                     f"{DISCOVERY_ROOT}/**", self._on_discovery, history=True)
-            needs_timer = (entity.qos.deadline is not None or entity.qos.lease is not None
-                           or isinstance(entity, Subscriber))
-            if needs_timer and self._timer is None:
-                self._timer = threading.Thread(target=self._run_timer, daemon=True,
-                                               name=f"zfleet-qos-{self.name}")
-                self._timer.start()
+        if entity.needs_tick:
+            self._start_ticking(entity)
         for role, remote, qos, key in known:
             if remote != entity.id:
                 entity._on_discovery(role, remote, qos, key, True)
+
+    def _start_ticking(self, entity: _Entity) -> None:
+        """Have the process-wide QoS timer call ``entity._tick`` from now on."""
+        with self._reg_lock:
+            if self._closed or entity in self._ticking:
+                return
+            self._ticking = (*self._ticking, entity)
+            self._timer.add(self)  # under _reg_lock: close() cannot slip in between
 
     def _forget(self, entity: _Entity) -> None:
         with self._reg_lock:
             if entity in self._qos_entities:
                 self._qos_entities.remove(entity)
+            if entity in self._ticking:
+                self._ticking = tuple(e for e in self._ticking if e is not entity)
+
+    def _tick(self, now: float) -> None:
+        """Called by the QoS timer thread every TICK_S."""
+        with self._tick_lock:
+            if self._closed:
+                return
+            for e in self._ticking:
+                try:
+                    e._tick(now)
+                except Exception as exc:
+                    self.ratelog.warning("qos-timer", "qos timer failed: %r", exc)
 
     def _on_discovery(self, sample: zenoh.Sample) -> None:
         token = str(sample.key_expr)
@@ -705,17 +948,6 @@ class Node:
                 e._on_discovery(role, remote, qos, key, up)
             except Exception as exc:
                 self.ratelog.warning("discovery-cb", "discovery handling failed: %r", exc)
-
-    def _run_timer(self) -> None:
-        while not self._stop.wait(TICK_S):
-            now = time.monotonic()
-            with self._reg_lock:
-                entities = list(self._qos_entities)
-            for e in entities:
-                try:
-                    e._tick(now)
-                except Exception as exc:
-                    self.ratelog.warning("qos-timer", "qos timer failed: %r", exc)
 
     # ---- public API --------------------------------------------------------------------------
     def publisher(self, key: str, qos: QoSProfile,
@@ -750,13 +982,17 @@ class Node:
         return token
 
     def close(self) -> None:
-        """Undeclare everything, stop the QoS timer and close the session (idempotent)."""
-        if self._closed:
-            return
-        self._closed = True
-        self._stop.set()
-        if self._timer is not None:
-            self._timer.join(timeout=2.0)
+        """Leave the QoS timer, undeclare everything and close the session (idempotent)."""
+        with self._reg_lock:
+            if self._closed:
+                return
+            self._closed = True
+        self._timer.remove(self)
+        # A tick of this node in progress finishes first (at most 2 s, as the old per-node
+        # timer's join; immediately if this is the timer thread itself).
+        if self._tick_lock.acquire(timeout=2.0):
+            self._ticking = ()
+            self._tick_lock.release()
         for entity in reversed(self._entities):
             try:
                 entity.undeclare()

@@ -1,0 +1,234 @@
+# Frozen copy of middleware/faults.py as of commit b7923dd (before the issue-9 agent speed-up): the
+# baseline of bench/agent_tick.py and tests/test_agent_tick.py. Do not edit or "fix" it.
+"""Fault injection plan: drops, delays and partitions on links between named nodes.
+
+A link is ``source -> destination`` between node names (agent ids, ``world``). Decisions are a
+pure function of (seed, fault, source, destination, tick) — never of arrival order or wall
+time — so a lock-step run with faults is reproducible. Crashes and freezes are process faults,
+executed by the launcher; they are listed here so one plan describes a whole run.
+
+Every process of a fleet builds the same :class:`FaultPlan` from the scenario and consults it at
+the pub/sub seam through :class:`TickStore` (what a reader may use at tick k).
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import hashlib
+import struct
+import threading
+from collections.abc import Callable, Iterable
+from typing import Literal
+
+import msgspec
+
+FaultKind = Literal["drop", "delay", "partition", "crash", "freeze"]
+
+
+class Fault(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One scheduled fault, in sim time.
+
+    * drop: each message on a matching link is lost with probability ``rate``;
+    * delay: messages on matching links arrive ``delay`` (+ uniform ``jitter``) seconds late;
+    * partition: ``agents`` are cut off from every other node (world included);
+    * crash: SIGKILL each of ``agents`` (an agent id or ``world``) at ``start``;
+    * freeze: SIGSTOP each of ``agents`` at ``start`` for ``duration`` wall seconds.
+
+    ``links`` are ``"src->dst"`` glob patterns (``"uav*->auv*"``, ``"*->world"``).
+    """
+
+    kind: FaultKind
+    start: float = 0.0
+    duration: float = float("inf")
+    links: tuple[str, ...] = ()
+    agents: tuple[str, ...] = ()
+    rate: float = 1.0
+    delay: float = 0.0
+    jitter: float = 0.0
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.start + self.duration
+
+    def matches(self, src: str, dst: str) -> bool:
+        for pattern in self.links:
+            a, _, b = pattern.partition("->")
+            if fnmatch.fnmatchcase(src, a.strip() or "*") and fnmatch.fnmatchcase(
+                dst, b.strip() or "*"
+            ):
+                return True
+        return False
+
+
+def check_fault(f: Fault) -> str | None:
+    """A problem with ``f`` as a sentence naming the field, or None."""
+    if f.kind in ("drop", "delay") and not f.links:
+        return "links: a drop/delay fault needs at least one 'src->dst' pattern"
+    if f.kind in ("partition", "crash", "freeze") and not f.agents:
+        return "agents: needs at least one node name"
+    for p in f.links:
+        if "->" not in p:
+            return f"links: {p!r} is not of the form 'src->dst'"
+    if not 0.0 <= f.rate <= 1.0:
+        return f"rate: must be in [0, 1], got {f.rate}"
+    if f.delay < 0 or f.jitter < 0 or f.jitter > f.delay + 1e9:
+        return f"delay/jitter: must be >= 0, got {f.delay}/{f.jitter}"
+    if not f.duration > 0:
+        return f"duration: must be > 0, got {f.duration}"
+    if f.kind == "freeze" and f.duration == float("inf"):
+        return "duration: a freeze needs a finite duration"
+    return None
+
+
+def _uniform(seed: int, index: int, src: str, dst: str, k: int) -> float:
+    """Deterministic U[0, 1) from the identity of one message on one link."""
+    h = hashlib.blake2b(f"{seed}|{index}|{src}|{dst}|{k}".encode(), digest_size=8).digest()
+    return struct.unpack("<Q", h)[0] / 2**64
+
+
+class FaultPlan:
+    """The link faults of a run (scheduled ones from the scenario plus runtime ones)."""
+
+    def __init__(self, faults: Iterable[Fault] = (), seed: int = 0, dt: float = 0.01) -> None:
+        self.seed = seed
+        self.dt = dt
+        self._lock = threading.Lock()
+        self.faults: list[Fault] = list(faults)
+
+    def add(self, fault: Fault) -> None:
+        """Add a runtime fault (from `zfleet chaos`)."""
+        with self._lock:
+            self.faults.append(fault)
+
+    def _link_faults(self) -> list[tuple[int, Fault]]:
+        with self._lock:
+            return [(i, f) for i, f in enumerate(self.faults)
+                    if f.kind in ("drop", "delay", "partition")]
+
+    @property
+    def empty(self) -> bool:
+        return not self._link_faults()
+
+    def dropped(self, src: str, dst: str, k: int) -> bool:
+        """Is the message that ``src`` sent to ``dst`` at tick ``k`` lost?"""
+        t = k * self.dt
+        for i, f in self._link_faults():
+            if not f.active(t):
+                continue
+            if f.kind == "partition" and (src in f.agents) != (dst in f.agents):
+                return True
+            if f.kind == "drop" and f.matches(src, dst) and (
+                f.rate >= 1.0 or _uniform(self.seed, i, src, dst, k) < f.rate
+            ):
+                return True
+        return False
+
+    def delay_ticks(self, src: str, dst: str, k: int) -> int:
+        """How many ticks late the message of tick ``k`` on src->dst arrives (0 = on time)."""
+        t = k * self.dt
+        total = 0.0
+        for i, f in self._link_faults():
+            if f.kind == "delay" and f.active(t) and f.matches(src, dst):
+                u = _uniform(self.seed, i + 7919, src, dst, k)
+                total += f.delay + f.jitter * u
+        return int(round(total / self.dt))
+
+
+class TickStore:
+    """Tick-indexed samples from several sources, read through a fault plan.
+
+    ``pick(src, k)`` answers "which sample of ``src`` does this node use at tick k": the one
+    the source sent at tick k minus the link delay, or if the plan drops it, the newest earlier
+    one that was not dropped. Because the answer depends only on ticks, lock-step runs with
+    faults stay reproducible.
+    """
+
+    def __init__(self, me: str, sources: Iterable[str], plan: FaultPlan | None = None,
+                 keep: int = 256, produced: Callable[[str, int], bool] | None = None) -> None:
+        self.me = me
+        self.plan = plan or FaultPlan()
+        self.keep = keep
+        # produced(src, tick): did src send anything at that tick (e.g. not if the world's
+        # state to src was dropped); a sample that was never produced is never waited for.
+        self.produced = produced or (lambda _src, _tick: True)
+        self._by_src: dict[str, dict[int, object]] = {s: {} for s in sources}
+        self._cond = threading.Condition()
+        self.dropped = 0
+
+    def put(self, src: str, k: int, sample: object) -> bool:
+        with self._cond:
+            table = self._by_src.get(src)
+            if table is None:
+                return False
+            table[k] = sample
+            if len(table) > self.keep:
+                for old in sorted(table)[: len(table) - self.keep]:
+                    del table[old]
+            self._cond.notify_all()
+            return True
+
+    def wanted_tick(self, src: str, k: int) -> int | None:
+        """The tick of src's sample this node uses at tick k (None: nothing usable)."""
+        if self.plan.empty:
+            return k if self.produced(src, k) else self._last_produced(src, k - 1)
+        target = k - self.plan.delay_ticks(src, self.me, k)
+        for tick in range(target, max(-1, target - self.keep), -1):
+            if self.produced(src, tick) and not self.plan.dropped(src, self.me, tick):
+                return tick
+        return None
+
+    def _last_produced(self, src: str, k: int) -> int | None:
+        for tick in range(k, max(-1, k - self.keep), -1):
+            if self.produced(src, tick):
+                return tick
+        return None
+
+    def pick(self, src: str, k: int, timeout: float,
+             alive: bool = True) -> tuple[object | None, bool]:
+        """(sample, on_time): waits up to ``timeout`` for the wanted sample if ``alive``.
+
+        On timeout (or a dead source) returns the newest sample at or before the wanted tick,
+        with on_time False.
+        """
+        want = self.wanted_tick(src, k)
+        if want != k:
+            self.dropped += 1
+        if want is None:
+            return None, True
+        with self._cond:
+            table = self._by_src[src]
+            if alive:
+                self._cond.wait_for(lambda: want in table, timeout)
+            if want in table:
+                return table[want], True
+            older = [t for t in table if t <= want]
+            return (table[max(older)] if older else None), False
+
+    def get(self, src: str, k: int | None) -> object | None:
+        """The sample src sent at tick k, else its newest one before k (None if none)."""
+        if k is None:
+            return None
+        with self._cond:
+            table = self._by_src.get(src) or {}
+            if k in table:
+                return table[k]
+            older = [t for t in table if t <= k]
+            return table[max(older)] if older else None
+
+    def has(self, src: str, k: int) -> bool:
+        with self._cond:
+            return k in self._by_src.get(src, {})
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Wait (on this store's condition) until predicate() holds; True if it does."""
+        with self._cond:
+            return self._cond.wait_for(predicate, timeout)
+
+    def notify(self) -> None:
+        """Wake waiters (e.g. when a source's liveliness changes)."""
+        with self._cond:
+            self._cond.notify_all()
+
+    def latest(self, src: str) -> object | None:
+        with self._cond:
+            table = self._by_src.get(src) or {}
+            return table[max(table)] if table else None

@@ -1,0 +1,82 @@
+# Frozen copy of agents/guidance.py as of commit b7923dd (before the issue-9 agent speed-up): the
+# baseline of bench/agent_tick.py and tests/test_agent_tick.py. Do not edit or "fix" it.
+"""Where each agent wants to be: leader paths and followers' desired points."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from zfleet.agents.spec import PathSpec
+
+
+class Path:
+    """Constant-speed motion along a horizontal polyline; holds the last point at the end."""
+
+    def __init__(self, spec: PathSpec) -> None:
+        self.spec = spec
+        pts = np.asarray(spec.waypoints, float).reshape(-1, 2)
+        self.points = pts
+        seg = np.diff(pts, axis=0)
+        self.lengths = np.linalg.norm(seg, axis=1)
+        self.cum = np.concatenate([[0.0], np.cumsum(self.lengths)])
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position (2,), velocity (2,)) at time t."""
+        s = max(0.0, t - self.spec.start_time) * self.spec.speed
+        if len(self.points) == 1 or s >= self.cum[-1]:
+            return self.points[-1].copy(), np.zeros(2)
+        i = int(np.searchsorted(self.cum, s, side="right") - 1)
+        i = min(max(i, 0), len(self.lengths) - 1)
+        direction = (self.points[i + 1] - self.points[i]) / max(self.lengths[i], 1e-12)
+        pos = self.points[i] + direction * (s - self.cum[i])
+        vel = direction * self.spec.speed if t >= self.spec.start_time else np.zeros(2)
+        return pos, vel
+
+
+def convex_combination(
+    points: np.ndarray, weights: Sequence[float]
+) -> np.ndarray:
+    """sum_j w_j p_j: a containment follower's desired point inside its leaders' hull."""
+    w = np.asarray(weights, float)
+    return (w[:, None] * np.asarray(points, float)).sum(axis=0)
+
+
+def project_into_hull(point: np.ndarray, vertices: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """The nearest point to a 2-D ``point`` inside the convex hull of ``vertices``, pulled
+    ``margin`` metres towards the hull's centroid when it had to be moved (degenerate hulls:
+    the nearest point of the segment, or the single vertex)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    p = np.asarray(point, float)
+    v = np.atleast_2d(np.asarray(vertices, float))
+    centre = v.mean(axis=0)
+    if len(v) >= 3:
+        try:
+            hull = ConvexHull(v)
+        except QhullError:
+            hull = None
+        if hull is not None:
+            if np.all(hull.equations[:, :2] @ p + hull.equations[:, 2] <= 0):
+                return p
+            ring = v[hull.vertices]
+            edges = [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
+        else:
+            order = np.argsort((v - v[0]) @ (v[-1] - v[0]))
+            edges = [(v[order[0]], v[order[-1]])]
+    elif len(v) == 2:
+        edges = [(v[0], v[1])]
+    else:
+        return v[0].copy()
+    best, best_d = p, np.inf
+    for a, b in edges:
+        ab = b - a
+        s = 0.0 if not ab.any() else float(np.clip((p - a) @ ab / (ab @ ab), 0.0, 1.0))
+        q = a + s * ab
+        d = float(np.linalg.norm(p - q))
+        if d < best_d:
+            best, best_d = q, d
+    towards = centre - best
+    n = float(np.linalg.norm(towards))
+    return best + (towards / n) * min(margin, n) if n > 0 else best

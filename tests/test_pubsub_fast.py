@@ -1,0 +1,199 @@
+"""The fast paths of the typed pub/sub (issue 9): one QoS timer per process, plain Zenoh
+entities where no advanced feature is needed, sequence numbers in the attachment (sample_lost
+without a cache), and MANUAL_BY_TOPIC leases (timer-driven, both sides)."""
+
+import threading
+import time
+
+from zfleet.middleware.events import LivelinessChanged, LivelinessLost, QosEvent, SampleLost
+from zfleet.middleware.messages import SharedState
+from zfleet.middleware.ownership import OwnershipArbiter
+from zfleet.middleware.pubsub import TIMER, SampleInfo, uses_advanced
+from zfleet.middleware.qos import (
+    CONTROL,
+    DEFAULT,
+    LATCHED,
+    LEADER,
+    SENSOR_DATA,
+    TABLE6,
+    Liveliness,
+    QoSProfile,
+)
+
+from .conftest import wait_until
+
+
+def _st(k, who="a"):
+    return SharedState(k=k, t=k * 0.01, id=who, position=(0.0, 0.0, 0.0), velocity=(0, 0, 0))
+
+
+def _qos_threads():
+    return [t for t in threading.enumerate() if t.name.startswith("zfleet-qos")]
+
+
+def test_advanced_only_where_the_profile_needs_it():
+    assert not uses_advanced(TABLE6) and not uses_advanced(CONTROL)
+    assert not uses_advanced(SENSOR_DATA)
+    assert uses_advanced(LATCHED)  # TRANSIENT_LOCAL: cache + history for late joiners
+    assert uses_advanced(DEFAULT) and uses_advanced(LEADER)  # KEEP_LAST DROPs: recovery
+    assert uses_advanced(SENSOR_DATA.replace(durability=LATCHED.durability))
+
+
+def test_one_qos_timer_thread_for_many_nodes(fleet):
+    client, _ = fleet
+    q = QoSProfile(deadline=0.1)
+    nodes = [client(f"n{i}") for i in range(6)]
+    subs = [n.subscriber(f"zfleet/t/tm/{i}", SharedState, q) for i, n in enumerate(nodes)]
+    pubs = [n.publisher(f"zfleet/t/tm/{i}", q) for i, n in enumerate(nodes)]
+    time.sleep(0.3)
+    for p in pubs:
+        p.put(_st(1))
+    assert len(_qos_threads()) == 1
+    assert wait_until(lambda: all(s.deadline_missed >= 2 for s in subs)
+                      and all(p.deadline_missed >= 2 for p in pubs))
+    for n in nodes[:-1]:
+        n.close()
+    assert TIMER.running and len(_qos_threads()) == 1
+    nodes[-1].close()
+    assert not any(n in TIMER._nodes for n in nodes)
+    if not TIMER._nodes:  # no other test left a node behind: the thread is gone
+        assert not TIMER.running
+        assert wait_until(lambda: not _qos_threads(), 2.0)
+
+
+def test_no_timer_without_timed_policies(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    b.subscriber("zfleet/t/nt/*", SharedState, TABLE6)
+    a.publisher("zfleet/t/nt/a", TABLE6)
+    assert a not in TIMER._nodes and b not in TIMER._nodes
+
+
+def test_sequence_gap_raises_sample_lost_on_plain_reader(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    ev: list[QosEvent] = []
+    got = []
+    sub = b.subscriber("zfleet/t/gap/a", SharedState, TABLE6, lambda m, k: got.append(m),
+                       on_event=ev.append)
+    pub = a.publisher("zfleet/t/gap/a", TABLE6)
+    assert not pub.advanced and not sub.advanced
+    time.sleep(0.3)
+    pub.put(_st(0))
+    pub.put(_st(1))
+    pub._seq += 3  # as if three samples had been dropped on the way
+    pub.put(_st(2))
+    assert wait_until(lambda: len(got) == 3)
+    lost = [e for e in ev if isinstance(e, SampleLost)]
+    assert len(lost) == 1 and lost[0].count == 3 and lost[0].writer == pub.id
+    assert sub.samples_lost == 3 and b.counters.get("sample_lost") == 1
+
+
+def test_advanced_pair_leaves_gaps_to_zenoh(fleet):
+    """An advanced reader of an advanced writer counts only Zenoh's misses (no double count);
+    the same reader checks the sequence of a plain writer itself."""
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    ev: list[QosEvent] = []
+    sub = b.subscriber("zfleet/t/adv/*", SharedState, DEFAULT, on_event=ev.append)
+    adv = a.publisher("zfleet/t/adv/a", DEFAULT)
+    plain = a.publisher("zfleet/t/adv/b", TABLE6)
+    assert sub.advanced and adv.advanced and not plain.advanced
+    time.sleep(0.3)
+    for p in (adv, plain):
+        p.put(_st(0))
+        p._seq += 2
+        p.put(_st(1))
+    assert wait_until(lambda: [m.k for m in sub.history("zfleet/t/adv/b")] == [0, 1])
+    assert wait_until(lambda: [m.k for m in sub.history("zfleet/t/adv/a")] == [0, 1])
+    time.sleep(0.2)
+    lost = [e for e in ev if isinstance(e, SampleLost)]
+    assert [(e.writer, e.count) for e in lost] == [(plain.id, 2)]
+
+
+def test_concurrent_puts_keep_sequence_gap_free(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    got = []
+    sub = b.subscriber("zfleet/t/cc/a", SharedState, TABLE6, lambda m, k: got.append(m.k))
+    pub = a.publisher("zfleet/t/cc/a", TABLE6)
+    time.sleep(0.3)
+
+    def burst(base):
+        for k in range(300):
+            pub.put(_st(base + k))
+
+    threads = [threading.Thread(target=burst, args=(1000 * i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert wait_until(lambda: len(got) == 1200)
+    assert pub.sequence == pub.sent == 1200 and sub.samples_lost == 0
+
+
+def test_attachment_carries_writer_and_strength(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    infos: list[SampleInfo] = []
+    keys = []
+    q = LEADER.replace(ownership_strength=7, deadline=None)
+    b.subscriber("zfleet/t/att/*", SharedState, q, lambda m, k: keys.append(k),
+                 info_callback=lambda m, i: infos.append(i))
+    pub = a.publisher("zfleet/t/att/x", q)
+    time.sleep(0.3)
+    t0 = time.time()
+    pub.put(_st(1))
+    pub.put(_st(2))
+    assert wait_until(lambda: len(infos) == 2)
+    assert keys == ["zfleet/t/att/x"] * 2
+    assert {(i.key, i.writer, i.strength) for i in infos} == {("zfleet/t/att/x", pub.id, 7)}
+    assert all(i.source_time is not None and abs(i.source_time - t0) < 2.0 for i in infos)
+
+
+def test_fixed_key_reader_gets_its_key(fleet):
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    keys = []
+    sub = b.subscriber("zfleet/t/fk/a", SharedState, DEFAULT, lambda m, k: keys.append(k))
+    pub = a.publisher("zfleet/t/fk/a", DEFAULT)
+    time.sleep(0.3)
+    pub.put(_st(5))
+    assert wait_until(lambda: keys == ["zfleet/t/fk/a"])
+    assert sub.latest("zfleet/t/fk/a").k == 5 and sub.keys() == ["zfleet/t/fk/a"]
+
+
+def test_manual_lease_writer_side_and_reader_side(fleet):
+    """MANUAL_BY_TOPIC: the writer raises liveliness_lost after a silent lease; a reader that
+    only learns the lease from the writer's token marks it not alive, and alive again on its
+    next sample."""
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    rev: list[QosEvent] = []
+    wev: list[QosEvent] = []
+    manual = QoSProfile(liveliness=Liveliness.MANUAL_BY_TOPIC, lease=0.2)
+    sub = b.subscriber("zfleet/t/ml/a", SharedState, QoSProfile(), on_event=rev.append)
+    pub = a.publisher("zfleet/t/ml/a", manual, on_event=wev.append)
+    assert wait_until(lambda: any(isinstance(e, LivelinessChanged) and e.alive for e in rev))
+    pub.put(_st(1))
+    assert wait_until(lambda: sub.latest("zfleet/t/ml/a") is not None)
+    assert wait_until(lambda: any(isinstance(e, LivelinessLost) for e in wev), 2.0)
+    assert wait_until(lambda: any(isinstance(e, LivelinessChanged) and not e.alive
+                                  and e.reason == "lease expired" for e in rev), 2.0)
+    pub.put(_st(2))
+    assert wait_until(lambda: any(isinstance(e, LivelinessChanged) and e.alive
+                                  and e.reason == "sample after lease expiry" for e in rev))
+    assert pub.liveliness_lost == 1 and sub.not_alive_count == 1
+
+
+def test_arbiter_owner_fast_path():
+    arb = OwnershipArbiter()
+    accept, change = arb.offer("k", "b", 3, 0.0)
+    assert accept and change is not None and change.owner == "b"
+    assert arb.offer("k", "b", 3, 1.0) == (True, None)
+    accept, change = arb.offer("k", "a", 5, 1.1)
+    assert accept and change is not None and change.owner == "a"
+    assert arb.offer("k", "b", 3, 1.15) == (False, None)
+    assert arb.offer("k", "a", 5, 1.2) == (True, None)
+    accept, change = arb.offer("k", "a", 1, 1.3)  # the owner weakened: re-arbitrated
+    assert not accept and change is not None and change.owner == "b"
