@@ -815,6 +815,7 @@ class Liveliness:
         self._on_change = on_change
         self._node = node
         self._cond = threading.Condition()
+        self._key = key
         self._sub = node.session.liveliness().declare_subscriber(key, self._on_sample, history=True)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -828,6 +829,29 @@ class Liveliness:
                 self._on_change(key, up)
             except Exception as exc:
                 self._node.ratelog.warning("liveliness", "liveliness callback failed: %r", exc)
+
+    def query(self, timeout: float = 5.0) -> set[str]:
+        """Ask the network for the tokens alive now (a liveliness get) and add them: the
+        subscription's history can come back partial when hundreds of sessions start at once.
+        Returns the keys that were new; ``on_change`` is called for each."""
+        try:
+            replies = self._node.session.liveliness().get(self._key, timeout=timeout)
+            found = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+        except Exception as exc:  # a failed query is simply retried by the caller
+            self._node.ratelog.warning("liveliness-query", "liveliness query failed: %r", exc)
+            return set()
+        with self._cond:
+            new = found - self.alive
+            self.alive |= new
+            self._cond.notify_all()
+        for key in sorted(new):
+            if self._on_change is not None:
+                try:
+                    self._on_change(key, True)
+                except Exception as exc:
+                    self._node.ratelog.warning("liveliness", "liveliness callback failed: %r",
+                                               exc)
+        return new
 
     def wait_for(self, keys: set[str], timeout: float) -> set[str]:
         """Block until every key in ``keys`` is alive or ``timeout`` passes; return the missing."""

@@ -197,3 +197,21 @@ def test_arbiter_owner_fast_path():
     assert arb.offer("k", "a", 5, 1.2) == (True, None)
     accept, change = arb.offer("k", "a", 1, 1.3)  # the owner weakened: re-arbitrated
     assert not accept and change is not None and change.owner == "b"
+
+
+def test_liveliness_query_finds_tokens_the_watcher_does_not_have(fleet):
+    """The world re-queries agent tokens while it waits (a partial subscription history at
+    scale); query() adds what exists and reports it through on_change."""
+    client, _ = fleet
+    a, b = client("a"), client("b")
+    a.declare_token("zfleet/t/alive/agent/a1")
+    changes: list[tuple[str, bool]] = []
+    watcher = b.liveliness("zfleet/t/alive/agent/*", lambda k, up: changes.append((k, up)))
+    assert wait_until(lambda: "zfleet/t/alive/agent/a1" in watcher.alive)
+    with watcher._cond:
+        watcher.alive.clear()  # as if the history reply had been lost
+    changes.clear()
+    assert watcher.query() == {"zfleet/t/alive/agent/a1"}
+    assert "zfleet/t/alive/agent/a1" in watcher.alive
+    assert changes == [("zfleet/t/alive/agent/a1", True)]
+    assert watcher.query() == set()  # nothing new the second time

@@ -278,20 +278,9 @@ class WorldServer:
 
     def _query_agent_tokens(self) -> None:
         """Add every agent liveliness token the router knows now to ``self.agents``."""
-        try:
-            replies = self.node.session.liveliness().get(self.keys.alive("agent", "*"),
-                                                        timeout=5.0)
-            found = {str(r.ok.key_expr) for r in replies if r.ok is not None}
-        except Exception as exc:  # a failed query is retried on the next round
-            log.debug("liveliness query failed: %r", exc)
-            return
-        with self.agents._cond:
-            new = found - self.agents.alive
-            self.agents.alive |= found
-            self.agents._cond.notify_all()
+        new = self.agents.query()
         if new:
             log.info("liveliness query found %d agent(s) the subscription had not", len(new))
-            self.cmds.notify()
 
     def _gather_final_diags(self, timeout: float) -> None:
         live = self._alive_agents()
