@@ -210,7 +210,8 @@ def verdicts(results: list[ScaleResult]) -> list[str]:
     else:
         ok = rt.late == 0 and (rt.realtime_factor or 0) >= 0.99
         a = (f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
-             f"{rt.late} late of {rt.ticks}, rtf {_f(rt.realtime_factor, 2)}x")
+             f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
+             f" rtf {_f(rt.realtime_factor, 2)}x")
     big = next((r for r in results if r.n == 500 and r.mode == "lockstep"), None)
     if big is None or big.skipped or big.ticks is None:
         why = big.skipped if big and big.skipped else "not run"
