@@ -43,6 +43,7 @@ from hypothesis import strategies as st
 from tests.conftest import ZFLEET, assert_no_orphans
 from zfleet.middleware.messages import (
     MAX_PAYLOAD_BYTES,
+    TRACKING_MAX_S,
     AgentDiag,
     ClockTick,
     Command,
@@ -151,7 +152,7 @@ def _invalid(rng: random.Random, family: str, tpl: dict[str, Any]) -> tuple[str,
     if case == "not_a_map":
         return case, ENC.encode(rng.choice([[1, 2, 3], "text", 3.5, None, True, b"\x00" * 9]))
     if case == "huge_array":
-        size = rng.choice([2_000, 20_000])  # every cap is <= 1024
+        size = rng.choice([2_000, 20_000])  # every cap but tracking_ms's is <= 1024
         if family == "cmd":
             doc["u"] = [0.0] * size
         elif family == "state":
@@ -159,7 +160,9 @@ def _invalid(rng: random.Random, family: str, tpl: dict[str, Any]) -> tuple[str,
         elif family == "obstacles":
             doc["obstacles"] = doc["obstacles"] * size
         else:
-            doc[rng.choice(sorted(doc))] = [0] * size
+            field = rng.choice(sorted(doc))
+            # AgentDiag.tracking_ms (one float per second of the run) is capped at a day
+            doc[field] = [0] * (TRACKING_MAX_S + 1 if field == "tracking_ms" else size)
         return case, ENC.encode(doc)
     if case == "nonfinite":
         _set(doc, rng.choice(FINITE_PATHS[family]), rng.choice([float("nan"), float("inf"),
@@ -301,7 +304,11 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
                             congestion_control=zenoh.CongestionControl.BLOCK)
                 sent[case] += 1
                 expected += exp
-            time.sleep(max(0.0, t0 + (j + batch) / 1500 - time.monotonic()))
+            # spread the payloads over ticks 0..850 whatever the world's speed (lock-step runs
+            # 1-4x real time depending on the machine): never ahead of the world
+            want = (j + batch) * 850 // len(payloads)
+            while tick[0] < want and time.monotonic() < t0 + 60:
+                time.sleep(0.002)
         fuzz_ticks = tick[0]
         clock_sub.undeclare()
         rc = proc.wait(timeout=90)
