@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import signal
 import sys
 from collections.abc import Sequence
@@ -438,6 +439,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(sig, _early_handler)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if os.environ.get("RUST_LOG"):  # Zenoh's own log (e.g. RUST_LOG=zenoh=info), on request
+        import zenoh
+
+        zenoh.init_log_from_env_or("error")
     try:
         return int(args.func(args))
     except UsageError as exc:
