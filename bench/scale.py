@@ -33,6 +33,9 @@ CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 NS = (10, 50, 100, 200, 500)
 PROCESSES = 8
 DT = 0.02
+# from this N on, the agents of a host share one Zenoh session (--share-session): a session per
+# agent does not start at N = 200 on 2 cores (docs/ARCHITECTURE.md, "Large fleets")
+SHARE_FROM = 200
 
 
 @dataclass
@@ -84,7 +87,7 @@ def run_one(n: int, k: int, mode: str, duration: float, root: Path,
     cmd = [*zfleet_bin(), "run", "swarm", "--set", f"swarm.followers={n - 4}",
            "--set", f"clock.dt={DT}", "--set", "clock.physics_dt=0.01", "--mode", mode,
            "--duration", str(duration), "--agents-per-process", str(k), "--out", str(out),
-           "--no-report"]
+           "--no-report", *(["--share-session"] if n >= SHARE_FROM and k > 1 else [])]
     before = os.times()
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,

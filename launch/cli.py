@@ -188,11 +188,15 @@ def cmd_agents(args: argparse.Namespace) -> int:
             codes[agent.spec.id] = EXIT_FAILED
 
     threads: list[threading.Thread] = []
+    shared = _session(args, sc.clock.start_timeout) if args.share_session else None
     try:
         for spec, controller in built:
             if stopping.is_set():
                 break
-            node = Node(_session(args, sc.clock.start_timeout), spec.id)
+            if shared is not None:
+                node = Node(shared, spec.id, owns_session=False)
+            else:
+                node = Node(_session(args, sc.clock.start_timeout), spec.id)
             nodes.append(node)
             agent = Agent(node, spec, controller)
             agents.append(agent)
@@ -211,6 +215,8 @@ def cmd_agents(args: argparse.Namespace) -> int:
             t.join(timeout=5.0)
         for node in nodes:
             node.close()
+        if shared is not None:
+            shared.close()
     failed = [codes.get(i, EXIT_FAILED) for i in ids[: len(threads)]
               if codes.get(i, EXIT_FAILED) != EXIT_OK]
     return failed[0] if failed else EXIT_OK
@@ -249,7 +255,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                          "use it with --agents-per-process 1")
     out = Path(args.out) if args.out else default_out_dir(sc)
     result = Launcher(sc, out, listen=args.listen or (), observers=_observers(args, sc, out),
-                      secure=getattr(args, "secure", False), agents_per_process=per).run()
+                      secure=getattr(args, "secure", False), agents_per_process=per,
+                      share_session=getattr(args, "share_session", False)).run()
     failed = {n: c for n, c in result.codes.items() if c != 0}
     for name, code in result.optional_codes.items():  # observers never fail a run
         if code not in (0, None):
@@ -371,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents-per-process", type=int, default=1, metavar="K",
                    help="host K agents per process (`zfleet agents`; each still its own Zenoh "
                         "session and liveliness token); default 1: one process per agent")
+    p.add_argument("--share-session", action="store_true",
+                   help="with --agents-per-process K: the K agents of a process share one "
+                        "Zenoh session (each keeps its own entities and liveliness token)")
     p.add_argument("--secure", action="store_true",
                    help="mutual TLS with per-role certificates (made in <run>/secure) and a "
                         "router access-control list (docs/SECURITY.md)")
@@ -399,6 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("agents", help="several agents in one process, one thread and one "
                                       "Zenoh session each")
     p.add_argument("--ids", required=True, metavar="ID,ID,...", help="vehicle ids to host")
+    p.add_argument("--share-session", action="store_true",
+                   help="one Zenoh session for all hosted agents (each keeps its own "
+                        "publishers, subscribers and liveliness token): for hundreds of agents "
+                        "on few cores, where a session per agent overloads the machine")
     p.add_argument("--scenario", required=True, metavar="NAME|FILE")
     p.add_argument("--controller", choices=["baseline", "pid", "l1"])
     _scenario_flags(p)

@@ -85,8 +85,10 @@ class Launcher:
 
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
                  grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
-                 secure: bool = False, agents_per_process: int = 1) -> None:
+                 secure: bool = False, agents_per_process: int = 1,
+                 share_session: bool = False) -> None:
         self.sc = sc
+        self.share_session = share_session
         # K > 1: vehicles are hosted K per child ``agents-<i>`` (``zfleet agents --ids ...``)
         self.agents_per_process = max(1, int(agents_per_process))
         self.group_of: dict[str, str] = {}  # vehicle id -> the child that hosts it
@@ -167,6 +169,8 @@ class Launcher:
                     args = ["agent", "--id", ids[0]]
                 else:
                     args = ["agents", "--ids", ",".join(ids)]
+                    if self.share_session:
+                        args.append("--share-session")
                 self._spawn(name, [*args, "--scenario", str(scenario_file), *connect], width)
             self._write_pids()
             self._supervise(world)

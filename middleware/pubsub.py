@@ -142,6 +142,23 @@ def _encode_key(key: str) -> str:
     return key.replace("$*", "!").replace("*", "~")
 
 
+def discovery_patterns(key: str) -> tuple[str, ...]:
+    """The discovery-token key expressions an entity on ``key`` must watch.
+
+    An exact key watches the tokens of that key and of its last chunk as a wildcard (the
+    world's ``cmd/*`` reader is what an agent's ``cmd/<id>`` writer must see); a key with
+    wildcards watches every token. So a node learns of the entities on its own keys only,
+    and start-up discovery grows with the graph's edges, not N^2 (issue 9).
+    """
+    if "*" in key:
+        return (f"{DISCOVERY_ROOT}/**",)
+    head, _, _last = key.rpartition("/")
+    exact = f"{DISCOVERY_ROOT}/*/*/*/{_encode_key(key)}"
+    if not head:
+        return (exact,)
+    return exact, f"{DISCOVERY_ROOT}/*/*/*/{_encode_key(head)}/~"
+
+
 def _decode_key(text: str) -> str:
     return text.replace("~", "*").replace("!", "$*")
 
@@ -872,8 +889,11 @@ class Node:
     """
 
     def __init__(self, session: zenoh.Session, name: str,
-                 on_event: EventCallback | None = None) -> None:
+                 on_event: EventCallback | None = None, owns_session: bool = True) -> None:
         self.session = session
+        # False: several nodes share one session (``zfleet agents --share-session``); close()
+        # then undeclares this node's entities and leaves the session to its owner
+        self.owns_session = owns_session
         self.name = name
         self.counters = Counters()
         self.ratelog = RateLimitedLog(logging.getLogger(f"zfleet.{name}"))
@@ -881,7 +901,7 @@ class Node:
         self._entities: list[Any] = []
         self._qos_entities: list[_Entity] = []
         self._reg_lock = threading.Lock()
-        self._discovery: Any = None
+        self._discovery: dict[str, Any] = {}  # discovery pattern -> liveliness subscriber
         self._known: dict[str, tuple[str, str, QoSProfile, str]] = {}  # token key -> parsed
         self._ticking: tuple[_Entity, ...] = ()  # entities the QoS timer checks (replaced)
         self._tick_lock = threading.RLock()  # held while the timer ticks this node
@@ -914,9 +934,13 @@ class Node:
         with self._reg_lock:
             self._qos_entities.append(entity)
             known = list(self._known.values())
-            if self._discovery is None:
-                self._discovery = self.session.liveliness().declare_subscriber(
-                    f"{DISCOVERY_ROOT}/**", self._on_discovery, history=True)
+            watch = discovery_patterns(entity.key)
+            if f"{DISCOVERY_ROOT}/**" in self._discovery:
+                watch = ()
+            for pattern in watch:
+                if pattern not in self._discovery:
+                    self._discovery[pattern] = self.session.liveliness().declare_subscriber(
+                        pattern, self._on_discovery, history=True)
         if entity.needs_tick:
             self._start_ticking(entity)
         for role, remote, qos, key in known:
@@ -960,10 +984,13 @@ class Node:
             return
         key = _decode_key(key)
         with self._reg_lock:
+            # several patterns can deliver one token: dispatch each change once
             if up:
+                if token in self._known:
+                    return
                 self._known[token] = (role, remote, qos, key)
-            else:
-                self._known.pop(token, None)
+            elif self._known.pop(token, None) is None:
+                return
             entities = list(self._qos_entities)
         for e in entities:
             if e.id == remote:
@@ -1022,12 +1049,13 @@ class Node:
                 entity.undeclare()
             except Exception:  # already gone with the session
                 pass
-        if self._discovery is not None:
+        for sub in self._discovery.values():
             try:
-                self._discovery.undeclare()
+                sub.undeclare()
             except Exception:
                 pass
-        self.session.close()
+        if self.owns_session:
+            self.session.close()
 
     def __enter__(self) -> Node:
         return self

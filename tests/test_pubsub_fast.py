@@ -215,3 +215,26 @@ def test_liveliness_query_finds_tokens_the_watcher_does_not_have(fleet):
     assert "zfleet/t/alive/agent/a1" in watcher.alive
     assert changes == [("zfleet/t/alive/agent/a1", True)]
     assert watcher.query() == set()  # nothing new the second time
+
+
+def test_discovery_watches_only_the_entitys_keys(fleet):
+    """QoS discovery grows with edges: an exact key watches its own tokens and its
+    last-chunk wildcard's; a wildcard key watches everything."""
+    from zfleet.middleware.pubsub import DISCOVERY_ROOT, discovery_patterns
+
+    assert discovery_patterns("zfleet/f/shared/auv1") == (
+        f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/auv1", f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/~")
+    assert discovery_patterns("zfleet/f/cmd/*") == (f"{DISCOVERY_ROOT}/**",)
+    client, _ = fleet
+    a, b, c = client("a"), client("b"), client("c")
+    a.publisher("zfleet/t/dw/x", TABLE6)
+    c.publisher("zfleet/t/dw/other", TABLE6)  # not b's business
+    b.subscriber("zfleet/t/dw/x", SharedState, TABLE6)
+    assert wait_until(lambda: any(t.endswith("/x") for t in b._known)), b._known
+    time.sleep(0.3)
+    assert not any(t.endswith("/other") for t in b._known), b._known
+    w = client("w")
+    w.subscriber("zfleet/t/dw/*", SharedState, TABLE6)  # the world's kind of reader
+    assert wait_until(lambda: any(t.endswith("/other") for t in w._known))
+    # a's writer sees w's wildcard reader
+    assert wait_until(lambda: any(t.endswith("/~") for t in a._known)), a._known

@@ -146,6 +146,17 @@ def test_agents_per_process_matches_one_per_process(tmp_path):
     assert np.array_equal(a["velocity"], b["velocity"])
 
 
+def test_shared_session_gives_the_same_run(tmp_path):
+    """--share-session: K agents of a process on one Zenoh session, each with its own
+    entities and token; same lock-step trajectories as a session per agent."""
+    m = _run(tmp_path / "shared", 4, ["--share-session"])
+    assert m["ticks"] == 100 and m["late_commands"] == 0 and len(m["per_agent"]) == 12
+    _run(tmp_path / "own", 4)
+    a = np.load(tmp_path / "shared" / "trajectories.npz")
+    b = np.load(tmp_path / "own" / "trajectories.npz")
+    assert np.array_equal(a["position"], b["position"])
+
+
 def test_agents_host_rejects_bad_ids():
     r = run_zfleet(["agents", "--ids", "uav1,nope", "--scenario", "swarm",
                     "--connect", "tcp/127.0.0.1:9"], timeout=60)
