@@ -611,6 +611,20 @@ class Subscriber(_Entity, Generic[T]):
         self._lost(_entity_id(miss.source), int(miss.nb))
 
     # ---- samples -----------------------------------------------------------------------------
+    def _decode_sample(self, sample: zenoh.Sample, key: str) -> Any:
+        """The typed message of ``sample``, or None after counting and logging a bad payload
+        (over the size cap, which is checked before any decoding, or failing validation)."""
+        data = sample.payload.to_bytes()
+        if len(data) > MAX_PAYLOAD_BYTES:
+            self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
+                                              f"{MAX_PAYLOAD_BYTES} cap"))
+            return None
+        try:
+            return self._decode(data)
+        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
+            self._bad_payload(key, exc)
+            return None
+
     def _writer_info(self, raw: bytes) -> _WriterInfo:
         """Decode (once per writer) the constant part of an attachment."""
         tail = raw[SEQ_BYTES:]
@@ -654,15 +668,8 @@ class Subscriber(_Entity, Generic[T]):
                         self._lost(info.writer, seq - last - 1)
         if self._plain and info.span is None and not self._incompatible and not self._track:
             # No policy to apply to this sample: decode and deliver (the common case).
-            data = sample.payload.to_bytes()
-            if len(data) > MAX_PAYLOAD_BYTES:  # size cap before any decoding
-                self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
-                                                  f"{MAX_PAYLOAD_BYTES} cap"))
-                return
-            try:
-                msg = self._decode(data)
-            except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
-                self._bad_payload(key, exc)
+            msg = self._decode_sample(sample, key)
+            if msg is None:
                 return
             self.received += 1
             try:
@@ -715,15 +722,8 @@ class Subscriber(_Entity, Generic[T]):
             if not accept:
                 self._node.counters.add("ownership_dropped")
                 return
-        data = sample.payload.to_bytes()
-        if len(data) > MAX_PAYLOAD_BYTES:  # size cap before any decoding
-            self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
-                                              f"{MAX_PAYLOAD_BYTES} cap"))
-            return
-        try:
-            msg = self._decode(data)
-        except (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError) as exc:
-            self._bad_payload(key, exc)
+        msg = self._decode_sample(sample, key)
+        if msg is None:
             return
         self.received += 1
         if self._depth:

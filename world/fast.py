@@ -88,6 +88,40 @@ def rows(a: np.ndarray, n: int, k: int) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+class KernelDispatch:
+    """The compiled-or-numpy dispatch shared by the vehicle models.
+
+    A model sets ``KERNEL`` (the prefix of its ``<prefix>_derivative`` / ``<prefix>_integrate``
+    kernels), ``jit``, and implements ``_kernel_args`` (the kernels' arguments, or None when the
+    kernels are not used) and ``derivative_numpy`` (the reference).
+    """
+
+    KERNEL = ""
+    jit = False
+
+    def _kernel_args(self, x: np.ndarray, u: np.ndarray, env: object) -> tuple | None:
+        raise NotImplementedError
+
+    def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: object) -> np.ndarray:
+        raise NotImplementedError
+
+    def derivative(self, x: np.ndarray, u: np.ndarray, env: object) -> np.ndarray:
+        """dx/dt: the compiled kernel when ``jit``, else :meth:`derivative_numpy`."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return self.derivative_numpy(x, u, env)
+        return getattr(ka[0], f"{self.KERNEL}_derivative")(*ka[1])
+
+    def integrate_steps(
+        self, x: np.ndarray, u: np.ndarray, env: object, steps: int, h: float
+    ) -> np.ndarray | None:
+        """``steps`` RK4 steps of ``h`` in one compiled call, or None without the kernels."""
+        ka = self._kernel_args(x, u, env)
+        if ka is None:
+            return None
+        return getattr(ka[0], f"{self.KERNEL}_integrate")(*ka[1], int(steps), float(h))
+
+
 def warm_cache() -> bool:
     """Compile (or load) every kernel once, so the first world of a fresh install does not pay
     the compile time inside a run; True if the kernels are in use (``make`` calls this)."""

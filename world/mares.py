@@ -210,7 +210,7 @@ def kinematics_matrix_dot(euler: np.ndarray, nu: np.ndarray) -> np.ndarray:
     return jd
 
 
-class Mares:
+class Mares(fast.KernelDispatch):
     """Batch of MARES AUVs, paper eqs. (9)-(18); implements ``VehicleModel`` (kind "auv").
 
     ``jit``: evaluate the derivative and the RK4 loop with the compiled kernels of
@@ -219,6 +219,7 @@ class Mares:
     """
 
     kind = "auv"
+    KERNEL = "mares"  # kernels.mares_derivative, kernels.mares_integrate
     state_dim = 12
     input_dim = 6
 
@@ -300,23 +301,6 @@ class Mares:
         return k, (fast.rows(x, n, 12), fast.rows(u, n, 6), fast.rows(env.current, n, 3),
                    fast.rows(env.force, n, 3), self.m_rb, self.m_a, self._mass_inv,
                    self._d_quad, self._d_lin, float(self._dw), self._moment_arm[0])
-
-    def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
-        """[eta', nu'] (eqs. (9), (16), (18)): the compiled kernel when ``jit``, else the
-        numpy reference :meth:`derivative_numpy`."""
-        ka = self._kernel_args(x, u, env)
-        if ka is None:
-            return self.derivative_numpy(x, u, env)
-        return ka[0].mares_derivative(*ka[1])
-
-    def integrate_steps(
-        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
-    ) -> np.ndarray | None:
-        """``steps`` RK4 steps of ``h`` in one compiled call, or None without the kernels."""
-        ka = self._kernel_args(x, u, env)
-        if ka is None:
-            return None
-        return ka[0].mares_integrate(*ka[1], int(steps), float(h))
 
     def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
         """[eta', nu'] with eta' = J(eta) nu (eq. (16), (18)) and nu' from eq. (9).

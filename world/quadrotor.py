@@ -125,7 +125,7 @@ def euler_rates(euler: np.ndarray, omega: np.ndarray) -> np.ndarray:
     )
 
 
-class Quadrotor:
+class Quadrotor(fast.KernelDispatch):
     """Batch of quadrotors, paper eqs. (1)-(8); implements ``VehicleModel`` (kind "uav").
 
     ``jit``: evaluate the derivative and the RK4 loop with the compiled kernels of
@@ -134,6 +134,7 @@ class Quadrotor:
     """
 
     kind = "uav"
+    KERNEL = "quad"  # kernels.quad_derivative, kernels.quad_integrate
     state_dim = 12
     input_dim = 4
 
@@ -167,22 +168,6 @@ class Quadrotor:
         n = x.shape[0]
         return k, (fast.rows(x, n, 12), fast.rows(u, n, 4), fast.rows(env.wind, n, 3),
                    fast.rows(env.force, n, 3), self.params.b, self._mix, self._prm)
-
-    def derivative(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
-        """dx/dt (eqs. (1), (5)): the compiled kernel when ``jit``, else the numpy reference."""
-        ka = self._kernel_args(x, u, env)
-        if ka is None:
-            return self.derivative_numpy(x, u, env)
-        return ka[0].quad_derivative(*ka[1])
-
-    def integrate_steps(
-        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
-    ) -> np.ndarray | None:
-        """``steps`` RK4 steps of ``h`` in one compiled call, or None without the kernels."""
-        ka = self._kernel_args(x, u, env)
-        if ka is None:
-            return None
-        return ka[0].quad_integrate(*ka[1], int(steps), float(h))
 
     def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
         """dx/dt from eqs. (1) (translation) and (5) (rotation); u is used as given.
