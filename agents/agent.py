@@ -70,6 +70,9 @@ class Agent:
         self._weights: tuple[float, ...] | None = None  # the leaders' (default: equal)
         self._states: queue.Queue[VehicleState] = queue.Queue()
         self._stop = threading.Event()
+        self._serving = threading.Lock()  # one tick at a time: inline or on run()'s thread
+        self._last_k = -1
+        self._lockstep = spec.mode == "lockstep"
         self._world_done = threading.Event()
         self._world_seen = False
         self._initialised = False
@@ -84,8 +87,7 @@ class Agent:
         self.cmd_pub = node.publisher(k.cmd(spec.id), q("cmd"))
         self.shared_pub = node.publisher(k.shared(spec.id), q("shared"))
         self.diag_pub = node.publisher(k.diag(spec.id), q("diag"))
-        node.subscriber(k.state(spec.id), VehicleState, q("state"),
-                        lambda m, _k: self._states.put(m))
+        node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
         for nid in spec.neighbours:
             node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
         node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
@@ -98,6 +100,41 @@ class Agent:
             node.liveliness(k.alive("agent", nid), self._on_agent_alive)
         # Declared last: when the world sees this token, every subscription above exists.
         node.declare_token(k.alive("agent", spec.id))
+
+    def _on_state(self, msg: VehicleState, _key: str) -> None:
+        """The world's state for a tick. Served right here, on the thread that received it,
+        when nothing has to be waited for (lock-step: every live neighbour's tick k - 1 is in);
+        otherwise queued for run()'s thread, which may wait. Inline saves two thread hand-offs
+        per tick (issue 9)."""
+        if (not self._stop.is_set() and self._serving.acquire(blocking=False)):
+            try:
+                if self._states.empty() and self._ready(msg.k):
+                    self._serve(msg)
+                    return
+            finally:
+                self._serving.release()
+        self._states.put(msg)
+
+    def _ready(self, k: int) -> bool:
+        if not self._lockstep:
+            return True  # realtime never waits for neighbours
+        want = max(k - 1, 0)
+        store = self.neighbours
+        for nid in self.spec.neighbours:
+            if nid in self.alive:
+                tick = store.wanted_tick(nid, want)
+                if tick is not None and not store.has(nid, tick):
+                    return False
+        return True
+
+    def _serve(self, state: VehicleState) -> None:
+        if state.k <= self._last_k:
+            self.node.counters.add("stale_states")
+            return
+        self._last_k = state.k
+        self.step(state)
+        if state.k % DIAG_EVERY == 0:
+            self._send_diag(state, final=False)
 
     def _on_shared(self, msg: SharedState, key: str) -> None:
         if msg.id != FleetKeys.last_chunk(key):
@@ -154,21 +191,16 @@ class Agent:
         spec = self.spec
         log.info("%s: %s %s, neighbours [%s], law %s, model %s", spec.id, spec.kind, spec.role,
                  ", ".join(spec.neighbours), spec.controller.law, spec.model)
-        last_k = -1
         while not self._stop.is_set():
             try:
                 state = self._states.get(timeout=0.2)
             except queue.Empty:
                 continue
-            if state.k <= last_k:
-                self.node.counters.add("stale_states")
-                continue
-            last_k = state.k
-            self.step(state)
-            if state.k % DIAG_EVERY == 0:
-                self._send_diag(state, final=False)
-        self._send_diag(None, final=True)
-        log.info("%s: stopped after tick %d (%s)", spec.id, last_k,
+            with self._serving:
+                self._serve(state)
+        with self._serving:  # a tick being served inline finishes first
+            self._send_diag(None, final=True)
+        log.info("%s: stopped after tick %d (%s)", spec.id, self._last_k,
                  ", ".join(f"{k}={v}" for k, v in self.node.counters.snapshot().items()) or "ok")
         return self.exit_code
 

@@ -109,6 +109,22 @@ class SampleInfo(NamedTuple):
     source_time: float | None  # seconds since the epoch, from the sample's Zenoh timestamp
 
 
+def direct(fn: Callable[[Any], None]) -> zenoh.handlers.Callback:
+    """``fn`` as a Zenoh callback run on the network thread that received the data.
+
+    zenoh-python's default for a bare callable is an *indirect* callback: one Python thread per
+    subscription, fed by a channel. At scale that was one thread per subscription (2,867 in a
+    63-agent process, issue 9) and a thread hand-off per message. Every callback given to this
+    only decodes, updates a few fields under a short lock, notifies, or runs an agent's tick
+    (which only puts): safe on Zenoh's receive thread.
+
+    Not for advanced subscribers: undeclaring one waits for its internal callbacks with the GIL
+    held, and a direct callback waiting for the GIL would never finish (docs/ARCHITECTURE.md
+    "Threads").
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
+
+
 def _congestion(qos: QoSProfile) -> zenoh.CongestionControl:
     if qos.blocks_when_congested:
         return zenoh.CongestionControl.BLOCK
@@ -525,14 +541,14 @@ class Subscriber(_Entity, Generic[T]):
             self._sub: Any = zext.declare_advanced_subscriber(
                 node.session,
                 key,
-                self._on_sample,
+                self._on_sample,  # indirect: see direct()
                 history=history,
                 recovery=zext.RecoveryConfig(heartbeat=True) if reliable else None,
             )
             if reliable:
                 self._miss = self._sub.sample_miss_listener(self._on_miss)
         else:
-            self._sub = node.session.declare_subscriber(key, self._on_sample)
+            self._sub = node.session.declare_subscriber(key, direct(self._on_sample))
         self.id = _entity_id(self._sub.id)
         self._declare_discovery()
         node._register(self)
@@ -833,7 +849,8 @@ class Liveliness:
         self._node = node
         self._cond = threading.Condition()
         self._key = key
-        self._sub = node.session.liveliness().declare_subscriber(key, self._on_sample, history=True)
+        self._sub = node.session.liveliness().declare_subscriber(
+            key, direct(self._on_sample), history=True)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -878,6 +895,11 @@ class Liveliness:
 
     def undeclare(self) -> None:
         self._sub.undeclare()
+
+
+def _has_direct_callback(entity: object) -> bool:
+    return isinstance(entity, Liveliness) or (isinstance(entity, Subscriber)
+                                              and not entity.advanced)
 
 
 class Node:
@@ -937,10 +959,16 @@ class Node:
             watch = discovery_patterns(entity.key)
             if f"{DISCOVERY_ROOT}/**" in self._discovery:
                 watch = ()
-            for pattern in watch:
-                if pattern not in self._discovery:
-                    self._discovery[pattern] = self.session.liveliness().declare_subscriber(
-                        pattern, self._on_discovery, history=True)
+            fresh = [p for p in watch if p not in self._discovery]
+            for pattern in fresh:
+                self._discovery[pattern] = None  # claimed: declared below, once
+        # Declared outside the lock: a direct callback delivers the local part of the history
+        # on this very thread, into _on_discovery, which takes the lock.
+        for pattern in fresh:
+            sub = self.session.liveliness().declare_subscriber(
+                pattern, direct(self._on_discovery), history=True)
+            with self._reg_lock:
+                self._discovery[pattern] = sub
         if entity.needs_tick:
             self._start_ticking(entity)
         for role, remote, qos, key in known:
@@ -1044,15 +1072,16 @@ class Node:
         if self._tick_lock.acquire(timeout=2.0):
             self._ticking = ()
             self._tick_lock.release()
-        for entity in reversed(self._entities):
+        # Entities with direct callbacks go first (their undeclare releases the GIL and waits
+        # for callbacks in flight); then no callback of this node can be waiting for the GIL
+        # while an advanced entity's undeclare holds it (see direct()).
+        direct_first = [*(e for e in self._entities if _has_direct_callback(e)),
+                        *(d for d in self._discovery.values() if d is not None)]
+        rest = [e for e in reversed(self._entities) if not _has_direct_callback(e)]
+        for entity in (*direct_first, *rest):
             try:
                 entity.undeclare()
             except Exception:  # already gone with the session
-                pass
-        for sub in self._discovery.values():
-            try:
-                sub.undeclare()
-            except Exception:
                 pass
         if self.owns_session:
             self.session.close()

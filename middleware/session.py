@@ -7,6 +7,7 @@ arguments (mode, connect, listen, overrides).
 from __future__ import annotations
 
 import json
+import os
 import socket
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -16,6 +17,21 @@ import zenoh
 
 Mode = Literal["router", "peer", "client"]
 DEFAULT_HOST = "127.0.0.1"
+# Zenoh's async runtimes (rx, tx, acc, net, app) on two threads per process: one receives
+# (and runs the direct callbacks, middleware/pubsub.direct), one does everything else. The
+# default gives each runtime its own pool; on a small machine every message then wakes two or
+# three threads of the receiving process, and each wake costs more than the work. Receiving
+# stays apart from the rest: a callback waiting for the GIL must never stall the task an
+# undeclare waits for (docs/ARCHITECTURE.md "Threads"). Containment lock-step on the 2-core
+# test machine: RTF 1.42x -> 1.69x. Set ZENOH_RUNTIME yourself to override (it is read when
+# the first session of the process opens).
+RUNTIME = ("(rx: (worker_threads: 1), acc: (handover: app), tx: (handover: app), "
+           "net: (handover: app), app: (worker_threads: 1))")
+
+
+def use_compact_runtime() -> None:
+    """Make :data:`RUNTIME` Zenoh's runtime layout unless ZENOH_RUNTIME is already set."""
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME)
 
 
 def free_port(host: str = DEFAULT_HOST) -> int:
@@ -83,6 +99,7 @@ def open_session(
     overrides: Mapping[str, Any] | None = None,
 ) -> zenoh.Session:
     """Open a Zenoh session (see :func:`make_config`). Close it explicitly when done."""
+    use_compact_runtime()
     return zenoh.open(
         make_config(
             mode,

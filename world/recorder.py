@@ -39,23 +39,35 @@ class Recorder:
         self.pos: list[np.ndarray] = []
         self.vel: list[np.ndarray] = []
         self.eul: list[np.ndarray] = []
-        self.f_err: list[np.ndarray] = []
-        self.c_err: list[float] = []
-        self.sep: list[float] = []
-        self.clear: list[np.ndarray] = []
         self.collisions = 0
-        self._close: set[tuple[int, int]] = set()
-        self._inside: set[tuple[int, int]] = set()
 
     def desired(self, pos: np.ndarray) -> np.ndarray:
         d = self.W @ pos + self.offsets
         d[self.leaders] = np.nan
         return d
 
-    def record(
-        self, t: float, pos: np.ndarray, vel: np.ndarray, eul: np.ndarray
-    ) -> dict[str, float]:
-        """Store one sample; returns the instantaneous metrics (for observers)."""
+    def record(self, t: float, pos: np.ndarray, vel: np.ndarray, eul: np.ndarray) -> None:
+        """Store one sample. The metrics are computed from the samples when the run is
+        written (:meth:`arrays`), not here: this is on the world's per-tick path (issue 9)."""
+        self.t.append(t)
+        self.pos.append(pos.copy())
+        self.vel.append(vel.copy())
+        self.eul.append(eul.copy())
+
+    def instant(self) -> dict[str, float]:
+        """The metrics of the newest sample (for observers' MetricsSample)."""
+        f, c, sep, clear, _, _ = self._metrics(self.pos[-1])
+        return {
+            "formation_error_m": m.rms(f),
+            "containment_error_m": c,
+            "min_separation_m": sep,
+            "min_clearance_m": float(clear.min(initial=np.inf)),
+        }
+
+    def _metrics(self, pos: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray,
+                                                  set[tuple[int, int]], set[tuple[int, int]]]:
+        """One sample's follower errors, containment error, minimum separation, clearances,
+        close pairs and (vehicle, obstacle) pairs inside an obstacle."""
         des = self.desired(pos)
         f = m.formation_errors(pos[self.followers], des[self.followers], self.axes)
         if self.spec.task == "containment" and len(self.leaders):
@@ -69,29 +81,29 @@ class Recorder:
         clear = clearance.min(axis=1, initial=np.inf)
         close = m.close_pairs(pos, self.spec.metrics.collision_distance_m)
         inside = set(zip(*np.nonzero(clearance < 0), strict=True))
-        self.collisions += len(close - self._close) + len(inside - self._inside)
-        self._close, self._inside = close, inside
-        self.t.append(t)
-        self.pos.append(pos.copy())
-        self.vel.append(vel.copy())
-        self.eul.append(eul.copy())
-        self.f_err.append(f)
-        self.c_err.append(c)
-        self.sep.append(sep)
-        self.clear.append(clear)
-        return {
-            "formation_error_m": m.rms(f),
-            "containment_error_m": c,
-            "min_separation_m": sep,
-            "min_clearance_m": float(clear.min(initial=np.inf)),
-        }
+        return f, c, sep, clear, close, inside
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """Every recorded sample and its metrics; counts :attr:`collisions` (new close pairs
+        and new obstacle entries, sample to sample)."""
         vs = self.spec.vehicles
         pos = np.array(self.pos).reshape(-1, self.n, 3)
+        f_rows, c_err, sep, clear_rows = [], [], [], []
+        collisions = 0
+        was_close: set[tuple[int, int]] = set()
+        was_inside: set[tuple[int, int]] = set()
+        for p in pos:
+            f, c, s, cl, close, inside = self._metrics(p)
+            collisions += len(close - was_close) + len(inside - was_inside)
+            was_close, was_inside = close, inside
+            f_rows.append(f)
+            c_err.append(c)
+            sep.append(s)
+            clear_rows.append(cl)
+        self.collisions = collisions
         desired = np.array([self.desired(p) for p in pos]).reshape(-1, self.n, 3)
-        f_err = np.array(self.f_err).reshape(len(self.t), len(self.followers))
-        clear = np.array(self.clear).reshape(len(self.t), self.n)
+        f_err = np.array(f_rows).reshape(len(self.t), len(self.followers))
+        clear = np.array(clear_rows).reshape(len(self.t), self.n)
         return {
             "t": np.array(self.t),
             "ids": np.array(self.ids),
@@ -105,8 +117,8 @@ class Recorder:
             "follower_error": f_err,
             "formation_error": np.sqrt(np.mean(f_err**2, axis=1)) if f_err.size else
             np.zeros(len(self.t)),
-            "containment_error": np.array(self.c_err),
-            "min_separation": np.array(self.sep),
+            "containment_error": np.array(c_err),
+            "min_separation": np.array(sep),
             "clearance": clear,
             "min_clearance": clear.min(axis=1, initial=np.inf),
             "obstacles": self.obstacles.reshape(-1, 5),

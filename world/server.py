@@ -247,10 +247,11 @@ class WorldServer:
         self.tick = k
         p = self.plant
         pos, vel = p.positions(), p.velocities()
-        inst = self.recorder.record(t, pos, vel, p.eulers())
-        if k % max(1, int(round(0.1 / spec.dt))) == 0:
-            self.metrics_pub.put(MetricsSample(k=k, t=t, **inst))
         self._publish_states(k, t)
+        # recorded while the agents compute tick k (the same state: nothing has moved yet)
+        self.recorder.record(t, pos, vel, p.eulers())
+        if k % max(1, int(round(0.1 / spec.dt))) == 0:
+            self.metrics_pub.put(MetricsSample(k=k, t=t, **self.recorder.instant()))
         # With every actuator delay >= 1 tick, the input applied over tick k was issued at
         # k - 1 or earlier: integrate now, while the agents compute tick k (same numbers, the
         # world's physics and the agents' control overlap instead of alternating).
