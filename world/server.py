@@ -78,6 +78,12 @@ class WorldServer:
         self._diags: dict[str, AgentDiag] = {}
         self._cond = threading.Condition()
         self._stop = threading.Event()
+        # this tick's outstanding commands: agent -> the tick of its command the world waits
+        # for; _on_cmd clears entries and sets _woken when none is left (one wake-up per tick
+        # instead of one per command, and no O(N) re-check per command: issue 9)
+        self._pending: dict[str, int] = {}
+        self._pending_lock = threading.Lock()
+        self._woken = threading.Event()
         def q(topic: str) -> QoSProfile:
             return topic_profile(spec.qos, topic)
 
@@ -90,7 +96,8 @@ class WorldServer:
         node.subscriber(k.cmd("*"), Command, q("cmd"), self._on_cmd)
         node.subscriber(k.diag("*"), AgentDiag, q("diag"), self._on_diag)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
-        self.agents = node.liveliness(k.alive("agent", "*"), lambda _k, _up: self.cmds.notify())
+        self._alive_key = {vid: k.alive("agent", vid) for vid in self.ids}
+        self.agents = node.liveliness(k.alive("agent", "*"), lambda _k, _up: self._woken.set())
         node.declare_token(k.alive("world", "world"))
 
     # ---- inbound -------------------------------------------------------------------------
@@ -104,6 +111,12 @@ class WorldServer:
                                       key, msg.id, len(msg.u))
             return
         self.cmds.put(vid, msg.k, msg)
+        if self._pending.get(vid) == msg.k:
+            with self._pending_lock:
+                if self._pending.get(vid) == msg.k:
+                    del self._pending[vid]
+                    if not self._pending:
+                        self._woken.set()
 
     def _on_diag(self, msg: AgentDiag, key: str) -> None:
         if msg.id in self.index and msg.id == FleetKeys.last_chunk(key):
@@ -119,7 +132,7 @@ class WorldServer:
 
     def stop(self) -> None:
         self._stop.set()
-        self.cmds.notify()
+        self._woken.set()
 
     # ---- outbound ------------------------------------------------------------------------
     def _publish_states(self, k: int, t: float) -> None:
@@ -143,17 +156,28 @@ class WorldServer:
 
     def _wait_commands(self, k: int, deadline: float) -> None:
         """Until every live agent's command for tick k (as the fault plan leaves it) is in."""
-        def ready() -> bool:
-            if self._stop.is_set():
-                return True
-            live = self._alive_agents()
-            for a in self.ids:
-                if a in live:
-                    want = self.cmds.wanted_tick(a, k)
-                    if want is not None and not self.cmds.has(a, want):
-                        return False
-            return True
-        self.cmds.wait_until(ready, max(0.0, deadline - time.monotonic()))
+        while not self._stop.is_set():
+            with self._pending_lock:
+                self._pending = self._missing(k)
+                if not self._pending:
+                    return
+                self._woken.clear()
+            rest = deadline - time.monotonic()
+            if rest <= 0 or not self._woken.wait(rest):
+                return  # timed out: _collect_inputs counts what is late
+            # all in, an agent's liveliness changed, or stop(): look again
+
+    def _missing(self, k: int) -> dict[str, int]:
+        """Live agents whose command for tick k is not in yet -> the tick wanted from them."""
+        alive = self.agents.alive
+        cmds = self.cmds
+        out: dict[str, int] = {}
+        for a in self.ids:
+            if self._alive_key[a] in alive:
+                want = cmds.wanted_tick(a, k)
+                if want is not None and not cmds.has(a, want):
+                    out[a] = want
+        return out
 
     def _collect_inputs(self, k: int) -> list[np.ndarray]:
         live = self._alive_agents()
