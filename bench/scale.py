@@ -34,8 +34,9 @@ NS = (10, 50, 100, 200, 500)
 PROCESSES = 8
 DT = 0.02
 # from this N on, the agents of a host share one Zenoh session (--share-session): a session per
-# agent does not start at N = 200 on 2 cores (docs/ARCHITECTURE.md, "Large fleets")
-SHARE_FROM = 200
+# agent does not start at N = 200 on 2 cores, and at N = 100 realtime it kept the world to RTF
+# 0.39 against 0.98 shared (docs/ARCHITECTURE.md, "Large fleets")
+SHARE_FROM = 50
 
 
 @dataclass

@@ -1,7 +1,8 @@
 """Zenoh session factory: embedded router, peer or client; loopback and no multicast by default.
 
-Precedence of settings: zfleet defaults < a Zenoh config file (``config_file``) < explicit
-arguments (mode, connect, listen, overrides).
+Precedence of settings: zfleet defaults < a Zenoh config file (``config_file``) <
+``ZFLEET_ZENOH_OVERRIDES`` (environment) < explicit arguments (mode, connect, listen,
+overrides).
 """
 
 from __future__ import annotations
@@ -16,6 +17,10 @@ from typing import Any, Literal
 import zenoh
 
 Mode = Literal["router", "peer", "client"]
+# Zenoh config overrides for every session of this process and of the processes it starts, as
+# a JSON object of key paths (e.g. {"transport/link/tx/lease": 60000}): how `zfleet run` hands
+# a setting to all its children at once.
+OVERRIDES_ENV = "ZFLEET_ZENOH_OVERRIDES"
 DEFAULT_HOST = "127.0.0.1"
 # Zenoh's async runtimes (rx, tx, acc, net, app) on two threads per process: one receives
 # (and runs the direct callbacks, middleware/pubsub.direct), one does everything else. The
@@ -80,6 +85,15 @@ def make_config(
     if mode == "client":
         # A client with no router to reach fails at once instead of retrying forever.
         settings.setdefault("connect/timeout_ms", 10_000)
+    env = os.environ.get(OVERRIDES_ENV)
+    if env:
+        try:
+            extra = json.loads(env)
+            if not isinstance(extra, dict):
+                raise ValueError("not a JSON object")
+        except ValueError as exc:
+            raise ValueError(f"{OVERRIDES_ENV}={env!r}: {exc}") from None
+        settings.update(extra)
     settings.update(overrides or {})
     for key, value in settings.items():
         try:
@@ -98,8 +112,12 @@ def open_session(
     config_file: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
 ) -> zenoh.Session:
-    """Open a Zenoh session (see :func:`make_config`). Close it explicitly when done."""
-    use_compact_runtime()
+    """Open a Zenoh session (see :func:`make_config`). Close it explicitly when done.
+
+    Clients and peers get the two-thread runtime (:data:`RUNTIME`); a router keeps Zenoh's
+    default pools, since it forwards for every session of the fleet."""
+    if mode != "router":
+        use_compact_runtime()
     return zenoh.open(
         make_config(
             mode,
