@@ -115,7 +115,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     _setup_logging(args.verbose)
     spec = world_spec(_load(args.scenario, _scenario_sets(args)))
     out = Path(args.out or ".")
-    node = Node(_session(args), "world")
+    node = Node(_session(args), "world", callbacks="direct")
     try:
         server = WorldServer(node, spec, out)
         _stop_on_signals(server.stop)
@@ -138,7 +138,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
         controller = build_controller(spec)
     except (ScenarioError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    node = Node(_session(args, sc.clock.start_timeout), args.id)
+    node = Node(_session(args, sc.clock.start_timeout), args.id, callbacks="direct")
     try:
         agent = Agent(node, spec, controller)
         _stop_on_signals(agent.stop)
@@ -194,9 +194,10 @@ def cmd_agents(args: argparse.Namespace) -> int:
             if stopping.is_set():
                 break
             if shared is not None:
-                node = Node(shared, spec.id, owns_session=False)
+                node = Node(shared, spec.id, owns_session=False, callbacks="direct")
             else:
-                node = Node(_session(args, sc.clock.start_timeout), spec.id)
+                node = Node(_session(args, sc.clock.start_timeout), spec.id,
+                            callbacks="direct")
             nodes.append(node)
             agent = Agent(node, spec, controller)
             agents.append(agent)

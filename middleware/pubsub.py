@@ -32,7 +32,7 @@ import threading
 import time
 from collections import defaultdict, deque
 from collections.abc import Callable
-from typing import Any, Generic, NamedTuple, TypeVar
+from typing import Any, Generic, Literal, NamedTuple, TypeVar
 
 import msgspec
 import zenoh
@@ -548,7 +548,9 @@ class Subscriber(_Entity, Generic[T]):
             if reliable:
                 self._miss = self._sub.sample_miss_listener(self._on_miss)
         else:
-            self._sub = node.session.declare_subscriber(key, direct(self._on_sample))
+            handler = (direct(self._on_sample) if node.callbacks == "direct"
+                       else self._on_sample)
+            self._sub = node.session.declare_subscriber(key, handler)
         self.id = _entity_id(self._sub.id)
         self._declare_discovery()
         node._register(self)
@@ -911,8 +913,18 @@ class Node:
     """
 
     def __init__(self, session: zenoh.Session, name: str,
-                 on_event: EventCallback | None = None, owns_session: bool = True) -> None:
+                 on_event: EventCallback | None = None, owns_session: bool = True,
+                 callbacks: Literal["thread", "direct"] = "thread") -> None:
         self.session = session
+        # How plain subscribers run their callback (liveliness and discovery always run
+        # direct()): "thread", zenoh-python's default, decodes on a Python thread of the
+        # subscription's own while Zenoh reads on (the higher throughput: 78.7k against 37.9k
+        # msg/s in bench 1a); "direct" on Zenoh's receive thread (no thread per subscription,
+        # one hand-off less per message: the world and the agents, docs/ARCHITECTURE.md
+        # "Threads").
+        if callbacks not in ("thread", "direct"):
+            raise ValueError(f"Node callbacks={callbacks!r}: expected 'thread' or 'direct'")
+        self.callbacks = callbacks
         # False: several nodes share one session (``zfleet agents --share-session``); close()
         # then undeclares this node's entities and leaves the session to its owner
         self.owns_session = owns_session

@@ -13,8 +13,9 @@ import threading
 import pytest
 
 from zfleet.middleware.messages import SharedState
+from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import LATCHED, TABLE6
-from zfleet.middleware.session import OVERRIDES_ENV, RUNTIME, make_config
+from zfleet.middleware.session import OVERRIDES_ENV, RUNTIME, make_config, open_session
 
 from .conftest import wait_until
 
@@ -26,7 +27,7 @@ def _st(k: int, who: str = "a") -> SharedState:
 
 def test_many_subscriptions_add_no_threads(fleet):
     client, _ = fleet
-    node = client("many")
+    node = client("many", callbacks="direct")
     before = threading.active_count()
     got: list[int] = []
     for i in range(40):
@@ -40,7 +41,7 @@ def test_many_subscriptions_add_no_threads(fleet):
 def test_direct_callback_runs_on_a_zenoh_thread(fleet):
     client, _ = fleet
     where: list[str] = []
-    node = client("where")
+    node = client("where", callbacks="direct")
     node.subscriber("zfleet/t/thr/where", SharedState, TABLE6,
                     lambda _m, _k: where.append(threading.current_thread().name))
     pub = client("where-pub").publisher("zfleet/t/thr/where", TABLE6)
@@ -71,7 +72,8 @@ _CLOSE_UNDER_LOAD = textwrap.dedent("""
                 flood.session.liveliness().declare_token(f"zfleet/t/close/tok/{k}").undeclare()
     spammer = threading.Thread(target=spam, daemon=True)
     for round_ in range(int(sys.argv[1])):
-        node = Node(open_session("client", connect=eps), f"victim{round_}")
+        node = Node(open_session("client", connect=eps), f"victim{round_}",
+                    callbacks="direct")
         got = []
         node.subscriber("zfleet/t/close/data", SharedState, TABLE6, lambda m, _k: got.append(1))
         node.liveliness("zfleet/t/close/tok/*", lambda _k, _up: got.append(2))
@@ -107,6 +109,23 @@ def test_close_under_load_does_not_deadlock(tmp_path):
         pytest.fail("Node.close deadlocked under load (no exit within 90 s)")
     assert out.returncode == 0, out.stderr[-2000:]
     assert "closed" in out.stdout
+
+
+def test_thread_callbacks_are_the_default_and_bad_modes_are_refused(fleet):
+    client, eps = fleet
+    where: list[str] = []
+    node = client("default-mode")
+    assert node.callbacks == "thread"
+    node.subscriber("zfleet/t/thr/mode", SharedState, TABLE6,
+                    lambda _m, _k: where.append(threading.current_thread().name))
+    pub = client("mode-pub").publisher("zfleet/t/thr/mode", TABLE6)
+    assert wait_until(lambda: (pub.put(_st(1)), bool(where))[1], timeout=10.0)
+    session = open_session("client", connect=eps)
+    try:
+        with pytest.raises(ValueError, match="callbacks='inline'"):
+            Node(session, "bad-mode", callbacks="inline")  # type: ignore[arg-type]
+    finally:
+        session.close()
 
 
 def test_runtime_layout_is_applied_to_children_and_overridable():

@@ -111,12 +111,15 @@ class WorldServer:
                                       key, msg.id, len(msg.u))
             return
         self.cmds.put(vid, msg.k, msg)
-        if self._pending.get(vid) == msg.k:
-            with self._pending_lock:
-                if self._pending.get(vid) == msg.k:
-                    del self._pending[vid]
-                    if not self._pending:
-                        self._woken.set()
+        # Under the lock, after the put: either _wait_commands already sees the command in
+        # the store, or it has published its pending set and this clears the entry. (Checked
+        # without the lock, a command landing while the set was being computed was missed and
+        # the world sat out the whole step_timeout.)
+        with self._pending_lock:
+            if self._pending.get(vid) == msg.k:
+                del self._pending[vid]
+                if not self._pending:
+                    self._woken.set()
 
     def _on_diag(self, msg: AgentDiag, key: str) -> None:
         if msg.id in self.index and msg.id == FleetKeys.last_chunk(key):
