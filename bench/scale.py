@@ -219,7 +219,8 @@ def verdicts(results: list[ScaleResult]) -> list[str]:
     big = next((r for r in results if r.n == 500 and r.mode == "lockstep"), None)
     if big is None or big.skipped or big.ticks is None:
         why = big.skipped if big and big.skipped else "not run"
-        b = f"N/A   500 agents lock-step ({why}; the 30 s run is done by hand, BENCHMARKS.md)"
+        b = (f"N/A   500 agents lock-step ({why}; by hand it does not start yet: "
+             f"docs/ARCHITECTURE.md, \"Large fleets\")")
     else:
         b = (f"{'PASS' if not big.error else 'MISS'}  500 agents lock-step completed "
              f"{big.ticks} ticks at rtf {_f(big.realtime_factor, 2)}x")
