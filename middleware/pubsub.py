@@ -918,10 +918,10 @@ class Node:
         self.session = session
         # How plain subscribers run their callback (liveliness and discovery always run
         # direct()): "thread", zenoh-python's default, decodes on a Python thread of the
-        # subscription's own while Zenoh reads on (the higher throughput: 78.7k against 37.9k
-        # msg/s in bench 1a); "direct" on Zenoh's receive thread (no thread per subscription,
-        # one hand-off less per message: the world and the agents, docs/ARCHITECTURE.md
-        # "Threads").
+        # subscription's own while Zenoh reads on (the higher throughput: 60.4k against 37.9k
+        # msg/s in bench 1a, two runs); "direct" on Zenoh's receive thread (no thread per
+        # subscription, one hand-off less per message: the world and the agents,
+        # docs/ARCHITECTURE.md "Threads").
         if callbacks not in ("thread", "direct"):
             raise ValueError(f"Node callbacks={callbacks!r}: expected 'thread' or 'direct'")
         self.callbacks = callbacks
