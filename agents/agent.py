@@ -48,7 +48,10 @@ DIAG_EVERY = 100
 class Agent:
     """One vehicle's agent on one Zenoh node."""
 
-    def __init__(self, node: Node, spec: AgentSpec, controller: Cascade) -> None:
+    def __init__(self, node: Node, spec: AgentSpec, controller: Cascade,
+                 world_feeds: bool = True) -> None:
+        """``world_feeds`` False: the host process feeds this agent the world-wide topics
+        (obstacles, status, the world's liveliness) through a :class:`HostFeeds`."""
         self.node = node
         self.spec = spec
         self.controller = controller
@@ -90,10 +93,11 @@ class Agent:
         node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
         for nid in spec.neighbours:
             node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
-        node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
-        node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
+        if world_feeds:
+            node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
+            node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
+            node.liveliness(k.alive("world", "*"), self._on_world_alive)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
-        node.liveliness(k.alive("world", "*"), self._on_world_alive)
         # one watcher per neighbour, not alive/agent/*: start-up events grow with the graph's
         # edges instead of N^2 (issue 9)
         for nid in spec.neighbours:
@@ -386,3 +390,60 @@ def _floats(v: object) -> Sequence[float]:
 
 def _finite(v: Sequence[float]) -> bool:
     return all(map(math.isfinite, v))
+
+
+class HostFeeds:
+    """The world-wide topics, subscribed once for all the agents of a host process that share a
+    Zenoh session (``zfleet agents --share-session``) and handed to each in-process.
+
+    Obstacles and status are TRANSIENT_LOCAL: every subscription to them is an advanced
+    subscriber with a history query and publisher detection. At N = 500 that was 1,500 history
+    queries to the world at start-up (issue 9); with this, one per host and topic. Agents added
+    later get the latest value of each at once.
+    """
+
+    def __init__(self, node: Node, spec: AgentSpec) -> None:
+        k = FleetKeys(spec.fleet)
+        self._lock = threading.Lock()
+        self._agents: list[Agent] = []
+        self._obstacles: tuple[Obstacles, str] | None = None
+        self._status: tuple[WorldStatus, str] | None = None
+        self._world: dict[str, bool] = {}  # world token key -> up
+        node.subscriber(k.obstacles, Obstacles, topic_profile(spec.qos, "obstacles"),
+                        self._on_obstacles)
+        node.subscriber(k.status, WorldStatus, topic_profile(spec.qos, "status"),
+                        self._on_status)
+        node.liveliness(k.alive("world", "*"), self._on_world_alive)
+
+    def add(self, agent: Agent) -> None:
+        """Feed ``agent`` from now on, starting with the latest value of each topic."""
+        with self._lock:
+            self._agents.append(agent)
+            obstacles, status, world = self._obstacles, self._status, dict(self._world)
+        for key, up in world.items():
+            agent._on_world_alive(key, up)
+        if obstacles is not None:
+            agent._on_obstacles(*obstacles)
+        if status is not None:
+            agent._on_status(*status)
+
+    def _on_obstacles(self, msg: Obstacles, key: str) -> None:
+        with self._lock:
+            self._obstacles = (msg, key)
+            agents = list(self._agents)
+        for a in agents:
+            a._on_obstacles(msg, key)
+
+    def _on_status(self, msg: WorldStatus, key: str) -> None:
+        with self._lock:
+            self._status = (msg, key)
+            agents = list(self._agents)
+        for a in agents:
+            a._on_status(msg, key)
+
+    def _on_world_alive(self, key: str, up: bool) -> None:
+        with self._lock:
+            self._world[key] = up
+            agents = list(self._agents)
+        for a in agents:
+            a._on_world_alive(key, up)

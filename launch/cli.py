@@ -153,7 +153,7 @@ def cmd_agents(args: argparse.Namespace) -> int:
     first non-zero agent code (1 if an agent raised), else 0."""
     import threading
 
-    from zfleet.agents.agent import Agent
+    from zfleet.agents.agent import Agent, HostFeeds
     from zfleet.agents.factory import build_controller
     from zfleet.middleware.pubsub import Node
 
@@ -189,7 +189,12 @@ def cmd_agents(args: argparse.Namespace) -> int:
 
     threads: list[threading.Thread] = []
     shared = _session(args, sc.clock.start_timeout) if args.share_session else None
+    feeds: HostFeeds | None = None
     try:
+        if shared is not None:  # the world-wide topics once per host, not once per agent
+            host = Node(shared, f"host-{ids[0]}", owns_session=False, callbacks="direct")
+            nodes.append(host)
+            feeds = HostFeeds(host, built[0][0])
         for spec, controller in built:
             if stopping.is_set():
                 break
@@ -199,7 +204,9 @@ def cmd_agents(args: argparse.Namespace) -> int:
                 node = Node(_session(args, sc.clock.start_timeout), spec.id,
                             callbacks="direct")
             nodes.append(node)
-            agent = Agent(node, spec, controller)
+            agent = Agent(node, spec, controller, world_feeds=feeds is None)
+            if feeds is not None:
+                feeds.add(agent)
             agents.append(agent)
             if stopping.is_set():  # a signal between the handler's loop and the append
                 agent.stop()

@@ -1,0 +1,63 @@
+"""HostFeeds (issue 9): a host's agents on one session get the world-wide topics from one
+subscription each; an agent added late gets the latest values at once."""
+
+from __future__ import annotations
+
+import threading
+from types import SimpleNamespace
+
+from zfleet.agents.agent import HostFeeds
+from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.messages import Obstacle, Obstacles, WorldStatus
+from zfleet.middleware.qos import topic_profile
+
+from .conftest import wait_until
+
+
+class _Sink:
+    """What HostFeeds calls on an agent."""
+
+    def __init__(self) -> None:
+        self.obstacles: list[int] = []
+        self.status: list[str] = []
+        self.world: list[tuple[str, bool]] = []
+        self.lock = threading.Lock()
+
+    def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
+        with self.lock:
+            self.obstacles.append(len(msg.obstacles))
+
+    def _on_status(self, msg: WorldStatus, _key: str) -> None:
+        with self.lock:
+            self.status.append(msg.state)
+
+    def _on_world_alive(self, key: str, up: bool) -> None:
+        with self.lock:
+            self.world.append((key, up))
+
+
+def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
+    client, _ = fleet
+    keys = FleetKeys("feeds")
+    spec = SimpleNamespace(fleet="feeds", qos={})
+    host = client("host", callbacks="direct")
+    feeds = HostFeeds(host, spec)  # type: ignore[arg-type]
+    early, late = _Sink(), _Sink()
+    feeds.add(early)  # type: ignore[arg-type]
+    world = client("world")
+    obstacles = world.publisher(keys.obstacles, topic_profile({}, "obstacles"))
+    status = world.publisher(keys.status, topic_profile({}, "status"))
+    world.declare_token(keys.alive("world", "world"))
+    two = Obstacles(obstacles=(Obstacle(center=(1.0, 2.0, 0.0), radius=1.0),
+                               Obstacle(center=(5.0, 2.0, 0.0), radius=0.5)))
+    assert wait_until(lambda: (obstacles.put(two), status.put(WorldStatus(state="running")),
+                               bool(early.obstacles and early.status and early.world))[-1],
+                      timeout=10.0)
+    assert early.obstacles[-1] == 2 and early.status[-1] == "running"
+    assert early.world[-1] == (keys.alive("world", "world"), True)
+    feeds.add(late)  # type: ignore[arg-type]
+    assert late.obstacles == [2] and late.status == ["running"]
+    assert late.world == [(keys.alive("world", "world"), True)]
+    status.put(WorldStatus(state="done"))
+    assert wait_until(lambda: early.status[-1] == "done" and late.status[-1] == "done",
+                      timeout=10.0)
