@@ -406,44 +406,26 @@ class HostFeeds:
         k = FleetKeys(spec.fleet)
         self._lock = threading.Lock()
         self._agents: list[Agent] = []
-        self._obstacles: tuple[Obstacles, str] | None = None
-        self._status: tuple[WorldStatus, str] | None = None
-        self._world: dict[str, bool] = {}  # world token key -> up
+        # slot -> (the Agent method to call, its arguments): the latest value of each topic
+        self._latest: dict[str, tuple[str, tuple[object, ...]]] = {}
         node.subscriber(k.obstacles, Obstacles, topic_profile(spec.qos, "obstacles"),
-                        self._on_obstacles)
+                        lambda m, key: self._fan("obstacles", "_on_obstacles", m, key))
         node.subscriber(k.status, WorldStatus, topic_profile(spec.qos, "status"),
-                        self._on_status)
-        node.liveliness(k.alive("world", "*"), self._on_world_alive)
+                        lambda m, key: self._fan("status", "_on_status", m, key))
+        node.liveliness(k.alive("world", "*"),
+                        lambda key, up: self._fan(key, "_on_world_alive", key, up))
 
     def add(self, agent: Agent) -> None:
         """Feed ``agent`` from now on, starting with the latest value of each topic."""
         with self._lock:
             self._agents.append(agent)
-            obstacles, status, world = self._obstacles, self._status, dict(self._world)
-        for key, up in world.items():
-            agent._on_world_alive(key, up)
-        if obstacles is not None:
-            agent._on_obstacles(*obstacles)
-        if status is not None:
-            agent._on_status(*status)
+            latest = list(self._latest.values())
+        for method, args in latest:
+            getattr(agent, method)(*args)
 
-    def _on_obstacles(self, msg: Obstacles, key: str) -> None:
+    def _fan(self, slot: str, method: str, *args: object) -> None:
         with self._lock:
-            self._obstacles = (msg, key)
+            self._latest[slot] = (method, args)
             agents = list(self._agents)
         for a in agents:
-            a._on_obstacles(msg, key)
-
-    def _on_status(self, msg: WorldStatus, key: str) -> None:
-        with self._lock:
-            self._status = (msg, key)
-            agents = list(self._agents)
-        for a in agents:
-            a._on_status(msg, key)
-
-    def _on_world_alive(self, key: str, up: bool) -> None:
-        with self._lock:
-            self._world[key] = up
-            agents = list(self._agents)
-        for a in agents:
-            a._on_world_alive(key, up)
+            getattr(a, method)(*args)
