@@ -154,8 +154,9 @@ class WorldServer:
             ))
 
     def _alive_agents(self) -> set[str]:
-        prefix = self.keys.alive("agent", "")
-        return {key[len(prefix):] for key in self.agents.alive if key.startswith(prefix)}
+        """The fleet's agents whose liveliness token is up (the same test as _missing)."""
+        alive = self.agents.alive
+        return {a for a in self.ids if self._alive_key[a] in alive}
 
     def _wait_commands(self, k: int, deadline: float) -> None:
         """Until every live agent's command for tick k (as the fault plan leaves it) is in."""
