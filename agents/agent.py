@@ -49,9 +49,10 @@ class Agent:
     """One vehicle's agent on one Zenoh node."""
 
     def __init__(self, node: Node, spec: AgentSpec, controller: Cascade,
-                 world_feeds: bool = True) -> None:
-        """``world_feeds`` False: the host process feeds this agent the world-wide topics
-        (obstacles, status, the world's liveliness) through a :class:`HostFeeds`."""
+                 host_fed: bool = False) -> None:
+        """``host_fed``: the host process feeds this agent the world-wide topics (obstacles,
+        status, the world's liveliness) and its neighbours' liveliness through a
+        :class:`HostFeeds`, instead of the agent subscribing to them itself."""
         self.node = node
         self.spec = spec
         self.controller = controller
@@ -93,15 +94,15 @@ class Agent:
         node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
         for nid in spec.neighbours:
             node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
-        if world_feeds:
+        if not host_fed:
             node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
             node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
             node.liveliness(k.alive("world", "*"), self._on_world_alive)
+            # one watcher per neighbour, not alive/agent/*: start-up events grow with the
+            # graph's edges instead of N^2 (issue 9)
+            for nid in spec.neighbours:
+                node.liveliness(k.alive("agent", nid), self._on_agent_alive)
         node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
-        # one watcher per neighbour, not alive/agent/*: start-up events grow with the graph's
-        # edges instead of N^2 (issue 9)
-        for nid in spec.neighbours:
-            node.liveliness(k.alive("agent", nid), self._on_agent_alive)
         # Declared last: when the world sees this token, every subscription above exists.
         node.declare_token(k.alive("agent", spec.id))
 
@@ -398,8 +399,10 @@ class HostFeeds:
 
     Obstacles and status are TRANSIENT_LOCAL: every subscription to them is an advanced
     subscriber with a history query and publisher detection. At N = 500 that was 1,500 history
-    queries to the world at start-up (issue 9); with this, one per host and topic. Agents added
-    later get the latest value of each at once.
+    queries to the world at start-up (issue 9); with this, one per host and topic. The agents'
+    liveliness is watched once per host too (``alive/agent/*``; each agent keeps its
+    neighbours'), not once per agent and neighbour: 4,500 liveliness interests at N = 500.
+    Agents added later get the latest value of each at once.
     """
 
     def __init__(self, node: Node, spec: AgentSpec) -> None:
@@ -414,6 +417,8 @@ class HostFeeds:
                         lambda m, key: self._fan("status", "_on_status", m, key))
         node.liveliness(k.alive("world", "*"),
                         lambda key, up: self._fan(key, "_on_world_alive", key, up))
+        node.liveliness(k.alive("agent", "*"),
+                        lambda key, up: self._fan(key, "_on_agent_alive", key, up))
 
     def add(self, agent: Agent) -> None:
         """Feed ``agent`` from now on, starting with the latest value of each topic."""

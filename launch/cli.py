@@ -155,7 +155,9 @@ def cmd_agents(args: argparse.Namespace) -> int:
 
     from zfleet.agents.agent import Agent, HostFeeds
     from zfleet.agents.factory import build_controller
+    from zfleet.middleware.discovery import Discovery
     from zfleet.middleware.pubsub import Node
+    from zfleet.middleware.ratelimit import RateLimitedLog
 
     from .scenario import ScenarioError, agent_spec
 
@@ -190,21 +192,26 @@ def cmd_agents(args: argparse.Namespace) -> int:
     threads: list[threading.Thread] = []
     shared = _session(args, sc.clock.start_timeout) if args.share_session else None
     feeds: HostFeeds | None = None
+    # one QoS discovery subscription for the whole host (middleware/discovery.py)
+    hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
+                     watch_all=True) if shared is not None else None)
     try:
         if shared is not None:  # the world-wide topics once per host, not once per agent
-            host = Node(shared, f"host-{ids[0]}", owns_session=False, callbacks="direct")
+            host = Node(shared, f"host-{ids[0]}", owns_session=False, callbacks="direct",
+                        discovery=hub)
             nodes.append(host)
             feeds = HostFeeds(host, built[0][0])
         for spec, controller in built:
             if stopping.is_set():
                 break
             if shared is not None:
-                node = Node(shared, spec.id, owns_session=False, callbacks="direct")
+                node = Node(shared, spec.id, owns_session=False, callbacks="direct",
+                            discovery=hub)
             else:
                 node = Node(_session(args, sc.clock.start_timeout), spec.id,
                             callbacks="direct")
             nodes.append(node)
-            agent = Agent(node, spec, controller, world_feeds=feeds is None)
+            agent = Agent(node, spec, controller, host_fed=feeds is not None)
             if feeds is not None:
                 feeds.add(agent)
             agents.append(agent)
@@ -223,6 +230,8 @@ def cmd_agents(args: argparse.Namespace) -> int:
             t.join(timeout=5.0)
         for node in nodes:
             node.close()
+        if hub is not None:
+            hub.close()
         if shared is not None:
             shared.close()
     failed = [codes.get(i, EXIT_FAILED) for i in ids[: len(threads)]

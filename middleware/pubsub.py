@@ -38,6 +38,7 @@ import msgspec
 import zenoh
 import zenoh.ext as zext
 
+from .discovery import Discovery, token_key
 from .events import (
     BlockingTimeout,
     DeadlineMissed,
@@ -59,7 +60,6 @@ from .ratelimit import RateLimitedLog
 T = TypeVar("T", bound=msgspec.Struct)
 log = logging.getLogger("zfleet.pubsub")
 
-DISCOVERY_ROOT = "@zfqos"
 # Samples a TRANSIENT_LOCAL KEEP_ALL writer keeps for late joiners (KEEP_LAST keeps ``depth``).
 KEEP_ALL_RECOVERY_CACHE = 64
 # Sporadic heartbeat period of advanced RELIABLE writers (last-sample miss detection), seconds.
@@ -153,32 +153,6 @@ def _entity_id(gid: Any) -> str:
     return f"{gid.zid}.{gid.eid}"
 
 
-def _encode_key(key: str) -> str:
-    """A key expression as discovery-token chunks: wildcards are not allowed in tokens."""
-    return key.replace("$*", "!").replace("*", "~")
-
-
-def discovery_patterns(key: str) -> tuple[str, ...]:
-    """The discovery-token key expressions an entity on ``key`` must watch.
-
-    An exact key watches the tokens of that key and of its last chunk as a wildcard (the
-    world's ``cmd/*`` reader is what an agent's ``cmd/<id>`` writer must see); a key with
-    wildcards watches every token. So a node learns of the entities on its own keys only,
-    and start-up discovery grows with the graph's edges, not N^2 (issue 9).
-    """
-    if "*" in key:
-        return (f"{DISCOVERY_ROOT}/**",)
-    head, _, _last = key.rpartition("/")
-    exact = f"{DISCOVERY_ROOT}/*/*/*/{_encode_key(key)}"
-    if not head:
-        return (exact,)
-    return exact, f"{DISCOVERY_ROOT}/*/*/*/{_encode_key(head)}/~"
-
-
-def _decode_key(text: str) -> str:
-    return text.replace("~", "*").replace("!", "$*")
-
-
 def _min_opt(a: float | None, b: float | None) -> float | None:
     if a is None:
         return b
@@ -264,9 +238,8 @@ class _Entity:
         self._incompatible: set[str] = set()  # remote entity ids
 
     def _declare_discovery(self) -> None:
-        token_key = (f"{DISCOVERY_ROOT}/{self.role}/{self.id}/{self.qos.to_token()}/"
-                     f"{_encode_key(self.key)}")
-        self._token = self._node.session.liveliness().declare_token(token_key)
+        self._token = self._node.session.liveliness().declare_token(
+            token_key(self.role, self.id, self.qos, self.key))
 
     def _emit(self, ev: QosEvent) -> None:
         self._node._emit(ev, self._on_event)
@@ -914,7 +887,11 @@ class Node:
 
     def __init__(self, session: zenoh.Session, name: str,
                  on_event: EventCallback | None = None, owns_session: bool = True,
-                 callbacks: Literal["thread", "direct"] = "thread") -> None:
+                 callbacks: Literal["thread", "direct"] = "thread",
+                 discovery: Discovery | None = None) -> None:
+        """``discovery``: a :class:`Discovery` shared by the nodes of one session (made with
+        ``watch_all=True``, closed by its owner after them); by default the node has its own,
+        watching its entities' keys only."""
         self.session = session
         # How plain subscribers run their callback (liveliness and discovery always run
         # direct()): "thread", zenoh-python's default, decodes on a Python thread of the
@@ -935,8 +912,8 @@ class Node:
         self._entities: list[Any] = []
         self._qos_entities: list[_Entity] = []
         self._reg_lock = threading.Lock()
-        self._discovery: dict[str, Any] = {}  # discovery pattern -> liveliness subscriber
-        self._known: dict[str, tuple[str, str, QoSProfile, str]] = {}  # token key -> parsed
+        self._owns_discovery = discovery is None
+        self._discovery = discovery or Discovery(session, self.ratelog)
         self._ticking: tuple[_Entity, ...] = ()  # entities the QoS timer checks (replaced)
         self._tick_lock = threading.RLock()  # held while the timer ticks this node
         self._timer = TIMER
@@ -967,25 +944,14 @@ class Node:
     def _register(self, entity: _Entity) -> None:
         with self._reg_lock:
             self._qos_entities.append(entity)
-            known = list(self._known.values())
-            watch = discovery_patterns(entity.key)
-            if f"{DISCOVERY_ROOT}/**" in self._discovery:
-                watch = ()
-            fresh = [p for p in watch if p not in self._discovery]
-            for pattern in fresh:
-                self._discovery[pattern] = None  # claimed: declared below, once
-        # Declared outside the lock: a direct callback delivers the local part of the history
-        # on this very thread, into _on_discovery, which takes the lock.
-        for pattern in fresh:
-            sub = self.session.liveliness().declare_subscriber(
-                pattern, direct(self._on_discovery), history=True)
-            with self._reg_lock:
-                self._discovery[pattern] = sub
+        self._discovery.add(entity)
         if entity.needs_tick:
             self._start_ticking(entity)
-        for role, remote, qos, key in known:
-            if remote != entity.id:
-                entity._on_discovery(role, remote, qos, key, True)
+
+    @property
+    def _known(self) -> dict[str, tuple[str, str, QoSProfile, str]]:
+        """The discovery tokens seen (token key -> role, entity id, profile, key)."""
+        return self._discovery.known
 
     def _start_ticking(self, entity: _Entity) -> None:
         """Have the process-wide QoS timer call ``entity._tick`` from now on."""
@@ -999,6 +965,8 @@ class Node:
         with self._reg_lock:
             if entity in self._qos_entities:
                 self._qos_entities.remove(entity)
+        self._discovery.remove(entity)
+        with self._reg_lock:
             if entity in self._ticking:
                 self._ticking = tuple(e for e in self._ticking if e is not entity)
 
@@ -1012,33 +980,6 @@ class Node:
                     e._tick(now)
                 except Exception as exc:
                     self.ratelog.warning("qos-timer", "qos timer failed: %r", exc)
-
-    def _on_discovery(self, sample: zenoh.Sample) -> None:
-        token = str(sample.key_expr)
-        up = sample.kind == zenoh.SampleKind.PUT
-        try:
-            _root, role, remote, qtext, key = token.split("/", 4)
-            qos = QoSProfile.from_token(qtext)
-        except ValueError as exc:
-            self.ratelog.warning("discovery", "malformed discovery token %s: %s", token, exc)
-            return
-        key = _decode_key(key)
-        with self._reg_lock:
-            # several patterns can deliver one token: dispatch each change once
-            if up:
-                if token in self._known:
-                    return
-                self._known[token] = (role, remote, qos, key)
-            elif self._known.pop(token, None) is None:
-                return
-            entities = list(self._qos_entities)
-        for e in entities:
-            if e.id == remote:
-                continue
-            try:
-                e._on_discovery(role, remote, qos, key, up)
-            except Exception as exc:
-                self.ratelog.warning("discovery-cb", "discovery handling failed: %r", exc)
 
     # ---- public API --------------------------------------------------------------------------
     def publisher(self, key: str, qos: QoSProfile,
@@ -1088,7 +1029,7 @@ class Node:
         # for callbacks in flight); then no callback of this node can be waiting for the GIL
         # while an advanced entity's undeclare holds it (see direct()).
         direct_first = [*(e for e in self._entities if _has_direct_callback(e)),
-                        *(d for d in self._discovery.values() if d is not None)]
+                        *([self._discovery] if self._owns_discovery else [])]
         rest = [e for e in reversed(self._entities) if not _has_direct_callback(e)]
         for entity in (*direct_first, *rest):
             try:

@@ -21,6 +21,7 @@ class _Sink:
         self.obstacles: list[int] = []
         self.status: list[str] = []
         self.world: list[tuple[str, bool]] = []
+        self.agents: list[tuple[str, bool]] = []
         self.lock = threading.Lock()
 
     def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
@@ -35,6 +36,10 @@ class _Sink:
         with self.lock:
             self.world.append((key, up))
 
+    def _on_agent_alive(self, key: str, up: bool) -> None:
+        with self.lock:
+            self.agents.append((key, up))
+
 
 def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     client, _ = fleet
@@ -48,16 +53,23 @@ def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     obstacles = world.publisher(keys.obstacles, topic_profile({}, "obstacles"))
     status = world.publisher(keys.status, topic_profile({}, "status"))
     world.declare_token(keys.alive("world", "world"))
+    neighbour = client("auv9")
+    token = neighbour.declare_token(keys.alive("agent", "auv9"))
     two = Obstacles(obstacles=(Obstacle(center=(1.0, 2.0, 0.0), radius=1.0),
                                Obstacle(center=(5.0, 2.0, 0.0), radius=0.5)))
     assert wait_until(lambda: (obstacles.put(two), status.put(WorldStatus(state="running")),
-                               bool(early.obstacles and early.status and early.world))[-1],
+                               bool(early.obstacles and early.status and early.world
+                                    and early.agents))[-1],
                       timeout=10.0)
     assert early.obstacles[-1] == 2 and early.status[-1] == "running"
     assert early.world[-1] == (keys.alive("world", "world"), True)
     feeds.add(late)  # type: ignore[arg-type]
     assert late.obstacles == [2] and late.status == ["running"]
     assert late.world == [(keys.alive("world", "world"), True)]
+    assert early.agents == late.agents == [(keys.alive("agent", "auv9"), True)]
+    token.undeclare()  # a neighbour leaving reaches every agent of the host
+    assert wait_until(lambda: early.agents[-1] == late.agents[-1]
+                      == (keys.alive("agent", "auv9"), False), timeout=10.0)
     status.put(WorldStatus(state="done"))
     assert wait_until(lambda: early.status[-1] == "done" and late.status[-1] == "done",
                       timeout=10.0)

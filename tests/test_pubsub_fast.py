@@ -220,7 +220,7 @@ def test_liveliness_query_finds_tokens_the_watcher_does_not_have(fleet):
 def test_discovery_watches_only_the_entitys_keys(fleet):
     """QoS discovery grows with edges: an exact key watches its own tokens and its
     last-chunk wildcard's; a wildcard key watches everything."""
-    from zfleet.middleware.pubsub import DISCOVERY_ROOT, discovery_patterns
+    from zfleet.middleware.discovery import DISCOVERY_ROOT, discovery_patterns
 
     assert discovery_patterns("zfleet/f/shared/auv1") == (
         f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/auv1", f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/~")

@@ -1,0 +1,87 @@
+"""Shared QoS discovery (issue 9): the nodes of one session watch the discovery tokens through
+one liveliness subscription, and each change still reaches exactly the entities it concerns."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from zfleet.middleware.discovery import WATCH_ALL, Discovery
+from zfleet.middleware.events import IncompatibleQos, QosEvent
+from zfleet.middleware.messages import SharedState
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.qos import SENSOR_DATA, TABLE6
+from zfleet.middleware.ratelimit import RateLimitedLog
+from zfleet.middleware.session import open_session
+
+from .conftest import wait_until
+
+
+def _hub(session) -> Discovery:
+    return Discovery(session, RateLimitedLog(logging.getLogger("test.discovery")), watch_all=True)
+
+
+def test_shared_discovery_one_subscription_and_right_entities(fleet):
+    client, eps = fleet
+    session = open_session("client", connect=eps)
+    hub = _hub(session)
+    nodes = [Node(session, f"n{i}", owns_session=False, discovery=hub) for i in range(3)]
+    try:
+        events: dict[str, list[QosEvent]] = {"x": [], "y": [], "all": []}
+        # three nodes of one host: readers on two exact keys and on a wildcard
+        nodes[0].subscriber("zfleet/t/sd/x", SharedState, TABLE6, on_event=events["x"].append)
+        nodes[1].subscriber("zfleet/t/sd/y", SharedState, TABLE6, on_event=events["y"].append)
+        nodes[2].subscriber("zfleet/t/sd/*", SharedState, TABLE6, on_event=events["all"].append)
+        assert list(hub._subs) == [WATCH_ALL]  # one subscription for every entity
+        # a remote best-effort writer on x: incompatible with the reliable readers of x and *
+        remote = client("remote")
+        remote.publisher("zfleet/t/sd/x", SENSOR_DATA)
+        assert wait_until(lambda: events["x"] and events["all"], timeout=10.0)
+        time.sleep(0.3)
+        assert [type(e) for e in events["x"]] == [IncompatibleQos]
+        assert [type(e) for e in events["all"]] == [IncompatibleQos]
+        assert events["y"] == []  # y's reader is not told of x's writer
+        # an entity added later is told of the tokens already known
+        late: list[QosEvent] = []
+        nodes[1].subscriber("zfleet/t/sd/x", SharedState, TABLE6, on_event=late.append)
+        assert [type(e) for e in late] == [IncompatibleQos]
+        # the nodes of the host see each other's entities too
+        mine = nodes[0].publisher("zfleet/t/sd/y", SENSOR_DATA)
+        assert wait_until(lambda: len(events["y"]) == 1, timeout=10.0)
+        assert events["y"][0].remote == mine.id  # type: ignore[attr-defined]
+        # a wildcard token (the world's kind of reader) reaches the exact writers it covers
+        wev: list[QosEvent] = []
+        w = nodes[0].publisher("zfleet/t/sd/z", SENSOR_DATA, on_event=wev.append)
+        remote.subscriber("zfleet/t/sd/*", SharedState, TABLE6)
+        assert wait_until(lambda: wev, timeout=10.0)
+        assert all(e.remote_key == "zfleet/t/sd/*" for e in wev)  # type: ignore[attr-defined]
+        assert w.id not in {e.remote for e in wev}  # type: ignore[attr-defined]
+        # a gone token is forgotten
+        n_known = len(hub.known)
+        remote.close()
+        assert wait_until(lambda: len(hub.known) <= n_known - 2, timeout=10.0)
+    finally:
+        for n in nodes:
+            n.close()
+        hub.close()
+        session.close()
+
+
+def test_node_close_leaves_a_shared_discovery_running(fleet):
+    client, eps = fleet
+    session = open_session("client", connect=eps)
+    hub = _hub(session)
+    a = Node(session, "a", owns_session=False, discovery=hub)
+    b = Node(session, "b", owns_session=False, discovery=hub)
+    try:
+        got: list[QosEvent] = []
+        a.subscriber("zfleet/t/sc/x", SharedState, TABLE6)
+        b.subscriber("zfleet/t/sc/x", SharedState, TABLE6, on_event=got.append)
+        a.close()  # one node leaves: the host's subscription stays, and so does b
+        assert hub._subs and not hub._closed
+        client("remote").publisher("zfleet/t/sc/x", SENSOR_DATA)
+        assert wait_until(lambda: got, timeout=10.0)
+    finally:
+        b.close()
+        hub.close()
+        session.close()
