@@ -204,6 +204,7 @@ def cmd_pub(args: argparse.Namespace) -> int:
 
 def cmd_list(args: argparse.Namespace) -> int:
     """List the keys seen (and the writers advertised) for a few seconds."""
+    from zfleet.middleware.discovery import WATCH_ALL, parse_token
     from zfleet.middleware.qos import SENSOR_DATA
 
     seen: dict[str, int] = {}
@@ -214,16 +215,19 @@ def cmd_list(args: argparse.Namespace) -> int:
         with lock:
             seen[info.key] = seen.get(info.key, 0) + 1
 
-    def on_token(key: str, up: bool) -> None:
-        parts = key.split("/", 4)
-        if up and len(parts) == 5 and parts[1] == "w":
+    def on_token(token: str, up: bool) -> None:
+        try:
+            role, _id, qos, key = parse_token(token)
+        except ValueError:
+            return
+        if up and role == "w":
             with lock:
-                writers.setdefault(parts[4], set()).add(parts[3])
+                writers.setdefault(key, set()).add(qos.to_token())
 
     node = _node(args, "topic-list")
     try:
         node.subscriber(args.key, msgspec.Raw, SENSOR_DATA, info_callback=on_sample)
-        node.liveliness("@zfqos/w/**", on_token)
+        node.liveliness(WATCH_ALL, on_token)
         time.sleep(args.duration)
     except KeyboardInterrupt:
         return 130

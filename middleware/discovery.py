@@ -1,10 +1,10 @@
 """QoS discovery: who writes and who reads which key, with which profile.
 
 Every publisher / subscriber of :mod:`zfleet.middleware.pubsub` declares a liveliness token
-``@zfqos/<w|r>/<entity id>/<QoSProfile.to_token()>/<key>``. A :class:`Discovery` watches those
-tokens for the entities of one or more nodes, remembers the live ones, and hands each change to
-the local entities whose key it intersects (each then checks the DDS request-vs-offered rules,
-ownership, liveliness).
+``@zfqos/<key>/<w|r>/<QoSProfile.to_token()>/<entity id>`` (:func:`token_key`). A
+:class:`Discovery` watches those tokens for the entities of one or more nodes, remembers the
+live ones, and hands each change to the local entities whose key it intersects (each then checks
+the DDS request-vs-offered rules, ownership, liveliness).
 
 Two ways to watch:
 
@@ -18,6 +18,11 @@ Two ways to watch:
 
 Tokens are indexed by key and entities by key, so a change costs a dict lookup plus a check of
 the wildcard ones, not a pass over every entity of the host.
+
+The key comes first in the token, the entity id last: Zenoh's cost of declaring a resource grows
+with the number of its siblings (8,000 tokens ``x/<i>`` in one session: 2.3 s; 8,000 spread
+50 x 50 x ...: 0.11 s; ``/tmp/tok3.py`` in docs/ARCHITECTURE.md "Large fleets"), and with the
+id first, every entity of the fleet was a sibling of every other under ``@zfqos/<w|r>``.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from .ratelimit import RateLimitedLog
 
 DISCOVERY_ROOT = "@zfqos"
 WATCH_ALL = f"{DISCOVERY_ROOT}/**"
+Remote = tuple[str, str, QoSProfile, str]  # role, entity id, profile, key
 
 
 class Discoverer(Protocol):
@@ -45,9 +51,6 @@ class Discoverer(Protocol):
                       up: bool) -> None: ...
 
 
-Remote = tuple[str, str, QoSProfile, str]  # role, entity id, profile, key
-
-
 def encode_key(key: str) -> str:
     """A key expression as discovery-token chunks: wildcards are not allowed in tokens."""
     return key.replace("$*", "!").replace("*", "~")
@@ -58,8 +61,18 @@ def decode_key(text: str) -> str:
 
 
 def token_key(role: str, entity_id: str, qos: QoSProfile, key: str) -> str:
-    """The discovery token of an entity."""
-    return f"{DISCOVERY_ROOT}/{role}/{entity_id}/{qos.to_token()}/{encode_key(key)}"
+    """The discovery token of an entity: root, key, role, QoS, id (no chunk of the last three
+    holds a ``/``: :func:`parse_token` splits from the right)."""
+    return f"{DISCOVERY_ROOT}/{encode_key(key)}/{role}/{qos.to_token()}/{entity_id}"
+
+
+def parse_token(token: str) -> Remote:
+    """(role, entity id, profile, key) of a discovery token; ValueError if malformed."""
+    head, role, qtext, remote = token.rsplit("/", 3)
+    root, _, ekey = head.partition("/")
+    if root != DISCOVERY_ROOT or not ekey or role not in ("w", "r"):
+        raise ValueError(f"not a discovery token: {token!r}")
+    return role, remote, QoSProfile.from_token(qtext), decode_key(ekey)
 
 
 def discovery_patterns(key: str) -> tuple[str, ...]:
@@ -73,10 +86,10 @@ def discovery_patterns(key: str) -> tuple[str, ...]:
     if "*" in key:
         return (WATCH_ALL,)
     head, _, _last = key.rpartition("/")
-    exact = f"{DISCOVERY_ROOT}/*/*/*/{encode_key(key)}"
+    exact = f"{DISCOVERY_ROOT}/{encode_key(key)}/*/*/*"
     if not head:
         return (exact,)
-    return exact, f"{DISCOVERY_ROOT}/*/*/*/{encode_key(head)}/~"
+    return exact, f"{DISCOVERY_ROOT}/{encode_key(head)}/~/*/*/*"
 
 
 def _intersects(a: str, b: str) -> bool:
@@ -146,12 +159,10 @@ class Discovery:
         token = str(sample.key_expr)
         up = sample.kind == zenoh.SampleKind.PUT
         try:
-            _root, role, remote, qtext, ekey = token.split("/", 4)
-            qos = QoSProfile.from_token(qtext)
+            role, remote, qos, key = parse_token(token)
         except ValueError as exc:
             self._ratelog.warning("discovery", "malformed discovery token %s: %s", token, exc)
             return
-        key = decode_key(ekey)
         wild = "*" in key
         with self._lock:
             # several patterns can deliver one token: dispatch each change once

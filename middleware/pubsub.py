@@ -7,7 +7,8 @@ failures are counted per key and logged (rate-limited); nothing raises out of a 
 QoS beyond what Zenoh offers natively is enforced here (docs/QOS.md has the table):
 
 - every publisher / subscriber declares a discovery liveliness token
-  ``@zfqos/<w|r>/<entity id>/<QoSProfile.to_token()>/<key>``; the other side checks the DDS
+  ``@zfqos/<key>/<w|r>/<QoSProfile.to_token()>/<entity id>`` (middleware/discovery.py); the
+  other side checks the DDS
   request-vs-offered rules and raises ``incompatible_qos`` (a reader then drops that writer's
   samples);
 - every sample carries a Zenoh attachment: an 8-byte little-endian sequence number followed by

@@ -85,3 +85,19 @@ def test_node_close_leaves_a_shared_discovery_running(fleet):
         b.close()
         hub.close()
         session.close()
+
+
+def test_token_layout_round_trips_and_rejects_garbage():
+    from zfleet.middleware.discovery import parse_token, token_key
+    from zfleet.middleware.qos import LEADER
+
+    tok = token_key("w", "0123abcd.7", LEADER, "zfleet/f/leader/*")
+    assert tok.startswith("@zfqos/zfleet/f/leader/~/w/")  # the key first, the id last
+    assert parse_token(tok) == ("w", "0123abcd.7", LEADER, "zfleet/f/leader/*")
+    for bad in ("@zfqos/x", "@other/k/w/R;V;A1;S0;-;-;A-/id", "@zfqos/k/q/R;V;A1;S0;-;-;A-/id",
+                "@zfqos/k/w/garbage/id", "@zfqos/w/R;V;A1;S0;-;-;A-/id"):
+        try:
+            parse_token(bad)
+        except ValueError:
+            continue
+        raise AssertionError(f"accepted {bad!r}")

@@ -223,18 +223,21 @@ def test_discovery_watches_only_the_entitys_keys(fleet):
     from zfleet.middleware.discovery import DISCOVERY_ROOT, discovery_patterns
 
     assert discovery_patterns("zfleet/f/shared/auv1") == (
-        f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/auv1", f"{DISCOVERY_ROOT}/*/*/*/zfleet/f/shared/~")
+        f"{DISCOVERY_ROOT}/zfleet/f/shared/auv1/*/*/*", f"{DISCOVERY_ROOT}/zfleet/f/shared/~/*/*/*")
     assert discovery_patterns("zfleet/f/cmd/*") == (f"{DISCOVERY_ROOT}/**",)
     client, _ = fleet
     a, b, c = client("a"), client("b"), client("c")
     a.publisher("zfleet/t/dw/x", TABLE6)
     c.publisher("zfleet/t/dw/other", TABLE6)  # not b's business
     b.subscriber("zfleet/t/dw/x", SharedState, TABLE6)
-    assert wait_until(lambda: any(t.endswith("/x") for t in b._known)), b._known
+    def keys(node):
+        return {v[3] for v in list(node._known.values())}
+
+    assert wait_until(lambda: "zfleet/t/dw/x" in keys(b)), b._known
     time.sleep(0.3)
-    assert not any(t.endswith("/other") for t in b._known), b._known
+    assert "zfleet/t/dw/other" not in keys(b), b._known
     w = client("w")
     w.subscriber("zfleet/t/dw/*", SharedState, TABLE6)  # the world's kind of reader
-    assert wait_until(lambda: any(t.endswith("/other") for t in w._known))
+    assert wait_until(lambda: "zfleet/t/dw/other" in keys(w))
     # a's writer sees w's wildcard reader
-    assert wait_until(lambda: any(t.endswith("/~") for t in a._known)), a._known
+    assert wait_until(lambda: "zfleet/t/dw/*" in keys(a)), a._known
