@@ -844,12 +844,29 @@ class Liveliness:
         """Ask the network for the tokens alive now (a liveliness get) and add them: the
         subscription's history can come back partial when hundreds of sessions start at once.
         Returns the keys that were new; ``on_change`` is called for each."""
+        # Replies go to a callback, not to zenoh-python's default FIFO channel: the replies a
+        # session knows locally are pushed into the channel inside get(), with the session's
+        # lock held; past the channel's 256 slots get() waited for a reader that was itself,
+        # and the whole session froze (no keep-alives: its router dropped it). That was the
+        # "world went away" of N = 500 (issue 9; tests/test_pubsub_fast.py).
+        found: set[str] = set()
+        done = threading.Event()
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                found.add(str(reply.ok.key_expr))
+
         try:
-            replies = self._node.session.liveliness().get(self._key, timeout=timeout)
-            found = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+            self._node.session.liveliness().get(
+                self._key, zenoh.handlers.Callback(on_reply, drop=done.set, indirect=False),
+                timeout=timeout)
         except Exception as exc:  # a failed query is simply retried by the caller
             self._node.ratelog.warning("liveliness-query", "liveliness query failed: %r", exc)
             return set()
+        if not done.wait(timeout + 1.0):
+            self._node.ratelog.warning("liveliness-query", "liveliness query on %s did not "
+                                       "finish in %.1f s", self._key, timeout + 1.0)
+        found = set(found)
         with self._cond:
             new = found - self.alive
             self.alive |= new

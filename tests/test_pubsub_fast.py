@@ -2,8 +2,12 @@
 entities where no advanced feature is needed, sequence numbers in the attachment (sample_lost
 without a cache), and MANUAL_BY_TOPIC leases (timer-driven, both sides)."""
 
+import subprocess
+import sys
 import threading
 import time
+
+import pytest
 
 from zfleet.middleware.events import LivelinessChanged, LivelinessLost, QosEvent, SampleLost
 from zfleet.middleware.messages import SharedState
@@ -215,6 +219,39 @@ def test_liveliness_query_finds_tokens_the_watcher_does_not_have(fleet):
     assert "zfleet/t/alive/agent/a1" in watcher.alive
     assert changes == [("zfleet/t/alive/agent/a1", True)]
     assert watcher.query() == set()  # nothing new the second time
+
+
+_MANY_TOKENS = """
+import sys, time
+from zfleet.middleware.pubsub import Node
+from zfleet.middleware.session import open_router, open_session
+router, eps = open_router()
+a = open_session("client", connect=eps)
+tokens = [a.liveliness().declare_token(f"zfleet/t/alive/agent/a{i}") for i in range(400)]
+node = Node(open_session("client", connect=eps), "w", callbacks="direct")
+watcher = node.liveliness("zfleet/t/alive/agent/*")
+end = time.monotonic() + 20
+while len(watcher.alive) < 400 and time.monotonic() < end:
+    time.sleep(0.05)
+watcher.alive.clear()
+print("found", len(watcher.query()), flush=True)
+node.close(); a.close(); router.close()
+"""
+
+
+def test_liveliness_query_with_more_tokens_than_a_channel_holds(tmp_path):
+    """400 tokens known to the querying session: with zenoh-python's default 256-slot reply
+    channel, get() filled it under the session's lock and the session froze for good (the N =
+    500 "world went away", issue 9). In a subprocess, so a regression cannot hang the suite."""
+    script = tmp_path / "many.py"
+    script.write_text(_MANY_TOKENS)
+    try:
+        out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                             timeout=60)
+    except subprocess.TimeoutExpired:
+        pytest.fail("Liveliness.query hung with 400 tokens (no exit within 60 s)")
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["found", "400"]
 
 
 def test_discovery_watches_only_the_entitys_keys(fleet):
