@@ -34,7 +34,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
-	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench && $(BIN)/python -m bench.physics && \
+	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench --scale && $(BIN)/python -m bench.physics && \
 	  $(BIN)/python -m bench.agent_tick
 
 clean:

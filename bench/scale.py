@@ -37,6 +37,11 @@ DT = 0.02
 # agent does not start at N = 200 on 2 cores, and at N = 100 realtime it kept the world to RTF
 # 0.39 against 0.98 shared (docs/ARCHITECTURE.md, "Large fleets")
 SHARE_FROM = 50
+# the issue's large-fleet target: 500 agents in lock-step complete a 30 s scenario (RTF ~0.11
+# at N = 500 on 2 cores: about 5 min of wall time with start-up)
+TARGET_N = 500
+TARGET_DURATION = 30.0
+TARGET_TIMEOUT = 900.0
 
 
 @dataclass
@@ -141,9 +146,13 @@ def run_one(n: int, k: int, mode: str, duration: float, root: Path,
 
 
 def run(ns: tuple[int, ...] = NS, duration: float = 4.0, processes: int = PROCESSES,
-        budget: float = 60.0, realtime_max: int = 100, log: object = print
-        ) -> list[ScaleResult]:
-    """Lock-step for every N (realtime too up to ``realtime_max``), skipping what won't fit."""
+        budget: float = 60.0, realtime_max: int = 100, log: object = print,
+        target_n: int = TARGET_N, target_duration: float = TARGET_DURATION,
+        target_timeout: float = TARGET_TIMEOUT) -> list[ScaleResult]:
+    """Lock-step for every N (realtime too up to ``realtime_max``), skipping what won't fit.
+
+    N = ``target_n`` in lock-step is the issue's target: a whole ``target_duration`` s scenario,
+    allowed ``target_timeout`` s of wall time, whatever the budget said of smaller N."""
     results: list[ScaleResult] = []
     over: dict[str, str] = {}  # mode -> why larger N are skipped
     with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
@@ -152,11 +161,14 @@ def run(ns: tuple[int, ...] = NS, duration: float = 4.0, processes: int = PROCES
                 if mode == "realtime" and n > realtime_max:
                     continue
                 k = max(1, math.ceil(n / processes))
-                if mode in over:
+                target = n == target_n and mode == "lockstep"
+                if mode in over and not target:
                     r = ScaleResult(n, k, mode, processes=math.ceil(n / k),
                                     msgs_per_tick=messages_per_tick(n),
                                     msgs_per_tick_all=messages_per_tick(n, "all"),
                                     skipped=over[mode])
+                elif target:
+                    r = run_one(n, k, mode, target_duration, Path(tmp), timeout=target_timeout)
                 else:
                     r = run_one(n, k, mode, duration, Path(tmp), timeout=2 * budget)
                     if r.error is not None:
@@ -216,14 +228,19 @@ def verdicts(results: list[ScaleResult]) -> list[str]:
         a = (f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
              f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
              f" rtf {_f(rt.realtime_factor, 2)}x")
-    big = next((r for r in results if r.n == 500 and r.mode == "lockstep"), None)
-    if big is None or big.skipped or big.ticks is None:
-        why = big.skipped if big and big.skipped else "not run"
-        b = (f"N/A   500 agents lock-step ({why}; by hand it does not start yet: "
-             f"docs/ARCHITECTURE.md, \"Large fleets\")")
+    big = next((r for r in results if r.n == TARGET_N and r.mode == "lockstep"), None)
+    want = int(round(TARGET_DURATION / DT))
+    if big is None or big.skipped:
+        b = f"N/A   {TARGET_N} agents lock-step, a {TARGET_DURATION:.0f} s scenario: not run"
+    elif big.ticks is None or big.error:
+        b = (f"MISS  {TARGET_N} agents lock-step, a {TARGET_DURATION:.0f} s scenario: "
+             f"{big.error or 'no metrics'}")
     else:
-        b = (f"{'PASS' if not big.error else 'MISS'}  500 agents lock-step completed "
-             f"{big.ticks} ticks at rtf {_f(big.realtime_factor, 2)}x")
+        ok = big.ticks >= want
+        b = (f"{'PASS' if ok else 'MISS'}  {TARGET_N} agents lock-step, a "
+             f"{TARGET_DURATION:.0f} s scenario: {big.ticks} of {want} ticks at rtf "
+             f"{_f(big.realtime_factor, 2)}x, start-up {_f(big.startup_s)} s, wall "
+             f"{_f(big.wall_s)} s")
     return [f"- {a}", f"- {b}"]
 
 

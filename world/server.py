@@ -217,8 +217,13 @@ class WorldServer:
         end = time.monotonic() + spec.start_timeout
         missing = wanted
         next_query = time.monotonic() + 2.0
+        next_progress = time.monotonic() + 5.0
         while missing and not self._stop.is_set() and time.monotonic() < end:
             missing = self.agents.wait_for(wanted, min(0.2, max(0.0, end - time.monotonic())))
+            if missing and time.monotonic() >= next_progress:  # long start-ups show progress
+                log.info("waiting for agents: %d of %d up (%.0f s left)",
+                         len(wanted) - len(missing), len(wanted), end - time.monotonic())
+                next_progress = time.monotonic() + 5.0
             if missing and time.monotonic() >= next_query:
                 # the subscriber's history query can come back partial when hundreds of agents
                 # start at once on a loaded machine: ask again for the tokens that exist now
