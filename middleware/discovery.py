@@ -20,9 +20,9 @@ Tokens are indexed by key and entities by key, so a change costs a dict lookup p
 the wildcard ones, not a pass over every entity of the host.
 
 The key comes first in the token, the entity id last: Zenoh's cost of declaring a resource grows
-with the number of its siblings (8,000 tokens ``x/<i>`` in one session: 2.3 s; 8,000 spread
-50 x 50 x ...: 0.11 s; ``/tmp/tok3.py`` in docs/ARCHITECTURE.md "Large fleets"), and with the
-id first, every entity of the fleet was a sibling of every other under ``@zfqos/<w|r>``.
+with the number of its siblings (``python -m bench.tokens 8000``: 8,000 tokens ``flat/<i>`` in
+one session 2.22 s, spread over 50-way levels 0.107 s), and with the id first, every entity of
+the fleet was a sibling of every other under ``@zfqos/<w|r>``.
 """
 
 from __future__ import annotations
