@@ -1,7 +1,9 @@
 """msgspec messages exchanged on the fleet's keys (msgpack on the wire).
 
-One Struct per concept. Every message carries the schema version ``v``, and time-stamped ones
-carry the tick ``k`` and sim time ``t``. Vectors are fixed-length tuples of floats so the decoder
+One Struct per concept. Every message carries the schema version ``v``; a payload of another
+version fails validation at ``$.v`` (counted and logged as a decode error by the subscriber:
+fields of another version are not guessed at). Time-stamped messages carry the tick ``k`` and
+sim time ``t``. Vectors are fixed-length tuples of floats so the decoder
 rejects a wrong length at the edge.
 """
 
@@ -14,6 +16,7 @@ import msgspec
 from .faults import Fault
 
 SCHEMA_VERSION = 1
+SchemaVersion = Annotated[int, msgspec.Meta(ge=SCHEMA_VERSION, le=SCHEMA_VERSION)]
 # Subscribers drop (and count as decode errors) any payload larger than this, undecoded.
 MAX_PAYLOAD_BYTES = 1 << 20
 # Longest run (s) whose per-second tracking error an agent reports (AgentDiag.tracking_ms).
@@ -30,7 +33,7 @@ VehicleKind = Literal["uav", "auv"]
 class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=False):
     """Base of every message: the schema version."""
 
-    v: int = SCHEMA_VERSION
+    v: SchemaVersion = SCHEMA_VERSION
 
 
 class ClockTick(Message, frozen=True, kw_only=True):

@@ -32,10 +32,18 @@ def test_valid_round_trip():
     {"id": "x" * 65},
     {"k": -5},
     {"t": "soon"},
+    {"v": 2},  # another schema version: not guessed at
+    {"v": 0},
 ])
 def test_hostile_fields_rejected(over):
     with pytest.raises(msgspec.ValidationError):
         DEC.decode(_raw(**over))
+
+
+def test_schema_version_error_names_the_field():
+    with pytest.raises(msgspec.ValidationError, match=r"\$\.v"):
+        DEC.decode(_raw(v=2))
+    assert DEC.decode(_raw(v=1)).v == 1 and DEC.decode(_raw()).v == 1  # absent: this version
 
 
 def test_command_length_is_bounded():
