@@ -125,6 +125,9 @@ class Agent:
             return True  # realtime never waits for neighbours
         want = max(k - 1, 0)
         store = self.neighbours
+        alive = self.alive
+        if self.plan.empty:  # every wanted tick is k - 1 (a profile: 14 % of a host's GIL time)
+            return store.has_all([n for n in self.spec.neighbours if n in alive], want)
         for nid in self.spec.neighbours:
             if nid in self.alive:
                 tick = store.wanted_tick(nid, want)

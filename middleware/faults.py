@@ -255,6 +255,12 @@ class TickStore:
         with self._lock:
             return k in self._by_src.get(src, {})
 
+    def has_all(self, srcs: Iterable[str], k: int) -> bool:
+        """Whether every source in ``srcs`` has its sample of tick ``k`` in (one lock)."""
+        with self._lock:
+            by_src = self._by_src
+            return all(k in by_src.get(src, ()) for src in srcs)
+
     def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Wait (on this store's condition) until predicate() holds; True if it does."""
         with self._lock:
