@@ -255,6 +255,12 @@ class TickStore:
         with self._lock:
             return k in self._by_src.get(src, {})
 
+    def lacking(self, srcs: Iterable[str], k: int) -> list[str]:
+        """The sources in ``srcs`` whose sample of tick ``k`` is not in yet (one lock)."""
+        with self._lock:
+            by_src = self._by_src
+            return [src for src in srcs if k not in by_src.get(src, ())]
+
     def has_all(self, srcs: Iterable[str], k: int) -> bool:
         """Whether every source in ``srcs`` has its sample of tick ``k`` in (one lock)."""
         with self._lock:

@@ -59,3 +59,18 @@ def test_tickstore_skips_ticks_never_produced():
 ])
 def test_check_fault_names_the_field(fault, field):
     assert check_fault(fault).startswith(field)
+
+
+def test_tickstore_has_all_and_lacking_agree_with_has():
+    """The one-lock batch checks the agents and the world use when the plan is empty."""
+    store = TickStore("me", ["a", "b", "c"])
+    store.put("a", 4, "a4")
+    store.put("b", 4, "b4")
+    store.put("c", 3, "c3")
+    for k in (3, 4, 5):
+        want = [s for s in ("a", "b", "c") if not store.has(s, k)]
+        assert store.lacking(["a", "b", "c"], k) == want
+        assert store.has_all(["a", "b", "c"], k) == (not want)
+    assert store.has_all(["a", "b"], 4) and store.has_all([], 9)
+    assert store.lacking(["zz"], 4) == ["zz"]  # an unknown source never has anything
+    assert store.wanted_tick("a", 4) == 4  # with an empty plan, the wanted tick is k itself

@@ -175,6 +175,9 @@ class WorldServer:
         """Live agents whose command for tick k is not in yet -> the tick wanted from them."""
         alive = self.agents.alive
         cmds = self.cmds
+        if self.plan.empty:  # every wanted tick is k: one lock, no fault-plan walk per agent
+            live = [a for a in self.ids if self._alive_key[a] in alive]
+            return dict.fromkeys(cmds.lacking(live, k), k)
         out: dict[str, int] = {}
         for a in self.ids:
             if self._alive_key[a] in alive:
