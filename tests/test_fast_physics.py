@@ -166,6 +166,16 @@ def test_plant_tick_jit_equals_numpy(monkeypatch):
         np.testing.assert_allclose(gf.x, gr.x, rtol=1e-10, atol=1e-10)
 
 
+def test_full_states_are_each_vehicles_full_state():
+    """The world's batched per-tick read: two model groups, vehicle order kept."""
+    plant = Plant(world_spec(load("containment")))
+    rows = plant.full_states()
+    assert len(rows) == plant.n == 9
+    for i, row in enumerate(rows):
+        assert row == plant.full_state(i).tolist()
+    assert {len(r) for r in rows} == {len(g.x[0]) for g in plant.groups}  # UAV and AUV layouts
+
+
 def test_no_jit_env_forces_the_numpy_path(monkeypatch):
     monkeypatch.setenv("ZFLEET_NO_JIT", "1")
     assert not fast.jit_available()

@@ -141,3 +141,12 @@ class Plant:
         """Vehicle i's state vector in its model's layout."""
         g, row = self._where[i]
         return g.x[row]
+
+    def full_states(self) -> list[list[float]]:
+        """Every vehicle's :meth:`full_state` as floats, in vehicle order (one ``tolist`` per
+        model group instead of one per vehicle)."""
+        out: list[list[float]] = [[] for _ in range(self.n)]
+        for g in self.groups:
+            for i, row in zip(g.index.tolist(), g.x.tolist(), strict=True):
+                out[i] = row
+        return out

@@ -140,18 +140,18 @@ class WorldServer:
     # ---- outbound ------------------------------------------------------------------------
     def _publish_states(self, k: int, t: float) -> None:
         p = self.plant
-        pos, vel, eul, om = p.positions(), p.velocities(), p.eulers(), p.omegas()
+        # rows as floats once per array, not per vehicle (N numpy calls less per array)
+        pos, vel = p.positions().tolist(), p.velocities().tolist()
+        eul, om, xs = p.eulers().tolist(), p.omegas().tolist(), p.full_states()
         self.clock_pub.put(ClockTick(k=k, t=t, dt=self.spec.dt))
+        faulty = not self.plan.empty
         for i, v in enumerate(self.spec.vehicles):
-            if not self.plan.empty and self.plan.dropped("world", v.id, k):
+            if faulty and self.plan.dropped("world", v.id, k):
                 self.node.counters.add("fault_dropped")
                 continue
             self.state_pubs[i].put(VehicleState(
-                k=k, t=t, id=v.id, kind=v.kind,
-                position=tuple(pos[i].tolist()), velocity=tuple(vel[i].tolist()),
-                euler=tuple(eul[i].tolist()), omega=tuple(om[i].tolist()),
-                x=tuple(p.full_state(i).tolist()),
-            ))
+                k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
+                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i])))
 
     def _alive_agents(self) -> set[str]:
         """The fleet's agents whose liveliness token is up (the same test as _missing)."""
