@@ -187,9 +187,21 @@ class Agent:
 
     def _world_lost(self) -> None:
         if not self._world_done.is_set():
-            log.warning("%s: world went away, stopping", self.spec.id)
+            log.warning("%s: world went away (%s), stopping", self.spec.id, self._link_state())
             self.exit_code = EXIT_WORLD_LOST
             self.stop()
+
+    def _link_state(self) -> str:
+        """Whether this agent still reaches Zenoh: a world that is gone for everyone and a link
+        of this process that dropped (every remote token gone at once) look the same here."""
+        try:
+            info = self.node.session.info
+            routers, peers = len(info.routers_zid()), len(info.peers_zid())
+        except Exception as exc:  # a closed session
+            return f"session unusable: {exc!r}"
+        if routers or peers:
+            return f"this process still reaches {routers} router(s) and {peers} peer(s)"
+        return "this process has lost its link to the router: check the log for overload"
 
     def stop(self) -> None:
         self._stop.set()

@@ -2,6 +2,7 @@
 
 import json
 import subprocess
+import time
 
 import numpy as np
 import pytest
@@ -187,4 +188,45 @@ def test_agents_host_stops_on_sigterm(tmp_path):
         assert p.returncode == 0, "".join(lines) + out
         assert out.count("stopped after tick -1") == 3
     finally:
+        router.close()
+
+
+def _agent_until_up(endpoint: str) -> subprocess.Popen:
+    p = subprocess.Popen([*ZFLEET, "agent", "--id", "uav1", "--scenario", "swarm", "--connect",
+                          endpoint], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert p.stdout is not None
+    for line in p.stdout:
+        if "neighbours [" in line:
+            return p
+    raise AssertionError(f"agent exited before it was up: {p.wait(timeout=10)}")
+
+
+@pytest.mark.parametrize("how", ["world leaves", "router goes"])
+def test_world_lost_says_whether_the_link_is_still_up(how):
+    """Exit 3 either way; the log tells a world that left apart from a link this process lost
+    (under overload every remote token vanishes at once: issue 9)."""
+    from zfleet.middleware.keys import FleetKeys
+    from zfleet.middleware.session import free_port, open_router, open_session
+
+    router, endpoints = open_router([f"tcp/127.0.0.1:{free_port()}"])
+    world = open_session("client", connect=endpoints)
+    p = None
+    try:
+        token = world.liveliness().declare_token(FleetKeys("default").alive("world", "world"))
+        p = _agent_until_up(endpoints[0])
+        time.sleep(1.0)  # the agent has seen the world's token
+        if how == "world leaves":
+            token.undeclare()
+        else:
+            router.close()
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 3, out
+        want = ("still reaches 1 router(s)" if how == "world leaves"
+                else "lost its link to the router")
+        assert "world went away" in out and want in out, out
+    finally:
+        if p is not None and p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+        world.close()
         router.close()
