@@ -849,12 +849,15 @@ class Liveliness:
         # lock held; past the channel's 256 slots get() waited for a reader that was itself,
         # and the whole session froze (no keep-alives: its router dropped it). That was the
         # "world went away" of N = 500 (issue 9; tests/test_pubsub_fast.py).
-        found: set[str] = set()
+        replies: set[str] = set()
         done = threading.Event()
+        lock = threading.Lock()  # a reply can still come after a timed-out wait below
 
         def on_reply(reply: zenoh.Reply) -> None:
             if reply.ok is not None:
-                found.add(str(reply.ok.key_expr))
+                key = str(reply.ok.key_expr)
+                with lock:
+                    replies.add(key)
 
         try:
             self._node.session.liveliness().get(
@@ -866,7 +869,8 @@ class Liveliness:
         if not done.wait(timeout + 1.0):
             self._node.ratelog.warning("liveliness-query", "liveliness query on %s did not "
                                        "finish in %.1f s", self._key, timeout + 1.0)
-        found = set(found)
+        with lock:
+            found = set(replies)
         with self._cond:
             new = found - self.alive
             self.alive |= new
