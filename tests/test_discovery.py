@@ -52,14 +52,17 @@ def test_shared_discovery_one_subscription_and_right_entities(fleet):
         # a wildcard token (the world's kind of reader) reaches the exact writers it covers
         wev: list[QosEvent] = []
         w = nodes[0].publisher("zfleet/t/sd/z", SENSOR_DATA, on_event=wev.append)
-        remote.subscriber("zfleet/t/sd/*", SharedState, TABLE6)
-        assert wait_until(lambda: wev, timeout=10.0)
+        far = remote.subscriber("zfleet/t/sd/*", SharedState, TABLE6)
+        # (n2's local wildcard reader reaches w at once; wait for the remote one)
+        assert wait_until(lambda: far.id in {e.remote for e in wev}, timeout=10.0)  # type: ignore[attr-defined]
         assert all(e.remote_key == "zfleet/t/sd/*" for e in wev)  # type: ignore[attr-defined]
         assert w.id not in {e.remote for e in wev}  # type: ignore[attr-defined]
         # a gone token is forgotten
-        n_known = len(hub.known)
+        gone = {far.id, next(v[1] for v in hub.known.values() if v[3] == "zfleet/t/sd/x"
+                             and v[0] == "w")}
         remote.close()
-        assert wait_until(lambda: len(hub.known) <= n_known - 2, timeout=10.0)
+        assert wait_until(lambda: not any(v[1] in gone for v in list(hub.known.values())),
+                          timeout=10.0), hub.known
     finally:
         for n in nodes:
             n.close()

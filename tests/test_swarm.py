@@ -214,7 +214,7 @@ def test_world_lost_says_whether_the_link_is_still_up(how):
     try:
         token = world.liveliness().declare_token(FleetKeys("default").alive("world", "world"))
         p = _agent_until_up(endpoints[0])
-        time.sleep(1.0)  # the agent has seen the world's token
+        time.sleep(2.0)  # the agent has seen the world's token
         if how == "world leaves":
             token.undeclare()
         else:
