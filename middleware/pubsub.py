@@ -843,7 +843,9 @@ class Liveliness:
     def query(self, timeout: float = 5.0) -> set[str]:
         """Ask the network for the tokens alive now (a liveliness get) and add them: the
         subscription's history can come back partial when hundreds of sessions start at once.
-        Returns the keys that were new; ``on_change`` is called for each."""
+        Returns the keys that were new; ``on_change`` is called for each. One get can come
+        back partial too (4 of 15 raw Zenoh gets of 400 tokens did): call again until what
+        is wanted is in, as the world does every 2 s."""
         # Replies go to a callback, not to zenoh-python's default FIFO channel: the replies a
         # session knows locally are pushed into the channel inside get(), with the session's
         # lock held; past the channel's 256 slots get() waited for a reader that was itself,
