@@ -92,10 +92,6 @@ def discovery_patterns(key: str) -> tuple[str, ...]:
     return exact, f"{DISCOVERY_ROOT}/{encode_key(head)}/~/*/*/*"
 
 
-def _intersects(a: str, b: str) -> bool:
-    return a == b or zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(b))
-
-
 class Discovery:
     """The discovery tokens seen on one session, and the local entities they concern."""
 
@@ -134,9 +130,15 @@ class Discovery:
 
     def remove(self, entity: Discoverer) -> None:
         with self._lock:
-            group = self._wild if "*" in entity.key else self._exact.get(entity.key, [])
-            if entity in group:
+            if "*" in entity.key:
+                if entity in self._wild:
+                    self._wild.remove(entity)
+                return
+            group = self._exact.get(entity.key)
+            if group is not None and entity in group:
                 group.remove(entity)
+                if not group:
+                    del self._exact[entity.key]
 
     def _watch(self, patterns: tuple[str, ...]) -> None:
         with self._lock:
@@ -185,12 +187,13 @@ class Discovery:
                         tokens.discard(token)
                         if not tokens:
                             del self._known_exact[key]
+            # each entity checks that the keys intersect (its _on_discovery): here only the
+            # exact-key index narrows the candidates
             if wild:
                 entities = [e for group in self._exact.values() for e in group]
-                entities += self._wild
             else:
-                entities = [*self._exact.get(key, ()),
-                            *(e for e in self._wild if _intersects(e.key, key))]
+                entities = list(self._exact.get(key, ()))
+            entities += self._wild
         for e in entities:
             if e.id == remote:
                 continue

@@ -934,7 +934,6 @@ class Node:
         self.ratelog = RateLimitedLog(logging.getLogger(f"zfleet.{name}"))
         self.on_event = on_event
         self._entities: list[Any] = []
-        self._qos_entities: list[_Entity] = []
         self._reg_lock = threading.Lock()
         self._owns_discovery = discovery is None
         self._discovery = discovery or Discovery(session, self.ratelog)
@@ -966,8 +965,6 @@ class Node:
                 self.ratelog.warning(f"event-cb:{name}", "event callback failed: %r", exc)
 
     def _register(self, entity: _Entity) -> None:
-        with self._reg_lock:
-            self._qos_entities.append(entity)
         self._discovery.add(entity)
         if entity.needs_tick:
             self._start_ticking(entity)
@@ -986,9 +983,6 @@ class Node:
             self._timer.add(self)  # under _reg_lock: close() cannot slip in between
 
     def _forget(self, entity: _Entity) -> None:
-        with self._reg_lock:
-            if entity in self._qos_entities:
-                self._qos_entities.remove(entity)
         self._discovery.remove(entity)
         with self._reg_lock:
             if entity in self._ticking:
