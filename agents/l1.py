@@ -45,7 +45,6 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 
 from zfleet.agents.control import Reference, clip_norm
 from zfleet.middleware.messages import VehicleState
@@ -154,6 +153,8 @@ C_OUT = np.array([[1.0, 0.0]])
 
 def lyapunov_p(am: np.ndarray, q: np.ndarray) -> np.ndarray:
     """P = P^T > 0 solving ``A_m^T P + P A_m = -Q`` (eq. 30)."""
+    import scipy.linalg  # here, not at the top: only L1 agents pay its import (~0.2 s)
+
     p = scipy.linalg.solve_continuous_lyapunov(am.T, -q)
     return 0.5 * (p + p.T)
 

@@ -12,11 +12,17 @@ theory; the delay is handled by driving the predictor with ``u(t - tau)`` (see `
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.linalg
-import scipy.signal
 
 from zfleet.agents.l1 import BM, L1Params, am_matrix
+
+if TYPE_CHECKING:
+    import scipy.signal
+
+# scipy.signal is imported where it is used: it costs ~0.9 s of start-up, and only an agent
+# whose law is L1 evaluates the condition (every agent process imports this module).
 
 
 def filter_bandwidth(params: L1Params) -> float:
@@ -38,6 +44,8 @@ def g_system(am: np.ndarray, bandwidth: float, bm: np.ndarray = BM) -> scipy.sig
     b = np.vstack([bm, np.eye(m)])
     c = np.hstack([np.eye(n), np.zeros((n, m))])
     d = np.zeros((n, m))
+    import scipy.signal
+
     return scipy.signal.StateSpace(a, b, c, d)
 
 
@@ -48,6 +56,9 @@ def l1_norm(sys: scipy.signal.StateSpace, points: int = 4000) -> float:
     ``40 / |slowest pole|`` (both ~``points`` samples), the second started from the state the
     first reached, so fast and slow modes are both resolved.
     """
+    import scipy.linalg
+    import scipy.signal
+
     a, b, c = sys.A, sys.B, sys.C
     eig = np.linalg.eigvals(a)
     re = -np.real(eig)

@@ -300,3 +300,23 @@ def test_l1_condition_violated_with_slow_filter():
     assert not holds and norm * 5.0 > 1.0
     norm2, holds2 = l1_condition(L1Params(), lipschitz=1e4)
     assert not holds2
+
+
+def test_agent_process_imports_scipy_only_for_l1() -> None:
+    """An agent imports its whole control stack at start-up; scipy.signal alone cost ~0.9 s of
+    it (x 9 agents on 2 cores), so scipy is imported where the L1 law and condition use it."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import zfleet.agents.agent, zfleet.agents.factory\n"
+        "print(sorted(m for m in ('scipy.signal', 'scipy.linalg') if m in sys.modules))\n"
+        "from zfleet.agents.l1_condition import l1_condition\n"
+        "from zfleet.agents.l1 import L1Params\n"
+        "l1_condition(L1Params(), 1.0)\n"
+        "print(sorted(m for m in ('scipy.signal', 'scipy.linalg') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True).stdout.splitlines()
+    assert out == ["[]", "['scipy.linalg', 'scipy.signal']"]
