@@ -9,6 +9,7 @@ rejects a wrong length at the edge.
 
 from __future__ import annotations
 
+import re
 from typing import Annotated, Literal
 
 import msgspec
@@ -25,7 +26,29 @@ TRACKING_MAX_S = 86400
 # Finite and bounded: NaN and +-inf fail these bounds, so they are rejected at decode time.
 Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
 Vec3 = tuple[Finite, Finite, Finite]
-Id = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_\-]{1,64}$")]
+# An id: 1-64 of A-Z a-z 0-9 _ -. msgspec bounds the length; the characters are checked by
+# the message's __post_init__ (a msgspec ``pattern`` ran the regex on every decode: 1.1 of the
+# 2.8 us of a VehicleState, bench 1d), which remembers the ids that passed.
+Id = Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
+ID_PATTERN = r"[A-Za-z0-9_\-]{1,64}"
+_id_ok = re.compile(ID_PATTERN).fullmatch
+_good_ids: set[str] = set()
+GOOD_IDS_MAX = 1 << 16  # past this many distinct ids every new one is checked afresh
+
+
+def check_id(name: str, value: str) -> None:
+    """ValueError naming ``name`` unless ``value`` is a valid id (msgspec reports it, on decode,
+    as a ValidationError at the message's path)."""
+    if value in _good_ids:
+        return
+    if _id_ok(value) is None:
+        raise ValueError(f"{name} {value!r} is not 1-64 characters of A-Z a-z 0-9 _ -")
+    if len(_good_ids) < GOOD_IDS_MAX:
+        _good_ids.add(value)
+
+
+def _check_own_id(self: msgspec.Struct) -> None:
+    check_id("id", self.id)  # type: ignore[attr-defined]
 Tick = Annotated[int, msgspec.Meta(ge=-1, le=2**53)]
 VehicleKind = Literal["uav", "auv"]
 
@@ -61,6 +84,8 @@ class VehicleState(Message, frozen=True, kw_only=True):
     omega: Vec3 = (0.0, 0.0, 0.0)
     x: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=64)] = ()
 
+    __post_init__ = _check_own_id
+
 
 class SharedState(Message, frozen=True, kw_only=True):
     """What an agent shares with its peers (the paper's position + velocity), at tick k."""
@@ -71,6 +96,8 @@ class SharedState(Message, frozen=True, kw_only=True):
     position: Vec3
     velocity: Vec3
 
+    __post_init__ = _check_own_id
+
 
 class Command(Message, frozen=True, kw_only=True):
     """Actuator command of one agent for tick k; ``u`` is interpreted by the vehicle model."""
@@ -79,6 +106,8 @@ class Command(Message, frozen=True, kw_only=True):
     t: Finite
     id: Id
     u: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=16)]
+
+    __post_init__ = _check_own_id
 
 
 class Obstacle(msgspec.Struct, frozen=True, kw_only=True):
@@ -139,6 +168,8 @@ class AgentDiag(Message, frozen=True, kw_only=True):
     # second of sim time (index = second), so the world can take the RMS after settling
     tracking_ms: Annotated[tuple[Finite, ...], msgspec.Meta(max_length=TRACKING_MAX_S)] = ()
 
+    __post_init__ = _check_own_id
+
 
 class ChaosRequest(Message, frozen=True, kw_only=True):
     """A runtime fault from `zfleet chaos`: link faults are applied by every process from
@@ -146,3 +177,6 @@ class ChaosRequest(Message, frozen=True, kw_only=True):
 
     fault: Fault
     origin: Id = "chaos"
+
+    def __post_init__(self) -> None:
+        check_id("origin", self.origin)

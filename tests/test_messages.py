@@ -7,7 +7,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware.messages import Command, SharedState, VehicleState
+from zfleet.middleware.messages import (
+    AgentDiag,
+    ChaosRequest,
+    Command,
+    SharedState,
+    VehicleState,
+)
 
 DEC = msgspec.msgpack.Decoder(SharedState)
 
@@ -30,6 +36,9 @@ def test_valid_round_trip():
     {"position": [1.0, 2.0]},
     {"id": "../../etc"},
     {"id": "x" * 65},
+    {"id": ""},
+    {"id": "auv1\n"},  # a trailing newline (the old ``^...$`` regex let it through)
+    {"id": "auv 1"},
     {"k": -5},
     {"t": "soon"},
     {"v": 2},  # another schema version: not guessed at
@@ -60,3 +69,31 @@ def test_random_bytes_never_escape_as_other_errors(data):
             msgspec.msgpack.decode(data, type=t)
         except (msgspec.DecodeError, msgspec.ValidationError):
             pass
+
+
+@pytest.mark.parametrize("cls,over,field", [
+    (SharedState, {"id": "a/b"}, "id"),
+    (Command, {"id": "a b", "u": [0.0]}, "id"),
+    (AgentDiag, {"id": "é"}, "id"),
+    (ChaosRequest, {"origin": "x;y", "fault": {"kind": "drop", "rate": 0.5}}, "origin"),
+])
+def test_bad_id_error_names_the_field_and_value(cls, over, field):
+    """Ids are checked once per distinct id (a cache of good ones) yet every bad one fails,
+    whichever message carries it, and before or after good ids were seen."""
+    base = {"k": 1, "t": 0.0, "id": "ok_1", "position": [0.0] * 3, "velocity": [0.0] * 3}
+    dec = msgspec.msgpack.Decoder(cls)
+    good = {**base, **over, field: "ok_1"}
+    if cls is ChaosRequest:
+        good = {"fault": over["fault"], "origin": "ok_1"}
+        bad = {"fault": over["fault"], "origin": over["origin"]}
+    else:
+        bad = {**base, **over}
+    for _ in range(2):
+        assert getattr(dec.decode(msgspec.msgpack.encode(good)), field) == "ok_1"
+        with pytest.raises(msgspec.ValidationError, match=f"{field} {over[field]!r} is not"):
+            dec.decode(msgspec.msgpack.encode(bad))
+
+
+def test_constructing_a_message_with_a_bad_id_fails():
+    with pytest.raises(ValueError, match="id 'a b'"):
+        Command(k=0, t=0.0, id="a b", u=(0.0,))
