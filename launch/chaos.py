@@ -3,12 +3,13 @@
 Link faults (drop, delay, partition) are applied by every process of the fleet from a common
 sim time (the fleet's current time plus a short lead, so all of them switch on the same tick);
 kill and freeze are executed by the launcher, which holds the pids. Exit codes: 0 sent,
-1 no fleet answered (no clock seen), 2 bad arguments.
+1 no fleet answered (no router reachable, or no clock seen), 2 bad arguments.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import threading
 import time
 
@@ -49,7 +50,15 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     if problem:
         raise UsageError(f"chaos {args.action}: {problem}")
     keys = FleetKeys(args.fleet)
-    node = Node(open_session("client", connect=args.connect or ()), "chaos")
+    try:
+        session = open_session("client", connect=args.connect or (),
+                               config_file=args.zenoh_config)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UsageError(f"--zenoh-config {args.zenoh_config}: {exc}") from None
+    except Exception as exc:  # zenoh.ZError: no router reachable
+        print(f"zfleet chaos: cannot open a zenoh session ({exc})", file=sys.stderr)
+        return 1
+    node = Node(session, "chaos")
     try:
         seen = threading.Event()
         now: list[float] = [0.0]
@@ -94,6 +103,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                         "freeze 5)")
     p.add_argument("--connect", action="append", metavar="EP",
                    help="the fleet's router endpoint (printed by zfleet run)")
+    p.add_argument("--zenoh-config", metavar="FILE",
+                   help="zenoh JSON5 config to start from; against `zfleet run --secure`: "
+                        "<run>/secure/zenoh-operator.json5 (the only identity allowed to put "
+                        "on control/chaos)")
     p.add_argument("--fleet", default="default")
     p.add_argument("--wait", type=float, default=10.0, help="s to wait for the fleet's clock")
     p.set_defaults(func=cmd_chaos)

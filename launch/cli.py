@@ -67,6 +67,9 @@ def _session(args: argparse.Namespace,  # noqa: ANN202 - zenoh.Session
                             config_file=args.zenoh_config, overrides=overrides)
     except (FileNotFoundError, ValueError) as exc:
         raise UsageError(str(exc)) from None
+    except Exception as exc:  # zenoh.ZError: e.g. no router reachable within the timeout
+        print(f"zfleet {args.verb}: cannot open a zenoh session ({exc})", file=sys.stderr)
+        raise SystemExit(EXIT_FAILED) from None
 
 
 _EARLY_STOP: list[int] = []

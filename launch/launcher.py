@@ -25,6 +25,7 @@ from typing import IO, Any
 
 import msgspec
 
+from zfleet.middleware.acl import OPERATOR_CN
 from zfleet.middleware.faults import Fault
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import ChaosRequest, ClockTick
@@ -153,6 +154,9 @@ class Launcher:
             print(f"zfleet: router listening on {', '.join(endpoints)} (fleet {self.sc.fleet!r})",
                   flush=True)
             print(f"zfleet: run folder {self.out_dir}", flush=True)
+            if self._secure is not None:
+                print(f"zfleet: faults at runtime: zfleet chaos ... --connect {endpoints[0]} "
+                      f"--zenoh-config {self._secure.client_configs[OPERATOR_CN]}", flush=True)
             connect = ["--connect", endpoints[0]]
             groups = self.agent_groups()
             width = self._width = max([5] + [len(n) for n in groups]

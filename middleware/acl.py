@@ -10,7 +10,7 @@ Model (default deny, explicit allow; see docs/SECURITY.md):
   such key uses for its cache and heartbeats;
 * the world owns ``world/**``, ``state/*`` and ``metrics`` and its token ``alive/world/world``;
   agent ``<id>`` owns ``cmd/<id>``, ``shared/<id>``, ``diag/<id>`` and ``alive/agent/<id>``;
-  an observer owns nothing;
+  an observer owns nothing; the operator (``zfleet chaos``) owns ``control/chaos`` only;
 * every principal may declare QoS discovery tokens (``@zfqos/**``, metadata only).
 
 Principals are matched by the common name of their client certificate (mutual TLS), and, when
@@ -35,6 +35,7 @@ TOKEN_INGRESS = ("liveliness_token",)
 
 WORLD_CN = "world"
 OBSERVER_CN = "observer"
+OPERATOR_CN = "operator"  # `zfleet chaos --zenoh-config <run>/secure/zenoh-operator.json5`
 
 
 def agent_cn(agent_id: str) -> str:
@@ -61,7 +62,8 @@ class Principal:
 def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
                      observers: Sequence[str] = (OBSERVER_CN,),
                      usernames: bool = False) -> list[Principal]:
-    """The world, one principal per agent and read-only observers, for fleet ``keys``."""
+    """The world, one principal per agent, the operator who may inject faults
+    (``control/chaos``) and read-only observers, for fleet ``keys``."""
     world = Principal(WORLD_CN, writes=(f"{keys.root}/world/**", keys.state("*"), keys.metrics),
                       tokens=(keys.alive("world", "world"),),
                       username=WORLD_CN if usernames else None, role="world")
@@ -71,6 +73,8 @@ def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
         out.append(Principal(cn, writes=(keys.cmd(aid), keys.shared(aid), keys.diag(aid)),
                              tokens=(keys.alive("agent", aid),),
                              username=cn if usernames else None, role="agent"))
+    out.append(Principal(OPERATOR_CN, writes=(keys.chaos,),
+                         username=OPERATOR_CN if usernames else None, role="operator"))
     for name in observers:
         out.append(Principal(check_name(name, "observer name"),
                              username=name if usernames else None, role="observer"))

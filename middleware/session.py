@@ -68,7 +68,10 @@ def make_config(
         path = Path(config_file)
         if not path.is_file():
             raise FileNotFoundError(f"zenoh config file {str(path)!r} does not exist")
-        cfg = zenoh.Config.from_file(str(path))
+        try:
+            cfg = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh.ZError: not JSON5, or not a zenoh config
+            raise ValueError(f"zenoh config file {str(path)!r}: {exc}") from None
     else:
         cfg = zenoh.Config()
     settings: dict[str, Any] = {

@@ -21,8 +21,9 @@ import pytest
 
 from tests.conftest import ZFLEET, assert_no_orphans
 from zfleet.middleware.acl import access_control, agent_cn, fleet_principals, may_put
+from zfleet.middleware.faults import Fault
 from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import Command, WorldStatus
+from zfleet.middleware.messages import ChaosRequest, Command, WorldStatus
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed")
 FLEET = "sec"
@@ -32,7 +33,11 @@ IDS = ["uav1", "auv1", "auv2"]
 
 def test_acl_model() -> None:
     ps = {p.name: p for p in fleet_principals(KEYS, IDS)}
-    assert set(ps) == {"world", "observer", *(agent_cn(i) for i in IDS)}
+    assert set(ps) == {"world", "observer", "operator", *(agent_cn(i) for i in IDS)}
+    # only the operator (zfleet chaos) may inject faults, and it may do nothing else
+    assert [n for n, p in ps.items() if may_put(p, KEYS.chaos)] == ["operator"]
+    assert not any(may_put(ps["operator"], k) for k in (KEYS.cmd("auv1"), KEYS.clock,
+                                                        KEYS.status, KEYS.state("auv1")))
     auv1 = ps["agent-auv1"]
     assert may_put(auv1, KEYS.cmd("auv1")) and may_put(auv1, KEYS.shared("auv1"))
     assert may_put(auv1, KEYS.diag("auv1"))
@@ -108,6 +113,27 @@ def test_observer_put_on_cmd_is_denied(fleet: tuple[Any, Any]) -> None:
             s.close()
 
 
+def test_only_the_operator_may_put_a_chaos_request(fleet: tuple[Any, Any]) -> None:
+    sf, _ = fleet
+    world, obs, auv1, op = (_client(sf, n) for n in ("world", "observer", "agent-auv1",
+                                                      "operator"))
+    try:
+        got = _collect(world, KEYS.chaos)
+        time.sleep(0.3)
+        req = ChaosRequest(fault=Fault(kind="drop", links=("*->*",)), origin="chaos")
+        for _ in range(10):
+            obs.put(KEYS.chaos, msgspec.msgpack.encode(req))
+            auv1.put(KEYS.chaos, msgspec.msgpack.encode(req))
+        own = msgspec.msgpack.encode(msgspec.structs.replace(req, origin="operator"))
+        op.put(KEYS.chaos, own)
+        assert _wait(lambda: len(got) >= 1)
+        time.sleep(0.3)
+        assert got == [own], "a chaos request from someone other than the operator arrived"
+    finally:
+        for s in (world, obs, auv1, op):
+            s.close()
+
+
 def test_agent_cannot_publish_another_agents_command(fleet: tuple[Any, Any]) -> None:
     sf, _ = fleet
     world, auv1, auv2 = (_client(sf, n) for n in ("world", "agent-auv1", "agent-auv2"))
@@ -174,13 +200,31 @@ def test_process_without_valid_certificate_cannot_join(fleet: tuple[Any, Any],
     _no_valid_cert_cannot_join(sf, sf.listen, tmp_path)
 
 
+def _hostile_puts(*sessions: Any) -> int:
+    """Puts that the fleet would act on without --secure; returns how many were sent."""
+    wild = Command(k=2**40, t=0.0, id="auv1", u=(1e8,) * 6)      # would be accepted
+    wrong = Command(k=0, t=0.0, id="auv1", u=(0.0,) * 13)       # would be `rejected`
+    done = WorldStatus(state="done")                               # would stop agents
+    sent = 0
+    for _ in range(200):
+        for s in sessions:
+            s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wild))
+            s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wrong))
+            s.put("zfleet/default/world/status", msgspec.msgpack.encode(done))
+            s.put("zfleet/default/diag/auv1", b"garbage")         # would be a decode error
+            sent += 4
+        time.sleep(0.005)
+    return sent
+
+
 def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
-    """A real ``zfleet run --secure``: hostile observer / agent puts never reach the world."""
+    """A real ``zfleet run --secure``: hostile observer / agent puts never reach the world, and
+    only ``zfleet chaos`` with the operator's identity injects a fault."""
     from zfleet.launch.secure import SecureFleet
     from zfleet.middleware.session import open_session
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "10",
+    proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "30",
                              "--no-report", "--out", str(out)], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines: list[str] = []
@@ -202,7 +246,7 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
         assert _wait(lambda: bool(ep), 30), "".join(lines)
         folder = out / "secure"
         configs = {p.stem.removeprefix("zenoh-"): p for p in folder.glob("zenoh-*.json5")}
-        assert {"router", "world", "observer", "agent-auv1"} <= set(configs)
+        assert {"router", "world", "observer", "operator", "agent-auv1"} <= set(configs)
         sf = SecureFleet(folder, ep, configs["router"], configs)
         obs = open_session("client", connect=ep, config_file=configs["observer"])
         auv2 = open_session("client", connect=ep, config_file=configs["agent-auv2"])
@@ -210,17 +254,17 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
         ticks: list[int] = []
         obs.declare_subscriber("zfleet/default/world/clock", lambda s: ticks.append(1))
         assert _wait(lambda: len(ticks) > 50, 40), "the secure fleet never ticked"
-        wild = Command(k=2**40, t=0.0, id="auv1", u=(1e8,) * 6)      # would be accepted
-        wrong = Command(k=0, t=0.0, id="auv1", u=(0.0,) * 13)       # would be `rejected`
-        done = WorldStatus(state="done")                               # would stop agents
-        for _ in range(200):
-            for s in (obs, auv2):
-                s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wild))
-                s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wrong))
-                s.put("zfleet/default/world/status", msgspec.msgpack.encode(done))
-                s.put("zfleet/default/diag/auv1", b"garbage")         # would be a decode error
-                sent += 4
-            time.sleep(0.005)
+        # the operator's identity lets `zfleet chaos` in; an observer's `zfleet chaos` is sent
+        # but denied at the router, so only the first fault (on auv2's links) takes effect
+        chaos = [[*ZFLEET, "chaos", "drop", f"uav1->{dst}", "--for", "2", "--connect", ep[0],
+                  "--zenoh-config", str(configs[cfg])]
+                 for dst, cfg in (("auv2", "operator"), ("auv3", "observer"))]
+        injectors = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                      text=True) for c in chaos]
+        sent += _hostile_puts(obs, auv2)
+        for inj in injectors:
+            out_text = inj.communicate(timeout=60)[0]
+            assert inj.returncode == 0, out_text
         _no_valid_cert_cannot_join(sf, ep, tmp_path)
         rc = proc.wait(timeout=90)
     finally:
@@ -239,7 +283,9 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
                 "auv1_commands": m["per_agent"]["auv1"].get("commands"),
                 "formation_rms_m": m["formation_rms_m"], "collisions": m["collisions"]}
     (tmp_path / "evidence.json").write_text(json.dumps(evidence, indent=1))
-    assert m["complete"] and m["ticks"] == 1000, evidence
+    assert m["complete"] and m["ticks"] == 3000, evidence
     assert m["rejected"] == 0 and m["decode_errors"] == 0, evidence  # never reached the world
+    dropped = {a: m["per_agent"][a]["counters"].get("fault_dropped", 0) for a in ("auv2", "auv3")}
+    assert dropped["auv2"] > 0 and dropped["auv3"] == 0, dropped  # the operator's fault only
     assert m["late_commands"] == 0, evidence
     assert m["formation_rms_m"] < 0.3 and m["collisions"] == 0, evidence
