@@ -142,3 +142,22 @@ def test_chaos_cli_against_a_running_fleet(tmp_path):
     bad = subprocess.run([*ZFLEET, "chaos", "drop", "nolink"], capture_output=True, text=True,
                          timeout=60)
     assert bad.returncode == 2 and "links" in bad.stderr
+
+
+def test_chaos_cli_errors_are_one_line_with_meaningful_exit_codes(tmp_path) -> None:
+    """No router there: exit 1 and one line; a config file that is not JSON5: exit 2 naming
+    the file. Neither prints a traceback."""
+    import os
+
+    from zfleet.middleware.session import free_port
+
+    env = dict(os.environ, ZFLEET_ZENOH_OVERRIDES='{"connect/timeout_ms": 1000}')
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ not json5")
+    for extra, code, says in (([], 1, "cannot open a zenoh session"),
+                              (["--zenoh-config", str(bad)], 2, str(bad))):
+        ran = subprocess.run([*ZFLEET, "chaos", "drop", "a->b", "--connect", ep, *extra],
+                             capture_output=True, text=True, timeout=60, env=env)
+        assert ran.returncode == code, ran.stderr
+        assert says in ran.stderr and "Traceback" not in ran.stderr, ran.stderr
