@@ -100,12 +100,20 @@ def targets(res: dict[str, pubsub.Result], scen: list[scenarios.ScenarioResult]
     dds = res.get("dds")
     dds_why = "" if dds and not dds.error else "DDS unavailable"
     cont = next((s for s in scen if s.name == "containment"), None)
+
+    def floor(topology: str) -> str:
+        """What raw zenoh plus only the reader's msgspec decode reaches: no typed layer in
+        Python can beat it."""
+        r = _ratio(tput(f"decode@{topology}"), tput(f"raw@{topology}"))
+        return "" if r is None else f"; raw + msgspec encode/decode by hand: {r:.2f}x"
+
     return [
         Target("typed throughput / raw zenoh (router)",
                _ratio(tput("zfleet@router"), tput("raw@router")), 0.8, True,
-               "1 subscriber, clients of one router (as deployed)"),
+               "1 subscriber, clients of one router (as deployed)" + floor("router")),
         Target("typed throughput / raw zenoh (p2p)",
-               _ratio(tput("zfleet@p2p"), tput("raw@p2p")), 0.8, True, "1 subscriber, peers"),
+               _ratio(tput("zfleet@p2p"), tput("raw@p2p")), 0.8, True,
+               "1 subscriber, peers" + floor("p2p")),
         Target("typed throughput / CycloneDDS (p2p)",
                _ratio(tput("zfleet@p2p"), tput("dds")), 5.0, True,
                dds_why or "both brokerless"),
@@ -151,7 +159,8 @@ def tables(res: list[pubsub.Result], subs: tuple[int, ...], scen: list[scenarios
     if res:
         by = {r.label: r for r in res}
         h("1a. Two-process pub/sub: one-way latency (RTT/2) and throughput")
-        base = {"zfleet@router": "raw@router", "zfleet@p2p": "raw@p2p"}
+        base = {"zfleet@router": "raw@router", "zfleet@p2p": "raw@p2p",
+                "decode@router": "raw@router", "decode@p2p": "raw@p2p"}
         rows = []
         for r in res:
             raw = by.get(base.get(r.label, ""))
@@ -236,12 +245,17 @@ NOTES = """\
   *Throughput*: one source sends N messages back to back, each sink counts; msgs/s = N /
   (last delivery - first send), both on CLOCK_MONOTONIC (system-wide). "writer msgs/s" is the
   sender's own loop rate (back-pressure from a slow reader shows as writer ~= delivered).
+  Each throughput case runs twice in fresh processes and the faster round is kept (a lone slow
+  round of raw@router, 74k against 196-259k msg/s, once decided a ratio).
   - `zfleet@*`: `Node.publisher/subscriber` with the Table 6 profile (RELIABLE, VOLATILE,
     KEEP_ALL -> zenoh RELIABLE + CongestionControl.BLOCK), msgspec VehicleState built per
     message (`msgspec.structs.replace`), decoded to a typed Struct on the other side.
   - `raw@*`: `session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)`
     `.put(same bytes)` and `declare_subscriber(key, cb)` with `sample.payload.to_bytes()`; same
     session config (`zfleet.middleware.session.open_session`).
+  - `decode@*`: `raw@*` plus, by hand, the least any typed layer in Python must do: the writer
+    builds and encodes each VehicleState, the reader (and the echo) decodes it with msgspec.
+    Its ratio to raw is the ceiling for zfleet's.
   - `@router`: both processes are zenoh clients of a router in the bench process (what
     `zfleet run` deploys); `@p2p`: two peers, the passive one listening on 127.0.0.1.
   - `dds`: cyclonedds-python, RELIABLE (max_blocking_time 10 s) + KEEP_ALL + VOLATILE, an

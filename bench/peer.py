@@ -2,8 +2,10 @@
 
 Roles: ``echo`` (returns every ping), ``ping`` (measures round trips), ``sink`` (counts),
 ``source`` (sends ``n`` messages back to back). Backends: ``zfleet`` (typed Node pub/sub with
-the Table 6 profile), ``raw`` (zenoh-python put / declare_subscriber on the same bytes), ``dds``
-(CycloneDDS-python, RELIABLE + KEEP_ALL, an IdlStruct with the same fields).
+the Table 6 profile), ``raw`` (zenoh-python put / declare_subscriber on the same bytes),
+``decode`` (raw, plus by hand what no typed layer in Python can skip: the writer builds and
+encodes each VehicleState, the reader decodes it), ``dds`` (CycloneDDS-python, RELIABLE +
+KEEP_ALL, an IdlStruct with the same fields).
 
 Protocol with the parent (bench.pubsub): the child prints one JSON line ``{"ready": true}``
 once its entities exist, then reads ``go`` / ``quit`` lines on stdin, and prints its result
@@ -64,9 +66,10 @@ class Stdin:
 
 
 class ZenohBackend:
-    """zfleet typed pub/sub (typed=True) or raw zenoh-python on the same session config."""
+    """zfleet typed pub/sub (typed=True) or raw zenoh-python on the same session config;
+    ``decode``: raw, with the reader's msgspec decode (and the echo's re-encode) by hand."""
 
-    def __init__(self, cfg: dict[str, Any], typed: bool) -> None:
+    def __init__(self, cfg: dict[str, Any], typed: bool, decode: bool = False) -> None:
         import zenoh
 
         from zfleet.middleware.pubsub import Node
@@ -74,6 +77,7 @@ class ZenohBackend:
 
         self.zenoh = zenoh
         self.typed = typed
+        self.decode = decode
         if cfg["topology"] == "router":
             self.session = open_session("client", connect=cfg["connect"])
         else:
@@ -98,6 +102,10 @@ class ZenohBackend:
             replace = msgspec.structs.replace
             return lambda i: pub.put(replace(base, k=i))
         raw = self._raw_pub(key)
+        if self.decode:  # a typed writer's least: build and encode each message
+            base, enc = sample_state(), msgspec.msgpack.Encoder().encode
+            replace = msgspec.structs.replace
+            return lambda i: raw.put(enc(replace(base, k=i)))
         payload = sample_bytes()
         return lambda i: raw.put(payload)
 
@@ -107,6 +115,15 @@ class ZenohBackend:
             from zfleet.middleware.qos import TABLE6
 
             self.node.subscriber(key, VehicleState, TABLE6, lambda _m, _k: cb())
+        elif self.decode:
+            from zfleet.middleware.messages import VehicleState
+
+            dec = msgspec.msgpack.Decoder(VehicleState).decode
+
+            def on_typed(sample: Any) -> None:
+                dec(sample.payload.to_bytes())
+                cb()
+            self._raw.append(self.session.declare_subscriber(key, on_typed))
         else:
             def on_sample(sample: Any) -> None:
                 sample.payload.to_bytes()
@@ -120,6 +137,13 @@ class ZenohBackend:
 
             pub = self.node.publisher(out_key, TABLE6)
             self.node.subscriber(in_key, VehicleState, TABLE6, lambda m, _k: pub.put(m))
+        elif self.decode:
+            from zfleet.middleware.messages import VehicleState
+
+            dec, enc = msgspec.msgpack.Decoder(VehicleState).decode, msgspec.msgpack.encode
+            raw = self._raw_pub(out_key)
+            self._raw.append(self.session.declare_subscriber(
+                in_key, lambda s: raw.put(enc(dec(s.payload.to_bytes())))))
         else:
             raw = self._raw_pub(out_key)
             self._raw.append(self.session.declare_subscriber(
@@ -212,7 +236,7 @@ class DdsBackend:
 def make_backend(name: str, cfg: dict[str, Any]) -> ZenohBackend | DdsBackend:
     if name == "dds":
         return DdsBackend(cfg)
-    return ZenohBackend(cfg, typed=name == "zfleet")
+    return ZenohBackend(cfg, typed=name == "zfleet", decode=name == "decode")
 
 
 # ---- roles ------------------------------------------------------------------------------

@@ -49,7 +49,7 @@ def dds_available() -> str | None:
 class Case:
     """One backend in one topology, e.g. ``zfleet@router``."""
 
-    backend: str  # zfleet | raw | dds
+    backend: str  # zfleet | raw | decode | dds
     topology: str  # router | p2p | dds
 
     @property
@@ -205,25 +205,34 @@ def latency(case: Case, router_ep: str | None, n: int, warmup: int, domain: int)
 
 
 def throughput(case: Case, router_ep: str | None, n: int, nsubs: int, domain: int,
-               res: Result) -> None:
+               res: Result, rounds: int = 2) -> None:
     """``n`` messages back to back to ``nsubs`` subscriber processes; msgs/s per subscriber
-    from the first send to the last delivery (RELIABLE, KEEP_ALL: nothing may be lost)."""
-    try:
-        sinks, out = _run(case, router_ep, "sink", "source", nsubs, {"n": n, "nsubs": nsubs},
-                          domain, timeout=120)
-    except RuntimeError as exc:
-        res.error = str(exc)
-        return
-    last = max(s["last_ns"] for s in sinks)
-    received = min(s["count"] for s in sinks)
-    span = (last - out["start_ns"]) / 1e9
-    res.throughput[nsubs] = received / span if span > 0 else 0.0
-    res.lost[nsubs] = n - received
-    send = (out["end_ns"] - out["start_ns"]) / 1e9
-    res.send_rate[nsubs] = n / send if send > 0 else 0.0
+    from the first send to the last delivery (RELIABLE, KEEP_ALL: nothing may be lost).
+
+    The best of ``rounds`` fresh runs is kept (as timeit keeps the fastest): one round of a
+    case now and then runs at a fraction of its rate (raw@router: 74k against 196-259k msg/s,
+    its writer throttled too), which would decide a ratio alone. Losses are the worst round's.
+    """
+    for _ in range(rounds):
+        try:
+            sinks, out = _run(case, router_ep, "sink", "source", nsubs,
+                              {"n": n, "nsubs": nsubs}, domain, timeout=120)
+        except RuntimeError as exc:
+            res.error = str(exc)
+            return
+        last = max(s["last_ns"] for s in sinks)
+        received = min(s["count"] for s in sinks)
+        span = (last - out["start_ns"]) / 1e9
+        rate = received / span if span > 0 else 0.0
+        res.lost[nsubs] = max(res.lost.get(nsubs, 0), n - received)
+        if rate > res.throughput.get(nsubs, -1.0):
+            res.throughput[nsubs] = rate
+            send = (out["end_ns"] - out["start_ns"]) / 1e9
+            res.send_rate[nsubs] = n / send if send > 0 else 0.0
 
 
-ALL_CASES = ("zfleet@router", "raw@router", "zfleet@p2p", "raw@p2p", "dds")
+ALL_CASES = ("zfleet@router", "raw@router", "decode@router", "zfleet@p2p", "raw@p2p",
+             "decode@p2p", "dds")
 
 
 def parse_case(label: str) -> Case:
@@ -231,7 +240,7 @@ def parse_case(label: str) -> Case:
     if label == "dds":
         return Case("dds", "dds")
     backend, _, topology = label.partition("@")
-    if backend not in ("zfleet", "raw") or topology not in ("router", "p2p"):
+    if backend not in ("zfleet", "raw", "decode") or topology not in ("router", "p2p"):
         raise ValueError(f"unknown case {label!r}; known: {', '.join(ALL_CASES)}")
     return Case(backend, topology)
 
@@ -288,6 +297,8 @@ def _err(r: Result) -> str:
 RATIOS = (
     ("throughput zfleet/raw router", "zfleet@router", "raw@router", "tput"),
     ("throughput zfleet/raw p2p", "zfleet@p2p", "raw@p2p", "tput"),
+    ("throughput decode/raw router", "decode@router", "raw@router", "tput"),
+    ("throughput decode/raw p2p", "decode@p2p", "raw@p2p", "tput"),
     ("throughput zfleet router/dds", "zfleet@router", "dds", "tput"),
     ("throughput zfleet p2p/dds", "zfleet@p2p", "dds", "tput"),
     ("p50 zfleet/raw router", "zfleet@router", "raw@router", "p50"),
