@@ -164,7 +164,9 @@ class Agent:
             self.alive.add(aid)
         else:
             self.alive.discard(aid)
-            log.warning("%s: neighbour %s lost (liveliness)", self.spec.id, aid)
+            # once the world is done, neighbours leaving is the normal end of the run
+            level = logging.DEBUG if self._world_done.is_set() else logging.WARNING
+            log.log(level, "%s: neighbour %s lost (liveliness)", self.spec.id, aid)
 
     def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
         rows = [(*o.center, o.radius, 1.0 if o.shape == "sphere" else 0.0) for o in msg.obstacles]
