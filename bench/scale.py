@@ -56,7 +56,8 @@ class ScaleResult:
     cpu_whole_us_per_agent_tick: float | None = None  # start-up and shutdown included
     msgs_per_tick: int = 0
     msgs_per_tick_all: int = 0  # the same fleet with an all-to-all follower graph
-    late: int | None = None
+    late: int | None = None  # the world's late commands (one per agent and tick at most)
+    overruns: int | None = None  # realtime ticks the world itself finished after their end
     startup_s: float | None = None  # launch until the world's first tick
     wall_s: float | None = None  # the whole `zfleet run`
     skipped: str | None = None
@@ -132,7 +133,8 @@ def run_one(n: int, k: int, mode: str, duration: float, root: Path,
         return res
     m = json.loads(metrics.read_text())
     res.ticks, res.realtime_factor = m.get("ticks"), m.get("realtime_factor")
-    res.late = int(m.get("late_commands") or 0) + int(m.get("overrun_ticks") or 0)
+    res.late = int(m.get("late_commands") or 0)
+    res.overruns = int(m.get("overrun_ticks") or 0)
     if "start" in marks:
         res.startup_s = marks["start"] - t0
     if res.ticks:
@@ -191,13 +193,14 @@ def line(r: ScaleResult) -> str:
     if r.skipped:
         return f"{head} skipped: {r.skipped}"
     s = (f"{head} rtf {_f(r.realtime_factor, 2)}x  cpu {_f(r.cpu_us_per_agent_tick, 0)} us/"
-         f"agent-tick  msgs/tick {r.msgs_per_tick}  late {r.late}  wall {_f(r.wall_s)} s")
+         f"agent-tick  msgs/tick {r.msgs_per_tick}  late {r.late}  overruns {r.overruns}  "
+         f"wall {_f(r.wall_s)} s")
     return s + (f"  ERROR {r.error}" if r.error else "")
 
 
 HEAD = ["N", "K", "processes", "mode", "ticks", "real-time factor", "CPU us / agent-tick",
         "CPU us / agent-tick (whole run)", "msgs / tick", "msgs / tick (all-to-all)",
-        "late ticks", "start-up s", "wall s"]
+        "late cmds", "overrun ticks", "start-up s", "wall s"]
 
 
 def rows(results: list[ScaleResult]) -> list[list[str]]:
@@ -207,13 +210,14 @@ def rows(results: list[ScaleResult]) -> list[list[str]]:
         if r.skipped:
             out.append([str(r.n), str(r.k), str(r.processes + 1), r.mode,
                         f"skipped: {r.skipped}", *["-"] * 3, str(r.msgs_per_tick),
-                        str(r.msgs_per_tick_all), "-", "-", "-"])
+                        str(r.msgs_per_tick_all), "-", "-", "-", "-"])
             continue
         name = r.mode + (f" (error: {r.error[:50]})" if r.error else "")
         out.append([str(r.n), str(r.k), str(r.processes + 1), name, _f(r.ticks, 0),
                     _f(r.realtime_factor, 2) + "x", _f(r.cpu_us_per_agent_tick, 0),
                     _f(r.cpu_whole_us_per_agent_tick, 0), str(r.msgs_per_tick),
-                    str(r.msgs_per_tick_all), _f(r.late, 0), _f(r.startup_s), _f(r.wall_s)])
+                    str(r.msgs_per_tick_all), _f(r.late, 0), _f(r.overruns, 0),
+                    _f(r.startup_s), _f(r.wall_s)])
     return out
 
 
@@ -224,10 +228,16 @@ def verdicts(results: list[ScaleResult]) -> list[str]:
     if rt is None or rt.ticks is None:
         a = "N/A   100 agents at 50 Hz realtime, no late ticks: not run"
     else:
-        ok = rt.late == 0 and (rt.realtime_factor or 0) >= 0.99
+        ok = rt.late == 0 and not rt.overruns and (rt.realtime_factor or 0) >= 0.99
+        # what the fleet asks of the machine at the CPU per agent-tick it measured
+        need = (rt.n / DT * rt.cpu_us_per_agent_tick * 1e-6
+                if rt.cpu_us_per_agent_tick else None)
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
         a = (f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
              f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
-             f" rtf {_f(rt.realtime_factor, 2)}x")
+             f" {rt.overruns} overrun ticks, rtf {_f(rt.realtime_factor, 2)}x; at "
+             f"{_f(rt.cpu_us_per_agent_tick, 0)} us of CPU per agent-tick the fleet needs "
+             f"{_f(need, 1)} cores in real time, the machine has {cores}")
     big = next((r for r in results if r.n == TARGET_N and r.mode == "lockstep"), None)
     want = int(round(TARGET_DURATION / DT))
     if big is None or big.skipped:
