@@ -65,6 +65,7 @@ class Agent:
             produced=lambda src, k: not self.plan.dropped("world", src, k))
         self.alive: set[str] = set(spec.neighbours)  # optimistic until liveliness says more
         self._leader_lost_logged: set[str] = set()
+        self._leaders_heard: set[str] = set()  # leaders whose shared state came in at least once
         # containment: desired point minus the leaders' centroid
         self._shape: Sequence[float] = (0.0, 0.0, 0.0)
         self.obstacles = np.zeros((0, 5))
@@ -332,10 +333,17 @@ class Agent:
         w = self._weights
         leaders = spec.leaders
         live = [i for i, lid in enumerate(leaders) if lid in nbrs]
+        if len(live) == len(leaders) and len(self._leaders_heard) < len(leaders):
+            self._leaders_heard = set(leaders)
         if len(live) < len(leaders) or self._leader_lost_logged:
-            lost = set(leaders) - {leaders[i] for i in live}
-            for lid in lost - self._leader_lost_logged:
-                log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
+            present = {leaders[i] for i in live}
+            self._leaders_heard |= present
+            lost = set(leaders) - present
+            for lid in sorted(lost - self._leader_lost_logged):
+                if lid in self._leaders_heard:
+                    log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
+                else:  # realtime start-up: its first state is not in yet
+                    log.info("%s: leader %s not heard from yet: re-targeting", spec.id, lid)
             self._leader_lost_logged = lost
         if not live:
             backup = spec.backup_leader

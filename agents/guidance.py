@@ -67,32 +67,52 @@ def convex_combination_rows(
     return sx, sy, sz
 
 
+def hull_ring(vertices: np.ndarray) -> np.ndarray:
+    """The convex hull of 2-D ``vertices``, counter-clockwise, without collinear points
+    (Andrew's monotone chain): 1 point if all coincide, the 2 extremes if all are collinear.
+
+    In numpy and pure Python rather than :class:`scipy.spatial.ConvexHull`: a follower calls it
+    when it re-targets, possibly on its first realtime tick, and importing scipy.spatial there
+    stalled the agent for ~0.5 s (issue 9: 37 overrun ticks, ~200 late commands at N = 10).
+    """
+    pts = sorted({(float(x), float(y)) for x, y in np.atleast_2d(vertices)[:, :2]})
+    if len(pts) <= 2:
+        return np.array(pts, float).reshape(-1, 2)
+
+    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    def chain(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        out: list[tuple[float, float]] = []
+        for q in points:
+            while len(out) >= 2 and cross(out[-2], out[-1], q) <= 0.0:
+                out.pop()
+            out.append(q)
+        return out
+
+    lower, upper = chain(pts), chain(pts[::-1])
+    return np.array(lower[:-1] + upper[:-1], float)
+
+
 def project_into_hull(point: np.ndarray, vertices: np.ndarray, margin: float = 0.0) -> np.ndarray:
     """The nearest point to a 2-D ``point`` inside the convex hull of ``vertices``, pulled
     ``margin`` metres towards the hull's centroid when it had to be moved (degenerate hulls:
     the nearest point of the segment, or the single vertex)."""
-    from scipy.spatial import ConvexHull, QhullError
-
     p = np.asarray(point, float)
     v = np.atleast_2d(np.asarray(vertices, float))
     centre = v.mean(axis=0)
-    if len(v) >= 3:
-        try:
-            hull = ConvexHull(v)
-        except QhullError:
-            hull = None
-        if hull is not None:
-            if np.all(hull.equations[:, :2] @ p + hull.equations[:, 2] <= 0):
-                return p
-            ring = v[hull.vertices]
-            edges = [(ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))]
-        else:
-            order = np.argsort((v - v[0]) @ (v[-1] - v[0]))
-            edges = [(v[order[0]], v[order[-1]])]
-    elif len(v) == 2:
-        edges = [(v[0], v[1])]
+    ring = hull_ring(v)
+    if len(ring) == 1:
+        return ring[0].copy()
+    if len(ring) >= 3:
+        a, b = ring, np.roll(ring, -1, axis=0)
+        # inside (or on the boundary) of a counter-clockwise ring: left of every edge
+        side = (b[:, 0] - a[:, 0]) * (p[1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[0] - a[:, 0])
+        if np.all(side >= -1e-12):
+            return p
+        edges = list(zip(a, b, strict=True))
     else:
-        return v[0].copy()
+        edges = [(ring[0], ring[1])]
     best, best_d = p, np.inf
     for a, b in edges:
         ab = b - a
