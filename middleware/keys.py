@@ -9,12 +9,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+# The characters of a name (fleet, vehicle id, observer): one key-expression chunk, safe in
+# file names and logs. Message ids (middleware/messages.py) use the same set, 1-64 long.
+NAME_CHARS = r"A-Za-z0-9_\-"
+_NAME = re.compile(f"[{NAME_CHARS}]+").fullmatch  # fullmatch: "$" would allow a final "\n"
 
 
 def check_name(name: str, what: str = "name") -> str:
     """Return ``name`` if it is a valid single key chunk, else raise ValueError naming it."""
-    if not _NAME.match(name):
+    if not _NAME(name):
         raise ValueError(f"{what} {name!r} must match [A-Za-z0-9_-]+ (one key-expression chunk)")
     return name
 

@@ -15,6 +15,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from .faults import Fault
+from .keys import NAME_CHARS
 
 SCHEMA_VERSION = 1
 SchemaVersion = Annotated[int, msgspec.Meta(ge=SCHEMA_VERSION, le=SCHEMA_VERSION)]
@@ -26,12 +27,14 @@ TRACKING_MAX_S = 86400
 # Finite and bounded: NaN and +-inf fail these bounds, so they are rejected at decode time.
 Finite = Annotated[float, msgspec.Meta(ge=-1e9, le=1e9)]
 Vec3 = tuple[Finite, Finite, Finite]
-# An id: 1-64 of A-Z a-z 0-9 _ -. msgspec bounds the length; the characters are checked by
-# the message's __post_init__ (a msgspec ``pattern`` ran the regex on every decode: 1.1 of the
-# 2.8 us of a VehicleState, bench 1d), which remembers the ids that passed.
+Tick = Annotated[int, msgspec.Meta(ge=-1, le=2**53)]
+VehicleKind = Literal["uav", "auv"]
+# An id: 1-64 of a name's characters (keys.NAME_CHARS). msgspec bounds the length; the
+# characters are checked by the message's __post_init__ (a msgspec ``pattern`` ran the regex on
+# every decode: 1.1 of the 2.8 us of a VehicleState, bench 1d), which remembers the ids that
+# passed.
 Id = Annotated[str, msgspec.Meta(min_length=1, max_length=64)]
-ID_PATTERN = r"[A-Za-z0-9_\-]{1,64}"
-_id_ok = re.compile(ID_PATTERN).fullmatch
+_id_ok = re.compile(f"[{NAME_CHARS}]{{1,64}}").fullmatch
 _good_ids: set[str] = set()
 GOOD_IDS_MAX = 1 << 16  # past this many distinct ids every new one is checked afresh
 
@@ -49,8 +52,6 @@ def check_id(name: str, value: str) -> None:
 
 def _check_own_id(self: msgspec.Struct) -> None:
     check_id("id", self.id)  # type: ignore[attr-defined]
-Tick = Annotated[int, msgspec.Meta(ge=-1, le=2**53)]
-VehicleKind = Literal["uav", "auv"]
 
 
 class Message(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=False):

@@ -76,6 +76,8 @@ def test_semantic_checks(tmp_path):
     assert "weights" in msg and "sum to 1" in msg
     msg, _ = _bad(tmp_path, 'extends = "formation"\nfleet = "a/b"\n')
     assert "'fleet'" in msg
+    msg, _ = _bad(tmp_path, 'extends = "formation"\nfleet = "a\\n"\n')  # a final newline
+    assert "'fleet'" in msg
 
 
 def test_toml_syntax_error(tmp_path):
