@@ -9,7 +9,6 @@ kill and freeze are executed by the launcher, which holds the pids. Exit codes: 
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 
@@ -18,9 +17,8 @@ from zfleet.middleware.keys import FleetKeys, check_name
 from zfleet.middleware.messages import ChaosRequest, ClockTick
 from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import CONTROL, SENSOR_DATA
-from zfleet.middleware.session import open_session
 
-from .errors import UsageError
+from .errors import UsageError, open_cli_session
 
 LEAD_S = 0.5
 
@@ -50,14 +48,8 @@ def cmd_chaos(args: argparse.Namespace) -> int:
     if problem:
         raise UsageError(f"chaos {args.action}: {problem}")
     keys = FleetKeys(args.fleet)
-    try:
-        session = open_session("client", connect=args.connect or (),
+    session = open_cli_session("client", connect=args.connect or (),
                                config_file=args.zenoh_config)
-    except (FileNotFoundError, ValueError) as exc:
-        raise UsageError(f"--zenoh-config {args.zenoh_config}: {exc}") from None
-    except Exception as exc:  # zenoh.ZError: no router reachable
-        print(f"zfleet chaos: cannot open a zenoh session ({exc})", file=sys.stderr)
-        return 1
     node = Node(session, "chaos")
     try:
         seen = threading.Event()

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from .errors import UsageError
+from .errors import SessionError, UsageError, open_cli_session
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 # Modules that add verbs: each has add_parser(subparsers) and sets func= on its parsers.
@@ -58,18 +58,10 @@ def _session(args: argparse.Namespace,  # noqa: ANN202 - zenoh.Session
     """The process's Zenoh session. ``connect_timeout_s`` (a client's wait for its router)
     defaults to 10 s; agents use the scenario's ``clock.start_timeout``: hundreds of sessions
     opening at once on a loaded machine take longer than 10 s to be accepted."""
-    from zfleet.middleware.session import open_session
-
     overrides = ({"connect/timeout_ms": int(connect_timeout_s * 1000)}
                  if connect_timeout_s and args.zmode == "client" else None)
-    try:
-        return open_session(args.zmode, connect=args.connect or (), listen=args.listen or (),
+    return open_cli_session(args.zmode, connect=args.connect or (), listen=args.listen or (),
                             config_file=args.zenoh_config, overrides=overrides)
-    except (FileNotFoundError, ValueError) as exc:
-        raise UsageError(str(exc)) from None
-    except Exception as exc:  # zenoh.ZError: e.g. no router reachable within the timeout
-        print(f"zfleet {args.verb}: cannot open a zenoh session ({exc})", file=sys.stderr)
-        raise SystemExit(EXIT_FAILED) from None
 
 
 _EARLY_STOP: list[int] = []
@@ -482,6 +474,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"zfleet: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except SessionError as exc:
+        print(f"zfleet {args.verb}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 

@@ -414,9 +414,9 @@ def _open_sink(args: argparse.Namespace) -> Any:
 
 def cmd_observe(args: argparse.Namespace) -> int:
     """Entry point of ``zfleet observe``."""
+    from zfleet.launch.errors import open_cli_session
     from zfleet.middleware.keys import check_name
     from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.session import open_session
 
     logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
                         format="%(levelname)-7s %(name)s: %(message)s", stream=sys.stderr)
@@ -428,15 +428,8 @@ def cmd_observe(args: argparse.Namespace) -> int:
     if args.duration is not None and args.duration <= 0:
         print(f"zfleet: --duration must be > 0, got {args.duration}", file=sys.stderr)
         return EXIT_USAGE
-    try:
-        session = open_session(args.zmode, connect=args.connect or (),
+    session = open_cli_session(args.zmode, connect=args.connect or (),
                                config_file=args.zenoh_config)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"zfleet: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except Exception as exc:  # zenoh.ZError: no router reachable
-        print(f"zfleet: cannot open a zenoh session ({exc})", file=sys.stderr)
-        return EXIT_FAILED
     node = Node(session, "observer")
     rec = None
     try:
