@@ -67,7 +67,8 @@ class Stdin:
 
 class ZenohBackend:
     """zfleet typed pub/sub (typed=True) or raw zenoh-python on the same session config;
-    ``decode``: raw, with the reader's msgspec decode (and the echo's re-encode) by hand."""
+    ``decode``: raw, with msgspec by hand: the writer encodes each message, the reader (and
+    the echo) decodes it."""
 
     def __init__(self, cfg: dict[str, Any], typed: bool, decode: bool = False) -> None:
         import zenoh
