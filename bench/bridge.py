@@ -44,7 +44,7 @@ from cyclonedds.topic import Topic
 from cyclonedds.pub import DataWriter
 from zfleet.launch import ros_types as t
 from zfleet.launch.bridge import latched_qos
-from zfleet.launch.rosframes import stamp
+from zfleet.middleware.ros2.frames import stamp
 domain, n, rate = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3])
 dp = DomainParticipant(domain)
 w = DataWriter(dp, Topic(dp, sys.argv[4], t.Odometry), latched_qos())

@@ -79,8 +79,9 @@ class Recorder:
         self._ros_schema = 0
         self.ros_count = 0
         if ros2:
+            from zfleet.middleware.ros2.msgdefs import ros2msg
+
             from . import ros_types
-            from .ros_msgdefs import ros2msg
 
             self._ros = ros_types
             self._ros_schema = self._writer.register_schema(

@@ -12,7 +12,7 @@ node on any RMW that speaks DDS (Fast DDS, Cyclone) reads the fleet with no zfle
     zfleet/<fleet>/ext/<id>  VelocityCommand <- rt/zfleet/<fleet>/<id>/cmd_vel geometry_msgs/Twist
                                                 (leaders the scenario marks external = true)
 
-Frames: NED / FRD -> ENU ``map`` / FLU ``<id>/base_link`` (launch/rosframes.py, REP 103/105).
+Frames: NED / FRD -> ENU ``map`` / FLU ``<id>/base_link`` (middleware/ros2/frames.py, REP 103/105).
 The table, QoS and what is not mapped: docs/INTEROP.md.
 
 Each Zenoh sample is written to DDS on the Zenoh callback's own thread: there is no queue
@@ -45,8 +45,14 @@ from zfleet.middleware.messages import (
 )
 from zfleet.middleware.qos import LATCHED, topic_profile
 from zfleet.middleware.ratelimit import RateLimitedLog
-
-from . import rosframes
+from zfleet.middleware.ros2 import frames as rosframes
+from zfleet.middleware.ros2.convert import (
+    cmd_vel_topic,
+    markers,
+    odom_topic,
+    odometry,
+    ros_token,
+)
 
 log = logging.getLogger("zfleet.bridge")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -60,27 +66,6 @@ CYCLONE_DEFAULTS = ("<CycloneDDS><Domain id=\"any\"><Compatibility><IgnoreTypeIn
                     f"{FASTDDS_VENDOR}</IgnoreTypeInformation></Compatibility></Domain>"
                     "</CycloneDDS>")
 DEFAULT_DEPTH = 10
-# How far an obstacle without a vertical limit is drawn above / below the surface (m): a marker
-# has a finite height. The fleet's geometry (middleware/obstacles.py) is unbounded there.
-UNBOUNDED_DRAW_M = 50.0
-OBSTACLE_RGBA = (0.85, 0.35, 0.1, 0.8)
-
-
-def ros_token(name: str) -> str:
-    """A fleet name chunk (``[A-Za-z0-9_-]+``) as a ROS 2 name token (``[A-Za-z0-9_]``, not
-    starting with a digit): ``-`` becomes ``_``, a leading digit gets a ``_`` in front."""
-    out = name.replace("-", "_")
-    return f"_{out}" if out[:1].isdigit() else out
-
-
-def odom_topic(fleet: str, vid: str) -> str:
-    """The ROS 2 name of a vehicle's odometry, ``/zfleet/<fleet>/<id>/odom``."""
-    return f"/zfleet/{ros_token(fleet)}/{ros_token(vid)}/odom"
-
-
-def cmd_vel_topic(fleet: str, vid: str) -> str:
-    """The ROS 2 name an external leader's velocity commands come in on."""
-    return f"/zfleet/{ros_token(fleet)}/{ros_token(vid)}/cmd_vel"
 
 
 def external_leaders(summary: ScenarioSummary) -> list[str]:
@@ -119,48 +104,6 @@ def latched_qos(depth: int = DEFAULT_DEPTH) -> Any:
                history, Policy.DataRepresentation(use_cdrv0_representation=True),
                Policy.DurabilityService(cleanup_delay=0, history=history, max_samples=-1,
                                         max_instances=-1, max_samples_per_instance=-1))
-
-
-def markers(obs: Obstacles, types: Any) -> Any:
-    """The world's obstacles as visualization_msgs/MarkerArray in ``map`` (ENU): a sphere, or a
-    cylinder from its NED ``z_min`` (top) to ``z_max`` (bottom), a missing limit drawn
-    UNBOUNDED_DRAW_M from the surface."""
-    t = types
-    out = []
-    for i, o in enumerate(obs.obstacles):
-        cx, cy, cz = rosframes.ned_to_enu(o.center)
-        d = 2.0 * o.radius
-        if o.shape == "sphere":
-            kind, scale = t.SPHERE, t.Vector3(x=d, y=d, z=d)
-        else:
-            top = o.z_min if o.z_min is not None else -UNBOUNDED_DRAW_M  # NED
-            bottom = o.z_max if o.z_max is not None else UNBOUNDED_DRAW_M
-            kind, scale = t.CYLINDER, t.Vector3(x=d, y=d, z=bottom - top)
-            cz = -(top + bottom) / 2.0
-        r, g, b, a = OBSTACLE_RGBA
-        out.append(t.Marker(header=t.Header(frame_id="map"), ns="zfleet/obstacles", id=i,
-                            type=kind, action=t.ADD,
-                            pose=t.Pose(position=t.Point(x=cx, y=cy, z=cz)), scale=scale,
-                            color=t.ColorRGBA(r=r, g=g, b=b, a=a)))
-    return t.MarkerArray(markers=out)
-
-
-def odometry(state: VehicleState, types: Any) -> Any:
-    """A VehicleState (NED, FRD) as nav_msgs/Odometry (map ENU, body FLU); covariances zero
-    (the world's state is exact: ground truth in simulation)."""
-    sec, nsec = rosframes.stamp(state.t)
-    px, py, pz = rosframes.ned_to_enu(state.position)
-    qx, qy, qz, qw = rosframes.quaternion(rosframes.rotation_enu_flu(state.euler))
-    vx, vy, vz = rosframes.body_velocity_flu(state.euler, state.velocity)
-    wx, wy, wz = rosframes.frd_to_flu(state.omega)
-    t = types
-    return t.Odometry(
-        header=t.Header(stamp=t.Time(sec=sec, nanosec=nsec), frame_id="map"),
-        child_frame_id=f"{ros_token(state.id)}/base_link",
-        pose=t.PoseWithCovariance(pose=t.Pose(position=t.Point(x=px, y=py, z=pz),
-                                              orientation=t.Quaternion(x=qx, y=qy, z=qz, w=qw))),
-        twist=t.TwistWithCovariance(twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz),
-                                                  angular=t.Vector3(x=wx, y=wy, z=wz))))
 
 
 class DdsBridge:

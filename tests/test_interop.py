@@ -24,8 +24,8 @@ from hypothesis import strategies as st
 from bench.bridge import CYCLONE_LOOPBACK  # loopback only, unicast discovery: one definition
 from tests.conftest import ZFLEET, assert_no_orphans
 from tests.live_run import LiveRun
-from zfleet.launch import rosframes
 from zfleet.launch.bridge import cyclone_uri, dds_topic, odom_topic, ros_token
+from zfleet.middleware.ros2 import frames as rosframes
 
 HERE = Path(__file__).parent / "interop"
 

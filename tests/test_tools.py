@@ -351,11 +351,11 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
 
 
 def test_ros2msg_schema_is_the_one_ros_tools_compose():
-    """launch/ros_msgdefs.py's Odometry schema, character for character, against rosbags'
+    """middleware/ros2/msgdefs.py's Odometry schema, character for character, against rosbags'
     generator (built from its own copy of the Kilted .msg files)."""
     from rosbags.typesys import Stores, get_typestore
 
-    from zfleet.launch.ros_msgdefs import ros2msg
+    from zfleet.middleware.ros2.msgdefs import ros2msg
 
     want, _ = get_typestore(Stores.ROS2_KILTED).generate_msgdef("nav_msgs/msg/Odometry",
                                                                  ros_version=2)
