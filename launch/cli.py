@@ -119,13 +119,48 @@ def cmd_world(args: argparse.Namespace) -> int:
     _setup_logging(args.verbose)
     spec = world_spec(_load(args.scenario, _scenario_sets(args)))
     out = Path(args.out or ".")
+    domain = _ros_domain(args) if getattr(args, "ros2", False) else None
     node = Node(_session(args, 10.0, fleet_name="world"), "world", callbacks="direct")
+    ros2 = None
     try:
         server = WorldServer(node, spec, out)
+        if domain is not None:
+            try:
+                from zfleet.middleware.ros2.publisher import RmwZenohPublisher
+
+                ros2 = server.ros2 = RmwZenohPublisher(node.session, spec.fleet, domain,
+                                                       [v.id for v in spec.vehicles])
+            except ImportError as exc:
+                raise UsageError(f"zfleet world --ros2: {exc}") from exc
         _stop_on_signals(server.stop)
         return server.run()
     finally:
+        if ros2 is not None:
+            logging.getLogger("zfleet.ros2").info("ros2: %s", ros2.stats())
+            ros2.close()
         node.close()
+
+
+def _ros_domain(args: argparse.Namespace) -> int:
+    """--ros-domain, else $ROS_DOMAIN_ID, else 0; 0..232 as ROS 2 allows (ROS_DOMAIN_ID)."""
+    raw = args.ros_domain if args.ros_domain is not None else os.environ.get("ROS_DOMAIN_ID",
+                                                                             "0")
+    try:
+        domain = int(raw)
+    except ValueError:
+        raise UsageError(f"ROS_DOMAIN_ID={raw!r}: expected an integer 0..232") from None
+    if not 0 <= domain <= 232:
+        raise UsageError(f"--ros-domain {domain}: expected 0..232 (ROS_DOMAIN_ID)")
+    return domain
+
+
+def _ros2_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ros2", action="store_true",
+                   help="also publish the fleet as ROS 2 topics on Zenoh in rmw_zenoh's format "
+                        "(odometry, /clock, obstacles): a ROS 2 node on rmw_zenoh_cpp connected "
+                        "to the fleet's router sees them (docs/INTEROP.md)")
+    p.add_argument("--ros-domain", type=int, metavar="N",
+                   help="with --ros2: the ROS domain id (default $ROS_DOMAIN_ID, else 0)")
 
 
 def cmd_agent(args: argparse.Namespace) -> int:
@@ -286,12 +321,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     if per > 1 and getattr(args, "secure", False):
         raise UsageError("--secure gives every agent process its own certificate: "
                          "use it with --agents-per-process 1")
+    ros2_domain = _ros_domain(args) if getattr(args, "ros2", False) else None
+    if ros2_domain is not None and getattr(args, "secure", False):
+        raise UsageError("--ros2 with --secure: the router's access control has no rules for "
+                         "ROS keys (@ros2_lv/**, <domain>/**) yet; use one or the other")
     out = Path(args.out) if args.out else default_out_dir(sc)
     try:
         result = Launcher(sc, out, listen=args.listen or (),
                           observers=_observers(args, sc, out),
                           secure=getattr(args, "secure", False), agents_per_process=per,
-                          share_session=getattr(args, "share_session", False)).run()
+                          share_session=getattr(args, "share_session", False),
+                          ros2_domain=ros2_domain).run()
     except OutputError as exc:
         print(f"zfleet run: {exc}", file=sys.stderr)
         return ExitCode.FAILED
@@ -469,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "a web viewer, or save <run>/recording.rrd (docs/OBSERVER.md)")
     p.add_argument("--record", action="store_true",
                    help="save <run>/recording.rrd (replay: rerun <run>/recording.rrd)")
+    _ros2_flags(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("world", help="the world server (clock, physics, obstacles, metrics)")
@@ -478,6 +519,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the current folder)")
     _scenario_flags(p)
     _zenoh_flags(p)
+    _ros2_flags(p)
     p.set_defaults(func=cmd_world)
 
     p = sub.add_parser("agent", help="one agent: flocking + local controller for one vehicle")

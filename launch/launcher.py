@@ -133,8 +133,9 @@ class Launcher:
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
                  grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
                  secure: bool = False, agents_per_process: int = 1,
-                 share_session: bool = False) -> None:
+                 share_session: bool = False, ros2_domain: int | None = None) -> None:
         self.sc = sc
+        self.ros2_domain = ros2_domain  # --ros2: the world also speaks rmw_zenoh on this domain
         self.share_session = share_session
         # K > 1: vehicles are hosted K per child ``agents-<i>`` (``zfleet agents --ids ...``)
         self.agents_per_process = max(1, int(agents_per_process))
@@ -236,8 +237,10 @@ class Launcher:
             for name, args in self.observers:  # first, so they see the run from its start
                 # readers outside the fleet: no fleet id, so the router drops for them
                 self._spawn(name, [*args, *connect], width, fleet=False).optional = True
+            ros2 = ([] if self.ros2_domain is None
+                    else ["--ros2", "--ros-domain", str(self.ros2_domain)])
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
-                                          "--out", str(self.out_dir), *connect], width)
+                                          "--out", str(self.out_dir), *ros2, *connect], width)
             for name, ids in groups.items():
                 if self.agents_per_process == 1:
                     args = ["agent", "--id", ids[0]]

@@ -19,7 +19,7 @@ import os
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 import numpy as np
@@ -61,6 +61,9 @@ from .outputs import OutputError, mark_partial, output_error
 from .plant import NonFiniteState, Plant
 from .recorder import Recorder
 from .spec import WorldSpec
+
+if TYPE_CHECKING:
+    from zfleet.middleware.ros2.publisher import RmwZenohPublisher
 
 log = logging.getLogger("zfleet.world")
 
@@ -151,6 +154,8 @@ class WorldServer:
         self._alive_key = {vid: k.alive("agent", vid) for vid in self.ids}
         self.agents = node.liveliness(k.alive("agent", "*"), lambda _k, _up: self._woken.set())
         node.declare_token(k.world_alive)
+        # zfleet world --ros2: the same states, clock and obstacles as ROS 2 topics on rmw_zenoh
+        self.ros2: RmwZenohPublisher | None = None
 
     # ---- inbound -------------------------------------------------------------------------
     def _on_cmd(self, msg: Command, key: str) -> None:
@@ -250,6 +255,9 @@ class WorldServer:
         pos, vel = p.positions().tolist(), p.velocities().tolist()
         eul, om, xs = p.eulers().tolist(), p.omegas().tolist(), p.full_states()
         self.clock_pub.put(ClockTick(k=k, t=t, dt=self.spec.dt))
+        ros2 = self.ros2
+        if ros2 is not None:
+            ros2.clock(t)
         faulty = not self.plan.empty
         absent = self.absent
         for i, v in enumerate(self.spec.vehicles):
@@ -258,9 +266,12 @@ class WorldServer:
             if faulty and self.plan.dropped("world", v.id, k):
                 self.node.counters.add("fault_dropped")
                 continue
-            self.state_pubs[i].put(VehicleState(
+            msg = VehicleState(
                 k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
-                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i])))
+                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i]))
+            self.state_pubs[i].put(msg)
+            if ros2 is not None:
+                ros2.state(msg)
 
     def _alive_agents(self) -> set[str]:
         """The fleet's agents whose liveliness token is up (the same test as _missing)."""
@@ -335,6 +346,8 @@ class WorldServer:
             self.status_pub.put(WorldStatus(state="failed", detail=str(err)[:4096]))
             return ExitCode.FAILED
         self.obstacles_pub.put(Obstacles(obstacles=spec.obstacles))
+        if self.ros2 is not None:
+            self.ros2.obstacles(spec.obstacles)
         roles = tuple((v.id, v.kind, v.role) for v in spec.vehicles)
         self.scenario_pub.put(ScenarioSummary(name=spec.name, task=spec.task, vehicles=roles,
                                               toml=spec.scenario_toml))
