@@ -9,7 +9,10 @@
 - a real fleet (``zfleet run --ros2``, real processes on 127.0.0.1, scouting off) read by
   zenoh-ros2-sdk, an independent rmw_zenoh implementation in Python, in its own process:
   the states it gets are the recorded truth converted (REP 103 / 105), the graph it lists is
-  the fleet's, and a subscriber that joins late gets the latched obstacles from the cache.
+  the fleet's; and a Zenoh advanced subscriber (what rmw_zenoh's TRANSIENT_LOCAL
+  subscriptions are) that joins late gets the latched obstacles from the publisher's cache.
+  (zenoh-ros2-sdk 0.1.8's own late-joiner query looks for the topic name unmangled in the
+  publisher's token, so it finds no publisher of a namespaced topic: not used for that.)
 """
 
 from __future__ import annotations
@@ -240,21 +243,12 @@ sub = ROS2Subscriber(topic=topic, msg_type="nav_msgs/msg/Odometry", callback=odo
                      router_port=port, domain_id=domain, qos=latched)
 print("READY", flush=True)
 info, names, end = None, [], time.monotonic() + 30
-while (info is None or not info.publisher_count) and time.monotonic() < end:
+while (info is None or not info.publisher_count or len(names) < 6) and time.monotonic() < end:
     info = get_topic_info(topic, domain_id=domain, router_port=port, verbose=True)
     names = get_topic_names_and_types(domain_id=domain, router_port=port)
-end = time.monotonic() + 60
-while not got and time.monotonic() < end:
-    time.sleep(0.05)
-markers = []  # a late joiner (ticks run: the obstacles went out before tick 0): from the cache
-ROS2Subscriber(topic="/zfleet/default/obstacles", msg_type="visualization_msgs/msg/MarkerArray",
-               callback=lambda m: markers.append([(k.type, k.pose.position.x, k.pose.position.y)
-                                                  for k in m.markers]),
-               router_port=port, domain_id=domain,
-               qos=QosProfile(durability=QosDurability.TRANSIENT_LOCAL, history_depth=1))
 stop.wait(float(sys.argv[5]))
 pub = info.publishers[0] if info and info.publishers else None
-print(json.dumps({"odom": list(got), "names": names, "markers": markers,
+print(json.dumps({"odom": list(got), "names": names,
                   "publishers": info.publisher_count if info else 0,
                   "publisher": None if pub is None else
                   {"node": pub.node_name, "ns": pub.node_namespace, "type": pub.topic_type,
@@ -292,6 +286,21 @@ class _Capture:
             self.samples.append((str(s.key_expr), s.attachment.to_bytes() if s.attachment
                                  else b"", s.payload.to_bytes()))
 
+    def latched(self, key: str, timeout: float) -> list[bytes]:
+        """What a late TRANSIENT_LOCAL subscriber gets: Zenoh's advanced subscriber (what
+        rmw_zenoh's subscriptions are) querying the publishers' caches."""
+        import zenoh.ext
+
+        got: list[bytes] = []
+        sub = zenoh.ext.declare_advanced_subscriber(
+            self.session, key, lambda s: got.append(s.payload.to_bytes()),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+        end = time.monotonic() + timeout
+        while not got and time.monotonic() < end:
+            time.sleep(0.05)
+        sub.undeclare()
+        return got
+
     def tokens(self, domain: int) -> list[str]:
         return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(
             f"@ros2_lv/{domain}/**", timeout=5.0) if r.ok is not None)
@@ -303,16 +312,20 @@ class _Capture:
 
 def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     """zfleet run --ros2 (lock-step, ROS domain 7): an independent rmw_zenoh implementation
-    lists the fleet's topics, gets uav1's odometry equal to the recorded truth converted, and,
-    joining late, the latched obstacles; the wire carries the document's key, attachment and
-    tokens."""
+    lists the fleet's topics and gets uav1's odometry equal to the recorded truth converted;
+    a late advanced subscriber gets the latched obstacles; the wire carries the document's
+    key, attachment and tokens."""
     odom_hash = _shipped("nav_msgs/msg/Odometry")["type_hashes"][0]["hash_string"]
     odom_key = f"{DOMAIN}/zfleet/default/uav1/odom/nav_msgs::msg::dds_::Odometry_/{odom_hash}"
+    markers_hash = _shipped("visualization_msgs/msg/MarkerArray")["type_hashes"][0]["hash_string"]
+    markers_key = (f"{DOMAIN}/zfleet/default/obstacles/visualization_msgs::msg::dds_::"
+                   f"MarkerArray_/{markers_hash}")
     msgs = _messages_dir(tmp_path / "msgs")
     t0_ns = time.time_ns()
     sdk = None
     with LiveRun(["formation-obstacles", "--duration", "6", "--mode", "lockstep",
-                  "--ros2", "--ros-domain", str(DOMAIN)], tmp_path / "run") as run:
+                  "--set", "path.start_time=0.5", "--ros2", "--ros-domain", str(DOMAIN)],
+                 tmp_path / "run") as run:
         endpoint = run.endpoint()
         port = int(endpoint.rsplit(":", 1)[1])
         cap = _Capture(endpoint, odom_key)
@@ -324,9 +337,14 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
             tokens: list[str] = []
             end = time.monotonic() + 60
             while len(tokens) < 7 and time.monotonic() < end and run.proc.poll() is None:
-                tokens = [t for t in cap.tokens(DOMAIN) if "/zfleet%default/world" in t]
+                tokens = [t for t in cap.tokens(DOMAIN) if "/%zfleet%default/world" in t]
+            end = time.monotonic() + 60
+            while not cap.samples and time.monotonic() < end and run.proc.poll() is None:
+                time.sleep(0.05)
+            # ticks run, the obstacles went out before tick 0: a late joiner, from the cache
+            latched = cap.latched(markers_key, timeout=10.0)
             assert run.wait(timeout=180) == 0, run.text[-3000:]
-            sdk.terminate()  # it prints what it got, after its late obstacles subscriber
+            sdk.terminate()  # it prints what it got
             out, err = sdk.communicate(timeout=60)
         finally:
             cap.close()
@@ -398,4 +416,7 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
 
     # the late joiner's latched obstacles: formation-obstacles' two cylinders, NED (10, 4.5)
     # and (22.5, 10) -> ENU (4.5, 10) and (10, 22.5)
-    assert got["markers"] and got["markers"][0] == [[3, 4.5, 10.0], [3, 10.0, 22.5]], got
+    assert len(latched) == 1, latched
+    m = ts.deserialize_cdr(latched[0], "visualization_msgs/msg/MarkerArray")
+    assert [(k.type, k.pose.position.x, k.pose.position.y) for k in m.markers] == [
+        (3, 4.5, 10.0), (3, 10.0, 22.5)]
