@@ -63,7 +63,8 @@ class _Topic:
             reliability=zenoh.Reliability.RELIABLE,
             cache=zenoh.ext.CacheConfig(max_samples=qos.depth) if latched else None,
             publisher_detection=latched or None,
-            sample_miss_detection=(zenoh.ext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S)
+            sample_miss_detection=(zenoh.ext.MissDetectionConfig(heartbeat=None,
+                                                                 sporadic_heartbeat=HEARTBEAT_S)
                                    if latched and qos.reliability == rmw.RELIABLE else None))
         self.token = session.liveliness().declare_token(self.token_key)
 
@@ -72,11 +73,11 @@ class _Topic:
         self.pub.put(payload, attachment=rmw.attachment(self.seq, time.time_ns(), self.gid))
 
     def close(self) -> None:
-        for entity in (self.token, self.pub):
-            try:
-                entity.undeclare()
-            except zenoh.ZError:  # the session closed under it
-                pass
+        try:
+            self.token.undeclare()
+            self.pub.undeclare()
+        except zenoh.ZError:  # the session closed under it
+            pass
 
 
 class RmwZenohPublisher:
