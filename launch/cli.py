@@ -14,6 +14,7 @@ import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from zfleet.middleware.exitcodes import ExitCode
 
@@ -117,7 +118,8 @@ def cmd_world(args: argparse.Namespace) -> int:
     from .scenario import world_spec
 
     _setup_logging(args.verbose)
-    spec = world_spec(_load(args.scenario, _scenario_sets(args)))
+    sc = _load(args.scenario, _scenario_sets(args))
+    spec = world_spec(sc)
     out = Path(args.out or ".")
     domain = _ros_domain(args) if getattr(args, "ros2", False) else None
     node = Node(_session(args, 10.0, fleet_name="world"), "world", callbacks="direct")
@@ -125,13 +127,7 @@ def cmd_world(args: argparse.Namespace) -> int:
     try:
         server = WorldServer(node, spec, out)
         if domain is not None:
-            try:
-                from zfleet.middleware.ros2.publisher import RmwZenohPublisher
-
-                ros2 = server.ros2 = RmwZenohPublisher(node.session, spec.fleet, domain,
-                                                       [v.id for v in spec.vehicles])
-            except ImportError as exc:
-                raise UsageError(f"zfleet world --ros2: {exc}") from exc
+            ros2 = server.ros2 = _world_ros2(node, sc, domain)
         _stop_on_signals(server.stop)
         return server.run()
     finally:
@@ -139,6 +135,34 @@ def cmd_world(args: argparse.Namespace) -> int:
             logging.getLogger("zfleet.ros2").info("ros2: %s", ros2.stats())
             ros2.close()
         node.close()
+
+
+def _world_ros2(node: Any, sc: Any, domain: int) -> Any:
+    """The world's rmw_zenoh publisher (middleware/ros2/publisher.py); a cmd_vel from ROS for
+    an external leader goes on the fleet's ``ext/<id>`` key, as the DDS bridge sends it."""
+    import time
+
+    from zfleet.middleware.keys import FleetKeys
+    from zfleet.middleware.messages import VelocityCommand
+    from zfleet.middleware.qos import topic_profile
+
+    try:
+        from zfleet.middleware.ros2.publisher import RmwZenohPublisher
+    except ImportError as exc:
+        raise UsageError(f"zfleet world --ros2: {exc}") from exc
+    keys = FleetKeys(sc.fleet)
+    external = [v.id for v in sc.vehicles if v.external]
+    pubs = {vid: node.publisher(keys.external(vid), topic_profile({}, "external"))
+            for vid in external}
+
+    def on_command(vid: str, v: tuple[float, float, float]) -> None:
+        pubs[vid].put(VelocityCommand(t=time.time(), id=vid, velocity=v))
+
+    try:
+        return RmwZenohPublisher(node.session, sc.fleet, domain, [v.id for v in sc.vehicles],
+                                 external=external, on_command=on_command)
+    except ImportError as exc:
+        raise UsageError(f"zfleet world --ros2: {exc}") from exc
 
 
 def _ros_domain(args: argparse.Namespace) -> int:

@@ -143,6 +143,26 @@ def test_markers_and_clock_cdr_are_what_rosbags_reads(obs, t) -> None:
 
 
 @pytest.mark.unit
+@settings(max_examples=100, deadline=None)
+@given(vec3, vec3, st.integers(0, 40))
+def test_a_twist_rosbags_writes_decodes_and_a_broken_one_is_refused(lin, ang, cut) -> None:
+    """cmd_vel in: rosbags' Twist bytes decode to its values; a truncated payload or another
+    encapsulation is a ValueError (counted and logged by the publisher, never raised)."""
+    ts = _typestore()
+    tw = ts.types["geometry_msgs/msg/Twist"]
+    v3 = ts.types["geometry_msgs/msg/Vector3"]
+    raw = bytes(ts.serialize_cdr(tw(linear=v3(*lin), angular=v3(*ang)),
+                                 "geometry_msgs/msg/Twist"))
+    m = cdr.decode("geometry_msgs/msg/Twist", raw)
+    assert (m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y, m.angular.z) == \
+        (*lin, *ang)
+    with pytest.raises(ValueError, match="CDR"):
+        cdr.decode("geometry_msgs/msg/Twist", raw[:4 + cut])
+    with pytest.raises(ValueError, match="encapsulation"):
+        cdr.decode("geometry_msgs/msg/Twist", b"\x00\x00" + raw[2:])  # CDR_BE
+
+
+@pytest.mark.unit
 def test_a_fixed_array_of_the_wrong_length_is_refused_by_name() -> None:
     odom = convert.odometry(VehicleState(k=0, t=0.0, id="a", kind="uav", position=(0, 0, 0),
                                          velocity=(0, 0, 0), euler=(0, 0, 0), omega=(0, 0, 0),
@@ -420,3 +440,66 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     m = ts.deserialize_cdr(latched[0], "visualization_msgs/msg/MarkerArray")
     assert [(k.type, k.pose.position.x, k.pose.position.y) for k in m.markers] == [
         (3, 4.5, 10.0), (3, 10.0, 22.5)]
+
+
+SDK_TELEOP = r"""
+import os, signal, sys, threading
+from zenoh_ros2_sdk import ROS2Publisher, get_message_class, get_registry
+
+port, domain, msgs, topic, vx = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3], sys.argv[4], \
+    float(sys.argv[5])
+get_registry(msgs)
+stop = threading.Event()
+signal.signal(signal.SIGTERM, lambda *_: stop.set())
+pub = ROS2Publisher(topic=topic, msg_type="geometry_msgs/msg/Twist", router_port=port,
+                    domain_id=domain)
+V = get_message_class("geometry_msgs/msg/Vector3")
+n = 0
+while not stop.wait(0.05):  # 20 Hz, forward
+    pub.publish(linear=V(x=vx, y=0.0, z=0.0), angular=V(x=0.0, y=0.0, z=0.0))
+    n += 1
+print(n, flush=True)
+os._exit(0)
+"""
+
+
+def test_a_zenoh_ros2_sdk_twist_drives_an_external_leader(tmp_path: Path) -> None:
+    """zfleet run --ros2 with uav1 external: a Twist publisher of zenoh-ros2-sdk on
+    /zfleet/default/uav1/cmd_vel (no bridge) drives the leader north (it faces north: psi = 0)
+    instead of along its path, and the followers keep their triangle round it."""
+    msgs = _messages_dir(tmp_path / "msgs")
+    teleop = None
+    with LiveRun(["formation", "--duration", "12", "--mode", "realtime", "--ros2",
+                  "--ros-domain", str(DOMAIN), "--set", "vehicles.uav1.external=true"],
+                 tmp_path / "run") as run:
+        port = int(run.endpoint().rsplit(":", 1)[1])
+        try:
+            teleop = subprocess.Popen([sys.executable, "-c", SDK_TELEOP, str(port), str(DOMAIN),
+                                       str(msgs), "/zfleet/default/uav1/cmd_vel", "0.4"],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            assert run.wait(timeout=180) == 0, run.text[-3000:]
+            teleop.terminate()
+            out, err = teleop.communicate(timeout=30)
+        finally:
+            if teleop is not None and teleop.poll() is None:
+                teleop.kill()
+                teleop.wait()
+    assert_no_orphans(run.out)
+    assert int(out.strip()) > 100, err[-2000:]
+    stats = re.findall(r"ros2: (\{.*\})", run.text)
+    assert stats, run.text[-3000:]
+    ros2 = json.loads(stats[-1].replace("'", '"'))
+    assert ros2["commands"] > 50 and ros2["rejected"] == 0, ros2
+    m = json.loads((run.out / "metrics.json").read_text())
+    assert m["per_agent"]["uav1"]["counters"]["external_commands"] > 50, m["per_agent"]["uav1"]
+    traj = np.load(run.out / "trajectories.npz")
+    ids = [str(x) for x in traj["ids"]]
+    pos, t = traj["position"], traj["t"]
+    lead = pos[:, ids.index("uav1")]
+    north, east = lead[-1, 0] - lead[0, 0], lead[-1, 1] - lead[0, 1]
+    # its path would take it nowhere before t = 5, then east-north-east: commanded, north
+    assert 1.0 < north < 0.4 * t[-1] + 0.3 and abs(east) < 0.3, (north, east)
+    offsets = {"auv1": (4.0, 0.0), "auv2": (-2.0, 3.4641), "auv3": (-2.0, -3.4641)}
+    for aid, (dx, dy) in offsets.items():
+        end = pos[-1, ids.index(aid)]
+        assert math.hypot(end[0] - lead[-1, 0] - dx, end[1] - lead[-1, 1] - dy) < 1.0, aid

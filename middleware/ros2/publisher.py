@@ -8,7 +8,12 @@ own Zenoh session, what a ROS 2 node on rmw_zenoh subscribes to with no bridge: 
   ``depth``: a late joiner gets the last ``depth`` states;
 - ``/clock``, rosgraph_msgs/msg/Clock, RELIABLE, VOLATILE, KEEP_LAST ``depth``;
 - ``/zfleet/<fleet>/obstacles``, visualization_msgs/msg/MarkerArray, RELIABLE,
-  TRANSIENT_LOCAL, KEEP_LAST 1.
+  TRANSIENT_LOCAL, KEEP_LAST 1;
+- in: ``/zfleet/<fleet>/<id>/cmd_vel``, geometry_msgs/msg/Twist, a subscription (BEST_EFFORT,
+  KEEP_LAST 1) for each leader the scenario marks external: the linear velocity in the
+  vehicle's heading frame, turned into NED with its latest yaw (frames.py, as the DDS bridge
+  does) and handed to the caller's ``on_command`` (the CLI puts it on the fleet's
+  ``ext/<id>`` key as a VelocityCommand).
 
 Each is what rmw_zenoh declares for that QoS (rmw.py has the format): an advanced publisher,
 with a cache of ``depth`` samples, publisher detection and sporadic-heartbeat miss detection
@@ -22,8 +27,9 @@ Node. A sample that cannot be encoded is counted (``errors``) and logged, rate-l
 from __future__ import annotations
 
 import logging
+import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import zenoh
@@ -32,7 +38,7 @@ import zenoh.ext
 from zfleet.middleware.messages import Obstacle, Obstacles, VehicleState
 from zfleet.middleware.ratelimit import RateLimitedLog
 
-from . import cdr, convert, rmw
+from . import cdr, convert, frames, rmw
 from . import types as ros_types
 from .typehash import type_hash
 
@@ -40,6 +46,9 @@ log = logging.getLogger("zfleet.ros2")
 DEFAULT_DEPTH = 10
 ODOMETRY, CLOCK, MARKERS = ("nav_msgs/msg/Odometry", "rosgraph_msgs/msg/Clock",
                             "visualization_msgs/msg/MarkerArray")
+TWIST = "geometry_msgs/msg/Twist"
+# (vehicle id, NED velocity m/s): what a cmd_vel sample becomes
+CommandCallback = Callable[[str, tuple[float, float, float]], None]
 NODE_ID = 0
 # rmw_zenoh's SAMPLE_MISS_DETECTION_HEARTBEAT_PERIOD for RELIABLE + TRANSIENT_LOCAL (s)
 HEARTBEAT_S = 1.0
@@ -80,15 +89,46 @@ class _Topic:
             pass
 
 
+class _CmdVel:
+    """One ROS subscription: a Zenoh subscriber on the Twist key and its MS token."""
+
+    def __init__(self, session: zenoh.Session, domain: int, zid: str, entity_id: int,
+                 namespace: str, node: str, name: str, on_sample: Callable[[bytes], None]
+                 ) -> None:
+        dds, th = rmw.dds_type_name(TWIST), type_hash(TWIST)
+        qos = rmw.RmwQos(reliability=rmw.BEST_EFFORT, depth=1)  # every publisher matches
+        self.key = rmw.topic_key(domain, name, dds, th)
+        self.token_key = rmw.endpoint_token(domain, zid, NODE_ID, entity_id,
+                                            rmw.SUBSCRIPTION, namespace, node, name, dds, th,
+                                            qos)
+        self.sub = session.declare_subscriber(
+            self.key, lambda s: on_sample(s.payload.to_bytes()))
+        self.token = session.liveliness().declare_token(self.token_key)
+
+    def close(self) -> None:
+        try:
+            self.token.undeclare()
+            self.sub.undeclare()
+        except zenoh.ZError:
+            pass
+
+
 class RmwZenohPublisher:
     """The world's ROS 2 topics on ``session`` for fleet ``fleet``, ROS domain ``domain``:
-    call :meth:`state` and :meth:`clock` each tick, :meth:`obstacles` once."""
+    call :meth:`state` and :meth:`clock` each tick, :meth:`obstacles` once. ``on_command``
+    gets the velocity commands of the ``external`` leaders (NED, m/s)."""
 
     def __init__(self, session: zenoh.Session, fleet: str, domain: int,
-                 vehicle_ids: Sequence[str], depth: int = DEFAULT_DEPTH) -> None:
+                 vehicle_ids: Sequence[str], depth: int = DEFAULT_DEPTH,
+                 external: Sequence[str] = (), on_command: CommandCallback | None = None
+                 ) -> None:
         self.domain = domain
         self.errors = 0
         self.sent = 0
+        self.commands = 0
+        self.rejected = 0
+        self._yaw: dict[str, float] = {}
+        self._on_command = on_command
         self._ratelog = RateLimitedLog(log)
         zid = str(session.info.zid())
         self.namespace, self.node = f"/zfleet/{convert.ros_token(fleet)}", "world"
@@ -108,6 +148,33 @@ class RmwZenohPublisher:
         self._clock = topic("/clock", CLOCK, rmw.RmwQos(depth=depth))
         self._markers = topic(f"/zfleet/{convert.ros_token(fleet)}/obstacles", MARKERS,
                               rmw.RmwQos(durability=rmw.TRANSIENT_LOCAL, depth=1))
+        self.cmd_vel = [_CmdVel(session, domain, zid, len(self.topics) + 1 + i, self.namespace,
+                                self.node, convert.cmd_vel_topic(fleet, vid),
+                                self._twist_handler(vid))
+                        for i, vid in enumerate(external if on_command is not None else ())]
+
+    def _twist_handler(self, vid: str) -> Callable[[bytes], None]:
+        return lambda raw: self._on_twist(vid, raw)
+
+    def _on_twist(self, vid: str, raw: bytes) -> None:
+        """A Twist from ROS (on Zenoh's thread): decoded, checked, turned into NED."""
+        try:
+            lin = cdr.decode(TWIST, raw).linear
+            v = frames.heading_velocity_to_ned(self._yaw.get(vid, 0.0), (lin.x, lin.y, lin.z))
+            if not all(math.isfinite(c) for c in v):
+                raise ValueError(f"linear = ({lin.x}, {lin.y}, {lin.z}): not finite")
+        except ValueError as exc:
+            self.rejected += 1
+            self._ratelog.warning(f"cmd_vel/{vid}", "ros2: cmd_vel of %s refused: %s", vid, exc)
+            return
+        self.commands += 1
+        assert self._on_command is not None
+        try:
+            self._on_command(vid, v)
+        except Exception as exc:  # never raise into Zenoh's thread
+            self.rejected += 1
+            self._ratelog.warning(f"cmd/{vid}", "ros2: command of %s not forwarded: %s",
+                                  vid, exc)
 
     def _send(self, topic: _Topic, msg: Any) -> None:
         try:
@@ -122,6 +189,7 @@ class RmwZenohPublisher:
     def state(self, s: VehicleState) -> None:
         """One vehicle's state as nav_msgs/Odometry on its odom topic."""
         t = self._odom.get(s.id)
+        self._yaw[s.id] = float(s.euler[2])  # cmd_vel is in the heading frame
         if t is None:
             self.errors += 1
             self._ratelog.warning("id", "ros2: state of unknown vehicle %r not sent", s.id)
@@ -138,9 +206,12 @@ class RmwZenohPublisher:
                    convert.markers(Obstacles(obstacles=tuple(obstacles)), ros_types))
 
     def stats(self) -> dict[str, int]:
-        return {"sent": self.sent, "errors": self.errors}
+        return {"sent": self.sent, "errors": self.errors, "commands": self.commands,
+                "rejected": self.rejected}
 
     def close(self) -> None:
+        for c in self.cmd_vel:  # first: no command arrives for a closing session
+            c.close()
         for t in self.topics:
             t.close()
         try:
