@@ -349,6 +349,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     if ros2_domain is not None and getattr(args, "secure", False):
         raise UsageError("--ros2 with --secure: the router's access control has no rules for "
                          "ROS keys (@ros2_lv/**, <domain>/**) yet; use one or the other")
+    if ros2_domain is not None:  # fail here, not in the world process after the router is up
+        from zfleet.middleware.ros2.rmw import require_extra
+
+        try:
+            require_extra()
+        except ImportError as exc:
+            raise UsageError(f"zfleet run {exc}") from exc
     out = Path(args.out) if args.out else default_out_dir(sc)
     try:
         result = Launcher(sc, out, listen=args.listen or (),

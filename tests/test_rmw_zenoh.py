@@ -172,6 +172,19 @@ def test_a_fixed_array_of_the_wrong_length_is_refused_by_name() -> None:
         cdr.encode("nav_msgs/msg/Odometry", odom)
 
 
+@pytest.mark.unit
+def test_ros2_without_the_extra_fails_at_once_naming_it(monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str],
+                                                          tmp_path: Path) -> None:
+    """No xxhash (the base install): `zfleet run --ros2` refuses before it starts a process."""
+    from zfleet.launch.cli import main
+
+    monkeypatch.setitem(sys.modules, "xxhash", None)
+    assert main(["run", "formation", "--ros2", "--out", str(tmp_path / "run")]) == 2
+    assert "'ros' extra (pip install 'zfleet[ros]'): xxhash" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 # ---- the wire format against the design document (units) ---------------------------------------
 @pytest.mark.unit
 def test_keys_as_the_design_document_writes_them() -> None:
@@ -402,7 +415,10 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     assert len(cap.samples) >= 300, len(cap.samples)
     assert {k for k, _, _ in cap.samples} == {odom_key}
     seqs = [int.from_bytes(a[0:8], "little", signed=True) for _, a, _ in cap.samples]
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "gaps or reordering"
+    # one more per sample: in order, and a gap only where the router dropped for this reader
+    # (a session outside the fleet: the DROP path), which loopback makes rare
+    steps = np.diff(seqs)
+    assert (steps >= 1).all() and (steps == 1).mean() > 0.95, steps[steps != 1]
     stamps = [int.from_bytes(a[8:16], "little", signed=True) for _, a, _ in cap.samples]
     assert t0_ns <= stamps[0] and stamps == sorted(stamps) and stamps[-1] <= time.time_ns()
     # the GID: XXH3-128 of the publisher's token, low 64 bits then high (liveliness_utils.cpp)

@@ -112,12 +112,20 @@ def attachment(seq: int, source_timestamp_ns: int, gid: bytes) -> bytes:
     return ATTACHMENT.pack(seq, source_timestamp_ns, GID_SIZE, gid)
 
 
+def require_extra() -> None:
+    """ImportError naming the ``ros`` extra unless what --ros2 needs beyond the base install
+    (``xxhash``, for the GIDs) is there: ``zfleet run --ros2`` asks before it starts."""
+    try:
+        import xxhash  # noqa: F401
+    except ImportError as exc:
+        raise ImportError("--ros2 needs the 'ros' extra (pip install 'zfleet[ros]'): "
+                          "xxhash, for rmw_zenoh's entity GIDs") from exc
+
+
 def entity_gid(token: str) -> bytes:
     """An entity's GID from its liveliness token (XXH3-128, low then high 64 bits, LE).
     Needs ``xxhash`` (the ``ros`` extra): ImportError names it."""
-    try:
-        import xxhash
-    except ImportError as exc:  # the world imports this module only under --ros2
-        raise ImportError("--ros2 needs the 'ros' extra (pip install 'zfleet[ros]'): "
-                          "xxhash, for rmw_zenoh's entity GIDs") from exc
+    require_extra()
+    import xxhash
+
     return int(xxhash.xxh3_128_intdigest(token.encode())).to_bytes(16, "little")
