@@ -70,11 +70,15 @@ class IncompatibleQos(QosEvent, frozen=True, kw_only=True, tag="incompatible_qos
 
 
 class SampleLost(QosEvent, frozen=True, kw_only=True, tag="sample_lost"):
-    """Samples detected missing (sequence gap from an advanced publisher) and not recovered."""
+    """Samples detected missing and not recovered. Reader side: a sequence gap (or a writer's
+    heartbeat past the last sample seen). Writer side (RELIABLE + KEEP_ALL): a reader reported
+    ``count`` samples missing that the writer had handed to Zenoh (a link cut while they were
+    on their way); ``reader`` names it. Samples the writer refused itself are not in it."""
 
     writer: str
     count: int
     total_count: int
+    reader: str = ""
 
 
 class LifespanExpired(QosEvent, frozen=True, kw_only=True, tag="lifespan_expired"):

@@ -55,6 +55,7 @@ from .events import (
     SampleLost,
     event_name,
 )
+from .lossreport import SpentSeqs, decode_report, encode_report, loss_key, loss_keyexpr
 from .messages import MAX_PAYLOAD_BYTES
 from .nodeinfo import node_token
 from .ownership import Change, OwnershipArbiter
@@ -426,6 +427,12 @@ class Publisher(_Entity, Generic[T]):
         self._hb_seen_seq = 0  # sequence number at the previous heartbeat check
         self._hb_idle = 0  # heartbeat checks in a row with no put
         self.blocking_timeouts = 0
+        # Readers report their gaps to writers that refuse samples (middleware/lossreport.py):
+        # the sequence numbers this writer spent itself are told apart from those lost on
+        # the way.
+        self.reports_loss = qos.blocks_when_congested
+        self._spent = SpentSeqs()
+        self.samples_lost_on_link_cut = 0
         self.deadline_missed = 0
         self.liveliness_lost = 0
         self._last_put: float | None = None
@@ -570,6 +577,7 @@ class Publisher(_Entity, Generic[T]):
             else:
                 self.blocking_timeouts += 1
                 total = self.blocking_timeouts
+                self._spent.add(seq)
             if waited > self.max_blocked:
                 self.max_blocked = waited
         if self._deadline is not None or self._manual:
@@ -602,10 +610,30 @@ class Publisher(_Entity, Generic[T]):
             self._room.notify_all()
 
     def _put_failed(self, seq: int, exc: BaseException) -> None:
+        with self._seq_lock:
+            self._spent.add(seq)
         self.put_errors += 1
         self._node.counters.add("put_errors")
         self._node.ratelog.warning(f"put:{self.key}", "put %d on %s failed: %s", seq, self.key,
                                    _short(exc))
+
+    def _reader_lost(self, reader: str, first: int, last: int) -> None:
+        """Reader ``reader`` reported samples ``first..last`` missing: those this writer did
+        not spend itself were lost after it handed them to Zenoh (a cut link). Counted in
+        :attr:`samples_lost_on_link_cut` (and the node's counter of that name), raised as a
+        writer-side ``sample_lost`` naming the reader, logged (rate-limited)."""
+        with self._seq_lock:
+            last = min(last, self._seq)  # never more than was written
+            if last < first:
+                return
+            n = last - first + 1 - self._spent.count_in(first, last)
+            if n <= 0:
+                return
+            self.samples_lost_on_link_cut += n
+            total = self.samples_lost_on_link_cut
+        self._node.counters.add("samples_lost_on_link_cut", n)
+        self._emit(SampleLost(side="writer", key=self.key, policy="reliability", t=time.time(),
+                              writer=self.id, count=n, total_count=total, reader=reader))
 
     def _touch(self, now: float) -> None:
         """A sample was written at ``now``: the deadline and the MANUAL lease restart."""
@@ -681,13 +709,15 @@ class _WriterState:
 class _WriterInfo:
     """What a subscriber knows from one writer's attachment (cached by its constant part)."""
 
-    __slots__ = ("writer", "strength", "span", "check_seq", "seq")
+    __slots__ = ("writer", "strength", "span", "check_seq", "report", "seq")
 
-    def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool) -> None:
+    def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool,
+                 report: bool = False) -> None:
         self.writer = writer
         self.strength = strength
         self.span = span  # min(reader, writer) lifespan
         self.check_seq = check_seq  # this reader detects gaps of this writer itself
+        self.report = report  # and reports them to the writer (middleware/lossreport.py)
         self.seq = 0  # last sequence number seen (0: none yet)
 
 
@@ -900,7 +930,8 @@ class Subscriber(_Entity, Generic[T]):
             # Gaps are this reader's to detect unless Zenoh's miss detection covers the pair.
             check = self._reliable and not (self._recovers and flags & FLAG_MISS_DETECTION
                                             and not flags & FLAG_REFUSES)
-            info = _WriterInfo(writer, strength, _min_opt(self.qos.lifespan, lifespan), check)
+            info = _WriterInfo(writer, strength, _min_opt(self.qos.lifespan, lifespan), check,
+                               check and bool(flags & FLAG_REFUSES))
         with self._lock:
             if info.writer:
                 # The writer's sequence goes on across a new attachment (its strength changed)
@@ -931,7 +962,14 @@ class Subscriber(_Entity, Generic[T]):
         if last > seen:
             info.seq = last
             if seen:
-                self._lost(info.writer, last - seen)
+                self._gap(info, seen + 1, last)
+
+    def _gap(self, info: _WriterInfo, first: int, last: int) -> None:
+        """Samples ``first..last`` of a writer never arrived: count them, and tell a writer
+        that refuses samples which ones (it tells its refusals from losses on the way)."""
+        self._lost(info.writer, last - first + 1)
+        if info.report:
+            self._node._report_loss(info.writer, self.id, first, last)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # noqa: C901 - to be split
         # The hot path: every policy test below is one attribute check when it is off.
@@ -951,7 +989,7 @@ class Subscriber(_Entity, Generic[T]):
                 if seq > last:
                     info.seq = seq
                     if last and seq != last + 1:
-                        self._lost(info.writer, seq - last - 1)
+                        self._gap(info, last + 1, seq - 1)
         if self._plain and info.span is None and not self._incompatible and not self._track:
             # No policy to apply to this sample: decode and deliver (the common case).
             msg = self._decode_sample(sample, key)
@@ -1239,6 +1277,10 @@ class Node:
         self._tick_lock = threading.RLock()  # held while the timer ticks this node
         self._timer = TIMER
         self._send_thread: _Sender | None = None  # started by the first RELIABLE+KEEP_ALL writer
+        # Loss reports to this node's RELIABLE + KEEP_ALL writers (middleware/lossreport.py):
+        # one subscription, declared with the first such writer; writer eid -> publisher.
+        self._loss_sub: Any = None
+        self._reporting: dict[str, Publisher[Any]] = {}
         self._closed = False
         self._node_token = self._declare_node_token()
 
@@ -1278,12 +1320,52 @@ class Node:
         self._discovery.add(entity)
         if entity.needs_tick:
             self._start_ticking(entity)
+        if isinstance(entity, Publisher) and entity.reports_loss:
+            self._receive_loss_reports(entity)
         if isinstance(entity, Publisher) and entity.heartbeating:
             with self._reg_lock:
                 if self._closed:
                     return
                 self._heartbeaters = (*self._heartbeaters, entity)
                 self._timer.add(self)
+
+    def _receive_loss_reports(self, pub: Publisher[Any]) -> None:
+        with self._reg_lock:
+            if self._closed:
+                return
+            self._reporting[pub.id.partition(".")[2]] = pub
+            if self._loss_sub is not None:
+                return
+            try:
+                self._loss_sub = self.session.declare_subscriber(
+                    loss_keyexpr(str(self.session.zid())), direct(self._on_loss_report))
+            except Exception as exc:  # zenoh.ZError (an ACL): losses stay the readers' count
+                self.ratelog.warning("loss-reports", "%s: no loss reports: %r", self.name, exc)
+
+    def _on_loss_report(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        pub = self._reporting.get(key.rpartition("/")[2])
+        if pub is None:
+            return  # a writer of another node of this session, or one already closed
+        try:
+            reader, first, last = decode_report(sample.payload.to_bytes())
+        except ValueError as exc:
+            self.counters.add("bad_loss_reports")
+            self.ratelog.warning("loss-report", "%s: bad loss report on %s: %s", self.name,
+                                 key, exc)
+            return
+        pub._reader_lost(reader, first, last)
+
+    def _report_loss(self, writer: str, reader: str, first: int, last: int) -> None:
+        """Tell ``writer`` that ``reader`` missed its samples ``first..last`` (DROP: a
+        reader's receive thread must never block on it)."""
+        try:
+            self.session.put(loss_key(writer), encode_report(reader, first, last),
+                             congestion_control=zenoh.CongestionControl.DROP)
+        except Exception as exc:  # zenoh.ZError: the session is closing, or an ACL
+            self.counters.add("loss_report_errors")
+            self.ratelog.warning("loss-report-put", "%s: loss report to %s failed: %s",
+                                 self.name, writer, _short(exc))
 
     @property
     def _known(self) -> dict[str, tuple[str, str, QoSProfile, str]]:
@@ -1305,6 +1387,8 @@ class Node:
                 self._ticking = tuple(e for e in self._ticking if e is not entity)
             if entity in self._heartbeaters:
                 self._heartbeaters = tuple(e for e in self._heartbeaters if e is not entity)
+            if isinstance(entity, Publisher):
+                self._reporting.pop(entity.id.partition(".")[2], None)
 
     def _tick(self, now: float) -> None:
         """Called by the QoS timer thread every TICK_S."""
@@ -1380,6 +1464,7 @@ class Node:
         # for callbacks in flight); then no callback of this node can be waiting for the GIL
         # while an advanced entity's undeclare holds it (see direct()).
         direct_first = [*(e for e in self._entities if _has_direct_callback(e)),
+                        *([self._loss_sub] if self._loss_sub is not None else []),
                         *([self._discovery] if self._owns_discovery else [])]
         rest = [e for e in reversed(self._entities) if not _has_direct_callback(e)]
         # Writers' histories get one CLOSE_FLUSH_S in all to reach Zenoh (a final diagnostic
