@@ -450,24 +450,32 @@ def liveliness_1(drv: Driver) -> Outcome:
 def _accounted(res: dict[str, Any], wres: dict[str, Any], sent: int) -> Outcome:
     """No silent loss: all in order, or every missing sample counted by the reader (sample_lost)
     or refused to the writer (a failed write). A DDS reader never hears of a refused write; a
-    zfleet one counts it as well (its sequence number is a gap), so either sum must match."""
+    zfleet one counts it as well (its sequence number is a gap), so either sum must match.
+    A zfleet writer also counts what its reader lost after it was sent (``lost_on_link_cut``,
+    from the reader's loss reports): there the writer's refused + lost must be the reader's
+    sample_lost, or the writer missed a loss."""
     per = res["per"].get("0/BLUE", {"count": 0, "increasing": True, "in_order": True})
     got, lost = res["count"], res["lost"]
     refused = wres["put_errors"]
     slow = wres["blocking_timeouts"]
+    cut = wres.get("lost_on_link_cut")
     missing = sent - got
     if got == sent and per["in_order"]:
         verdict = "all in order"
-    elif per["increasing"] and missing in (lost, lost + refused):
-        verdict = "losses counted"
-    else:
+    elif not (per["increasing"] and missing in (lost, lost + refused)):
         verdict = "SILENT LOSS"
+    elif cut is not None and refused + cut != lost:
+        verdict = "NOT COUNTED BY THE WRITER"
+    else:
+        verdict = "losses counted"
     detail = (f"{got}/{sent} received (increasing: {per['increasing']}), sample_lost {lost}, "
               f"writer: {refused} refused, {slow} puts over max_blocking_time, longest "
               f"{wres['max_blocked'] * 1000:.0f} ms")
     if wres.get("max_send_blocked") is not None:
         detail += f" (longest Zenoh put behind it {wres['max_send_blocked'] * 1000:.0f} ms)"
-    return Outcome(verdict != "SILENT LOSS", verdict, detail)
+    if cut is not None:
+        detail += f", {cut} lost on a cut link"
+    return Outcome(verdict in ("all in order", "losses counted"), verdict, detail)
 
 
 def slow_reader(drv: Driver, n: int) -> Outcome:

@@ -186,6 +186,7 @@ class ZfleetPeer:
         return {"put_errors": sum(p.put_errors + p.blocking_timeouts for p in ps),
                 "blocking_timeouts": sum(p.blocking_timeouts for p in ps),
                 "max_send_blocked": max((p.max_send_blocked for p in ps), default=0.0),
+                "lost_on_link_cut": sum(p.samples_lost_on_link_cut for p in ps),
                 "heartbeats": sum(p.heartbeats for p in ps),
                 "events": self.node.counters.snapshot()}
 
@@ -318,7 +319,8 @@ class DdsPeer:
 
     def writer_stats(self) -> dict[str, Any]:
         return {"put_errors": self.put_errors, "blocking_timeouts": self.blocking_timeouts,
-                "max_send_blocked": None, "heartbeats": None, "events": dict(self.rec.events)}
+                "max_send_blocked": None, "lost_on_link_cut": None, "heartbeats": None,
+                "events": dict(self.rec.events)}
 
     def close(self) -> None:
         return None
