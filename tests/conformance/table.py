@@ -45,11 +45,18 @@ WHY: dict[str, str] = {
     "Liveliness_1": "same verdict; zfleet's AUTOMATIC liveliness is the writer's Zenoh token, "
                     "deleted by the router as soon as the killed process's link closes; DDS "
                     "waits for the 1 s lease",
-    "Durability_17": "zfleet's late joiner of a writer that is publishing *while* it starts "
-                     "can miss the history: a live sample that reaches Zenoh's advanced "
-                     "subscriber before it has issued its history query is delivered at once, "
-                     "and the older history replies are then discarded (2 of 4 suite runs on "
-                     "the loaded test machine; 0 of 2 run alone). A writer that has stopped "
+    "Durability_17": "a race in Zenoh's advanced subscriber (zenoh-ext), not in zfleet's "
+                     "policies: a TRANSIENT_LOCAL reader asks for history twice, once for all "
+                     "writers and once per writer it detects (`detect_late_publishers`); "
+                     "live samples are held only while the first query is pending, so a live "
+                     "sample arriving between the end of the first and the end of the "
+                     "per-writer query is delivered at once and the history replies, being "
+                     "older, are dropped. DDS holds a late joiner's live samples until its "
+                     "history has arrived. Measured, writer at 50 Hz, reader joining after "
+                     ">= 1 s: zfleet writer and reader 1 of 8 late joiners missed the history; "
+                     "a raw zenoh-ext reader of the zfleet writer 1 of 10, and 0 of 11 without "
+                     "`detect_late_publishers` (kept: it is what replays a writer that "
+                     "appears or reconnects after the reader). A writer that has stopped "
                      "writing (Durability_KeepAll_LateJoiner) is not affected",
 }
 

@@ -29,8 +29,11 @@ def driver(request):
 
 # Known differences that make a zfleet case fail, with the reason (docs/QOS.md, Limits).
 KNOWN = {
+    # A race inside zenoh-ext's advanced subscriber (docs/QOS.md, Limits): the case passes
+    # most runs (an XPASS), so the marker is not strict.
     ("zfleet", "Durability_17"): "a late joiner of a publishing writer can miss the history "
-                                 "(Zenoh's advanced subscriber race)",
+                                 "(zenoh-ext: a live sample between the end of the global and "
+                                 "of the per-writer history query is delivered first)",
 }
 
 
