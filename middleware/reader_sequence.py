@@ -1,0 +1,134 @@
+"""The reader's SEQUENCE policy: per-writer sequence numbers, gaps, heartbeats, token flaps.
+
+A RELIABLE reader of a writer that Zenoh's miss detection does not cover (a plain writer, or
+one that refuses samples) counts that writer's gaps from the sequence number in each sample's
+attachment (middleware/wire.py) and from its heartbeats (a lost tail). The state per writer
+outlives a new attachment (a strength change) and a token flap (a reconnect), so a gap across
+either is a loss like any other.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import TYPE_CHECKING, Any
+
+from .entity import min_opt
+from .wire import FLAG_MISS_DETECTION, FLAG_REFUSES, HEARTBEAT_BIT, SEQ, SEQ_BYTES, attach_decoder
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from .subscriber import Subscriber
+
+# Distinct writers a subscriber remembers attachments of (a bound against garbage senders),
+# and the sequence numbers of writers whose token went (they may come back: a token flap).
+MAX_WRITERS = 1024
+_unpack_seq = SEQ.unpack_from
+
+
+class WriterInfo:
+    """What a subscriber knows from one writer's attachment (cached by its constant part)."""
+
+    __slots__ = ("writer", "strength", "span", "check_seq", "report", "seq")
+
+    def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool,
+                 report: bool = False) -> None:
+        self.writer = writer
+        self.strength = strength
+        self.span = span  # min(reader, writer) lifespan
+        self.check_seq = check_seq  # this reader detects gaps of this writer itself
+        self.report = report  # and reports them to the writer (middleware/lossreport.py)
+        self.seq = 0  # last sequence number seen (0: none yet)
+
+
+class Sequence:
+    """Resolves each sample's writer (:meth:`arrive`) and counts its gaps on the reader."""
+
+    def __init__(self, sub: Subscriber[Any], reliable: bool, recovers: bool,
+                 lifespan: float | None) -> None:
+        self._sub = sub
+        self._reliable = reliable
+        self._recovers = recovers  # Zenoh miss detection + recovery
+        self._lifespan = lifespan
+        self._lock = sub._lock
+        self._infos: dict[bytes, WriterInfo] = {}  # attachment tail -> writer info
+        self._info_tails: dict[str, bytes] = {}  # writer id -> attachment tail
+        # Last sequence numbers of writers whose token went (oldest first).
+        self._departed: OrderedDict[str, int] = OrderedDict()
+        self.anonymous = WriterInfo("", 0, lifespan, False)
+
+    def arrive(self, sample: zenoh.Sample) -> WriterInfo | None:
+        """The writer of ``sample`` after its sequence number is checked; None if the sample
+        was a heartbeat (nothing to deliver)."""
+        att = sample.attachment
+        if att is None:
+            return self.anonymous
+        raw = att.to_bytes()
+        info = self._infos.get(raw[SEQ_BYTES:]) or self._writer_info(raw)
+        if info.writer and raw[SEQ_BYTES - 1] & 0x80:  # HEARTBEAT_BIT (u64 LE): zfleet only
+            self._heartbeat(info, _unpack_seq(raw)[0] & ~HEARTBEAT_BIT)
+            return None
+        if info.check_seq:
+            seq = _unpack_seq(raw)[0]
+            last = info.seq
+            if seq > last:
+                info.seq = seq
+                if last and seq != last + 1:
+                    self._sub._gap(info, last + 1, seq - 1)
+        return info
+
+    def _writer_info(self, raw: bytes) -> WriterInfo:
+        """Decode (once per writer) the constant part of an attachment."""
+        tail = raw[SEQ_BYTES:]
+        try:
+            if len(raw) <= SEQ_BYTES:
+                raise ValueError("short attachment")
+            writer, strength, lifespan, flags = attach_decoder.decode(tail)
+        except Exception:  # not a zfleet attachment: an anonymous writer
+            info = self.anonymous
+        else:
+            # Gaps are this reader's to detect unless Zenoh's miss detection covers the pair.
+            check = self._reliable and not (self._recovers and flags & FLAG_MISS_DETECTION
+                                            and not flags & FLAG_REFUSES)
+            info = WriterInfo(writer, strength, min_opt(self._lifespan, lifespan), check,
+                              check and bool(flags & FLAG_REFUSES))
+        with self._lock:
+            if info.writer:
+                # The writer's sequence goes on across a new attachment (its strength changed)
+                # and across a token flap.
+                old_tail = self._info_tails.get(info.writer)
+                old = self._infos.pop(old_tail, None) if old_tail is not None else None
+                info.seq = old.seq if old is not None else self._departed.pop(info.writer, 0)
+            if len(self._infos) < MAX_WRITERS:
+                self._infos[tail] = info
+                if info.writer:
+                    self._info_tails[info.writer] = tail
+        return info
+
+    def _heartbeat(self, info: WriterInfo, last: int) -> None:
+        """A writer's heartbeat: it has sent ``last`` samples; what this reader has not seen
+        of them is lost (a lost tail)."""
+        if not info.check_seq:
+            return
+        seen = info.seq
+        if last > seen:
+            info.seq = last
+            if seen:
+                self._sub._gap(info, seen + 1, last)
+
+    def depart(self, writer: str) -> None:
+        """``writer``'s token went: keep its last sequence number (call with the lock held)."""
+        tail = self._info_tails.pop(writer, None)
+        if tail is not None:
+            info = self._infos.pop(tail, None)
+            if info is not None and info.seq:
+                self._departed[writer] = info.seq
+                while len(self._departed) > MAX_WRITERS:
+                    self._departed.popitem(last=False)
+
+    def counts_gaps_of(self, writer: str) -> bool:
+        """Whether this reader counts ``writer``'s gaps itself (so Zenoh's miss reports of
+        that writer are not counted twice)."""
+        tail = self._info_tails.get(writer)
+        info = self._infos.get(tail) if tail is not None else None
+        return info is not None and info.check_seq
