@@ -9,11 +9,12 @@ carries its readers' loss reports to its writers (middleware/lossreport.py).
 
 from __future__ import annotations
 
+import inspect
 import logging
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, TypeVar, overload
 
 import msgspec
 import zenoh
@@ -227,9 +228,22 @@ class Node:
             return self._send_thread
 
     # ---- public API --------------------------------------------------------------------------
-    def publisher(self, key: str, qos: QoSProfile,
+    @overload
+    def publisher(self, key: str, qos: QoSProfile, /,
+                  on_event: EventCallback | None = None) -> Publisher[Any]: ...
+
+    @overload
+    def publisher(self, key: str, msg_type: type[T], qos: QoSProfile, /,
+                  on_event: EventCallback | None = None) -> Publisher[T]: ...
+
+    def publisher(self, key: str, *args: Any,
                   on_event: EventCallback | None = None) -> Publisher[Any]:
+        """A writer on ``key``: ``publisher(key, Type, qos)`` (typed: its ``put`` takes a
+        ``Type``, as rclpy's ``create_publisher(Type, topic, qos)``) or ``publisher(key,
+        qos)``. TypeError naming the argument for anything else."""
+        msg_type, qos, on_event = _publisher_args(key, args, on_event)
         pub: Publisher[Any] = Publisher(self, key, qos, on_event)
+        pub.msg_type = msg_type
         self._entities.append(pub)
         return pub
 
@@ -245,6 +259,24 @@ class Node:
         sub = Subscriber(self, key, msg_type, qos, callback, on_event, info_callback)
         self._entities.append(sub)
         return sub
+
+    def subscription(
+        self,
+        key: str,
+        msg_type: type[T],
+        qos: QoSProfile,
+        callback: Callable[[T], None] | Callable[[T, SampleInfo], None],
+        on_event: EventCallback | None = None,
+    ) -> Subscriber[T]:
+        """A reader with rclpy's one callback signature: ``callback(msg)``, or
+        ``callback(msg, info)`` with the :class:`SampleInfo` (key, writer, strength, source
+        time) when it takes two positional parameters. :meth:`subscriber` is the older form
+        (``callback(msg, key)``, ``info_callback(msg, info)``), kept for its callers."""
+        if _positional_params(callback) >= 2:
+            return self.subscriber(key, msg_type, qos, None, on_event,
+                                   info_callback=callback)  # type: ignore[arg-type]
+        one: Callable[[T], None] = callback  # type: ignore[assignment]
+        return self.subscriber(key, msg_type, qos, lambda msg, _key: one(msg), on_event)
 
     def liveliness(
         self, key: str, on_change: Callable[[str, bool], None] | None = None
@@ -303,3 +335,28 @@ class Node:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _publisher_args(key: str, args: tuple[Any, ...], on_event: EventCallback | None
+                    ) -> tuple[type[Any] | None, QoSProfile, EventCallback | None]:
+    """(message type or None, profile, on_event) of ``Node.publisher``'s two forms."""
+    if args and isinstance(args[0], QoSProfile) and len(args) <= 2:
+        return None, args[0], args[1] if len(args) == 2 else on_event
+    if (len(args) in (2, 3) and isinstance(args[0], type)
+            and issubclass(args[0], msgspec.Struct) and isinstance(args[1], QoSProfile)):
+        return args[0], args[1], args[2] if len(args) == 3 else on_event
+    raise TypeError(f"Node.publisher({key!r}, ...): expected (key, qos) or (key, Type, qos) "
+                    f"with Type a msgspec.Struct, got {tuple(type(a).__name__ for a in args)}")
+
+
+def _positional_params(fn: Callable[..., Any]) -> int:
+    """How many positional parameters ``fn`` takes (a ``*args`` counts as many)."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):  # a builtin without a signature: the two-argument form
+        return 2
+    kinds = [p.kind for p in params]
+    if inspect.Parameter.VAR_POSITIONAL in kinds:
+        return 2
+    return sum(k in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+               for k in kinds)

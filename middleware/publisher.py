@@ -71,6 +71,7 @@ class Publisher(Entity, Generic[T]):
         self.key = key
         self.qos = qos
         self._encode = msgspec.msgpack.Encoder().encode
+        self.msg_type: type[Any] | None = None  # set by the typed Node.publisher(key, Type, qos)
         common: dict[str, Any] = {
             "congestion_control": congestion(qos),
             "reliability": reliability(qos),
