@@ -93,11 +93,12 @@ def classify(kind: str, thread: str, frames: list[tuple[str, str]]) -> str:
     if dfile in ("middleware/session.py", "launch/cli.py", "launch/scenario.py") or \
             dfunc in ("__init__", "_declare_discovery", "close", "undeclare"):
         return "start-up (sessions, declarations, scenario) / shutdown"
-    if dfile == "middleware/pubsub.py" and dfunc == "put":
+    if dfile in ("middleware/publisher.py", "middleware/writer_history.py") and \
+            dfunc in ("put", "_send"):
         return "publishing (msgspec encode + zenoh put)"
-    if dfile == "middleware/pubsub.py" and dfunc == "_on_sample":
+    if dfile == "middleware/subscriber.py" and dfunc in ("_on_sample", "_decode_sample"):
         return "receiving (msgspec decode + zenoh sample)"
-    if any(f == "middleware/pubsub.py" and fn == "_on_sample" for fn, f in ours):
+    if any(f == "middleware/subscriber.py" and fn == "_on_sample" for fn, f in ours):
         return "callbacks (on zenoh threads)"
     if kind == "world":
         if dfile.startswith(PLANT_FILES):

@@ -159,19 +159,19 @@ class Node:
         if pub is None:
             return  # a writer of another node of this session, or one already closed
         try:
-            reader, first, last = decode_report(sample.payload.to_bytes())
+            reader, ranges = decode_report(sample.payload.to_bytes())
         except ValueError as exc:
             self.counters.add("bad_loss_reports")
             self.ratelog.warning("loss-report", "%s: bad loss report on %s: %s", self.name,
                                  key, exc)
             return
-        pub._reader_lost(reader, first, last)
+        pub._reader_lost(reader, ranges)
 
-    def _report_loss(self, writer: str, reader: str, first: int, last: int) -> None:
-        """Tell ``writer`` that ``reader`` missed its samples ``first..last`` (DROP: a
-        reader's receive thread must never block on it)."""
+    def _report_loss(self, writer: str, reader: str, ranges: list[tuple[int, int]]) -> None:
+        """Tell ``writer`` that ``reader`` missed its samples in ``ranges`` (DROP: a reader's
+        receive thread must never block on it; a lost report is repeated by the next)."""
         try:
-            self.session.put(loss_key(writer), encode_report(reader, first, last),
+            self.session.put(loss_key(writer), encode_report(reader, ranges),
                              congestion_control=zenoh.CongestionControl.DROP)
         except Exception as exc:  # zenoh.ZError: the session is closing, or an ACL
             self.counters.add("loss_report_errors")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import OrderedDict
 from typing import TYPE_CHECKING, Any, Generic, TypeVar
 
 import msgspec
@@ -17,7 +18,7 @@ import zenoh.ext as zext
 
 from .entity import Entity, EventCallback, congestion, entity_id, reliability, short, uses_advanced
 from .events import DeadlineMissed, LivelinessLost, SampleLost
-from .lossreport import SpentSeqs
+from .lossreport import MAX_READERS, SpentSeqs
 from .qos import Durability, Ownership, QoSProfile, Reliability, incompatible_policies
 from .qos import Liveliness as LivelinessKind
 from .wire import (
@@ -126,6 +127,7 @@ class Publisher(Entity, Generic[T]):
         # the way.
         self.reports_loss = qos.blocks_when_congested
         self._spent = SpentSeqs()
+        self._reported: OrderedDict[str, SpentSeqs] = OrderedDict()  # reader -> its gaps
         self.samples_lost_on_link_cut = 0
         self.deadline_missed = 0
         self.liveliness_lost = 0
@@ -251,16 +253,25 @@ class Publisher(Entity, Generic[T]):
         self._node.ratelog.warning(f"put:{self.key}", "put %d on %s failed: %s", seq, self.key,
                                    short(exc))
 
-    def _reader_lost(self, reader: str, first: int, last: int) -> None:
-        """Reader ``reader`` reported samples ``first..last`` missing: those this writer did
-        not spend itself were lost after it handed them to Zenoh (a cut link). Counted in
-        :attr:`samples_lost_on_link_cut` (and the node's counter of that name), raised as a
-        writer-side ``sample_lost`` naming the reader, logged (rate-limited)."""
+    def _reader_lost(self, reader: str, ranges: list[tuple[int, int]]) -> None:
+        """Reader ``reader`` reported samples ``[first, last]`` missing: those this writer did
+        not spend itself, and that this reader had not reported yet (a report repeats the
+        latest ranges), were lost after the writer handed them to Zenoh (a cut link).
+        Counted in :attr:`samples_lost_on_link_cut` (and the node's counter of that name),
+        raised as a writer-side ``sample_lost`` naming the reader, logged (rate-limited)."""
+        n = 0
         with self._seq_lock:
-            last = min(last, self._seq)  # never more than was written
-            if last < first:
-                return
-            n = last - first + 1 - self._spent.count_in(first, last)
+            seen = self._reported.pop(reader, None) or SpentSeqs()
+            self._reported[reader] = seen  # the most recent reader last
+            while len(self._reported) > MAX_READERS:
+                self._reported.popitem(last=False)
+            for first, last in ranges:
+                last = min(last, self._seq)  # never more than was written
+                if last < first:
+                    continue
+                for a, b in seen.uncovered(first, last):
+                    n += b - a + 1 - self._spent.count_in(a, b)
+                seen.add_range(first, last)
             if n <= 0:
                 return
             self.samples_lost_on_link_cut += n

@@ -9,10 +9,11 @@ either is a loss like any other.
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from typing import TYPE_CHECKING, Any
 
 from .entity import min_opt
+from .lossreport import RECENT_RANGES
 from .wire import FLAG_MISS_DETECTION, FLAG_REFUSES, HEARTBEAT_BIT, SEQ, SEQ_BYTES, attach_decoder
 
 if TYPE_CHECKING:
@@ -29,7 +30,7 @@ _unpack_seq = SEQ.unpack_from
 class WriterInfo:
     """What a subscriber knows from one writer's attachment (cached by its constant part)."""
 
-    __slots__ = ("writer", "strength", "span", "check_seq", "report", "seq")
+    __slots__ = ("writer", "strength", "span", "check_seq", "report", "seq", "recent")
 
     def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool,
                  report: bool = False) -> None:
@@ -39,6 +40,9 @@ class WriterInfo:
         self.check_seq = check_seq  # this reader detects gaps of this writer itself
         self.report = report  # and reports them to the writer (middleware/lossreport.py)
         self.seq = 0  # last sequence number seen (0: none yet)
+        # the latest gaps reported to the writer (repeated: a report may be lost with a link)
+        self.recent: deque[tuple[int, int]] | None = (deque(maxlen=RECENT_RANGES) if report
+                                                      else None)
 
 
 class Sequence:
@@ -53,8 +57,8 @@ class Sequence:
         self._lock = sub._lock
         self._infos: dict[bytes, WriterInfo] = {}  # attachment tail -> writer info
         self._info_tails: dict[str, bytes] = {}  # writer id -> attachment tail
-        # Last sequence numbers of writers whose token went (oldest first).
-        self._departed: OrderedDict[str, int] = OrderedDict()
+        # Last sequence numbers (and latest reported gaps) of writers whose token went.
+        self._departed: OrderedDict[str, tuple[int, Any]] = OrderedDict()
         self.anonymous = WriterInfo("", 0, lifespan, False)
 
     def arrive(self, sample: zenoh.Sample) -> WriterInfo | None:
@@ -98,7 +102,11 @@ class Sequence:
                 # and across a token flap.
                 old_tail = self._info_tails.get(info.writer)
                 old = self._infos.pop(old_tail, None) if old_tail is not None else None
-                info.seq = old.seq if old is not None else self._departed.pop(info.writer, 0)
+                seq, recent = ((old.seq, old.recent) if old is not None
+                               else self._departed.pop(info.writer, (0, None)))
+                info.seq = seq
+                if recent and info.recent is not None:
+                    info.recent.extend(recent)
             if len(self._infos) < MAX_WRITERS:
                 self._infos[tail] = info
                 if info.writer:
@@ -115,6 +123,8 @@ class Sequence:
             info.seq = last
             if seen:
                 self._sub._gap(info, seen + 1, last)
+        elif info.recent:  # nothing new: repeat the latest gaps, in case a report was lost
+            self._sub._report(info)
 
     def depart(self, writer: str) -> None:
         """``writer``'s token went: keep its last sequence number (call with the lock held)."""
@@ -122,7 +132,7 @@ class Sequence:
         if tail is not None:
             info = self._infos.pop(tail, None)
             if info is not None and info.seq:
-                self._departed[writer] = info.seq
+                self._departed[writer] = (info.seq, info.recent)
                 while len(self._departed) > MAX_WRITERS:
                     self._departed.popitem(last=False)
 

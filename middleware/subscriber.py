@@ -205,8 +205,14 @@ class Subscriber(Entity, Generic[T]):
         """Samples ``first..last`` of a writer never arrived: count them, and tell a writer
         that refuses samples which ones (it tells its refusals from losses on the way)."""
         self._lost(info.writer, last - first + 1)
-        if info.report:
-            self._node._report_loss(info.writer, self.id, first, last)
+        if info.recent is not None:
+            info.recent.append((first, last))
+            self._report(info)
+
+    def _report(self, info: WriterInfo) -> None:
+        """Send ``info``'s writer the latest gaps (middleware/lossreport.py)."""
+        assert info.recent is not None
+        self._node._report_loss(info.writer, self.id, list(info.recent))
 
     def _on_miss(self, miss: Any) -> None:
         writer = entity_id(miss.source)

@@ -50,13 +50,33 @@ def test_spent_seqs_forgets_the_oldest_ranges_beyond_its_bound():
 
 
 @pytest.mark.unit
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 300), st.integers(0, 20)), max_size=30),
+       st.tuples(st.integers(1, 320), st.integers(0, 60)))
+def test_ranges_merge_and_uncovered_is_the_set_difference(ranges, query):
+    s = SpentSeqs()
+    ref: set[int] = set()
+    for first, span in ranges:
+        s.add_range(first, first + span)
+        ref |= set(range(first, first + span + 1))
+    first, last = query[0], query[0] + query[1]
+    parts = s.uncovered(first, last)
+    assert [q for a, b in parts for q in range(a, b + 1)] == [
+        q for q in range(first, last + 1) if q not in ref]
+    assert s.count_in(first, last) == len(ref & set(range(first, last + 1)))
+    assert all(s._ends[i] + 1 < s._starts[i + 1] for i in range(len(s) - 1))
+
+
+@pytest.mark.unit
 def test_loss_reports_round_trip_and_bad_ones_name_the_problem():
-    assert decode_report(encode_report("z.7", 3, 9)) == ("z.7", 3, 9)
+    assert decode_report(encode_report("z.7", [(3, 9), (12, 12)])) == ("z.7", [(3, 9), (12, 12)])
     assert loss_key("abc.12") == "@zflost/abc/12"
     with pytest.raises(ValueError, match="not a loss report"):
         decode_report(b"\x01\x02")
     with pytest.raises(ValueError, match=r"\[5, 4\]"):
-        decode_report(encode_report("z.7", 5, 4))
+        decode_report(encode_report("z.7", [(5, 4)]))
+    with pytest.raises(ValueError, match="17 ranges"):
+        decode_report(encode_report("z.7", [(1, 1)] * 17))
 
 
 _CUT_READER = """
@@ -166,3 +186,24 @@ def test_writer_counts_samples_a_cut_link_lost(fleet):
         except (subprocess.TimeoutExpired, BrokenPipeError):
             proc.kill()
             proc.wait(5)
+
+
+@pytest.mark.system
+def test_a_repeated_report_is_counted_once_and_refusals_never(fleet):
+    """Reports repeat the reader's latest gaps: the writer counts each sequence number once
+    per reader, and never one it refused itself."""
+    client, _ = fleet
+    w = client("w")
+    pub = w.publisher("zfleet/t/rep/a", TABLE6)
+    for k in range(10):
+        pub.put(KBlob(k, b""))
+    pub._spent.add(4)  # as if put 4 had been refused
+    pub._reader_lost("r1", [(3, 6)])
+    assert pub.samples_lost_on_link_cut == 3
+    pub._reader_lost("r1", [(3, 6), (8, 9)])
+    assert pub.samples_lost_on_link_cut == 5
+    pub._reader_lost("r2", [(3, 6)])  # another reader's loss counts for it
+    assert pub.samples_lost_on_link_cut == 8
+    pub._reader_lost("r1", [(9, 40)])  # 10 is new; 11-40 were never written
+    assert pub.samples_lost_on_link_cut == 9
+    assert w.counters.get("samples_lost_on_link_cut") == 9
