@@ -34,12 +34,13 @@ WHY: dict[str, str] = {
                     "reader is stopped, everything accepted is delivered once it thaws",
     "TokenFlap": "CycloneDDS has no broker to restart (peers discover each other directly); "
                  "zfleet's clients reconnect after a few seconds and the reader counts what "
-                 "the writer sent meanwhile (sequence numbers and heartbeats)",
-    "History_0": "a failure under load, not a difference: a polling reader (every 80 ms, "
-                 "depth 5, a 50 Hz writer) keeps up only while no poll is late by more than "
-                 "20 ms; when the table was generated on the loaded machine zfleet's reader "
-                 "polled 22 times instead of 23-26 and lost 4; rerun alone it lost none (3 of "
-                 "3, `pytest tests/conformance -k 'zfleet and History_0'`)",
+                 "the writer sent meanwhile (sequence numbers and heartbeats), and so does "
+                 "the writer (the reader's loss reports)",
+    "History_0": "where it fails, a failure under load, not a difference: a polling reader "
+                 "(every 80 ms, depth 5, a 50 Hz writer) keeps up only while no poll is late "
+                 "by more than 20 ms; an earlier generation on the loaded machine polled 22 "
+                 "times instead of 23-26 and lost 4; rerun alone it lost none (3 of 3, "
+                 "`pytest tests/conformance -k 'zfleet and History_0'`)",
     "Ownership_Runtime": "same behaviour; DDS has no ownership-changed status, zfleet raises "
                          "`ownership_changed` per change",
     "Liveliness_1": "same verdict; zfleet's AUTOMATIC liveliness is the writer's Zenoh token, "
