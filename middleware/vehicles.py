@@ -4,6 +4,7 @@ assume).
 
 * :class:`QuadrotorParams`: the quadrotor of the paper's Sec. 2.2, Table 2;
 * :class:`MaresParams`: the MARES AUV of Sec. 2.3, Tables 3-5 (reading in docs/DYNAMICS.md);
+* :data:`MODEL_KINDS`: the model names and the kinds each may be;
 * :func:`rotation_zyx` (J1, eq. (2)), :func:`euler_rates` (R2, eq. (18)), :func:`skew`
   (S, eq. (11)), :func:`rigid_body_mass` (eq. (10)), :func:`added_mass` (eq. (12)),
   :func:`restoring` (g(eta)), batched.
@@ -19,6 +20,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 RHO_SEAWATER = 1025.0
+
+# The vehicle models and the kinds ("uav", "auv") each may be: the one list of model names.
+# The world's true plants (world/plant.py MODELS) and the agents' allocators
+# (agents/factory.py ALLOCATORS) are keyed by exactly these names (tests/test_scenario_checks.py).
+MODEL_KINDS: dict[str, tuple[str, ...]] = {
+    "quadrotor": ("uav",), "mares": ("auv",), "point": ("uav", "auv")}
 
 
 def _tup(*v: float) -> tuple[float, ...]:
