@@ -369,7 +369,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .report import compare
+    from .compare import compare
 
     a, b = Path(args.run_a), Path(args.run_b)
     for run in (a, b):

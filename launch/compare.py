@@ -21,7 +21,18 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from . import plots
+from zfleet.world.outputs import write_text
+
+from .plots_maps import draw_traj2d, draw_traj3d
+from .plots_series import depth_rms_series, draw_errors, error_rows, tracking_series
+from .plots_style import (
+    RUN_COLORS,
+    RUN_STYLES,
+    decimate,
+    save_figure,
+    shade_runs_faults,
+    vehicle_style,
+)
 from .report import banner, fault_lines, fmt, header_table, metrics_rows, settling_lines, unit
 from .rundata import RunData, load_run
 
@@ -62,24 +73,24 @@ def _ratio(num: Any, den: Any) -> str:
 
 
 def _draw_compare_errors(runs: list[RunData], labels: list[str], path: Path) -> Path:
-    rows = plots.error_rows(runs)
+    rows = error_rows(runs)
     key_rows = [rows[0], ("tracking", "tracking error [m]\n(RMS over agents, per second)"),
                 ("vertical", "altitude / depth error [m]\n(RMS of z − z_ref)"), *rows[1:]]
     fig = Figure(figsize=(9.5, 2.2 * len(key_rows) + 0.8))
     axs = list(np.atleast_1d(fig.subplots(len(key_rows), 1, sharex=True)))
-    plots._draw_errors([axs[0], *axs[3:]], runs, labels)
+    draw_errors([axs[0], *axs[3:]], runs, labels)
     for j, (run, lab) in enumerate(zip(runs, labels, strict=True)):
-        c, ls = plots.RUN_COLORS[j], plots.RUN_STYLES[j]
-        tr = plots.tracking_series(run)
+        c, ls = RUN_COLORS[j], RUN_STYLES[j]
+        tr = tracking_series(run)
         if tr is not None:
             axs[1].step(tr[0], tr[1], where="mid", color=c, ls=ls, lw=1.4, label=lab)
         assert run.t is not None
-        dec = plots._decimate(len(run.t))
-        for kind, series in plots.depth_rms_series(run).items():
+        dec = decimate(len(run.t))
+        for kind, series in depth_rms_series(run).items():
             axs[2].plot(run.t[dec], series[dec], color=c, lw=1.4 if kind == "auv" else 1.0,
                         ls=ls if kind == "auv" else ":", label=f"{lab}: {kind.upper()}")
     for ax, (_k, yl) in zip(axs[1:3], key_rows[1:3], strict=True):
-        plots.shade_runs_faults(ax, runs)
+        shade_runs_faults(ax, runs)
         ax.set_ylabel(yl, fontsize=9)
         ax.grid(True, alpha=0.3)
         ax.set_ylim(bottom=0.0)
@@ -93,14 +104,14 @@ def _draw_compare_errors(runs: list[RunData], labels: list[str], path: Path) -> 
                  + ("" if same else f"\n(faults: {labels[0]} shaded, {labels[1]} "
                                     "dashed lines where its times differ)"), fontsize=10)
     fig.align_ylabels(axs)
-    return plots.save_figure(fig, path)
+    return save_figure(fig, path)
 
 
 def _draw_compare_traj2d(a: RunData, b: RunData, la: str, lb: str, path: Path) -> Path:
     fig = Figure(figsize=(15.0, 6.5))
     ax1, ax2 = fig.subplots(1, 2)
-    plots._draw_traj2d(ax1, a, legend=False, title=f"{la}: {a.name}")
-    plots._draw_traj2d(ax2, b, legend=True, title=f"{lb}: {b.name}")
+    draw_traj2d(ax1, a, legend=False, title=f"{la}: {a.name}")
+    draw_traj2d(ax2, b, legend=True, title=f"{lb}: {b.name}")
     for ax in (ax1, ax2):  # same scale on both panels
         ax.apply_aspect()
     xs = [*ax1.get_xlim(), *ax2.get_xlim()]
@@ -109,23 +120,23 @@ def _draw_compare_traj2d(a: RunData, b: RunData, la: str, lb: str, path: Path) -
         ax.set_xlim(min(xs), max(xs))
         ax.set_ylim(min(ys), max(ys))
         ax.set_aspect("equal", adjustable="box")
-    return plots.save_figure(fig, path)
+    return save_figure(fig, path)
 
 
 def _draw_compare_traj3d(runs: list[RunData], labels: list[str], path: Path) -> Path:
     fig = Figure(figsize=(10.5, 7.5))
     ax = fig.add_subplot(projection="3d")
-    plots._draw_traj3d(ax, runs[0])  # the scene (surface, obstacles, hull) of run A
+    draw_traj3d(ax, runs[0])  # the scene (surface, obstacles, hull) of run A
     handles: list[Any] = []
     for j, run in enumerate(runs[1:], start=1):
         assert run.position is not None and run.t is not None
         north_i, east_i = run.axes
         vert_i = 3 - north_i - east_i
-        dec = plots._decimate(len(run.t))
-        for i, st in enumerate(plots._vehicle_style(run)):
+        dec = decimate(len(run.t))
+        for i, st in enumerate(vehicle_style(run)):
             p = run.position[dec, i]
             ax.plot(p[:, east_i], p[:, north_i], -p[:, vert_i], color=st["color"],
-                    lw=st["lw"], ls=plots.RUN_STYLES[j], alpha=0.9)
+                    lw=st["lw"], ls=RUN_STYLES[j], alpha=0.9)
         # widen the scene of run A to hold this run too
         fin = run.position[np.all(np.isfinite(run.position), axis=-1)]
         if len(fin):
@@ -140,15 +151,15 @@ def _draw_compare_traj3d(runs: list[RunData], labels: list[str], path: Path) -> 
             ax.set_box_aspect((new[0][1] - new[0][0], new[1][1] - new[1][0],
                                max(new[2][1] - new[2][0], 0.3 * span)))
     for j, lab in enumerate(labels):
-        handles.append(Line2D([], [], color="0.2", ls=plots.RUN_STYLES[j], label=lab))
+        handles.append(Line2D([], [], color="0.2", ls=RUN_STYLES[j], label=lab))
     vehicles = [Line2D([], [], color=st["color"], label=st["label"])
-                for st in plots._vehicle_style(runs[0])]
+                for st in vehicle_style(runs[0])]
     fig.legend(handles=handles + vehicles, loc="center left", bbox_to_anchor=(0.8, 0.5),
                fontsize=8)
     fig.subplots_adjust(left=0.0, right=0.84, bottom=0.02, top=0.95)
     ax.set_title(f"{labels[0]} (solid)\nvs {labels[1]} (dashed)\n3D trajectories "
                  "(vertical axis not to scale)", fontsize=9)
-    return plots.save_figure(fig, path)
+    return save_figure(fig, path)
 
 
 def compare(run_a: Path, run_b: Path, out_dir: Path,
@@ -209,5 +220,5 @@ def compare(run_a: Path, run_b: Path, out_dir: Path,
     if not figures:
         md += ["> **⚠ trajectories missing for at least one run: no comparison figures.**", ""]
     path = out_dir / "compare.md"
-    plots.write_text(path, "\n".join(md))
+    write_text(path, "\n".join(md))
     return path

@@ -4,27 +4,24 @@ The header says which run this is (scenario, law, L1 predictor input, seed, mode
 the run settled, the errors after settling and over the fixed scoring window side by side, the
 fault events in words, the per-agent tables and the figures of :mod:`zfleet.launch.plots`.
 Reading the folder is :mod:`zfleet.launch.rundata`, its contract :mod:`zfleet.world.rundir`;
-comparing two runs is :mod:`zfleet.launch.compare`.
-
-Command line: ``python -m zfleet.launch.report RUN_DIR [--compare OTHER_RUN] [--out DIR]``.
+comparing two runs is :mod:`zfleet.launch.compare`; the command line is ``zfleet report``
+(``launch/cli.py``).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
-import sys
-from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from zfleet.world import rundir
+from zfleet.world.outputs import write_text
 
-from . import plots
+from .plots import FIGURES
 from .rundata import RunData, load_run
 
-__all__ = ["RunData", "load_run", "write_report", "compare", "main", "ERROR_PAIRS"]
+__all__ = ["ERROR_PAIRS", "write_report"]
 
 # (label, metric after settling, metric over the fixed window): the errors scored both ways
 ERROR_PAIRS: tuple[tuple[str, str, str], ...] = (
@@ -243,16 +240,6 @@ def banner(run: RunData) -> list[str]:
     return [*lines, ""] if lines else []
 
 
-FIGURES: tuple[tuple[str, str, Callable[[RunData, Path], Path | None]], ...] = (
-    ("traj2d.png", "Horizontal trajectories", plots.plot_traj2d),
-    ("traj3d.png", "3D trajectories", plots.plot_traj3d),
-    ("errors.png", "Errors and safety margins over time", plots.plot_errors),
-    ("agents.png", "Per-agent error and altitude / depth error", plots.plot_agents),
-    ("inputs.png", "Actuator inputs", plots.plot_inputs),
-    ("l1.png", "L1 estimates", plots.plot_l1),
-)
-
-
 def write_report(run_dir: Path, figures: bool = True) -> Path:
     """Write ``report.md`` and the figures of :data:`FIGURES` that apply into ``run_dir``.
 
@@ -264,18 +251,7 @@ def write_report(run_dir: Path, figures: bool = True) -> Path:
     """
     run_dir = Path(run_dir)
     run = load_run(run_dir)
-    shown: list[tuple[str, str]] = []
-    for fname, caption, maker in FIGURES:
-        if not figures:
-            if (run_dir / fname).exists():
-                shown.append((fname, caption))
-            continue
-        made = maker(run, run_dir / fname) if run.has_trajectories else None
-        if made is not None:
-            shown.append((fname, caption))
-        else:
-            (run_dir / fname).unlink(missing_ok=True)
-
+    shown = _draw_figures(run, figures)
     md: list[str] = [f"# zfleet run report: {run.name}", "", *banner(run)]
     md += [*header_table(run), "", f"Run folder: `{run_dir}`", ""]
     md += [*settling_lines(run), ""]
@@ -296,57 +272,44 @@ def write_report(run_dir: Path, figures: bool = True) -> Path:
     per = per_agent_tables(run)
     if per:
         md += ["## Per agent (`per_agent`)", "", *per]
-    if shown:
-        md += ["## Figures", ""]
-        for fname, caption in shown:
-            md += [f"### {caption}", "", f"![{caption}]({fname})", ""]
-        md += [
-            "Map view: East (y) to the right, North (x) up. UAVs in warm colours (▲), AUVs in "
-            "cool colours (●); hollow marker = start, filled = end. The formation links or the "
-            "leaders' hull are drawn at four instants, fainter for earlier ones. In 3D the "
-            "altitude is −z (NED): UAVs above the water surface, AUVs below. Faults: link "
-            "faults shaded amber on time plots and underlaid on the affected trajectories; "
-            "crash ✖ (red, uncontrolled time shaded), freeze ◆ (blue), restart ✚ (green). The "
-            "grey band from the dash-dotted line is the fixed scoring window.",
-            "",
-        ]
+    md += figures_section(shown)
     path = run_dir / rundir.REPORT
-    plots.write_text(path, "\n".join(md))
+    write_text(path, "\n".join(md))
     return path
 
 
-def compare(run_a: Path, run_b: Path, out_dir: Path,
-            labels: Sequence[str] | None = None) -> Path:
-    """Compare two runs (see :func:`zfleet.launch.compare.compare`)."""
-    from .compare import compare as _compare
-
-    return _compare(run_a, run_b, out_dir, labels)
-
-
-# --------------------------------------------------------------------------------------------
-# CLI
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m zfleet.launch.report RUN_DIR [--compare OTHER] [--out DIR] [--labels A B]``."""
-    ap = argparse.ArgumentParser(prog="zfleet-report", description=__doc__.splitlines()[0])
-    ap.add_argument("run_dir", type=Path, help="run folder (trajectories.npz, metrics.json)")
-    ap.add_argument("--compare", type=Path, metavar="OTHER_RUN", help="second run to compare")
-    ap.add_argument("--out", type=Path, help="output folder for the comparison (default RUN_DIR)")
-    ap.add_argument("--labels", nargs=2, metavar=("A", "B"),
-                    help="names of the two runs (default: law and scenario of each)")
-    args = ap.parse_args(argv)
-    try:
-        if args.compare is not None:
-            path = compare(args.run_dir, args.compare, args.out or args.run_dir, args.labels)
+def _draw_figures(run: RunData, draw: bool) -> list[tuple[str, str]]:
+    """(file, caption) of the figures of :data:`~zfleet.launch.plots.FIGURES` the report
+    shows: drawn now (``draw``; a stale one that no longer applies is removed), else those an
+    earlier report left."""
+    shown: list[tuple[str, str]] = []
+    for fname, caption, maker in FIGURES:
+        path = run.run_dir / fname
+        if not draw:
+            if path.exists():
+                shown.append((fname, caption))
+            continue
+        if run.has_trajectories and maker(run, path) is not None:
+            shown.append((fname, caption))
         else:
-            path = write_report(args.run_dir)
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"zfleet-report: error: {exc}", file=sys.stderr)
-        return 2
-    print(path)
-    return 0
+            path.unlink(missing_ok=True)
+    return shown
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+def figures_section(shown: list[tuple[str, str]]) -> list[str]:
+    """The figures, each under its caption, and the legend in words."""
+    if not shown:
+        return []
+    md = ["## Figures", ""]
+    for fname, caption in shown:
+        md += [f"### {caption}", "", f"![{caption}]({fname})", ""]
+    return md + [
+        "Map view: East (y) to the right, North (x) up. UAVs in warm colours (▲), AUVs in "
+        "cool colours (●); hollow marker = start, filled = end. The formation links or the "
+        "leaders' hull are drawn at four instants, fainter for earlier ones. In 3D the "
+        "altitude is −z (NED): UAVs above the water surface, AUVs below. Faults: link "
+        "faults shaded amber on time plots and underlaid on the affected trajectories; "
+        "crash ✖ (red, uncontrolled time shaded), freeze ◆ (blue), restart ✚ (green). The "
+        "grey band from the dash-dotted line is the fixed scoring window.",
+        "",
+    ]

@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from zfleet.launch.report import compare, load_run, write_report
+from zfleet.launch.compare import compare
 from zfleet.launch.report import fmt as _fmt
+from zfleet.launch.report import write_report
+from zfleet.launch.rundata import load_run
 
 PNG_SIG = b"\x89PNG\r\n\x1a\n"
 
@@ -316,7 +318,7 @@ def test_panels_present_or_absent(tmp_path: Path) -> None:
     est = plots.l1_estimates(with_obs)
     assert [k for k, _, _ in est] == ["l1_sigma_hat_norm", "l1_omega_hat_mean", "l1_u_ad_norm"]
     assert plots.l1_estimates(load_run(run)) == []
-    assert [names for names, _ in plots._input_groups(with_obs)] == [
+    assert [names for names, _ in plots.input_groups(with_obs)] == [
         ("Ω1 [rad/s]", "Ω2 [rad/s]", "Ω3 [rad/s]", "Ω4 [rad/s]"),
         ("X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]")]
 
