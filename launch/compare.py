@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from zfleet.world.outputs import write_text
+from zfleet.world.rundir import FaultStat, Metric
 
 from .plots_maps import draw_traj2d, draw_traj3d
 from .plots_series import depth_rms_series, draw_errors, error_rows, tracking_series
@@ -38,14 +39,15 @@ from .rundata import RunData, load_run
 
 __all__ = ["compare", "default_labels", "ratio_order"]
 
-NO_RATIO = frozenset({"seed", "complete", "dt", "window_start_s", "settle_threshold_m"})
+NO_RATIO = frozenset({Metric.seed, Metric.complete, Metric.dt, Metric.window_start_s,
+                      Metric.settle_threshold_m})
 
 
 def default_labels(a: RunData, b: RunData) -> tuple[str, str]:
     """Law (predictor input) and scenario of each run; made distinct by seed, then folder."""
     la, lb = a.label, b.label
     if la == lb:
-        sa, sb = a.metrics.get("seed"), b.metrics.get("seed")
+        sa, sb = a.metrics.get(Metric.seed), b.metrics.get(Metric.seed)
         if sa != sb:
             return f"{la}, seed {sa}", f"{lb}, seed {sb}"
         return f"{la} [{a.run_dir.name}]", f"{lb} [{b.run_dir.name}]"
@@ -192,7 +194,8 @@ def compare(run_a: Path, run_b: Path, out_dir: Path,
     laws = f"{runs[num].law} ÷ {runs[den].law}" if runs[num].law != runs[den].law else ""
     rows_a, rows_b = dict(metrics_rows(a.metrics)), dict(metrics_rows(b.metrics))
     keys = [k for k in list(rows_a) + [k for k in rows_b if k not in rows_a]
-            if k not in ("faults.injected", "faults.process_faults")]  # in words above
+            if k not in (f"{Metric.faults}.{FaultStat.injected}",
+                          f"{Metric.faults}.{FaultStat.process_faults}")]  # in words above
     md = [f"# zfleet comparison: {la} vs {lb}", ""]
     for tag, lab, run in (("A", la, a), ("B", lb, b)):
         md += [f"## {tag}: {lab}", "", f"Run folder: `{run.run_dir}`", "",

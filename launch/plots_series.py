@@ -16,6 +16,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from zfleet.world import rundir
+from zfleet.world.rundir import Diag, Metric, Traj
 
 from .plots_style import (
     RUN_COLORS,
@@ -38,9 +39,9 @@ def error_rows(runs: Sequence[RunData]) -> list[tuple[str, str]]:
     """(series key, y label) of the error figure's panels: the task's error, separation, and
     clearance only where some run has obstacles (no empty "no obstacles" panel)."""
     key, ylabel = runs[0].primary_error
-    rows = [(key, ylabel), ("min_separation", "min separation [m]\n(any two vehicles)")]
+    rows = [(key, ylabel), (Traj.min_separation, "min separation [m]\n(any two vehicles)")]
     if any(len(r.obstacles) for r in runs):
-        rows.append(("min_clearance", "min clearance [m]\n(surface distance to obstacles)"))
+        rows.append((Traj.min_clearance, "min clearance [m]\n(surface distance to obstacles)"))
     return rows
 
 
@@ -83,13 +84,13 @@ def _error_panel(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str
         own = yl.split("\n")[0].replace(" [m]", "")
         drawn |= _draw_series(ax, run, k, c, lab if multi else own,
                               ls=RUN_STYLES[j % len(RUN_STYLES)] if multi else "-")
-        if not multi and k == "containment_error":
-            _draw_series(ax, run, "formation_error", "0.5",
+        if not multi and k == Traj.containment_error:
+            _draw_series(ax, run, Traj.formation_error, "0.5",
                          "formation error (RMS, star offsets)", lw=1.0)
     if not drawn:
         ax.text(0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center",
                 va="center", color="0.4")
-    if k in ("min_clearance", "min_separation") and drawn:
+    if k in (Traj.min_clearance, Traj.min_separation) and drawn:
         ax.axhline(0.0, color="black", lw=0.8, alpha=0.6)
     if headline and drawn:
         _settling_band(ax, k, runs, labels)
@@ -98,17 +99,17 @@ def _error_panel(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str
 def _settling_band(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str]) -> None:
     """Limits that show the settling band; a note where containment stayed 0 throughout."""
     multi = len(runs) > 1
-    shown = [k, "formation_error"] if not multi else [k]
+    shown = [k, Traj.formation_error] if not multi else [k]
     top = max(float(np.nanmax(r.series[x])) for r in runs for x in shown
               if x in r.series and np.isfinite(r.series[x]).any())
-    top = max(top, *(number(r.metrics.get("settle_threshold_m")) or 0.0 for r in runs))
+    top = max(top, *(number(r.metrics.get(Metric.settle_threshold_m)) or 0.0 for r in runs))
     ax.set_ylim(-0.04 * max(top, 0.05), 1.08 * max(top, 0.05))
-    thr = number(runs[0].metrics.get("settle_threshold_m"))
+    thr = number(runs[0].metrics.get(Metric.settle_threshold_m))
     if thr is not None:
         ax.axhline(thr, color="0.3", ls=":", lw=0.9, zorder=1, label=f"settling band {thr:g} m")
     for j, run in enumerate(runs):
         s = run.series.get(k)
-        if k == "containment_error" and s is not None and np.nanmax(s) <= 1e-9:
+        if k == Traj.containment_error and s is not None and np.nanmax(s) <= 1e-9:
             note = (f"{labels[j]}: 0 throughout (inside the hull)" if multi else
                     "containment error 0 throughout: every follower inside the "
                     "leaders' hull")
@@ -121,7 +122,7 @@ def _mark_settling(axs: Sequence[Axes], runs: Sequence[RunData], labels: Sequenc
     """Each run's settling time as a dashed line on every axis, or "not settled"."""
     multi = len(runs) > 1
     for j, (run, lab) in enumerate(zip(runs, labels, strict=True)):
-        ts = number(run.metrics.get("settling_time_s"))
+        ts = number(run.metrics.get(Metric.settling_time_s))
         c = RUN_COLORS[j % len(RUN_COLORS)] if multi else "black"
         if ts is None:
             msg = "not settled" + (f" ({lab})" if multi else "")
@@ -212,8 +213,8 @@ def plot_agents(run: RunData, path: Path) -> Path | None:
 
 def input_groups(run: RunData) -> list[tuple[tuple[str, ...], list[int]]]:
     """Vehicles grouped by their input names (one group per model)."""
-    names = run.diag.get("input_names")
-    if names is None or "inputs" not in run.diag or not len(run.diag["inputs"]):
+    names = run.diag.get(Diag.input_names)
+    if names is None or Diag.inputs not in run.diag or not len(run.diag[Diag.inputs]):
         return []
     groups: dict[tuple[str, ...], list[int]] = {}
     for i in range(len(run.ids)):
@@ -228,7 +229,7 @@ def plot_inputs(run: RunData, path: Path) -> Path | None:
     groups = input_groups(run)
     if not groups:
         return None
-    u, t = run.diag["inputs"], np.asarray(run.diag["input_t"], float)
+    u, t = run.diag[Diag.inputs], np.asarray(run.diag[Diag.input_t], float)
     styles = vehicle_style(run)
     dec = decimate(len(t))
     ncol = max(len(g[0]) for g in groups)
@@ -259,8 +260,8 @@ def plot_inputs(run: RunData, path: Path) -> Path | None:
 
 def l1_estimates(run: RunData) -> list[tuple[str, str, np.ndarray]]:
     """(key, label, (D, N) values) of the L1 estimates the agents reported."""
-    keys = [str(k) for k in run.diag.get("diag_keys", ())]
-    diag = run.diag.get("diag")
+    keys = [str(k) for k in run.diag.get(Diag.diag_keys, ())]
+    diag = run.diag.get(Diag.diag)
     if diag is None or diag.ndim != 3 or diag.shape[2] != len(keys) or not len(diag):
         return []
     out = []
@@ -277,7 +278,7 @@ def plot_l1(run: RunData, path: Path) -> Path | None:
     rows = l1_estimates(run)
     if not rows or not run.is_l1:
         return None
-    t = np.asarray(run.diag["diag_t"], float)
+    t = np.asarray(run.diag[Diag.diag_t], float)
     styles = vehicle_style(run)
     fig = Figure(figsize=(10.0, 2.0 * len(rows) + 1.0))
     axs = np.atleast_1d(fig.subplots(len(rows), 1, sharex=True))
@@ -300,7 +301,7 @@ def plot_l1(run: RunData, path: Path) -> Path | None:
 
 def tracking_series(run: RunData) -> tuple[np.ndarray, np.ndarray] | None:
     """(seconds, RMS over agents of the distance to the own desired point) per second."""
-    ms = run.diag.get("tracking_ms")
+    ms = run.diag.get(Diag.tracking_ms)
     if ms is None or not len(ms) or not np.isfinite(ms).any():
         return None
     with np.errstate(invalid="ignore"):

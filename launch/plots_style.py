@@ -21,6 +21,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from zfleet.world.outputs import atomic_write_bytes
+from zfleet.world.rundir import Metric
 
 from .rundata import FaultEvent, RunData
 
@@ -149,7 +150,7 @@ def run_title(run: RunData) -> str:
     bits = [run.name, f"law {run.law}"]
     if run.is_l1:
         bits.append(f"predictor input {run.predictor_input}")
-    for key in ("seed", "mode"):
+    for key in (Metric.seed, Metric.mode):
         if key in run.metrics:
             bits.append(f"{key} {run.metrics[key]}")
     return " · ".join(bits)
@@ -203,7 +204,7 @@ def shade_runs_faults(ax: Axes, runs: Sequence[RunData]) -> None:
 
 
 def mark_window(ax: Axes, run: RunData) -> None:
-    w0 = number(run.metrics.get("window_start_s"))
+    w0 = number(run.metrics.get(Metric.window_start_s))
     if w0 is not None and w0 <= run.t_end:
         ax.axvspan(w0, run.t_end, color=WINDOW_COLOR, alpha=0.05, lw=0, zorder=0)
         ax.axvline(w0, color=WINDOW_COLOR, ls="-.", lw=0.9, zorder=1)

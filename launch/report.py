@@ -17,6 +17,7 @@ from typing import Any
 
 from zfleet.world import rundir
 from zfleet.world.outputs import write_text
+from zfleet.world.rundir import AgentStat, FaultStat, Metric
 
 from .plots import FIGURES
 from .rundata import RunData, load_run
@@ -25,16 +26,20 @@ __all__ = ["ERROR_PAIRS", "write_report"]
 
 # (label, metric after settling, metric over the fixed window): the errors scored both ways
 ERROR_PAIRS: tuple[tuple[str, str, str], ...] = (
-    ("formation error, RMS", "formation_rms_m", "formation_rms_window_m"),
-    ("containment error, max", "containment_error_max_m", "containment_error_max_window_m"),
-    ("tracking error (own desired point), RMS", "tracking_rms_m", "tracking_rms_window_m"),
-    ("altitude / depth error, RMS", "z_rms_m", "z_rms_window_m"),
+    ("formation error, RMS", Metric.formation_rms_m, Metric.formation_rms_window_m),
+    ("containment error, max", Metric.containment_error_max_m,
+     Metric.containment_error_max_window_m),
+    ("tracking error (own desired point), RMS", Metric.tracking_rms_m,
+     Metric.tracking_rms_window_m),
+    ("altitude / depth error, RMS", Metric.z_rms_m, Metric.z_rms_window_m),
 )
 # shown elsewhere in the report, not in the metrics table
-SHOWN_APART = frozenset({"per_agent", "faults", "scenario", "mode", "seed", "task", "complete",
-                         "settled", "settling_time_s", "settle_threshold_m", "window_start_s",
+SHOWN_APART = frozenset({Metric.per_agent, Metric.faults, Metric.scenario, Metric.mode,
+                         Metric.seed, Metric.task, Metric.complete, Metric.settled,
+                         Metric.settling_time_s, Metric.settle_threshold_m, Metric.window_start_s,
                          *(k for _, a, b in ERROR_PAIRS for k in (a, b))})
-PER_AGENT_APART = frozenset({"kind", "role", "law", "counters", "controller"})
+PER_AGENT_APART = frozenset({AgentStat.kind, AgentStat.role, AgentStat.law, AgentStat.counters,
+                             AgentStat.controller})
 
 
 # --------------------------------------------------------------------------------------------
@@ -91,7 +96,7 @@ def flatten(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
 
 def metrics_rows(metrics: dict[str, Any]) -> list[tuple[str, Any]]:
     """Every metric of metrics.json as (dotted key, value), per_agent left out."""
-    return flatten({k: v for k, v in metrics.items() if k != "per_agent"})
+    return flatten({k: v for k, v in metrics.items() if k != Metric.per_agent})
 
 
 def _seconds(v: Any) -> str:
@@ -111,8 +116,8 @@ def header_table(run: RunData, base: Path | None = None) -> list[str]:
         name += f" ([{rundir.SCENARIO}]({rel}))"
     cells = [("scenario", name), ("law", f"`{run.law}`"),
              ("predictor input", f"`{run.predictor_input}`"),
-             ("seed", fmt(run.metrics.get("seed", run.scenario.get("seed")))),
-             ("mode", fmt(run.metrics.get("mode"))), ("task", run.task or fmt(None))]
+             ("seed", fmt(run.metrics.get(Metric.seed, run.scenario.get("seed")))),
+             ("mode", fmt(run.metrics.get(Metric.mode))), ("task", run.task or fmt(None))]
     if run.ids:
         cells.append(("vehicles", f"{len(run.leaders)} leaders, {len(run.followers)} followers"))
     return ["| " + " | ".join(k for k, _ in cells) + " |", "|" + "---|" * len(cells),
@@ -122,15 +127,15 @@ def header_table(run: RunData, base: Path | None = None) -> list[str]:
 def settling_lines(run: RunData) -> list[str]:
     """When the run settled, in words ("settled" = stayed in the band until the end)."""
     m = run.metrics
-    if "settled" not in m and "settling_time_s" not in m:
+    if Metric.settled not in m and Metric.settling_time_s not in m:
         return []
-    thr = m.get("settle_threshold_m")
+    thr = m.get(Metric.settle_threshold_m)
     band = f"{fmt(thr)} m" if thr is not None else "the settling band"
     what = "formation and containment errors" if run.task == "containment" else \
         "formation error"
-    ts = m.get("settling_time_s")
-    end = fmt(m.get("sim_time_s", run.t_end))
-    if m.get("settled") and ts is not None:
+    ts = m.get(Metric.settling_time_s)
+    end = fmt(m.get(Metric.sim_time_s, run.t_end))
+    if m.get(Metric.settled) and ts is not None:
         return [f"**Settled at t = {fmt(ts)} s**: from then to the end of the run (t = {end} s) "
                 f"the {what} stayed at or below {band} (`settled`, `settling_time_s`, "
                 "`settle_threshold_m`)."]
@@ -142,7 +147,7 @@ def settling_lines(run: RunData) -> list[str]:
 def error_table(run: RunData) -> list[str]:
     """The headline errors after settling and over the fixed window, side by side."""
     m = run.metrics
-    w0 = m.get("window_start_s")
+    w0 = m.get(Metric.window_start_s)
     rows = [(label, a, b) for label, a, b in ERROR_PAIRS if a in m or b in m]
     if not rows:
         return []
@@ -160,17 +165,18 @@ def error_table(run: RunData) -> list[str]:
 
 def fault_lines(run: RunData) -> list[str]:
     """The faults section in words: events with times, then the counts."""
-    faults = run.metrics.get("faults")
+    faults = run.metrics.get(Metric.faults)
     if not isinstance(faults, dict):
         return []
     lines = [f"- {ev.label}: t = {fmt(ev.start)} s" + (
         f" to {fmt(ev.end)} s" if ev.end > ev.start else "") for ev in run.fault_events()]
-    for f in faults.get("injected") or ():
+    for f in faults.get(FaultStat.injected) or ():
         if isinstance(f, dict) and f.get("kind") in ("crash", "freeze"):
             lines.append(f"- planned: {f.get('kind')} {', '.join(f.get('agents') or ())} at "
                          f"t = {fmt(f.get('start'))} s")
     counts = [(k, v) for k, v in faults.items()
-              if k not in ("injected", "process_faults") and v not in (None, {}, [])]
+              if k not in (FaultStat.injected, FaultStat.process_faults)
+              and v not in (None, {}, [])]
     for k, v in counts:
         suffix = " s" if k.endswith("_s") and not isinstance(v, dict) else ""
         if isinstance(v, dict):
@@ -198,28 +204,31 @@ def _columns(per: dict[str, Any], part: str | None) -> list[str]:
 def per_agent_tables(run: RunData) -> list[str]:
     """Per agent: one vehicle column (kind, role, law, once), the metrics; the controller
     internals and counters in their own tables (counters zero for everyone left out)."""
-    per = run.metrics.get("per_agent")
+    per = run.metrics.get(Metric.per_agent)
     if not isinstance(per, dict) or not per:
         return []
     info = dict(zip(run.ids, zip(run.kinds, run.roles, strict=True), strict=True))
     laws = run.laws()
     out: list[str] = []
-    for part, title in ((None, "Per agent"), ("controller", "Controller internals at the end "
-                                                            "(AgentDiag.controller)"),
-                        ("counters", "Agent counters (AgentDiag.counters; all-zero omitted)")):
+    for part, title in ((None, "Per agent"),
+                        (AgentStat.controller, "Controller internals at the end "
+                                               "(AgentDiag.controller)"),
+                        (AgentStat.counters,
+                         "Agent counters (AgentDiag.counters; all-zero omitted)")):
         cols = _columns(per, part)
         rows = {aid: dict(flatten(v if part is None else v.get(part) or {}))
                 for aid, v in per.items() if isinstance(v, dict)}
-        if part == "counters":
+        if part == AgentStat.counters:
             cols = [c for c in cols if any(r.get(c) not in (None, 0) for r in rows.values())]
         if not cols:
             continue
         head = ["agent", "vehicle", *[f"{c} [{unit(c)}]" if unit(c) else c for c in cols]]
         lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for aid, flat in rows.items():
-            kind, role = info.get(aid, (str(per[aid].get("kind", "")),
-                                        str(per[aid].get("role", ""))))
-            who = f"{kind.upper()} {role}, {laws.get(aid, per[aid].get('law', ''))}".strip(", ")
+            kind, role = info.get(aid, (str(per[aid].get(AgentStat.kind, "")),
+                                        str(per[aid].get(AgentStat.role, ""))))
+            law = laws.get(aid, per[aid].get(AgentStat.law, ""))
+            who = f"{kind.upper()} {role}, {law}".strip(", ")
             lines.append("| " + " | ".join([f"`{aid}`", who, *[fmt(flat.get(c)) for c in cols]])
                          + " |")
         out += [*lines, ""]
@@ -229,9 +238,8 @@ def per_agent_tables(run: RunData) -> list[str]:
 def banner(run: RunData) -> list[str]:
     """Warnings above everything: an incomplete run, files that could not be read."""
     lines: list[str] = []
-    if run.metrics.get("complete") is False:
-        reason = (run.metrics.get("failure") or run.metrics.get("incomplete_reason")
-                  or run.metrics.get("reason"))
+    if run.metrics.get(Metric.complete) is False:
+        reason = run.metrics.get(Metric.failure)
         lines.append(
             "> **⚠ INCOMPLETE RUN** — metrics.json says `complete: false`: the run stopped before "
             "the scenario's end, so the metrics cover only the recorded part."

@@ -20,6 +20,7 @@ import numpy as np
 
 from zfleet.agents.spec import ControllerSpec
 from zfleet.world import rundir
+from zfleet.world.rundir import AgentStat, Diag, FaultStat, Metric, Traj
 
 __all__ = ["FaultEvent", "RunData", "load_run"]
 
@@ -65,7 +66,7 @@ class RunData:
     @property
     def name(self) -> str:
         """Scenario name (from metrics.json), else the run folder's name."""
-        return str(self.metrics.get("scenario") or self.scenario.get("name")
+        return str(self.metrics.get(Metric.scenario) or self.scenario.get("name")
                    or self.run_dir.name)
 
     @property
@@ -87,8 +88,8 @@ class RunData:
     def primary_error(self) -> tuple[str, str]:
         """(series key, axis label) of the task's headline error."""
         if self.task == "containment":
-            return "containment_error", "containment error [m]\n(max distance outside hull)"
-        return "formation_error", "formation error [m]\n(RMS horizontal)"
+            return Traj.containment_error, "containment error [m]\n(max distance outside hull)"
+        return Traj.formation_error, "formation error [m]\n(RMS horizontal)"
 
     # -- which run is this ---------------------------------------------------------------------
     def _controller(self, vid: str) -> dict[str, Any]:
@@ -103,14 +104,14 @@ class RunData:
     def laws(self) -> dict[str, str]:
         """Agent id -> the position law it ran: its final AgentDiag's ``law`` (e.g.
         ``l1/projection``), else the scenario's ``controller.law``."""
-        per = self.metrics.get("per_agent")
+        per = self.metrics.get(Metric.per_agent)
         per = per if isinstance(per, dict) else {}
         ids = self.ids or [str(v.get("id")) for v in self.scenario.get("vehicles") or ()
                            if isinstance(v, dict)] or list(per)
         out: dict[str, str] = {}
         for vid in ids:
             row = per.get(vid)
-            said = row.get("law") if isinstance(row, dict) else None
+            said = row.get(AgentStat.law) if isinstance(row, dict) else None
             out[vid] = str(said) if said else str(self._controller(vid).get(
                 "law", ControllerSpec().law))
         return out
@@ -149,12 +150,12 @@ class RunData:
         """Link faults (scenario plan and runtime chaos), process faults and restarts, in sim
         time, clipped to the run. A crash is uncontrolled until its agent's restart (crash
         time + its share of ``downtime_s``) or the end of the run."""
-        faults = self.metrics.get("faults")
+        faults = self.metrics.get(Metric.faults)
         if not isinstance(faults, dict):
             return []
         end = self.t_end
         events: list[FaultEvent] = []
-        for f in faults.get("injected") or ():
+        for f in faults.get(FaultStat.injected) or ():
             if not isinstance(f, dict) or f.get("kind") not in ("drop", "delay", "partition"):
                 continue
             start = _num(f.get("start"), 0.0)
@@ -170,18 +171,16 @@ class RunData:
             detail = (f" {_num(f.get('rate'), 1.0):.0%}" if kind == "drop" else
                       f" {_num(f.get('delay'), 0.0):g} s" if kind == "delay" else "")
             events.append(FaultEvent(kind, start, stop, targets, f"{kind}{detail} {what}"))
-        downtime: Any = (faults.get("downtime_s") if isinstance(faults.get("downtime_s"), dict)
-                         else {})
-        restarts: Any = faults.get("restarts") if isinstance(faults.get("restarts"), dict) else {}
-        process = [p for p in faults.get("process_faults") or () if isinstance(p, dict)]
+        downtime = _table(faults, FaultStat.downtime_s)
+        restarts = _table(faults, FaultStat.restarts)
+        process = [p for p in faults.get(FaultStat.process_faults) or () if isinstance(p, dict)]
         per_target = Counter(str(p.get("target")) for p in process)
-        per: Any = self.metrics.get("per_agent") if isinstance(self.metrics.get("per_agent"),
-                                                          dict) else {}
-        dt = _num(self.metrics.get("dt"), 0.0)
+        per = _table(self.metrics, Metric.per_agent)
+        dt = _num(self.metrics.get(Metric.dt), 0.0)
         for p in process:
             kind, target, t0 = str(p.get("kind")), str(p.get("target")), _num(p.get("t"), 0.0)
-            row: Any = per.get(target) if isinstance(per.get(target), dict) else {}
-            ticks = _num(row.get("uncontrolled_ticks"), 0.0)
+            row = _table(per, target)
+            ticks = _num(row.get(AgentStat.uncontrolled_ticks), 0.0)
             # a crash lasts the world's uncontrolled ticks of that agent (ground truth);
             # a freeze (token still alive) its downtime
             lost = ticks * dt if kind == "crash" and ticks and dt else _num(
@@ -209,6 +208,12 @@ class RunData:
                     hit.append(vid)
                     break
         return tuple(hit)
+
+
+def _table(d: dict[str, Any], key: str) -> dict[str, Any]:
+    """``d[key]`` if it is a table (JSON object), else an empty one."""
+    v = d.get(key)
+    return v if isinstance(v, dict) else {}
 
 
 def _num(v: Any, default: float) -> float:
@@ -293,45 +298,47 @@ def _read_trajectories(run: RunData, path: Path) -> None:
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: cannot read: {exc}") from exc
     with npz:
-        for key in ("t", "ids", "position"):
+        for key in (Traj.t, Traj.ids, Traj.position):
             if key not in npz.files:
                 raise ValueError(f"{path}: required array '{key}' is missing")
-        t = np.asarray(npz["t"], dtype=float).reshape(-1)
-        ids = _as_str_list(npz["ids"])
-        pos = np.asarray(npz["position"], dtype=float)
+        t = np.asarray(npz[Traj.t], dtype=float).reshape(-1)
+        ids = _as_str_list(npz[Traj.ids])
+        pos = np.asarray(npz[Traj.position], dtype=float)
         n_t, n = len(t), len(ids)
         if pos.shape != (n_t, n, 3):
             raise ValueError(f"{path}: 'position' has shape {pos.shape}, "
                              f"expected (T, N, 3) = ({n_t}, {n}, 3)")
-        kinds = _as_str_list(npz["kinds"]) if "kinds" in npz.files else ["auv"] * n
-        roles = _as_str_list(npz["roles"]) if "roles" in npz.files else ["follower"] * n
-        for key, vals in (("kinds", kinds), ("roles", roles)):
+        kinds = _as_str_list(npz[Traj.kinds]) if Traj.kinds in npz.files else ["auv"] * n
+        roles = _as_str_list(npz[Traj.roles]) if Traj.roles in npz.files else ["follower"] * n
+        for key, vals in ((Traj.kinds, kinds), (Traj.roles, roles)):
             if len(vals) != n:
                 raise ValueError(f"{path}: '{key}' has {len(vals)} entries, 'ids' has {n}")
-        run.task = str(npz["task"]) if "task" in npz.files else str(run.metrics.get("task", ""))
-        if "desired" in npz.files:
-            desired = np.asarray(npz["desired"], dtype=float)
+        run.task = (str(npz[Traj.task]) if Traj.task in npz.files
+                    else str(run.metrics.get(Metric.task, "")))
+        if Traj.desired in npz.files:
+            desired = np.asarray(npz[Traj.desired], dtype=float)
             if desired.shape != pos.shape:
                 raise ValueError(f"{path}: 'desired' has shape {desired.shape}, "
                                  f"'position' {pos.shape}")
             run.desired = desired
-        for key in ("formation_error", "containment_error", "min_separation", "min_clearance"):
+        for key in (Traj.formation_error, Traj.containment_error, Traj.min_separation,
+                    Traj.min_clearance):
             if key in npz.files:
                 run.series[key] = _series(npz, key, n_t, path)
         n_f = sum(r.lower() != "leader" for r in roles)
-        if "follower_error" in npz.files:
-            fe = np.asarray(npz["follower_error"], dtype=float)
+        if Traj.follower_error in npz.files:
+            fe = np.asarray(npz[Traj.follower_error], dtype=float)
             if fe.shape != (n_t, n_f):
                 raise ValueError(f"{path}: 'follower_error' has shape {fe.shape}, "
                                  f"expected (T, followers) = ({n_t}, {n_f})")
             run.follower_error = fe
-        if "cruise_z" in npz.files:
-            cz = np.asarray(npz["cruise_z"], dtype=float).reshape(-1)
+        if Traj.cruise_z in npz.files:
+            cz = np.asarray(npz[Traj.cruise_z], dtype=float).reshape(-1)
             if len(cz) != n:
                 raise ValueError(f"{path}: 'cruise_z' has {len(cz)} entries, 'ids' has {n}")
             run.cruise_z = cz
-        if "obstacles" in npz.files:
-            obstacles = np.asarray(npz["obstacles"], dtype=float)
+        if Traj.obstacles in npz.files:
+            obstacles = np.asarray(npz[Traj.obstacles], dtype=float)
             if obstacles.size == 0:
                 obstacles = np.zeros((0, 5))
             elif obstacles.ndim != 2 or obstacles.shape[1] < 4:
@@ -340,8 +347,8 @@ def _read_trajectories(run: RunData, path: Path) -> None:
             elif obstacles.shape[1] == 4:
                 obstacles = np.hstack([obstacles, np.zeros((len(obstacles), 1))])
             run.obstacles = obstacles
-        if "axes" in npz.files:
-            a = np.asarray(npz["axes"]).astype(int).reshape(-1)
+        if Traj.axes in npz.files:
+            a = np.asarray(npz[Traj.axes]).astype(int).reshape(-1)
             if len(a) != 2 or not all(0 <= v <= 2 for v in a) or a[0] == a[1]:
                 raise ValueError(f"{path}: 'axes' = {a.tolist()}, expected two of 0, 1, 2")
             run.axes = (int(a[0]), int(a[1]))
@@ -363,7 +370,8 @@ def _read_diagnostics(run: RunData, path: Path) -> None:
                             "plots.")
         return
     # key -> (number of axes, the one that counts vehicles)
-    expect = {"inputs": (3, 1), "diag": (3, 1), "tracking_ms": (2, 1), "input_names": (2, 0)}
+    expect = {Diag.inputs: (3, 1), Diag.diag: (3, 1), Diag.tracking_ms: (2, 1),
+              Diag.input_names: (2, 0)}
     for key, (ndim, axis) in expect.items():
         a = arrays.get(key)
         if a is not None and (a.ndim != ndim or a.shape[axis] != n):
@@ -371,7 +379,7 @@ def _read_diagnostics(run: RunData, path: Path) -> None:
                                 f"expected {ndim} axes, axis {axis} the N = {n} vehicles: "
                                 "ignored.")
             arrays.pop(key)
-    for a_key, t_key in (("inputs", "input_t"), ("diag", "diag_t")):
+    for a_key, t_key in ((Diag.inputs, Diag.input_t), (Diag.diag, Diag.diag_t)):
         a, t = arrays.get(a_key), arrays.get(t_key)
         if a is not None and (t is None or len(t) != len(a)):
             run.problems.append(f"`{rundir.DIAGNOSTICS}`: '{a_key}' has {len(a)} rows, "

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from zfleet.launch.launcher import default_out_dir
 from zfleet.launch.scenario import load, world_spec
 from zfleet.world import recorder as rec_mod
+from zfleet.world import rundir
 from zfleet.world.outputs import PARTIAL_NAME, mark_partial, output_error
 from zfleet.world.recorder import Recorder
 from zfleet.world.spec import WorldSpec, WorldVehicle
@@ -60,13 +61,14 @@ def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followe
     _fill(mem, samples)
     _fill(disk, samples)
     a, b = mem.arrays(), disk.arrays()
-    assert a.keys() == b.keys()
+    assert a.keys() == b.keys() == set(rundir.Traj)
     for k in a:
         assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
     assert a["position"].shape == (n, followers + 1, 3)
     assert np.array_equal(a["position"], samples[:, 0]) and np.array_equal(a["euler"],
                                                                           samples[:, 2])
     da, db = mem.diagnostic_arrays({}), disk.diagnostic_arrays({})
+    assert da.keys() == set(rundir.Diag)
     for k in da:
         assert np.array_equal(da[k], db[k], equal_nan=da[k].dtype.kind == "f"), k
     assert np.array_equal(da["inputs"], samples[:, 1]) and len(da["input_t"]) == n
@@ -74,7 +76,11 @@ def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followe
         ia, ib = mem.instant(), disk.instant()
         assert ia.keys() == ib.keys()
         assert all(np.array_equal(ia[k], ib[k], equal_nan=True) for k in ia)
-    disk.write(out, {})
+    written = disk.write(out, {})
+    # the recorder's share of metrics.json: contract fields only (the world adds the rest)
+    assert set(written) <= set(rundir.Metric) and written.keys() >= {
+        rundir.Metric.formation_rms_m, rundir.Metric.tracking_rms_window_m}
+    assert all(set(row) <= set(rundir.AgentStat) for row in written["per_agent"].values())
     assert not (out / rec_mod.SPOOL_NAME).exists() and (out / "metrics.json").is_file()
     assert not (out / rec_mod.INPUTS_SPOOL_NAME).exists()
 

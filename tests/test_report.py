@@ -433,7 +433,7 @@ def test_report_of_a_real_short_run(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert_no_orphans(out)
     with np.load(out / rundir.TRAJECTORIES) as npz:
-        assert set(rundir.TRAJECTORY_KEYS) <= set(npz.files)
+        assert set(npz.files) == set(rundir.TRAJECTORY_KEYS) == set(rundir.Traj)
         n_t = len(npz["t"])
     with np.load(out / rundir.DIAGNOSTICS) as npz:
         assert set(npz.files) == set(rundir.DIAGNOSTIC_KEYS)
@@ -443,6 +443,20 @@ def test_report_of_a_real_short_run(tmp_path: Path) -> None:
         assert "l1_sigma_hat_norm" in list(npz["diag_keys"]) and len(npz["diag_t"]) >= 2
         assert npz["tracking_ms"].shape[1] == 9
     m = json.loads((out / rundir.METRICS).read_text())
+    # exactly the contract's fields (world/rundir.py): top level, faults, safety; per agent
+    # the ones that apply to it
+    assert set(m) == set(rundir.Metric), set(m) ^ set(rundir.Metric)
+    assert set(m["faults"]) == set(rundir.FaultStat), set(m["faults"]) ^ set(rundir.FaultStat)
+    assert set(m["safety"]) == set(rundir.SafetyStat)
+    assert set(m["per_agent"]) == {f"uav{i}" for i in range(1, 5)} | {
+        f"auv{i}" for i in range(1, 6)}
+    rows = m["per_agent"].values()
+    assert set().union(*rows) == set(rundir.AgentStat), set().union(*rows) ^ set(
+        rundir.AgentStat)
+    files = {p.name for p in out.iterdir()}
+    assert {rundir.TRAJECTORIES, rundir.DIAGNOSTICS, rundir.METRICS, rundir.SCENARIO,
+            rundir.REPORT, rundir.PIDS} <= files
+    assert not files & {rundir.PARTIAL, rundir.SAMPLES_SPOOL, rundir.INPUTS_SPOOL}
     assert m["window_start_s"] == 1.5
     for key in ("formation_rms_window_m", "containment_error_max_window_m", "z_rms_window_m",
                 "tracking_rms_window_m"):

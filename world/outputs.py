@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-PARTIAL_NAME = "PARTIAL"  # in a run folder: its files are incomplete; the first line says why
+from .rundir import PARTIAL as PARTIAL_NAME  # the run-folder contract's marker file
 
 
 class OutputError(Exception):

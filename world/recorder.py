@@ -20,11 +20,12 @@ from zfleet.middleware.obstacles import as_rows
 from . import metrics as m
 from . import rundir
 from .outputs import write_json, write_npz
+from .rundir import AgentStat, Diag, Metric, Traj
 from .spec import WorldSpec
 
 CHUNK_ROWS = 512  # samples buffered in memory before they are appended to the spool file
-SPOOL_NAME = ".samples.f8"
-INPUTS_SPOOL_NAME = ".inputs.f8"
+SPOOL_NAME = rundir.SAMPLES_SPOOL
+INPUTS_SPOOL_NAME = rundir.INPUTS_SPOOL
 
 # Inputs are recorded for fleets up to this size: the per-tick concatenate costs ~1 us for 9
 # vehicles but ~0.2 ms for 500 (timeit, 2 loaded cores), and a plot of 500 vehicles' inputs
@@ -215,9 +216,9 @@ class Recorder:
         for vid, ms in tracking.items():
             if vid in index and ms:
                 track[:len(ms), index[vid]] = ms
-        return {"input_t": input_t, "inputs": inputs,
-                "input_names": names, "diag_t": np.array(times, float),
-                "diag_keys": np.array(keys, dtype=str), "diag": diag, "tracking_ms": track}
+        return {Diag.input_t: input_t, Diag.inputs: inputs,
+                Diag.input_names: names, Diag.diag_t: np.array(times, float),
+                Diag.diag_keys: np.array(keys, dtype=str), Diag.diag: diag, Diag.tracking_ms: track}
 
     def instant(self) -> dict[str, float]:
         """The metrics of the newest sample (for observers' MetricsSample)."""
@@ -276,25 +277,25 @@ class Recorder:
         f_err = np.array(f_rows).reshape(len(t_all), len(self.followers))
         clear = np.array(clear_rows).reshape(len(t_all), self.n)
         return {
-            "t": t_all,
-            "ids": np.array(self.ids),
-            "kinds": np.array([v.kind for v in vs]),
-            "roles": np.array([v.role for v in vs]),
-            "task": np.array(self.spec.task),
-            "position": pos,
-            "velocity": vel,
-            "euler": eul,
-            "desired": desired,
-            "follower_error": f_err,
-            "formation_error": np.sqrt(np.mean(f_err**2, axis=1)) if f_err.size else
+            Traj.t: t_all,
+            Traj.ids: np.array(self.ids),
+            Traj.kinds: np.array([v.kind for v in vs]),
+            Traj.roles: np.array([v.role for v in vs]),
+            Traj.task: np.array(self.spec.task),
+            Traj.position: pos,
+            Traj.velocity: vel,
+            Traj.euler: eul,
+            Traj.desired: desired,
+            Traj.follower_error: f_err,
+            Traj.formation_error: np.sqrt(np.mean(f_err**2, axis=1)) if f_err.size else
             np.zeros(len(t_all)),
-            "containment_error": np.array(c_err),
-            "min_separation": np.array(sep),
-            "clearance": clear,
-            "min_clearance": clear.min(axis=1, initial=np.inf),
-            "obstacles": self.obstacles,
-            "axes": np.array(self.axes),
-            "cruise_z": np.array([np.nan if v.cruise_z is None else v.cruise_z for v in vs]),
+            Traj.containment_error: np.array(c_err),
+            Traj.min_separation: np.array(sep),
+            Traj.clearance: clear,
+            Traj.min_clearance: clear.min(axis=1, initial=np.inf),
+            Traj.obstacles: self.obstacles,
+            Traj.axes: np.array(self.axes),
+            Traj.cruise_z: np.array([np.nan if v.cruise_z is None else v.cruise_z for v in vs]),
         }
 
     def summary(self, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
@@ -302,80 +303,83 @@ class Recorder:
         the fixed window ``t >= metrics.window_start`` (the same for every run of a scenario,
         so two runs are scored alike)."""
         thr = self.spec.metrics.settle_threshold_m
-        f = arrays["formation_error"]
-        c = arrays["containment_error"]
+        f = arrays[Traj.formation_error]
+        c = arrays[Traj.containment_error]
         settle_on = f if self.spec.task == "formation" else np.fmax(f, np.nan_to_num(c))
         idx = m.settling_index(settle_on, thr) if len(f) else None
         settled = idx is not None
         start = idx if settled else int(len(f) * 0.75)
-        t = arrays["t"]
+        t = arrays[Traj.t]
         after = slice(start, None)
         w0 = self.spec.metrics.window_start
         win = m.window_mask(t, w0)
         per_agent: dict[str, dict[str, Any]] = {}
-        fe = arrays["follower_error"]
-        pos = arrays["position"]
+        fe = arrays[Traj.follower_error]
+        pos = arrays[Traj.position]
         for col, i in enumerate(self.followers):
             per_agent[self.ids[i]] = {
-                "final_error_m": float(fe[-1, col]) if len(fe) else None,
-                "rms_error_after_settling_m": m.rms(fe[after, col]),
-                "rms_error_window_m": m.rms(fe[win, col]) if win.any() else None}
+                AgentStat.final_error_m: float(fe[-1, col]) if len(fe) else None,
+                AgentStat.rms_error_after_settling_m: m.rms(fe[after, col]),
+                AgentStat.rms_error_window_m: m.rms(fe[win, col]) if win.any() else None}
         depth_err, depth_win = [], []
         for i, v in enumerate(self.spec.vehicles):
             row = per_agent.setdefault(v.id, {})
             if v.cruise_z is not None and len(pos):
                 dz = pos[:, i, 2] - v.cruise_z
-                row["z_rms_after_settling_m"] = m.rms(dz[after])
-                row["z_rms_window_m"] = m.rms(dz[win]) if win.any() else None
+                row[AgentStat.z_rms_after_settling_m] = m.rms(dz[after])
+                row[AgentStat.z_rms_window_m] = m.rms(dz[win]) if win.any() else None
                 depth_err.append(dz[after])
                 depth_win.append(dz[win])
             steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1) if len(pos) else []
-            row.update(kind=v.kind, role=v.role, path_length_m=float(np.sum(steps)),
-                       min_clearance_m=float(arrays["clearance"][:, i].min(initial=np.inf)))
+            row.update({AgentStat.kind: v.kind, AgentStat.role: v.role,
+                        AgentStat.path_length_m: float(np.sum(steps)),
+                        AgentStat.min_clearance_m: float(
+                            arrays[Traj.clearance][:, i].min(initial=np.inf))})
         containment = self.spec.task == "containment"
         return {
-            "formation_rms_m": m.rms(f[after]),
-            "containment_error_max_m": (float(np.nanmax(c[after], initial=0.0)) if
+            Metric.formation_rms_m: m.rms(f[after]),
+            Metric.containment_error_max_m: (float(np.nanmax(c[after], initial=0.0)) if
                                         containment else None),
-            "min_separation_m": float(arrays["min_separation"].min(initial=np.inf)),
-            "min_clearance_m": float(arrays["min_clearance"].min(initial=np.inf)),
-            "settling_time_s": float(t[idx]) if settled else None,
+            Metric.min_separation_m: float(arrays[Traj.min_separation].min(initial=np.inf)),
+            Metric.min_clearance_m: float(arrays[Traj.min_clearance].min(initial=np.inf)),
+            Metric.settling_time_s: float(t[idx]) if settled else None,
             # settled: from settling_time_s to the end the error stayed <= the threshold
-            "settled": settled,
-            "settle_threshold_m": thr,
-            "collisions": int(self.collisions),
+            Metric.settled: settled,
+            Metric.settle_threshold_m: thr,
+            Metric.collisions: int(self.collisions),
             # altitude / depth hold of every vehicle after settling (where L1 removes the
             # buoyancy / weight error the nominal model does not know)
-            "z_rms_m": m.rms(np.concatenate(depth_err)) if depth_err else None,
+            Metric.z_rms_m: m.rms(np.concatenate(depth_err)) if depth_err else None,
             # the same errors over the fixed window (None if the run ended before it)
-            "window_start_s": w0,
-            "formation_rms_window_m": m.rms(f[win]) if win.any() else None,
-            "containment_error_max_window_m": (float(np.nanmax(c[win], initial=0.0))
+            Metric.window_start_s: w0,
+            Metric.formation_rms_window_m: m.rms(f[win]) if win.any() else None,
+            Metric.containment_error_max_window_m: (float(np.nanmax(c[win], initial=0.0))
                                                if containment and win.any() else None),
-            "z_rms_window_m": (m.rms(np.concatenate(depth_win))
+            Metric.z_rms_window_m: (m.rms(np.concatenate(depth_win))
                                if depth_win and win.any() else None),
-            "per_agent": per_agent,
+            Metric.per_agent: per_agent,
         }
 
     def write(self, out_dir: Path, extra: dict[str, Any]) -> dict[str, Any]:
         arrays = self.arrays()
         summary = self.summary(arrays)
-        per_agent = summary.pop("per_agent")
-        for aid, more in extra.pop("per_agent", {}).items():
+        per_agent = summary.pop(Metric.per_agent)
+        for aid, more in extra.pop(Metric.per_agent, {}).items():
             per_agent.setdefault(aid, {}).update(more)
-        t = arrays["t"]
-        start = summary["settling_time_s"]
+        t = arrays[Traj.t]
+        start = summary[Metric.settling_time_s]
         if start is None:
             start = 0.75 * float(t[-1]) if len(t) else 0.0
         # the per-second tracking_ms each agent reported goes to diagnostics.npz, its RMS
         # after settling and over the window to metrics.json
-        tracking = {aid: row.pop("tracking_ms") for aid, row in per_agent.items()
-                    if row.get("tracking_ms") is not None}
-        summary["tracking_rms_m"] = tracking_rms(tracking, start, per_agent, "tracking_rms_m")
-        summary["tracking_rms_window_m"] = tracking_rms(
-            tracking, summary["window_start_s"], per_agent, "tracking_rms_window_m",
+        tracking = {aid: row.pop(Diag.tracking_ms) for aid, row in per_agent.items()
+                    if row.get(Diag.tracking_ms) is not None}
+        summary[Metric.tracking_rms_m] = tracking_rms(tracking, start, per_agent,
+                                                      AgentStat.tracking_rms_m)
+        summary[Metric.tracking_rms_window_m] = tracking_rms(
+            tracking, summary[Metric.window_start_s], per_agent, AgentStat.tracking_rms_window_m,
             strict=True)
-        result = {**summary, **extra, "per_agent": per_agent}
+        result = {**summary, **extra, Metric.per_agent: per_agent}
         write_npz(out_dir / rundir.TRAJECTORIES, arrays)
         write_npz(out_dir / rundir.DIAGNOSTICS, self.diagnostic_arrays(tracking))
         write_json(out_dir / rundir.METRICS, result)
