@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import msgspec
 
@@ -62,8 +62,13 @@ class PathSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
     start_time: Seconds = 0.0
 
 
+# the position laws (agents/factory.py LAWS builds them; the CLI's --controller offers them)
+LawName = Literal["baseline", "pid", "l1"]
+LAW_NAMES: tuple[str, ...] = get_args(LawName)
+
+
 class ControllerSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    law: Literal["baseline", "pid", "l1"] = "baseline"
+    law: LawName = "baseline"
     # L1 adaptation: the paper's projection law (eq. 29) or the piecewise-constant law
     adaptation: Literal["projection", "piecewise"] = "projection"
     # what drives the L1 predictor: the acceleration the allocator computes the actuators

@@ -20,6 +20,7 @@ import time
 
 import msgspec
 
+from zfleet.middleware.exitcodes import ExitCode
 from zfleet.middleware.faults import Fault
 from zfleet.middleware.keys import FleetKeys, check_name
 from zfleet.middleware.messages import (
@@ -110,7 +111,7 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         if not seen.wait(args.wait):
             print(f"zfleet chaos: no clock on {keys.clock} within {args.wait:g} s: "
                   "is a fleet running there?")
-            return 1
+            return ExitCode.FAILED
         time.sleep(0.2)  # let the publisher's declaration reach every subscriber
         try:
             req = gate(_fault(args, now[0] + LEAD_S), request_id=request_id)
@@ -122,13 +123,13 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         if reply is None:
             print(f"zfleet chaos: sent, but no reply from the world on {keys.chaos_reply} "
                   f"within {args.reply_wait:g} s")
-            return 1
+            return ExitCode.FAILED
         if not reply.accepted:
             raise UsageError(f"chaos {args.action}: refused by the world: {reply.problem}")
         span = "" if fault.duration == float("inf") else f" for {fault.duration:g} s"
         print(f"zfleet chaos: {fault.kind} {', '.join(fault.links or fault.agents)} from "
               f"t={fault.start:.2f} s{span}: accepted by the world")
-        return 0
+        return ExitCode.OK
     finally:
         node.close()
 

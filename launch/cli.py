@@ -15,6 +15,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from zfleet.agents.spec import LAW_NAMES as CONTROLLERS  # the laws: one list
 from zfleet.middleware.exitcodes import ExitCode
 
 from .errors import (
@@ -24,7 +25,6 @@ from .errors import (
     session_from_args,
 )
 
-CONTROLLERS = ["baseline", "pid", "l1"]
 CONTROLLER_HELP = ("position law, for comparison: sets [controller] law, which every vehicle "
                    "uses unless its own [vehicles.controller] names one (default: the "
                    "scenario's; l1, the paper's modified L1, in the six paper scenarios and the "

@@ -33,6 +33,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from zfleet.middleware.exitcodes import ExitCode
 from zfleet.middleware.faults import SELF_CRASH_ENV
 
 from .scenario import Scenario, ScenarioError, builtin_names, load, to_toml
@@ -320,7 +321,7 @@ def cmd_compose(args: argparse.Namespace) -> int:
         resolved = to_toml(load(args.scenario)) if sidecar else ""
     except ScenarioError as exc:
         print(f"zfleet: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     text = render(doc)
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -337,7 +338,7 @@ def cmd_compose(args: argparse.Namespace) -> int:
         env.parent.mkdir(parents=True, exist_ok=True)
         env.write_text(render_env(doc))
         print(f"zfleet: wrote {env}", file=sys.stderr)
-    return 0
+    return ExitCode.OK
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:

@@ -293,68 +293,95 @@ def load_run(run_dir: Path) -> RunData:
 
 
 def _read_trajectories(run: RunData, path: Path) -> None:
+    """trajectories.npz into ``run``; ValueError names the file and the array at fault."""
     try:
         npz = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: cannot read: {exc}") from exc
     with npz:
-        for key in (Traj.t, Traj.ids, Traj.position):
-            if key not in npz.files:
-                raise ValueError(f"{path}: required array '{key}' is missing")
-        t = np.asarray(npz[Traj.t], dtype=float).reshape(-1)
-        ids = _as_str_list(npz[Traj.ids])
-        pos = np.asarray(npz[Traj.position], dtype=float)
+        t, ids, pos = _required(npz, path)
         n_t, n = len(t), len(ids)
-        if pos.shape != (n_t, n, 3):
-            raise ValueError(f"{path}: 'position' has shape {pos.shape}, "
-                             f"expected (T, N, 3) = ({n_t}, {n}, 3)")
-        kinds = _as_str_list(npz[Traj.kinds]) if Traj.kinds in npz.files else ["auv"] * n
-        roles = _as_str_list(npz[Traj.roles]) if Traj.roles in npz.files else ["follower"] * n
-        for key, vals in ((Traj.kinds, kinds), (Traj.roles, roles)):
-            if len(vals) != n:
-                raise ValueError(f"{path}: '{key}' has {len(vals)} entries, 'ids' has {n}")
+        kinds = _names(npz, Traj.kinds, "auv", n, path)
+        roles = _names(npz, Traj.roles, "follower", n, path)
         run.task = (str(npz[Traj.task]) if Traj.task in npz.files
                     else str(run.metrics.get(Metric.task, "")))
         if Traj.desired in npz.files:
-            desired = np.asarray(npz[Traj.desired], dtype=float)
-            if desired.shape != pos.shape:
-                raise ValueError(f"{path}: 'desired' has shape {desired.shape}, "
-                                 f"'position' {pos.shape}")
-            run.desired = desired
+            run.desired = _shaped(npz, Traj.desired, pos.shape, "'position' " + str(pos.shape),
+                                  path)
         for key in (Traj.formation_error, Traj.containment_error, Traj.min_separation,
                     Traj.min_clearance):
             if key in npz.files:
                 run.series[key] = _series(npz, key, n_t, path)
         n_f = sum(r.lower() != "leader" for r in roles)
         if Traj.follower_error in npz.files:
-            fe = np.asarray(npz[Traj.follower_error], dtype=float)
-            if fe.shape != (n_t, n_f):
-                raise ValueError(f"{path}: 'follower_error' has shape {fe.shape}, "
-                                 f"expected (T, followers) = ({n_t}, {n_f})")
-            run.follower_error = fe
+            run.follower_error = _shaped(npz, Traj.follower_error, (n_t, n_f),
+                                         f"expected (T, followers) = ({n_t}, {n_f})", path)
         if Traj.cruise_z in npz.files:
-            cz = np.asarray(npz[Traj.cruise_z], dtype=float).reshape(-1)
-            if len(cz) != n:
-                raise ValueError(f"{path}: 'cruise_z' has {len(cz)} entries, 'ids' has {n}")
-            run.cruise_z = cz
+            run.cruise_z = _per_vehicle_values(npz, Traj.cruise_z, n, path)
         if Traj.obstacles in npz.files:
-            obstacles = np.asarray(npz[Traj.obstacles], dtype=float)
-            if obstacles.size == 0:
-                obstacles = np.zeros((0, 5))
-            elif obstacles.ndim != 2 or obstacles.shape[1] < 4:
-                raise ValueError(f"{path}: 'obstacles' has shape {obstacles.shape}, "
-                                 "expected (M, 5)")
-            elif obstacles.shape[1] == 4:
-                obstacles = np.hstack([obstacles, np.zeros((len(obstacles), 1))])
-            run.obstacles = obstacles
+            run.obstacles = _obstacles(npz, path)
         if Traj.axes in npz.files:
-            a = np.asarray(npz[Traj.axes]).astype(int).reshape(-1)
-            if len(a) != 2 or not all(0 <= v <= 2 for v in a) or a[0] == a[1]:
-                raise ValueError(f"{path}: 'axes' = {a.tolist()}, expected two of 0, 1, 2")
-            run.axes = (int(a[0]), int(a[1]))
+            run.axes = _axes(npz, path)
     run.t, run.ids, run.position = t, ids, pos
     run.kinds = [k.lower() for k in kinds]
     run.roles = [r.lower() for r in roles]
+
+
+def _required(npz: Any, path: Path) -> tuple[np.ndarray, list[str], np.ndarray]:
+    """t, ids and position, consistent with each other."""
+    for key in (Traj.t, Traj.ids, Traj.position):
+        if key not in npz.files:
+            raise ValueError(f"{path}: required array '{key}' is missing")
+    t = np.asarray(npz[Traj.t], dtype=float).reshape(-1)
+    ids = _as_str_list(npz[Traj.ids])
+    pos = np.asarray(npz[Traj.position], dtype=float)
+    n_t, n = len(t), len(ids)
+    if pos.shape != (n_t, n, 3):
+        raise ValueError(f"{path}: 'position' has shape {pos.shape}, "
+                         f"expected (T, N, 3) = ({n_t}, {n}, 3)")
+    return t, ids, pos
+
+
+def _names(npz: Any, key: str, default: str, n: int, path: Path) -> list[str]:
+    """One string per vehicle (kinds, roles); ``default`` for each if the array is absent."""
+    vals = _as_str_list(npz[key]) if key in npz.files else [default] * n
+    if len(vals) != n:
+        raise ValueError(f"{path}: '{key}' has {len(vals)} entries, 'ids' has {n}")
+    return vals
+
+
+def _shaped(npz: Any, key: str, shape: tuple[int, ...], expected: str, path: Path
+            ) -> np.ndarray:
+    a = np.asarray(npz[key], dtype=float)
+    if a.shape != shape:
+        raise ValueError(f"{path}: '{key}' has shape {a.shape}, {expected}")
+    return a
+
+
+def _per_vehicle_values(npz: Any, key: str, n: int, path: Path) -> np.ndarray:
+    a = np.asarray(npz[key], dtype=float).reshape(-1)
+    if len(a) != n:
+        raise ValueError(f"{path}: '{key}' has {len(a)} entries, 'ids' has {n}")
+    return a
+
+
+def _obstacles(npz: Any, path: Path) -> np.ndarray:
+    """(M, >=5) rows; an older 4-column file gets shape 0 (cylinder)."""
+    obstacles = np.asarray(npz[Traj.obstacles], dtype=float)
+    if obstacles.size == 0:
+        return np.zeros((0, 5))
+    if obstacles.ndim != 2 or obstacles.shape[1] < 4:
+        raise ValueError(f"{path}: 'obstacles' has shape {obstacles.shape}, expected (M, 5)")
+    if obstacles.shape[1] == 4:
+        return np.hstack([obstacles, np.zeros((len(obstacles), 1))])
+    return obstacles
+
+
+def _axes(npz: Any, path: Path) -> tuple[int, int]:
+    a = np.asarray(npz[Traj.axes]).astype(int).reshape(-1)
+    if len(a) != 2 or not all(0 <= v <= 2 for v in a) or a[0] == a[1]:
+        raise ValueError(f"{path}: 'axes' = {a.tolist()}, expected two of 0, 1, 2")
+    return int(a[0]), int(a[1])
 
 
 def _read_diagnostics(run: RunData, path: Path) -> None:

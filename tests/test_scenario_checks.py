@@ -143,6 +143,15 @@ def test_builtins_pass_every_rule(name: str) -> None:
         rule(sc)
 
 
+def test_one_list_of_law_names() -> None:
+    """The laws the schema accepts are the ones the factory builds and the CLI offers."""
+    from zfleet.agents.factory import LAWS
+    from zfleet.agents.spec import LAW_NAMES
+    from zfleet.launch.cli import CONTROLLERS
+
+    assert set(LAW_NAMES) == set(LAWS) and tuple(CONTROLLERS) == LAW_NAMES
+
+
 def test_one_list_of_model_names() -> None:
     """The scenario's models, the world's true plants and the agents' allocators and safety
     radii are keyed by the same names (middleware/vehicles.py MODEL_KINDS)."""
