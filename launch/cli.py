@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from zfleet.agents.spec import LAW_NAMES as CONTROLLERS  # the laws: one list
 from zfleet.middleware.exitcodes import ExitCode
 
 from .errors import (
@@ -25,7 +26,6 @@ from .errors import (
     session_from_args,
 )
 
-CONTROLLERS = ["baseline", "pid", "l1"]
 CONTROLLER_HELP = ("position law, for comparison: sets [controller] law, which every vehicle "
                    "uses unless its own [vehicles.controller] names one (default: the "
                    "scenario's; l1, the paper's modified L1, in the six paper scenarios and the "
@@ -440,7 +440,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .report import compare
+    from .compare import compare
 
     a, b = Path(args.run_a), Path(args.run_b)
     for run in (a, b):

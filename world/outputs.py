@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-PARTIAL_NAME = "PARTIAL"  # in a run folder: its files are incomplete; the first line says why
+from .rundir import PARTIAL as PARTIAL_NAME  # the run-folder contract's marker file
 
 
 class OutputError(Exception):
@@ -61,6 +61,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_text(path: Path, text: str) -> None:
+    """Write ``text`` (UTF-8) atomically, world-readable (:func:`atomic_write_bytes`)."""
+    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _json_default(obj: Any) -> Any:
