@@ -3,17 +3,19 @@
 One process joins the fleet's Zenoh (as the other tool verbs: ``--connect``, else the newest
 running fleet, launch/endpoints.py) and a DDS domain through CycloneDDS, and writes on ROS 2's
 DDS conventions (topic ``rt/<ros name>``, type ``pkg::msg::dds_::Type_``, XCDR1), so a ROS 2
-node on any RMW that speaks DDS (Fast DDS, Cyclone) reads the fleet with no zfleet code:
+node on any RMW that speaks DDS (Fast DDS, Cyclone) reads the fleet with no zfleet code.
+The table of topics, types and QoS (:data:`ROUTES` here, conversions in launch/bridge_msgs.py,
+QoS in launch/bridge_qos.py): docs/INTEROP.md. In short:
 
-    zfleet/<fleet>/state/<id>  VehicleState -> rt/zfleet/<fleet>/<id>/odom  nav_msgs/Odometry
-    zfleet/<fleet>/world/clock ClockTick    -> rt/clock                     rosgraph_msgs/Clock
-    zfleet/<fleet>/world/obstacles Obstacles -> rt/zfleet/<fleet>/obstacles visualization_msgs/
-                                                MarkerArray (latched)
-    zfleet/<fleet>/ext/<id>  VelocityCommand <- rt/zfleet/<fleet>/<id>/cmd_vel geometry_msgs/Twist
-                                                (leaders the scenario marks external = true)
+    state/<id> -> /zfleet/<f>/<id>/odom, shared/<id> -> /zfleet/<f>/<id>/shared (Odometry),
+    world/clock -> /clock, world/obstacles -> /zfleet/<f>/obstacles (MarkerArray, latched),
+    metrics, world/status -> /zfleet/<f>/metrics, /zfleet/<f>/status (DiagnosticArray),
+    ext/<id> <- /zfleet/<f>/<id>/cmd_vel (Twist; leaders the scenario marks external = true).
 
-Frames: NED / FRD -> ENU ``map`` / FLU ``<id>/base_link`` (launch/rosframes.py, REP 103/105).
-The table, QoS and what is not mapped: docs/INTEROP.md.
+One DDS writer per fleet writer (and key): its QoS mirrors that writer's profile (ownership and
+strength, deadline, lifespan, liveliness, reliability), so DDS readers arbitrate EXCLUSIVE
+ownership among the fleet's writers themselves. DDS readers and writers of the mapped topics
+appear in zfleet's discovery with their QoS (bridge_qos.DdsReflection).
 
 Each Zenoh sample is written to DDS on the Zenoh callback's own thread: there is no queue
 between the two sides, so nothing can grow without bound; a DDS writer whose readers are slow
@@ -32,21 +34,31 @@ import logging
 import os
 import sys
 import threading
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
     ClockTick,
+    MetricsSample,
     Obstacles,
     ScenarioSummary,
+    SharedState,
     VehicleState,
     VelocityCommand,
     WorldStatus,
 )
-from zfleet.middleware.qos import LATCHED, topic_profile
+from zfleet.middleware.qos import LATCHED, Ownership, QoSProfile, topic_profile
 from zfleet.middleware.ratelimit import RateLimitedLog
 
+from . import bridge_msgs as bm
 from . import rosframes
+from .bridge_msgs import cmd_vel_topic, dds_topic, markers, odom_topic, odometry, ros_token
+from .bridge_qos import DdsReflection, RelaySubscriber, latched_qos, to_dds
+
+__all__ = ["DdsBridge", "cmd_vel_topic", "cyclone_uri", "dds_topic", "external_leaders",
+           "latched_qos", "markers", "odom_topic", "odometry", "ros_token"]
 
 log = logging.getLogger("zfleet.bridge")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -60,27 +72,11 @@ CYCLONE_DEFAULTS = ("<CycloneDDS><Domain id=\"any\"><Compatibility><IgnoreTypeIn
                     f"{FASTDDS_VENDOR}</IgnoreTypeInformation></Compatibility></Domain>"
                     "</CycloneDDS>")
 DEFAULT_DEPTH = 10
-# How far an obstacle without a vertical limit is drawn above / below the surface (m): a marker
-# has a finite height. The fleet's geometry (middleware/obstacles.py) is unbounded there.
-UNBOUNDED_DRAW_M = 50.0
-OBSTACLE_RGBA = (0.85, 0.35, 0.1, 0.8)
-
-
-def ros_token(name: str) -> str:
-    """A fleet name chunk (``[A-Za-z0-9_-]+``) as a ROS 2 name token (``[A-Za-z0-9_]``, not
-    starting with a digit): ``-`` becomes ``_``, a leading digit gets a ``_`` in front."""
-    out = name.replace("-", "_")
-    return f"_{out}" if out[:1].isdigit() else out
-
-
-def odom_topic(fleet: str, vid: str) -> str:
-    """The ROS 2 name of a vehicle's odometry, ``/zfleet/<fleet>/<id>/odom``."""
-    return f"/zfleet/{ros_token(fleet)}/{ros_token(vid)}/odom"
-
-
-def cmd_vel_topic(fleet: str, vid: str) -> str:
-    """The ROS 2 name an external leader's velocity commands come in on."""
-    return f"/zfleet/{ros_token(fleet)}/{ros_token(vid)}/cmd_vel"
+# DDS writers the bridge keeps at most (one per fleet writer and key): a bound against a
+# Zenoh side full of writers; a sample of a writer over it is dropped (counted, logged).
+MAX_DDS_WRITERS = 1024
+# How long the bridge's start-up discovery query waits for the fleet's writer tokens (s).
+JOIN_QUERY_S = 1.0
 
 
 def external_leaders(summary: ScenarioSummary) -> list[str]:
@@ -96,79 +92,76 @@ def external_leaders(summary: ScenarioSummary) -> list[str]:
             and v.get("role") == "leader" and "id" in v]
 
 
-def dds_topic(ros_name: str) -> str:
-    """ROS 2's DDS topic name of a ROS name: ``rt`` + the name (``/clock`` -> ``rt/clock``)."""
-    return "rt" + ros_name
-
-
 def cyclone_uri(user: str | None) -> str:
     """CYCLONEDDS_URI for the bridge: the Fast DDS compatibility default first, then the
     user's own configuration (later sources override earlier ones)."""
     return f"{CYCLONE_DEFAULTS},{user}" if user else CYCLONE_DEFAULTS
 
 
-def latched_qos(depth: int = DEFAULT_DEPTH) -> Any:
-    """The Odometry writers' QoS: RELIABLE, TRANSIENT_LOCAL, KEEP_LAST ``depth``, XCDR1.
-    Cyclone replays durability_service.history to late joiners (not History): sized like the
-    history, else a late reader gets one sample."""
-    from cyclonedds.core import Policy, Qos
-    from cyclonedds.util import duration
+@dataclass(frozen=True)
+class Route:
+    """One fleet topic mapped to DDS: the fleet key expression it reads, the profile of the
+    bridge's Zenoh reader (also the QoS assumed for a writer not discovered yet), the ROS name
+    of a fleet key, the ROS type, the conversion, and whether the bridge latches it
+    (TRANSIENT_LOCAL, ``depth`` samples; None: ``--depth``)."""
 
-    history = Policy.History.KeepLast(depth)
-    return Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.Durability.TransientLocal,
-               history, Policy.DataRepresentation(use_cdrv0_representation=True),
-               Policy.DurabilityService(cleanup_delay=0, history=history, max_samples=-1,
-                                        max_instances=-1, max_samples_per_instance=-1))
-
-
-def markers(obs: Obstacles, types: Any) -> Any:
-    """The world's obstacles as visualization_msgs/MarkerArray in ``map`` (ENU): a sphere, or a
-    cylinder from its NED ``z_min`` (top) to ``z_max`` (bottom), a missing limit drawn
-    UNBOUNDED_DRAW_M from the surface."""
-    t = types
-    out = []
-    for i, o in enumerate(obs.obstacles):
-        cx, cy, cz = rosframes.ned_to_enu(o.center)
-        d = 2.0 * o.radius
-        if o.shape == "sphere":
-            kind, scale = t.SPHERE, t.Vector3(x=d, y=d, z=d)
-        else:
-            top = o.z_min if o.z_min is not None else -UNBOUNDED_DRAW_M  # NED
-            bottom = o.z_max if o.z_max is not None else UNBOUNDED_DRAW_M
-            kind, scale = t.CYLINDER, t.Vector3(x=d, y=d, z=bottom - top)
-            cz = -(top + bottom) / 2.0
-        r, g, b, a = OBSTACLE_RGBA
-        out.append(t.Marker(header=t.Header(frame_id="map"), ns="zfleet/obstacles", id=i,
-                            type=kind, action=t.ADD,
-                            pose=t.Pose(position=t.Point(x=cx, y=cy, z=cz)), scale=scale,
-                            color=t.ColorRGBA(r=r, g=g, b=b, a=a)))
-    return t.MarkerArray(markers=out)
+    what: str
+    pattern: str
+    msg_type: type
+    profile: QoSProfile
+    ros_name: Callable[[str], str]
+    ros_type: Any
+    convert: Callable[[Any], Any]
+    latched: bool = False
+    depth: int | None = None
 
 
-def odometry(state: VehicleState, types: Any) -> Any:
-    """A VehicleState (NED, FRD) as nav_msgs/Odometry (map ENU, body FLU); covariances zero
-    (the world's state is exact: ground truth in simulation)."""
-    sec, nsec = rosframes.stamp(state.t)
-    px, py, pz = rosframes.ned_to_enu(state.position)
-    qx, qy, qz, qw = rosframes.quaternion(rosframes.rotation_enu_flu(state.euler))
-    vx, vy, vz = rosframes.body_velocity_flu(state.euler, state.velocity)
-    wx, wy, wz = rosframes.frd_to_flu(state.omega)
-    t = types
-    return t.Odometry(
-        header=t.Header(stamp=t.Time(sec=sec, nanosec=nsec), frame_id="map"),
-        child_frame_id=f"{ros_token(state.id)}/base_link",
-        pose=t.PoseWithCovariance(pose=t.Pose(position=t.Point(x=px, y=py, z=pz),
-                                              orientation=t.Quaternion(x=qx, y=qy, z=qz, w=qw))),
-        twist=t.TwistWithCovariance(twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz),
-                                                  angular=t.Vector3(x=wx, y=wy, z=wz))))
+def routes(fleet: str, keys: FleetKeys, types: Any, extra: Any) -> list[Route]:
+    """The fleet -> DDS table (docs/INTEROP.md)."""
+    last = FleetKeys.last_chunk
+    q = topic_profile
+    return [
+        Route("odom", keys.state("*"), VehicleState, q({}, "state"),
+              lambda k: bm.odom_topic(fleet, last(k)), types.Odometry,
+              lambda m: bm.odometry(m, types), latched=True),
+        Route("shared", keys.shared("*"), SharedState, q({}, "shared"),
+              lambda k: bm.vehicle_topic(fleet, last(k), "shared"), types.Odometry,
+              lambda m: bm.shared_odometry(m, types)),
+        Route("clock", keys.clock, ClockTick, q({}, "clock"), lambda _k: "/clock", types.Clock,
+              lambda m: types.Clock(clock=types.Time(*rosframes.stamp(m.t)))),
+        Route("obstacles", keys.obstacles, Obstacles, LATCHED,
+              lambda _k: bm.fleet_topic(fleet, "obstacles"), types.MarkerArray,
+              lambda m: bm.markers(m, types), latched=True, depth=1),
+        Route("metrics", keys.metrics, MetricsSample, q({}, "metrics"),
+              lambda _k: bm.fleet_topic(fleet, "metrics"), extra.DiagnosticArray,
+              lambda m: bm.metrics_diagnostics(fleet, m, extra, types)),
+        Route("status", keys.status, WorldStatus, LATCHED,
+              lambda _k: bm.fleet_topic(fleet, "status"), extra.DiagnosticArray,
+              lambda m: bm.status_diagnostics(fleet, m, extra, types), latched=True, depth=1),
+    ]
+
+
+class Undiscovered(Exception):
+    """A sample of a fleet writer whose discovery token has not been seen."""
+
+
+class _Mirror:
+    """The DDS writer of one fleet writer on one key, and the profile it mirrors."""
+
+    __slots__ = ("profile", "provisional", "route", "strength", "writer")
+
+    def __init__(self, route: Route, writer: Any, profile: QoSProfile, provisional: bool) -> None:
+        self.route, self.writer, self.profile = route, writer, profile
+        self.provisional = provisional  # made before the fleet writer's token was seen
+        self.strength = profile.ownership_strength
 
 
 class DdsBridge:
-    """Fleet -> DDS for one fleet on one DDS domain (see the module docstring).
+    """Fleet <-> DDS for one fleet on one DDS domain (see the module docstring).
 
     ``session``: an open Zenoh session (closed by :meth:`close`); ``domain``: the DDS domain
-    id; ``depth``: KEEP_LAST depth of every DDS writer (TRANSIENT_LOCAL odometry keeps that
-    many states per vehicle for late joiners).
+    id; ``depth``: KEEP_LAST depth of the DDS writers (latched odometry keeps that many states
+    per vehicle for late joiners; a KEEP_ALL fleet writer is mirrored as KEEP_LAST ``depth``).
     """
 
     def __init__(self, session: Any, fleet: str, domain: int, depth: int = DEFAULT_DEPTH,
@@ -176,67 +169,76 @@ class DdsBridge:
         os.environ["CYCLONEDDS_URI"] = cyclone_uri(os.environ.get("CYCLONEDDS_URI"))
         from cyclonedds.core import Listener, Policy, Qos
         from cyclonedds.domain import DomainParticipant
-        from cyclonedds.util import duration
 
         from zfleet.middleware.pubsub import Node
 
-        from . import ros_types
+        from . import ros_types, ros_types_extra
 
         self.types = ros_types
         self.fleet = fleet
         self.keys = FleetKeys(fleet)
         self.depth = depth
-        # _lock guards the counters and is never held across a DDS call: Cyclone runs a
-        # listener (incompatible QoS) inside DataWriter() on the creating thread, and a delete
-        # waits for running listeners. _make_lock serialises creating entities.
+        # _lock guards the counters and maps and is never held across a DDS call: Cyclone runs
+        # a listener (incompatible QoS) inside DataWriter() on the creating thread, and a delete
+        # waits for running listeners. _make_lock serialises creating / deleting entities.
         self._lock = threading.Lock()
         self._make_lock = threading.RLock()
-        self._writers: dict[str, Any] = {}  # vehicle id -> its Odometry DataWriter
-        self._topics: dict[str, str] = {}  # ROS topic name -> vehicle id (collisions)
-        self.bridged: dict[str, int] = {"odom": 0, "clock": 0, "cmd_vel": 0, "obstacles": 0}
+        self._mirrors: dict[tuple[str, str], _Mirror] = {}  # (fleet key, writer id) -> mirror
+        self._ros_names: dict[str, str] = {}  # ROS name -> the fleet key it stands for
+        self._dds_topics: dict[str, Any] = {}  # DDS topic name -> Topic
+        self._key_of_reader: dict[str, str] = {}  # DDS topic the bridge writes -> fleet key
+        self._key_of_writer: dict[str, str] = {}  # DDS topic the bridge reads -> fleet key
+        self.bridged: dict[str, int] = {"odom": 0, "shared": 0, "clock": 0, "obstacles": 0,
+                                        "metrics": 0, "status": 0, "cmd_vel": 0}
         self._yaw: dict[str, float] = {}  # vehicle id -> psi of its latest state (cmd_vel)
         self._cmd_readers: dict[str, Any] = {}  # external leader id -> its Twist DataReader
         self._cmd_pubs: dict[str, Any] = {}
         self.dropped: dict[str, int] = {}
         self.incompatible = 0
+        self.strength_changes = 0
         self._ratelog = RateLimitedLog(log)
         self._on_done = on_done
-        self._Policy, self._Qos = Policy, Qos
         self._Listener = Listener
         self.participant = DomainParticipant(domain)
-        reliable = Policy.Reliability.Reliable(duration(seconds=1))
-        xcdr1 = Policy.DataRepresentation(use_cdrv0_representation=True)
-        history = Policy.History.KeepLast(depth)
-        self.latched_qos = latched_qos(depth)
-        self.volatile_qos = Qos(reliable, Policy.Durability.Volatile, history, xcdr1)
         # cmd_vel: the latest command wins; BEST_EFFORT is compatible with every writer (a
         # teleop on sensor-data QoS as well as rclpy's RELIABLE default)
         self.command_qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile,
                                Policy.History.KeepLast(1), Policy.IgnoreLocal.Participant)
-        self._clock = self._writer("/clock", ros_types.Clock, self.volatile_qos)
-        self._obstacles = self._writer(f"/zfleet/{ros_token(fleet)}/obstacles",
-                                       ros_types.MarkerArray, latched_qos(1))
         self.node = Node(session, "bridge-dds")
-        self._state_sub = self.node.subscriber(self.keys.state("*"), VehicleState,
-                                               topic_profile({}, "state"), self._on_state)
-        self._clock_sub = self.node.subscriber(self.keys.clock, ClockTick,
-                                               topic_profile({}, "clock"), self._on_clock)
+        self.reflection = DdsReflection(self.participant, self.node, self._fleet_key_of,
+                                        str(session.info.zid()), self._ratelog)
+        self.routes = routes(fleet, self.keys, ros_types, ros_types_extra)
+        for r in self.routes:
+            if "*" not in r.pattern:  # one key: its DDS topic is known before any writer
+                self._map_topic(r, r.pattern)
+        self._adopt_writers(session)
+        self._relays = [
+            RelaySubscriber(self.node, r.pattern, r.msg_type, r.profile,
+                            on_writer=lambda w, k, q, up, r=r: self._on_fleet_writer(r, w, k, q,
+                                                                                     up),
+                            info_callback=lambda m, info, r=r: self._relay(r, m, info))
+            for r in self.routes]
         self.node.subscriber(self.keys.status, WorldStatus, LATCHED, self._on_status)
-        self.node.subscriber(self.keys.obstacles, Obstacles, LATCHED, self._on_obstacles)
         self.node.subscriber(self.keys.scenario, ScenarioSummary, LATCHED, self._on_scenario)
 
     # ---- DDS side ----------------------------------------------------------------------------
-    def _writer(self, ros_name: str, tp: type, qos: Any) -> Any:
-        from cyclonedds.pub import DataWriter
+    def _topic(self, name: str, tp: Any) -> Any:
         from cyclonedds.topic import Topic
 
+        topic = self._dds_topics.get(name)
+        if topic is None:
+            topic = self._dds_topics[name] = Topic(self.participant, name, tp)
+        return topic
+
+    def _writer(self, ros_name: str, tp: Any, qos: Any) -> Any:
+        from cyclonedds.pub import DataWriter
+
         name = dds_topic(ros_name)
-        topic: Any = Topic(self.participant, name, tp)
         # the name is bound here: during DataWriter() the entity is not registered yet, and
         # the listener may already run (a reader that was there first)
         listener = self._Listener(on_offered_incompatible_qos=lambda _w, status, n=name:
                                   self._on_incompatible(n, status))
-        return DataWriter(self.participant, topic, qos, listener=listener)
+        return DataWriter(self.participant, self._topic(name, tp), qos, listener=listener)
 
     def _on_incompatible(self, topic: str, status: Any) -> None:
         with self._lock:
@@ -250,34 +252,120 @@ class DdsBridge:
             self.dropped[what] = self.dropped.get(what, 0) + 1
         self._ratelog.warning(f"drop-{what}", "%s not bridged: %s", what, exc)
 
-    # ---- fleet side --------------------------------------------------------------------------
-    def _odom_writer(self, vid: str) -> Any:
-        w = self._writers.get(vid)
-        if w is not None:
-            return w
+    def _fleet_key_of(self, role: str, topic: str) -> str | None:
+        with self._lock:
+            return (self._key_of_reader if role == "r" else self._key_of_writer).get(topic)
+
+    # ---- fleet -> DDS ------------------------------------------------------------------------
+    def _map_topic(self, route: Route, key: str) -> str:
+        """The ROS name of fleet ``key``; ValueError if another key already has it (two ids
+        that become one ROS name are refused, not merged)."""
+        name = route.ros_name(key)
+        with self._lock:
+            other = self._ros_names.setdefault(name, key)
+            fresh = dds_topic(name) not in self._key_of_reader
+            self._key_of_reader.setdefault(dds_topic(name), key)
+        if other != key:
+            raise ValueError(f"fleet keys {other!r} and {key!r} are both {name} in ROS 2 names")
+        if fresh:
+            self.reflection.refresh()
+        return name
+
+    def _mirror(self, route: Route, key: str, writer: str, profile: QoSProfile | None) -> _Mirror:
+        """The DDS writer of fleet ``writer`` on ``key``, made (or remade, when the profile the
+        writer announced differs from the one assumed) with that writer's QoS."""
+        m = self._mirrors.get((key, writer))
+        if m is not None and (profile is None or (profile == m.profile and not m.provisional)):
+            return m
         with self._make_lock:
-            w = self._writers.get(vid)
-            if w is None:
-                name = odom_topic(self.fleet, vid)
-                other = self._topics.setdefault(name, vid)
-                if other != vid:
-                    raise ValueError(f"vehicle ids {other!r} and {vid!r} are both {name} in "
-                                     "ROS 2 names")
-                w = self._writer(name, self.types.Odometry, self.latched_qos)
-                self._writers[vid] = w
-                log.info("bridging %s -> %s (nav_msgs/Odometry)", self.keys.state(vid), name)
-        return w
+            m = self._mirrors.get((key, writer))
+            if m is not None and (profile is None or profile == m.profile):
+                if profile is not None:
+                    m.provisional = False
+                return m
+            if m is None and profile is None and writer:
+                # a zfleet writer whose token has not come yet: its QoS (ownership above all)
+                # is unknown, and DDS too delivers nothing of a writer before discovering it
+                raise Undiscovered(f"{key}: writer {writer} not discovered yet")
+            if m is None and len(self._mirrors) >= MAX_DDS_WRITERS:
+                raise ValueError(f"{MAX_DDS_WRITERS} DDS writers already: {key} of {writer}")
+            name = self._map_topic(route, key)
+            q = profile if profile is not None else route.profile
+            depth = route.depth if route.depth is not None else self.depth
+            w = self._writer(name, route.ros_type, to_dds(q, depth, latched=route.latched))
+            old, fresh = m, _Mirror(route, w, q, provisional=profile is None)
+            with self._lock:
+                self._mirrors[(key, writer)] = fresh
+            log.info("bridging %s (writer %s, %s) -> %s", key, writer or "anonymous",
+                     q.to_token(), name)
+        del old  # the DDS writer it replaces goes with its last reference
+        return fresh
 
+    def _adopt_writers(self, session: Any) -> None:
+        """Mirror the fleet writers there already are, from one discovery query, before the
+        readers are declared: their samples then never race their tokens."""
+        from .introspect import snapshot
+
+        try:
+            graph = snapshot(session, f"{self.keys.root}/**", timeout=JOIN_QUERY_S, attempts=1)
+        except Exception as exc:
+            self._ratelog.warning("adopt", "discovery query failed: %r", exc)
+            return
+        for r in self.routes:
+            for w in graph.writers(r.pattern):
+                self._on_fleet_writer(r, w.entity, w.key, w.qos, True)
+
+    def _on_fleet_writer(self, route: Route, writer: str, key: str, profile: QoSProfile,
+                         up: bool) -> None:
+        """A fleet writer's discovery token came (make its DDS writer now, so DDS readers see
+        the topic before the first sample) or went. An EXCLUSIVE writer's DDS writer goes with
+        it (DDS readers hand ownership over); a SHARED one stays, keeping its latched history
+        for late joiners."""
+        try:
+            if up:
+                self._mirror(route, key, writer, profile)
+                return
+            with self._make_lock:
+                with self._lock:
+                    m = self._mirrors.get((key, writer))
+                    if m is None or m.profile.ownership is not Ownership.EXCLUSIVE:
+                        return
+                    del self._mirrors[(key, writer)]
+                del m  # the DDS writer goes with its last reference, outside _lock
+        except Exception as exc:
+            self._drop(route.what, exc)
+
+    def _relay(self, route: Route, msg: Any, info: Any) -> None:
+        if route.what == "odom":
+            self._yaw[msg.id] = msg.euler[2]
+        try:
+            m = self._mirror(route, info.key, info.writer, None)
+            if (m.profile.ownership is Ownership.EXCLUSIVE and info.strength != m.strength):
+                self._set_strength(m, info.strength)
+            m.writer.write(route.convert(msg))
+        except Undiscovered as exc:
+            self._drop("undiscovered", exc)
+            return
+        except Exception as exc:  # a DDS write error must not reach Zenoh's thread
+            self._drop(route.what, exc)
+            return
+        with self._lock:
+            self.bridged[route.what] += 1
+
+    def _set_strength(self, m: _Mirror, strength: int) -> None:
+        """The fleet writer changed its strength at run time (its samples say so): so does its
+        DDS writer (OWNERSHIP_STRENGTH is changeable in DDS)."""
+        from cyclonedds.core import Policy, Qos
+
+        m.writer.set_qos(Qos(Policy.OwnershipStrength(strength)))
+        m.strength = strength
+        with self._lock:
+            self.strength_changes += 1
+
+    # ---- DDS -> fleet ------------------------------------------------------------------------
     def _on_scenario(self, summary: ScenarioSummary, _key: str) -> None:
-        from cyclonedds.core import Listener
         from cyclonedds.sub import DataReader
-        from cyclonedds.topic import Topic
 
-        for vid, _kind, _role in summary.vehicles:  # ROS sees the topics before tick 0
-            try:
-                self._odom_writer(vid)
-            except Exception as exc:
-                self._drop("odom", exc)
         for vid in external_leaders(summary):
             with self._make_lock:
                 if vid in self._cmd_readers:
@@ -285,10 +373,14 @@ class DdsBridge:
                 name = cmd_vel_topic(self.fleet, vid)
                 self._cmd_pubs[vid] = self.node.publisher(self.keys.external(vid),
                                                           topic_profile({}, "external"))
-                topic = Topic(self.participant, dds_topic(name), self.types.Twist)
+                topic = self._topic(dds_topic(name), self.types.Twist)
                 self._cmd_readers[vid] = DataReader(
                     self.participant, topic, self.command_qos,
-                    listener=Listener(on_data_available=lambda r, v=vid: self._on_twist(v, r)))
+                    listener=self._Listener(on_data_available=lambda r, v=vid:
+                                            self._on_twist(v, r)))
+                with self._lock:
+                    self._key_of_writer[dds_topic(name)] = self.keys.external(vid)
+            self.reflection.refresh()
             log.info("bridging %s (geometry_msgs/Twist) -> %s", name, self.keys.external(vid))
 
     def _on_twist(self, vid: str, reader: Any) -> None:
@@ -299,6 +391,7 @@ class DdsBridge:
         except Exception as exc:
             self._drop("cmd_vel", exc)
             return
+        samples = [s for s in samples if hasattr(s, "linear")]  # not an InvalidSample
         for tw in samples[-1:]:  # the latest command wins (older ones in this batch: dropped)
             try:
                 lin = tw.linear
@@ -315,67 +408,49 @@ class DdsBridge:
                 self.dropped["cmd_vel_superseded"] = (self.dropped.get("cmd_vel_superseded", 0)
                                                       + len(samples) - 1)
 
-    def _on_state(self, state: VehicleState, _key: str) -> None:
-        self._yaw[state.id] = state.euler[2]
-        try:
-            self._odom_writer(state.id).write(odometry(state, self.types))
-        except Exception as exc:  # a DDS write error must not reach Zenoh's thread
-            self._drop("odom", exc)
-            return
-        with self._lock:
-            self.bridged["odom"] += 1
-
-    def _on_clock(self, tick: ClockTick, _key: str) -> None:
-        sec, nsec = rosframes.stamp(tick.t)
-        try:
-            self._clock.write(self.types.Clock(clock=self.types.Time(sec=sec, nanosec=nsec)))
-        except Exception as exc:
-            self._drop("clock", exc)
-            return
-        with self._lock:
-            self.bridged["clock"] += 1
-
-    def _on_obstacles(self, obs: Obstacles, _key: str) -> None:
-        try:
-            self._obstacles.write(markers(obs, self.types))
-        except Exception as exc:
-            self._drop("obstacles", exc)
-            return
-        with self._lock:
-            self.bridged["obstacles"] += 1
-
     def _on_status(self, status: WorldStatus, _key: str) -> None:
         if status.state in ("done", "failed") and self._on_done is not None:
             self._on_done()
 
     # ---- counters and shutdown ---------------------------------------------------------------
     def stats(self) -> dict[str, Any]:
-        """Counters: bridged and dropped per topic, Zenoh-side losses, incompatible readers."""
+        """Counters: bridged and dropped per topic (``zenoh_lost_<what>``: sequence gaps the
+        bridge's Zenoh readers saw), incompatible DDS readers, the fleet-side QoS events of the
+        bridge's readers, DDS writers, the DDS endpoints shown in zfleet's discovery."""
         with self._lock:
             dropped = dict(self.dropped)
+            vehicles = sorted({FleetKeys.last_chunk(k) for k, _w in self._mirrors
+                               if self._mirrors[(k, _w)].route.what == "odom"})
             out: dict[str, Any] = {"bridged": dict(self.bridged), "incompatible":
-                                   self.incompatible, "vehicles": sorted(self._writers)}
-        lost = self._state_sub.samples_lost + self._clock_sub.samples_lost
-        decode = self.node.counters.get("decode_errors")
-        if lost:
-            dropped["zenoh_lost"] = lost
-        if decode:
-            dropped["decode_errors"] = decode
+                                   self.incompatible, "vehicles": vehicles,
+                                   "dds_writers": len(self._mirrors),
+                                   "strength_changes": self.strength_changes}
+        for r, sub in zip(self.routes, self._relays, strict=True):
+            if sub.samples_lost:
+                dropped[f"zenoh_lost_{r.what}"] = sub.samples_lost
+        for name in ("decode_errors", "incompatible_qos"):
+            n = self.node.counters.get(name)
+            if n:
+                dropped[name] = n
         out["dropped"] = dropped
+        out["dds_endpoints"] = len(self.reflection.announced)
         return out
 
     def close(self) -> None:
-        """Stop the DDS readers (no more commands in), then the fleet side, then the DDS
-        writers (idempotent). Cyclone deletes an entity with its last reference, and a delete
-        waits for that entity's listener: never under ``_lock``, which listeners take."""
+        """Stop DDS discovery and the DDS readers (no more commands in), then the fleet side,
+        then the DDS writers (idempotent). Cyclone deletes an entity with its last reference,
+        and a delete waits for that entity's listener: never under ``_lock``, which listeners
+        take."""
+        self.reflection.close()
         with self._make_lock:
             readers, self._cmd_readers = list(self._cmd_readers.values()), {}
         readers.clear()
         self.node.close()
         with self._make_lock:
-            writers, self._writers = list(self._writers.values()), {}
-        writers.clear()
-        self._clock = self._obstacles = None
+            with self._lock:
+                mirrors, self._mirrors = list(self._mirrors.values()), {}
+        mirrors.clear()
+        self._dds_topics = {}
         self.participant = None  # type: ignore[assignment]  # closed: DDS entities released
 
 

@@ -161,9 +161,13 @@ def test_an_rclpy_node_gets_the_fleets_states_as_odometry(tmp_path: Path,
     # gap: what it did not bridge is in `dropped`, never missing silently. (It may join after
     # tick 0, so the sum is at most, not exactly, 3000.)
     seen = (stats["bridged"]["odom"] + stats["bridged"]["clock"]
-            + stats["dropped"].get("zenoh_lost", 0))
+            + stats["dropped"].get("zenoh_lost_odom", 0)
+            + stats["dropped"].get("zenoh_lost_clock", 0))
     assert 2000 <= seen <= 5 * 600, stats
-    assert set(stats["dropped"]) <= {"zenoh_lost"}, stats
+    assert all(k.startswith("zenoh_lost_") for k in stats["dropped"]), stats
+    # the shared states, metrics and status went to DDS too (docs/INTEROP.md's table)
+    assert stats["bridged"]["shared"] >= 1000 and stats["bridged"]["status"] >= 2, stats
+    assert stats["bridged"]["metrics"] >= 100, stats
     # the probe's second reader asks a 1 ms deadline of auv1's odometry, which the bridge does
     # not offer: no data, an event on both sides, and the bridge's log names the topic
     assert stats["incompatible"] >= 1, stats
