@@ -189,14 +189,25 @@ class DdsReflection:
             for role, topic in (("r", BuiltinTopicDcpsSubscription),
                                 ("w", BuiltinTopicDcpsPublication))]
 
+        for role, reader in zip(("r", "w"), self._readers, strict=True):
+            self._on_data(role, reader)  # what came while the readers were being made
+
     def _on_data(self, role: str, reader: Any) -> None:
+        if reader is None:  # a listener run inside the reader's construction: drained after
+            return
+        while True:
+            try:
+                samples = reader.take(64)
+            except Exception as exc:
+                self._ratelog.warning("dds-discovery", "DDS discovery read failed: %r", exc)
+                return
+            if not samples:
+                return
+            self._handle(role, samples)
+
+    def _handle(self, role: str, samples: list[Any]) -> None:
         from cyclonedds.core import InstanceState
 
-        try:
-            samples = reader.take(64)
-        except Exception as exc:
-            self._ratelog.warning("dds-discovery", "DDS discovery read failed: %r", exc)
-            return
         for s in samples:
             info = getattr(s, "sample_info", None)
             alive = info is None or info.instance_state == InstanceState.Alive

@@ -386,7 +386,7 @@ def test_a_plain_cyclonedds_participant_reads_the_clock_and_an_incompatible_one_
     assert p_out.strip(), p_err[-3000:]
     got = json.loads(p_out.strip().splitlines()[-1])
     clock = got["ok"]
-    assert len(clock) >= 100, (got, p_err[-2000:], b_err[-2000:])
+    assert len(clock) >= 100, (got, stats, p_err[-2000:], b_err[-2000:])
     assert clock == sorted(clock) and clock[-1] - clock[0] > 2.0, clock[:5]
     assert got["strict_samples"] == 0 and got["strict_incompatible"] >= 1, got
     assert stats["incompatible"] >= 1, stats
