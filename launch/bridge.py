@@ -34,6 +34,7 @@ import logging
 import os
 import sys
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -77,6 +78,8 @@ DEFAULT_DEPTH = 10
 MAX_DDS_WRITERS = 1024
 # How long the bridge's start-up discovery query waits for the fleet's writer tokens (s).
 JOIN_QUERY_S = 1.0
+# How long the router has to show the bridge's ext/<id> writers before they count as refused.
+GRANT_CHECK_S = 5.0
 
 
 def external_leaders(summary: ScenarioSummary) -> list[str]:
@@ -165,7 +168,7 @@ class DdsBridge:
     """
 
     def __init__(self, session: Any, fleet: str, domain: int, depth: int = DEFAULT_DEPTH,
-                 on_done: Any = None) -> None:
+                 on_done: Any = None, probe_session: Callable[[], Any] | None = None) -> None:
         os.environ["CYCLONEDDS_URI"] = cyclone_uri(os.environ.get("CYCLONEDDS_URI"))
         from cyclonedds.core import Listener, Policy, Qos
         from cyclonedds.domain import DomainParticipant
@@ -196,6 +199,10 @@ class DdsBridge:
         self.dropped: dict[str, int] = {}
         self.incompatible = 0
         self.strength_changes = 0
+        # a second session with the bridge's identity, asked whether the router accepted the
+        # bridge's ext/<id> writers (under --secure the ACL may refuse them: check_grants)
+        self._probe_session = probe_session
+        self.refused: set[str] = set()  # external leaders the router refuses the bridge
         self._ratelog = RateLimitedLog(log)
         self._on_done = on_done
         self._Listener = Listener
@@ -382,10 +389,44 @@ class DdsBridge:
                     self._key_of_writer[dds_topic(name)] = self.keys.external(vid)
             self.reflection.refresh()
             log.info("bridging %s (geometry_msgs/Twist) -> %s", name, self.keys.external(vid))
+        if self._cmd_pubs and self._probe_session is not None:
+            threading.Thread(target=self.check_grants, name="bridge-grants", daemon=True).start()
+
+    def check_grants(self, timeout: float = GRANT_CHECK_S) -> set[str]:
+        """The external leaders whose ``ext/<id>`` writer the router does not show to the fleet
+        after ``timeout`` s: under ``--secure`` a bridge identity without that grant (acl.py)
+        is refused at the router, which drops its puts without telling it. Asked from a second
+        session (the first one sees its own tokens whatever the router did); each refusal is
+        logged once and counted, and each command for a refused leader is counted in
+        ``dropped.refused``."""
+        from .introspect import snapshot
+
+        with self._make_lock:
+            pubs = dict(self._cmd_pubs)
+        try:
+            probe = self._probe_session()  # type: ignore[misc]
+        except Exception as exc:
+            self._ratelog.warning("grant", "cannot open a session to check the grants: %r", exc)
+            return set()
+        try:
+            missing = set(pubs)
+            end = time.monotonic() + timeout
+            while missing and time.monotonic() < end:
+                graph = snapshot(probe, self.keys.external("*"), timeout=0.5, attempts=1)
+                seen = {e.entity for e in graph.writers(self.keys.external("*"))}
+                missing = {v for v in missing if pubs[v].id not in seen}
+        finally:
+            probe.close()
+        for vid in sorted(missing - self.refused):
+            log.warning("the router refuses the bridge's writer on %s: its identity has no grant "
+                        "for leader %s (mark it external = true in the scenario; "
+                        "docs/SECURITY.md); its cmd_vel is counted in dropped.refused",
+                        self.keys.external(vid), vid)
+        with self._lock:
+            self.refused |= missing
+        return missing
 
     def _on_twist(self, vid: str, reader: Any) -> None:
-        import time
-
         try:
             samples = reader.take(16)
         except Exception as exc:
@@ -402,7 +443,10 @@ class DdsBridge:
                 self._drop("cmd_vel", exc)
                 continue
             with self._lock:
-                self.bridged["cmd_vel"] += 1
+                if vid in self.refused:  # sent, and dropped by the router
+                    self.dropped["refused"] = self.dropped.get("refused", 0) + 1
+                else:
+                    self.bridged["cmd_vel"] += 1
         if len(samples) > 1:
             with self._lock:
                 self.dropped["cmd_vel_superseded"] = (self.dropped.get("cmd_vel_superseded", 0)
@@ -424,7 +468,8 @@ class DdsBridge:
             out: dict[str, Any] = {"bridged": dict(self.bridged), "incompatible":
                                    self.incompatible, "vehicles": vehicles,
                                    "dds_writers": len(self._mirrors),
-                                   "strength_changes": self.strength_changes}
+                                   "strength_changes": self.strength_changes,
+                                   "refused": sorted(self.refused)}
         for r, sub in zip(self.routes, self._relays, strict=True):
             if sub.samples_lost:
                 dropped[f"zenoh_lost_{r.what}"] = sub.samples_lost
@@ -479,7 +524,8 @@ def cmd_bridge_dds(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     session = _session(args)
     bridge = DdsBridge(session, args.fleet, domain, args.depth,
-                       on_done=done.set if args.exit_on_done else None)
+                       on_done=done.set if args.exit_on_done else None,
+                       probe_session=lambda: _session(args))
     print(f"zfleet bridge dds: fleet {args.fleet!r} on DDS domain {domain}", file=sys.stderr,
           flush=True)
     try:

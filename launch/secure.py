@@ -97,15 +97,17 @@ class SecureFleet:
     @classmethod
     def create(cls, folder: Path, fleet: str, agent_ids: Iterable[str],
                listen: Sequence[str] = (), observers: Sequence[str] = (OBSERVER_CN,),
-               extra_sans: Sequence[str] = (), mtls: bool = True) -> SecureFleet:
-        """Make the CA, certificates and configs in ``folder`` for fleet ``fleet``."""
+               extra_sans: Sequence[str] = (), mtls: bool = True,
+               external: Iterable[str] = ()) -> SecureFleet:
+        """Make the CA, certificates and configs in ``folder`` for fleet ``fleet``
+        (``external``: the leaders the DDS bridge may drive)."""
         endpoints = list(listen) or [f"tls/{DEFAULT_HOST}:{free_port()}"]
         bad = [ep for ep in endpoints if not ep.startswith(("tls/", "quic/"))]
         if bad:
             raise SecureSetupError(f"--secure needs tls/ (or quic/) endpoints, got {bad}")
         folder.mkdir(parents=True, exist_ok=True)
         keys = FleetKeys(fleet)
-        principals = fleet_principals(keys, agent_ids, observers)
+        principals = fleet_principals(keys, agent_ids, observers, external=external)
         ca = make_ca(folder)
         sans = ["DNS:router", "DNS:localhost", f"IP:{DEFAULT_HOST}", *extra_sans]
         rcert, rkey = issue(folder, "router", "router", ca, server=True, sans=sans)
@@ -145,4 +147,5 @@ class SecureFleet:
 def for_scenario(sc: Any, out_dir: Path, listen: Sequence[str] = ()) -> SecureFleet:
     """A :class:`SecureFleet` for a launch scenario, in ``<out_dir>/secure``."""
     return SecureFleet.create(out_dir / "secure", str(sc.fleet), [v.id for v in sc.vehicles],
-                              listen)
+                              listen, external=[v.id for v in sc.vehicles
+                                                if v.external])

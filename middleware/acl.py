@@ -12,6 +12,8 @@ Model (default deny, explicit allow; see docs/SECURITY.md):
   agent ``<id>`` owns ``cmd/<id>``, ``shared/<id>``, ``diag/<id>``, ``sync/<id>`` and
   ``alive/agent/<id>``;
   an observer owns nothing; the operator (``zfleet chaos``) owns ``control/chaos`` only;
+  the DDS bridge (``zfleet bridge dds``) owns ``ext/<id>`` of the leaders the scenario marks
+  ``external = true``, and nothing else;
 * discovery is access-controlled like data: a principal may declare QoS discovery tokens
   (``@zfqos/<key>/<w|r>/<qos>/<entity>``, middleware/discovery.py) as a *writer* (``w``) only
   for the keys it may write, and as a *reader* (``r``) for the fleet's keys, which everyone may
@@ -42,6 +44,10 @@ TOKEN_INGRESS = ("liveliness_token",)
 WORLD_CN = "world"
 OBSERVER_CN = "observer"
 OPERATOR_CN = "operator"  # `zfleet chaos --zenoh-config <run>/secure/zenoh-operator.json5`
+# `zfleet bridge dds --zenoh-config <run>/secure/zenoh-bridge.json5`: writes ext/<id> of the
+# leaders the scenario marks external, nothing else
+BRIDGE_CN = "bridge"
+BRIDGE_NODES = ("bridge-dds",)
 
 
 def agent_cn(agent_id: str) -> str:
@@ -75,9 +81,10 @@ TOOL_NODES = ("observer", "topic-echo", "topic-list", "topic-info", "topic-hz", 
 
 def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
                      observers: Sequence[str] = (OBSERVER_CN,),
-                     usernames: bool = False) -> list[Principal]:
+                     usernames: bool = False, external: Iterable[str] = ()) -> list[Principal]:
     """The world, one principal per agent, the operator who may inject faults
-    (``control/chaos``) and read-only observers, for fleet ``keys``."""
+    (``control/chaos``), the DDS bridge (``ext/<id>`` of the ``external`` leaders only) and
+    read-only observers, for fleet ``keys``."""
     world = Principal(WORLD_CN, writes=(f"{keys.root}/world/**", keys.state("*"), keys.metrics),
                       tokens=(keys.world_alive,), nodes=("world",),
                       username=WORLD_CN if usernames else None, role="world")
@@ -90,6 +97,10 @@ def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
                              username=cn if usernames else None, role="agent"))
     out.append(Principal(OPERATOR_CN, writes=(keys.chaos,), nodes=("chaos", "topic-pub"),
                          username=OPERATOR_CN if usernames else None, role="operator"))
+    out.append(Principal(BRIDGE_CN, writes=tuple(keys.external(check_name(i, "leader id"))
+                                                 for i in external),
+                         nodes=BRIDGE_NODES, username=BRIDGE_CN if usernames else None,
+                         role="bridge"))
     for name in observers:
         out.append(Principal(check_name(name, "observer name"), nodes=TOOL_NODES,
                              username=name if usernames else None, role="observer"))

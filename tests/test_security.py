@@ -35,7 +35,7 @@ IDS = ["uav1", "auv1", "auv2"]
 @pytest.mark.unit
 def test_acl_model() -> None:
     ps = {p.name: p for p in fleet_principals(KEYS, IDS)}
-    assert set(ps) == {"world", "observer", "operator", *(agent_cn(i) for i in IDS)}
+    assert set(ps) == {"world", "observer", "operator", "bridge", *(agent_cn(i) for i in IDS)}
     # only the operator (zfleet chaos) may inject faults, and it may do nothing else
     assert [n for n, p in ps.items() if may_put(p, KEYS.chaos)] == ["operator"]
     assert not any(may_put(ps["operator"], k) for k in (KEYS.cmd("auv1"), KEYS.clock,
