@@ -36,27 +36,21 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
-    ClockTick,
-    MetricsSample,
-    Obstacles,
     ScenarioSummary,
-    SharedState,
-    VehicleState,
     VelocityCommand,
     WorldStatus,
 )
 from zfleet.middleware.qos import LATCHED, Ownership, QoSProfile, topic_profile
 from zfleet.middleware.ratelimit import RateLimitedLog
 
-from . import bridge_msgs as bm
 from . import rosframes
 from .bridge_msgs import cmd_vel_topic, dds_topic, markers, odom_topic, odometry, ros_token
 from .bridge_qos import DdsReflection, RelaySubscriber, latched_qos, to_dds
+from .bridge_routes import Mirror, Route, Undiscovered, external_leaders, routes
 
 __all__ = ["DdsBridge", "cmd_vel_topic", "cyclone_uri", "dds_topic", "external_leaders",
            "latched_qos", "markers", "odom_topic", "odometry", "ros_token"]
@@ -82,81 +76,10 @@ JOIN_QUERY_S = 1.0
 GRANT_CHECK_S = 5.0
 
 
-def external_leaders(summary: ScenarioSummary) -> list[str]:
-    """The leaders of a running scenario that are driven from outside (``external = true`` in
-    the scenario TOML the world publishes)."""
-    import tomllib
-
-    try:
-        vehicles = tomllib.loads(summary.toml).get("vehicles", [])
-    except tomllib.TOMLDecodeError:
-        return []
-    return [str(v["id"]) for v in vehicles if isinstance(v, dict) and v.get("external") is True
-            and v.get("role") == "leader" and "id" in v]
-
-
 def cyclone_uri(user: str | None) -> str:
     """CYCLONEDDS_URI for the bridge: the Fast DDS compatibility default first, then the
     user's own configuration (later sources override earlier ones)."""
     return f"{CYCLONE_DEFAULTS},{user}" if user else CYCLONE_DEFAULTS
-
-
-@dataclass(frozen=True)
-class Route:
-    """One fleet topic mapped to DDS: the fleet key expression it reads, the profile of the
-    bridge's Zenoh reader (also the QoS assumed for a writer not discovered yet), the ROS name
-    of a fleet key, the ROS type, the conversion, and whether the bridge latches it
-    (TRANSIENT_LOCAL, ``depth`` samples; None: ``--depth``)."""
-
-    what: str
-    pattern: str
-    msg_type: type
-    profile: QoSProfile
-    ros_name: Callable[[str], str]
-    ros_type: Any
-    convert: Callable[[Any], Any]
-    latched: bool = False
-    depth: int | None = None
-
-
-def routes(fleet: str, keys: FleetKeys, types: Any, extra: Any) -> list[Route]:
-    """The fleet -> DDS table (docs/INTEROP.md)."""
-    last = FleetKeys.last_chunk
-    q = topic_profile
-    return [
-        Route("odom", keys.state("*"), VehicleState, q({}, "state"),
-              lambda k: bm.odom_topic(fleet, last(k)), types.Odometry,
-              lambda m: bm.odometry(m, types), latched=True),
-        Route("shared", keys.shared("*"), SharedState, q({}, "shared"),
-              lambda k: bm.vehicle_topic(fleet, last(k), "shared"), types.Odometry,
-              lambda m: bm.shared_odometry(m, types)),
-        Route("clock", keys.clock, ClockTick, q({}, "clock"), lambda _k: "/clock", types.Clock,
-              lambda m: types.Clock(clock=types.Time(*rosframes.stamp(m.t)))),
-        Route("obstacles", keys.obstacles, Obstacles, LATCHED,
-              lambda _k: bm.fleet_topic(fleet, "obstacles"), types.MarkerArray,
-              lambda m: bm.markers(m, types), latched=True, depth=1),
-        Route("metrics", keys.metrics, MetricsSample, q({}, "metrics"),
-              lambda _k: bm.fleet_topic(fleet, "metrics"), extra.DiagnosticArray,
-              lambda m: bm.metrics_diagnostics(fleet, m, extra, types)),
-        Route("status", keys.status, WorldStatus, LATCHED,
-              lambda _k: bm.fleet_topic(fleet, "status"), extra.DiagnosticArray,
-              lambda m: bm.status_diagnostics(fleet, m, extra, types), latched=True, depth=1),
-    ]
-
-
-class Undiscovered(Exception):
-    """A sample of a fleet writer whose discovery token has not been seen."""
-
-
-class _Mirror:
-    """The DDS writer of one fleet writer on one key, and the profile it mirrors."""
-
-    __slots__ = ("profile", "provisional", "route", "strength", "writer")
-
-    def __init__(self, route: Route, writer: Any, profile: QoSProfile, provisional: bool) -> None:
-        self.route, self.writer, self.profile = route, writer, profile
-        self.provisional = provisional  # made before the fleet writer's token was seen
-        self.strength = profile.ownership_strength
 
 
 class DdsBridge:
@@ -186,7 +109,7 @@ class DdsBridge:
         # waits for running listeners. _make_lock serialises creating / deleting entities.
         self._lock = threading.Lock()
         self._make_lock = threading.RLock()
-        self._mirrors: dict[tuple[str, str], _Mirror] = {}  # (fleet key, writer id) -> mirror
+        self._mirrors: dict[tuple[str, str], Mirror] = {}  # (fleet key, writer id) -> mirror
         self._ros_names: dict[str, str] = {}  # ROS name -> the fleet key it stands for
         self._dds_topics: dict[str, Any] = {}  # DDS topic name -> Topic
         self._key_of_reader: dict[str, str] = {}  # DDS topic the bridge writes -> fleet key
@@ -278,7 +201,7 @@ class DdsBridge:
             self.reflection.refresh()
         return name
 
-    def _mirror(self, route: Route, key: str, writer: str, profile: QoSProfile | None) -> _Mirror:
+    def _mirror(self, route: Route, key: str, writer: str, profile: QoSProfile | None) -> Mirror:
         """The DDS writer of fleet ``writer`` on ``key``, made (or remade, when the profile the
         writer announced differs from the one assumed) with that writer's QoS."""
         m = self._mirrors.get((key, writer))
@@ -300,7 +223,7 @@ class DdsBridge:
             q = profile if profile is not None else route.profile
             depth = route.depth if route.depth is not None else self.depth
             w = self._writer(name, route.ros_type, to_dds(q, depth, latched=route.latched))
-            old, fresh = m, _Mirror(route, w, q, provisional=profile is None)
+            old, fresh = m, Mirror(route, w, q, provisional=profile is None)
             with self._lock:
                 self._mirrors[(key, writer)] = fresh
             log.info("bridging %s (writer %s, %s) -> %s", key, writer or "anonymous",
@@ -359,7 +282,7 @@ class DdsBridge:
         with self._lock:
             self.bridged[route.what] += 1
 
-    def _set_strength(self, m: _Mirror, strength: int) -> None:
+    def _set_strength(self, m: Mirror, strength: int) -> None:
         """The fleet writer changed its strength at run time (its samples say so): so does its
         DDS writer (OWNERSHIP_STRENGTH is changeable in DDS)."""
         from cyclonedds.core import Policy, Qos

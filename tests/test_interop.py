@@ -167,7 +167,7 @@ def test_an_rclpy_node_gets_the_fleets_states_as_odometry(tmp_path: Path,
     assert all(k.startswith("zenoh_lost_") for k in stats["dropped"]), stats
     # the shared states, metrics and status went to DDS too (docs/INTEROP.md's table)
     assert stats["bridged"]["shared"] >= 1000 and stats["bridged"]["status"] >= 2, stats
-    assert stats["bridged"]["metrics"] >= 100, stats
+    assert stats["bridged"]["metrics"] >= 30, stats  # 10 Hz (world/server.py), 6 s
     # the probe's second reader asks a 1 ms deadline of auv1's odometry, which the bridge does
     # not offer: no data, an event on both sides, and the bridge's log names the topic
     assert stats["incompatible"] >= 1, stats
@@ -391,3 +391,52 @@ def test_a_plain_cyclonedds_participant_reads_the_clock_and_an_incompatible_one_
     assert got["strict_samples"] == 0 and got["strict_incompatible"] >= 1, got
     assert stats["incompatible"] >= 1, stats
     assert "rt/clock" in b_err and "cannot offer" in b_err, b_err[-2000:]
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.tuples(coords, coords, coords), st.tuples(coords, coords, coords), st.floats(0.0, 1e6),
+       st.sampled_from(["waiting", "running", "done", "failed"]),
+       st.floats(allow_nan=True, allow_infinity=True))
+def test_shared_states_metrics_and_status_are_ros_2s_cdr(pos, vel, t, state, err) -> None:
+    """The shared state (Odometry in map, no attitude) and the metrics / status
+    (DiagnosticArray) from launch/bridge_msgs.py decode in rclpy's typesupport to the values
+    the fleet sent, in ENU; a NaN metric survives as text."""
+    from diagnostic_msgs.msg import DiagnosticArray as RosDiagnosticArray
+    from nav_msgs.msg import Odometry as RosOdometry
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from zfleet.launch import ros_types, ros_types_extra
+    from zfleet.launch.bridge_msgs import (
+        UNKNOWN_VARIANCE,
+        metrics_diagnostics,
+        shared_odometry,
+        status_diagnostics,
+    )
+    from zfleet.middleware.messages import MetricsSample, SharedState, WorldStatus
+
+    o = shared_odometry(SharedState(k=1, t=t, id="auv1", position=pos, velocity=vel), ros_types)
+    r = deserialize_message(o.serialize(), RosOdometry)
+    p, v = r.pose.pose.position, r.twist.twist.linear
+    assert (p.x, p.y, p.z) == rosframes.ned_to_enu(pos)
+    assert (v.x, v.y, v.z) == rosframes.ned_to_enu(vel)
+    assert r.child_frame_id == "map" and r.pose.pose.orientation.w == 1.0
+    assert [r.pose.covariance[i * 7] for i in range(6)] == [0.0] * 3 + [UNKNOWN_VARIANCE] * 3
+    assert ros_types.Odometry.deserialize(serialize_message(r)) == o
+
+    m = metrics_diagnostics("f", MetricsSample(k=7, t=t, formation_error_m=err,
+                                               containment_error_m=1.5, min_separation_m=2.0,
+                                               min_clearance_m=float("inf")),
+                            ros_types_extra, ros_types)
+    rm = deserialize_message(m.serialize(), RosDiagnosticArray)
+    (status,) = rm.status
+    kv = {x.key: x.value for x in status.values}
+    assert status.name == "zfleet/f/metrics" and status.level == b"\x00"
+    assert kv["k"] == "7" and kv["min_clearance_m"] == "inf"
+    assert (math.isnan(err) and kv["formation_error_m"] == "nan") or float(
+        kv["formation_error_m"]) == err
+    s = status_diagnostics("f", WorldStatus(state=state, k=3, t=t, detail="x"), ros_types_extra,
+                           ros_types)
+    rs = deserialize_message(s.serialize(), RosDiagnosticArray).status[0]
+    assert rs.message == state and rs.level == (b"\x02" if state == "failed" else b"\x00")
+    assert ros_types_extra.DiagnosticArray.deserialize(serialize_message(
+        deserialize_message(s.serialize(), RosDiagnosticArray))) == s
