@@ -1,7 +1,7 @@
 """`zfleet bridge dds` against a direct DDS path, side by side in one run (issue 21).
 
-``python -m bench.bridge [--n 3000] [--rate 200] [--burst 20000]``: one DDS reader (CycloneDDS,
-this process) of nav_msgs/Odometry on two topics:
+``python -m bench.bridge [--n 3000] [--rate 200] [--burst 20000] [--rounds 3]``: one DDS
+reader (CycloneDDS, this process) of nav_msgs/Odometry on two topics:
 
 - direct: a CycloneDDS writer in another process writes Odometry (the bridge's QoS);
 - bridge: this process publishes VehicleState on Zenoh through a router (the world's
@@ -9,9 +9,9 @@ this process) of nav_msgs/Odometry on two topics:
 
 Each sample is stamped with CLOCK_MONOTONIC at the source (shared by the processes of one
 host); the one-way latency is receipt minus stamp. Prints p50 / p99 per path at ``--rate``
-Hz, the bridge's added latency, then a burst of ``--burst`` samples as fast as each source
-can: received / s at the reader and the share received. Everything on 127.0.0.1, a DDS domain
-of its own.
+Hz (``--rounds`` rounds, the paths alternating), the bridge's added latency, then a burst of
+``--burst`` samples as fast as each source can: received / s at the reader and the share
+received. Everything on 127.0.0.1, a DDS domain of its own.
 """
 
 from __future__ import annotations
@@ -109,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=3000, help="samples per path at --rate")
     ap.add_argument("--rate", type=float, default=200.0, help="Hz of the latency runs")
     ap.add_argument("--burst", type=int, default=20000, help="samples of the throughput runs")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="latency rounds, direct and bridge alternating")
     args = ap.parse_args(argv)
     domain = 230
     os.environ["CYCLONEDDS_URI"] = CYCLONE_LOOPBACK
@@ -166,7 +168,13 @@ def main(argv: list[str] | None = None) -> int:
             print("bench.bridge: no sample through the bridge in 30 s", file=sys.stderr)
             return 1
         results: dict[str, dict[str, float]] = {}
-        for label, n, rate in (("latency", args.n, args.rate), ("burst", args.burst, 0.0)):
+        # The latency runs alternate direct / bridge for --rounds rounds of n / rounds samples
+        # each, so a change of the machine's load hits both paths alike; the percentiles are
+        # over every sample of a path.
+        plan = [("latency", max(1, args.n // args.rounds), args.rate)] * args.rounds
+        plan.append(("burst", args.burst, 0.0))
+        pooled: dict[str, list[float]] = {}
+        for label, n, rate in plan:
             for path, source in (("direct", dds_source), ("bridge", zenoh_source)):
                 sink = sinks[path]
                 time.sleep(0.5)
@@ -175,18 +183,23 @@ def main(argv: list[str] | None = None) -> int:
                 source(n, rate)
                 _wait(lambda s=sink, n=n: len(s.lat) >= n, 10.0)
                 with sink.lock:
-                    lat = np.array(sink.lat) * 1e6
+                    lat_round = [x * 1e6 for x in sink.lat]
                     recv = list(sink.recv)
-                got = len(lat)
+                name = f"{label}/{path}"
+                pooled.setdefault(name, []).extend(lat_round)
+                lat = np.array(pooled[name])
+                got = len(lat_round)
                 span = (recv[-1] - recv[0]) if got > 1 else float("nan")
-                r = {"received": got, "sent": n, "p50_us": float(np.percentile(lat, 50)),
+                prev = results.get(name, {"received": 0, "sent": 0})
+                r = {"received": prev["received"] + got, "sent": prev["sent"] + n,
+                     "p50_us": float(np.percentile(lat, 50)),
                      "p99_us": float(np.percentile(lat, 99)),
                      "rate_per_s": got / span if span > 0 else float("nan"),
                      "wall_s": time.monotonic() - t0}
-                results[f"{label}/{path}"] = r
+                results[name] = r
                 print(f"{label:8} {path:7} received {got}/{n}  one-way p50 {r['p50_us']:8.1f} us"
-                      f"  p99 {r['p99_us']:8.1f} us  {r['rate_per_s']:9.0f} samples/s",
-                      flush=True)
+                      f"  p99 {r['p99_us']:8.1f} us  {r['rate_per_s']:9.0f} samples/s"
+                      + ("  (pooled so far)" if label == "latency" else ""), flush=True)
         # the bridge's own work per sample, in this process: VehicleState -> Odometry -> write
         from zfleet.launch import ros_types
         from zfleet.launch.bridge import latched_qos, odometry
