@@ -324,10 +324,13 @@ class DdsBridge:
         ``dropped.refused``."""
         from .introspect import snapshot
 
+        factory = self._probe_session
         with self._make_lock:
             pubs = dict(self._cmd_pubs)
+        if factory is None or not pubs:
+            return set()
         try:
-            probe = self._probe_session()  # type: ignore[misc]
+            probe = factory()
         except Exception as exc:
             self._ratelog.warning("grant", "cannot open a session to check the grants: %r", exc)
             return set()

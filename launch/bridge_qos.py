@@ -129,7 +129,7 @@ def from_dds(qos: Any, role: str) -> QoSProfile:
 WriterHook = Callable[[str, str, QoSProfile, bool], None]
 
 
-class RelaySubscriber(Subscriber):  # type: ignore[type-arg]
+class RelaySubscriber(Subscriber):
     """A reader that relays every fleet writer of its key: an EXCLUSIVE writer is taken like a
     SHARED one (no arbitration here: the bridge gives each fleet writer its own DDS writer, and
     DDS readers arbitrate by strength). ``on_writer(writer id, key, profile, up)`` is told of

@@ -106,6 +106,24 @@ def _dds_env(tmp: Path) -> dict[str, str]:
                 ROS_LOG_DIR=str(tmp / "roslog"), ZFLEET_RUNTIME_DIR=str(tmp / "registry"))
 
 
+def wait_bridge_ready(proc: subprocess.Popen, timeout: float = 90.0) -> None:
+    """Block until ``zfleet bridge dds`` says it is up (its first stderr line names the DDS
+    domain): on a loaded machine its start takes seconds, and a fixed sleep is a flaky test."""
+    import threading
+
+    ready = threading.Event()
+
+    def read() -> None:
+        for line in proc.stderr:  # type: ignore[union-attr]
+            if "on DDS domain" in line:
+                ready.set()
+                return
+
+    threading.Thread(target=read, daemon=True).start()
+    if not ready.wait(timeout):
+        raise AssertionError(f"zfleet bridge dds not up after {timeout} s")
+
+
 def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> None:
     if proc.poll() is None:
         proc.terminate()

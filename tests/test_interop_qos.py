@@ -20,7 +20,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import ZFLEET
-from tests.test_interop import HERE, _dds_env, _stop
+from tests.test_interop import HERE, _dds_env, _stop, wait_bridge_ready
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import VehicleState
 from zfleet.middleware.pubsub import Node
@@ -73,12 +73,13 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
                                   on_event=events["weak"].append)
         probe = subprocess.Popen([sys.executable, str(HERE / "cyclone_ownership.py"), "--domain",
                                   env["ROS_DOMAIN_ID"], "--topic", f"rt/zfleet/{FLEET}/v1/odom",
-                                  "--seconds", "22"], env=env, stdout=subprocess.PIPE,
+                                  "--seconds", "120"], env=env, stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
         bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--fleet", FLEET, "--connect",
                                    eps[0]], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True)
-        time.sleep(4.0)  # the bridge joins both sides, its DDS writers match the probe's readers
+        wait_bridge_ready(bridge)
+        time.sleep(2.0)  # its DDS writers match the probe's readers
         # (asked while the writers publish: a pause would be a lost lease, and DDS readers
         # rightly hand the instance to whichever writer speaks first after it)
         info = subprocess.Popen([*ZFLEET, "topic", "info", keys.state("v1"), "-v", "--connect",
@@ -88,8 +89,10 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
         out, info_err = info.communicate(timeout=60)
         strong.undeclare()  # its DDS writer goes: DDS readers hand ownership to the weaker one
         _publish([weak], 4.0, PHASE2_T, [1.0])
+        time.sleep(0.5)
         bridge.terminate()
         b_out, b_err = bridge.communicate(timeout=30)
+        probe.terminate()  # it prints what it got on SIGTERM
         p_out, p_err = probe.communicate(timeout=60)
     finally:
         for proc in (probe, bridge, info):

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ZFLEET
-from tests.test_interop import _dds_env, _stop
+from tests.test_interop import _dds_env, _stop, wait_bridge_ready
 from zfleet.middleware.acl import BRIDGE_CN, fleet_principals, may_declare_token, may_put
 from zfleet.middleware.discovery import token_key
 from zfleet.middleware.keys import FleetKeys
@@ -87,7 +87,8 @@ def test_a_bridge_without_the_grant_is_refused_and_counts_it(
                                sf.listen[0], "--zenoh-config", str(sf.client_configs[BRIDGE_CN])],
                               env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        end = time.monotonic() + 15.0
+        wait_bridge_ready(bridge)
+        end = time.monotonic() + 12.0  # > GRANT_CHECK_S: the check is over half-way
         while time.monotonic() < end:
             for w in writers.values():
                 w.write(ros_types.Twist(linear=ros_types.Vector3(x=0.3)))

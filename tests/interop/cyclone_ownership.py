@@ -8,12 +8,13 @@ readers:
 - ``shared``: SHARED ownership, which an EXCLUSIVE writer does not offer: must get nothing;
 - ``manual``: MANUAL_BY_TOPIC liveliness with a 0.5 s lease: asks more than a 1 s lease.
 
-Prints one JSON line after ``--seconds``: the header stamps and ENU y of every sample each
-reader got, its requested-incompatible count, and how many writers it matched.
+Prints one JSON line after ``--seconds`` (or on SIGTERM): the header stamps and ENU y of every
+sample each reader got, its requested-incompatible count, and how many writers it matched.
 """
 
 import argparse
 import json
+import signal
 import time
 from dataclasses import dataclass, field
 
@@ -113,8 +114,10 @@ def main() -> None:
     }
     got = {name: [] for name in readers}
     matched = {name: 0 for name in readers}
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     end = time.monotonic() + args.seconds
-    while time.monotonic() < end:
+    while time.monotonic() < end and not stop:
         for name, r in readers.items():
             for s in r.take(N=500):
                 if isinstance(s, Odometry):  # not an InvalidSample (a writer going)
