@@ -29,6 +29,7 @@ stops (SIGINT / SIGTERM, or the world's ``done`` with ``--exit-on-done``).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import logging
 import os
@@ -144,9 +145,8 @@ class DdsBridge:
         self._adopt_writers(session)
         self._relays = [
             RelaySubscriber(self.node, r.pattern, r.msg_type, r.profile,
-                            on_writer=lambda w, k, q, up, r=r: self._on_fleet_writer(r, w, k, q,
-                                                                                     up),
-                            info_callback=lambda m, info, r=r: self._relay(r, m, info))
+                            on_writer=functools.partial(self._on_fleet_writer, r),
+                            info_callback=functools.partial(self._relay, r))
             for r in self.routes]
         self.node.subscriber(self.keys.status, WorldStatus, LATCHED, self._on_status)
         self.node.subscriber(self.keys.scenario, ScenarioSummary, LATCHED, self._on_scenario)
