@@ -41,8 +41,10 @@ PHASE2_T = 100.0  # sim-time stamp offset of the samples after the strong writer
 
 
 def _profile(strength: int) -> QoSProfile:
-    return LEADER.replace(ownership_strength=strength, lifespan=5.0,
-                          liveliness=Liveliness.MANUAL_BY_TOPIC, lease=1.0)
+    # deadline and lease with room for a starved test process (load 25 on 2 cores): a DDS
+    # reader may rightly hand an instance over when its owner misses either
+    return LEADER.replace(ownership_strength=strength, lifespan=5.0, deadline=1.5,
+                          liveliness=Liveliness.MANUAL_BY_TOPIC, lease=2.0)
 
 
 def _publish(pubs: list, seconds: float, t0: float, marks: list[float]) -> None:

@@ -6,7 +6,7 @@ readers:
 
 - ``exclusive``: RELIABLE, EXCLUSIVE, a 2 s deadline: gets the strongest alive writer's samples;
 - ``shared``: SHARED ownership, which an EXCLUSIVE writer does not offer: must get nothing;
-- ``manual``: MANUAL_BY_TOPIC liveliness with a 0.5 s lease: asks more than a 1 s lease.
+- ``manual``: MANUAL_BY_TOPIC liveliness with a 0.5 s lease: asks more than a 2 s lease.
 
 Prints one JSON line after ``--seconds`` (or on SIGTERM): the header stamps and ENU y of every
 sample each reader got, its requested-incompatible count, and how many writers it matched.
