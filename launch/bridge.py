@@ -47,8 +47,8 @@ from zfleet.middleware.messages import (
 )
 from zfleet.middleware.qos import LATCHED, Ownership, QoSProfile, topic_profile
 from zfleet.middleware.ratelimit import RateLimitedLog
+from zfleet.middleware.ros2 import frames as rosframes
 
-from . import rosframes
 from .bridge_msgs import cmd_vel_topic, dds_topic, markers, odom_topic, odometry, ros_token
 from .bridge_qos import DdsReflection, RelaySubscriber, latched_qos, to_dds
 from .bridge_routes import Mirror, Route, Undiscovered, external_leaders, routes

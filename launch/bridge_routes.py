@@ -20,7 +20,6 @@ from zfleet.middleware.messages import (
 from zfleet.middleware.qos import LATCHED, QoSProfile, topic_profile
 
 from . import bridge_msgs as bm
-from . import rosframes
 
 
 def external_leaders(summary: ScenarioSummary) -> list[str]:
@@ -66,7 +65,7 @@ def routes(fleet: str, keys: FleetKeys, types: Any, extra: Any) -> list[Route]:
               lambda k: bm.vehicle_topic(fleet, last(k), "shared"), types.Odometry,
               lambda m: bm.shared_odometry(m, types)),
         Route("clock", keys.clock, ClockTick, q({}, "clock"), lambda _k: "/clock", types.Clock,
-              lambda m: types.Clock(clock=types.Time(*rosframes.stamp(m.t)))),
+              lambda m: bm.clock(m.t, types)),
         Route("obstacles", keys.obstacles, Obstacles, LATCHED,
               lambda _k: bm.fleet_topic(fleet, "obstacles"), types.MarkerArray,
               lambda m: bm.markers(m, types), latched=True, depth=1),
