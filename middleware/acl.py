@@ -14,6 +14,10 @@ Model (default deny, explicit allow; see docs/SECURITY.md):
   an observer owns nothing; the operator (``zfleet chaos``) owns ``control/chaos`` only;
   the DDS bridge (``zfleet bridge dds``) owns ``ext/<id>`` of the leaders the scenario marks
   ``external = true``, and nothing else;
+* every principal may put readers' loss reports (``@zflost/<writer zid>/<eid>``,
+  middleware/lossreport.py) and receive those addressed to its writers: a RELIABLE reader
+  (an observer included) tells a writer which sequence numbers a cut link lost. A forged
+  report can only raise the writer's ``samples_lost_on_link_cut`` count, never drop data;
 * discovery is access-controlled like data: a principal may declare QoS discovery tokens
   (``@zfqos/<key>/<w|r>/<qos>/<entity>``, middleware/discovery.py) as a *writer* (``w``) only
   for the keys it may write, and as a *reader* (``r``) for the fleet's keys, which everyone may
@@ -31,6 +35,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .discovery import DISCOVERY_ROOT
+from .lossreport import LOSS_ROOT
 from .keys import FleetKeys, check_name
 from .nodeinfo import NODE_ROOT
 
@@ -147,11 +152,12 @@ def _rule(rid: str, messages: Sequence[str], flows: Sequence[str],
 def access_control(keys: FleetKeys, principals: Sequence[Principal]) -> dict[str, Any]:
     """The ``access_control`` section of the router's zenoh config (JSON-serialisable)."""
     read_keys = [f"{keys.root}/**", f"{keys.root}/**/@adv/**", f"@{keys.root}/**",
-                 f"{DISCOVERY_ROOT}/**", f"{NODE_ROOT}/**"]
+                 f"{DISCOVERY_ROOT}/**", f"{NODE_ROOT}/**", f"{LOSS_ROOT}/**"]
     rules = [
         _rule("read-ingress", READ_INGRESS, ["ingress"], read_keys),
         _rule("read-egress", READ_EGRESS, ["egress"], read_keys),
         _rule("reader-tokens", TOKEN_INGRESS, ["ingress"], reader_tokens(keys)),
+        _rule("loss-reports", ("put",), ["ingress"], [f"{LOSS_ROOT}/**"]),
     ]
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
@@ -164,7 +170,7 @@ def access_control(keys: FleetKeys, principals: Sequence[Principal]) -> dict[str
         if p.username is not None:
             subject["usernames"] = [p.username]
         subjects.append(subject)
-        own: list[str] = ["read-ingress", "read-egress", "reader-tokens"]
+        own: list[str] = ["read-ingress", "read-egress", "reader-tokens", "loss-reports"]
         if p.writes:
             rules.append(_rule(f"write-{p.name}", WRITE_INGRESS, ["ingress"],
                                _with_adv(p.writes)))

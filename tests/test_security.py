@@ -117,6 +117,31 @@ def test_observer_put_on_cmd_is_denied(fleet: tuple[Any, Any]) -> None:
 
 
 @pytest.mark.system
+def test_any_reader_may_report_losses_to_a_writer(fleet: tuple[Any, Any]) -> None:
+    """Loss reports (middleware/lossreport.py) pass the router's ACL from a reader-only
+    principal to the writer's session; a put beside them (the discovery root) does not."""
+    from zfleet.middleware.lossreport import loss_key
+
+    sf, _ = fleet
+    world, obs = _client(sf, "world"), _client(sf, "observer")
+    try:
+        key = loss_key(f"{world.info.zid()}.7")
+        got = _collect(world, key)
+        forged = _collect(world, "@zfqos/**")
+        time.sleep(0.3)
+        for i in range(5):
+            obs.put(key, bytes([i]))
+            obs.put(f"@zfqos/{KEYS.root}/cmd/auv1/w/x/y", b"forged")
+        assert _wait(lambda: len(got) >= 5), f"loss reports from an observer: {len(got)} of 5"
+        time.sleep(0.3)
+        assert got == [bytes([i]) for i in range(5)]
+        assert forged == [], "an observer's put on the discovery root passed the ACL"
+    finally:
+        for s in (world, obs):
+            s.close()
+
+
+@pytest.mark.system
 def test_only_the_operator_may_put_a_chaos_request(fleet: tuple[Any, Any]) -> None:
     sf, _ = fleet
     world, obs, auv1, op = (_client(sf, n) for n in ("world", "observer", "agent-auv1",
