@@ -1,4 +1,8 @@
-"""The agent process: state in, flocking + local controller, command and shared state out.
+"""The agent node: state in, shared state and command out, around the pure tick.
+
+The maths of a tick (guidance, flocking, safety filter, cascade) is ``agents/tick.py``, with no
+Node, Zenoh or clock; this module is the protocol around it: subscriptions become the tick's
+inputs, the tick runs, its command is published and what it reports is counted and logged.
 
 Lock-step protocol (docs/ARCHITECTURE.md): on the world's state for tick k the agent publishes its
 shared state for tick k, then computes its command from its neighbours' shared states of tick
@@ -19,7 +23,6 @@ itself, as at tick 0. The agent acks the roster once its liveliness view agrees.
 from __future__ import annotations
 
 import logging
-import math
 import os
 import queue
 import threading
@@ -32,7 +35,6 @@ from zfleet.middleware.exitcodes import ExitCode
 from zfleet.middleware.faults import CRASH_EXIT, SELF_CRASH_ENV, FaultPlan, TickStore
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import (
-    TRACKING_MAX_S,
     AgentDiag,
     ChaosRequest,
     Command,
@@ -44,22 +46,22 @@ from zfleet.middleware.messages import (
     VelocityCommand,
     WorldStatus,
 )
-from zfleet.middleware.obstacles import COLUMNS, obstacle_array
+from zfleet.middleware.obstacles import obstacle_array
 from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
 
-from . import flocking
+from . import tick as pure
 from .control import Cascade, Reference
-from .guidance import ExternalReference, Path, convex_combination_rows, project_into_hull
-from .safety import SafetyFilter, margin_for
+from .safety import Filtered
 from .spec import AgentSpec
+from .tick import NO_OBSTACLES, ExternalCommand, ObstacleTable, TickDiagnostics, TickInputs
 
 log = logging.getLogger("zfleet.agent")
 DIAG_EVERY = 100
 
 
 class Agent:
-    """One vehicle's agent on one Zenoh node."""
+    """One vehicle's agent on one Zenoh node: the lock-step protocol around :func:`zfleet.agents.tick.tick`."""
 
     def __init__(self, node: Node, spec: AgentSpec, controller: Cascade,
                  host_fed: bool = False) -> None:
@@ -70,11 +72,10 @@ class Agent:
         self.spec = spec
         self.controller = controller
         self.keys = FleetKeys(spec.fleet)
-        self.path = Path(spec.path) if spec.path is not None else None
-        # an external leader's desired point follows VelocityCommands instead of the path
-        self.external = (ExternalReference(spec.flocking.max_speed)
-                         if spec.external and spec.role == "leader" else None)
-        self._here: Sequence[float] = (0.0, 0.0, 0.0)  # own position, this tick
+        # the maths: what never changes, and what the tick keeps from one tick to the next
+        self.params = pure.TickParams.from_spec(spec)
+        self.tick_state = pure.TickState.initial(self.params, controller)
+        self._external: ExternalCommand | None = None  # an external leader's latest command
         self.plan = FaultPlan(spec.faults, seed=spec.seed, dt=spec.dt)
         # a neighbour shares tick k only if the world's state k reached it
         # lock-step fault holds (Roster): neighbours with no process, the [from, to) tick spans
@@ -89,15 +90,7 @@ class Agent:
             produced=lambda src, k: (not self.plan.dropped("world", src, k)
                                      and not self._was_away(src, k)))
         self.alive: set[str] = set(spec.neighbours)  # optimistic until liveliness says more
-        self._leader_lost_logged: set[str] = set()
-        self._leaders_heard: set[str] = set()  # leaders whose shared state came in at least once
-        # containment: desired point minus the leaders' centroid
-        self._shape: Sequence[float] = (0.0, 0.0, 0.0)
-        self.obstacles = np.zeros((0, COLUMNS))
-        self._obstacle_rows: list[list[float]] = []  # self.obstacles as rows of floats
-        self._obstacle_src = self.obstacles  # ... of this array
-        self._offset = tuple(float(x) for x in spec.offset)
-        self._weights: tuple[float, ...] | None = None  # the leaders' (default: equal)
+        self._obstacles: ObstacleTable = NO_OBSTACLES  # replaced whole by _on_obstacles
         self._states: queue.Queue[VehicleState] = queue.Queue()
         self._stop = threading.Event()
         self._serving = threading.Lock()  # one tick at a time: inline or on run()'s thread
@@ -105,12 +98,6 @@ class Agent:
         self._lockstep = spec.mode == "lockstep"
         self._world_done = threading.Event()
         self._world_seen = False
-        self._initialised = False
-        self._p_d: Sequence[float] | None = None  # this tick's desired point (own reference)
-        self._track_sq: list[float] = []  # per whole second: sum of |p - p_d|^2
-        self._track_n: list[int] = []
-        self.safety = (SafetyFilter(*margin_for(spec.model)) if spec.flocking.safety == "cbf"
-                       else None)
         self._held_logged = False
         self.exit_code = ExitCode.OK
         k = self.keys
@@ -121,7 +108,7 @@ class Agent:
         self.shared_pub = node.publisher(k.shared(spec.id), q("shared"))
         self.diag_pub = node.publisher(k.diag(spec.id), q("diag"))
         node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
-        if self.external is not None:
+        if self.params.external:
             node.subscriber(k.external(spec.id), VelocityCommand, q("external"),
                             self._on_external)
         for nid in spec.neighbours:
@@ -141,9 +128,9 @@ class Agent:
         node.declare_token(k.alive("agent", spec.id))
 
     def _on_external(self, msg: VelocityCommand, _key: str) -> None:
-        assert self.external is not None
         if msg.id == self.spec.id:
-            self.external.command(msg.velocity[0], msg.velocity[1], time.monotonic())
+            self._external = ExternalCommand(msg.velocity[0], msg.velocity[1],
+                                             time.monotonic())
             self.node.counters.add("external_commands")
 
     def _on_state(self, msg: VehicleState, _key: str) -> None:
@@ -262,7 +249,12 @@ class Agent:
             log.log(level, "%s: neighbour %s lost (liveliness)", self.spec.id, aid)
 
     def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
-        self.obstacles = obstacle_array(msg.obstacles)
+        self._obstacles = ObstacleTable.of(obstacle_array(msg.obstacles))
+
+    @property
+    def obstacles(self) -> np.ndarray:
+        """The obstacles this agent knows, (n, COLUMNS)."""
+        return self._obstacles.array
 
     def _on_status(self, msg: WorldStatus, _key: str) -> None:
         if msg.state in ("done", "failed"):
@@ -329,22 +321,7 @@ class Agent:
 
     def tracking_ms(self) -> tuple[float, ...]:
         """Mean squared distance to the own desired point per whole second of sim time."""
-        return tuple(s / n if n else 0.0 for s, n in zip(self._track_sq, self._track_n,
-                                                          strict=True))
-
-    def _track(self, t: float, p: Sequence[float]) -> None:
-        p_d = self._p_d
-        if p_d is None or not _finite(p_d):
-            return
-        sec = int(t)
-        if sec >= TRACKING_MAX_S:
-            return
-        while len(self._track_sq) <= sec:
-            self._track_sq.append(0.0)
-            self._track_n.append(0)
-        dx, dy, dz = p[0] - p_d[0], p[1] - p_d[1], p[2] - p_d[2]
-        self._track_sq[sec] += dx * dx + dy * dy + dz * dz
-        self._track_n[sec] += 1
+        return self.tick_state.tracking_ms()
 
     def _send_diag(self, state: VehicleState | None, final: bool) -> None:
         self.diag_pub.put(
@@ -361,25 +338,21 @@ class Agent:
         )
 
     def step(self, state: VehicleState) -> None:
-        """One control tick: share, gather neighbours, flock, control, command."""
+        """One control tick: share, gather neighbours, the pure tick, command."""
         spec = self.spec
-        if not self._initialised:
-            self.controller.reset(state)
-            self._initialised = True
         self.shared_pub.put(
             SharedState(k=state.k, t=state.t, id=spec.id, position=state.position,
                         velocity=state.velocity)
         )
-        nbrs = self.gather(state.k)
-        ref = self.reference(state, nbrs)
-        self._track(state.t, _floats(state.position))
-        u = self.controller.command(state, ref, spec.dt)
-        values = _floats(u)
-        if not _finite(values):
-            self.node.counters.add("nonfinite_commands")
-            self.node.ratelog.warning("nonfinite", "%s: non-finite command %s", spec.id, u)
-            values = [0.0] * len(values)
-        self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=tuple(values)))
+        u, diag = pure.tick(self.tick_state, self._inputs(state, self.gather(state.k)),
+                            self.params)
+        self._account(diag)
+        self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=u))
+
+    def _inputs(self, state: VehicleState, nbrs: dict[str, SharedState]) -> TickInputs:
+        if not self.params.external:
+            return TickInputs(state, nbrs, self._obstacles)
+        return TickInputs(state, nbrs, self._obstacles, time.monotonic(), self._external)
 
     def gather(self, k: int) -> dict[str, SharedState]:
         """Every live neighbour's shared state for use at tick k (tick k-1, or what the fault
@@ -401,116 +374,49 @@ class Agent:
         return out
 
     def desired(self, t: float, nbrs: dict[str, SharedState]) -> tuple[np.ndarray, np.ndarray]:
-        """Desired point and its velocity (NED) from the path or the leaders' shared states.
-
-        Degradation when leaders are lost: formation -> the backup leader, else hold station;
-        containment -> keep the star's offset from the leaders' centroid, translated with the
-        remaining leaders' centroid and projected into their hull (renormalising the weights
-        instead would collapse several followers onto one point).
-        """
+        """Desired point and its velocity (NED) from the path or the leaders' shared states
+        (:func:`zfleet.agents.tick.desired`; updates the tick's state as a tick does)."""
         p_d, v_d = self._desired(t, nbrs)
         return np.array(p_d, float), np.array(v_d, float)
 
     def _desired(self, t: float,
                  nbrs: dict[str, SharedState]) -> tuple[Sequence[float], Sequence[float]]:
-        """:meth:`desired` as float sequences (the per-tick path: numpy only once leaders are
-        lost)."""
-        spec = self.spec
-        off = self._offset
-        if self.external is not None:
-            x, y, vx, vy = self.external.at_xy(t, self._here, time.monotonic())
-            return (x, y, spec.cruise_z + off[2]), (vx, vy, 0.0)
-        if self.path is not None:
-            x, y, vx, vy = self.path.at_xy(t)
-            return (x + off[0], y + off[1], spec.cruise_z + off[2]), (vx, vy, 0.0)
-        if self._weights is None:
-            self._weights = tuple(float(x) for x in (
-                spec.weights or (1.0 / len(spec.leaders),) * len(spec.leaders)))
-        w = self._weights
-        leaders = spec.leaders
-        live = [i for i, lid in enumerate(leaders) if lid in nbrs]
-        if len(live) == len(leaders) and len(self._leaders_heard) < len(leaders):
-            self._leaders_heard = set(leaders)
-        if len(live) < len(leaders) or self._leader_lost_logged:
-            present = {leaders[i] for i in live}
-            self._leaders_heard |= present
-            lost = set(leaders) - present
-            for lid in sorted(lost - self._leader_lost_logged):
-                if lid in self._leaders_heard:
-                    log.warning("%s: leader %s unavailable: re-targeting", spec.id, lid)
-                else:  # realtime start-up: its first state is not in yet
-                    log.info("%s: leader %s not heard from yet: re-targeting", spec.id, lid)
-            self._leader_lost_logged = lost
-        if not live:
-            backup = spec.backup_leader
-            if backup and backup in nbrs:
-                m = nbrs[backup]
-                p = m.position
-                return ((p[0] + off[0], p[1] + off[1], spec.cruise_z + off[2]),
-                        (m.velocity[0], m.velocity[1], 0.0))
-            return (math.nan,) * 3, (0.0, 0.0, 0.0)  # hold station
-        if len(live) == len(leaders):
-            lp = [nbrs[lid].position for lid in leaders]
-            lv = [nbrs[lid].velocity for lid in leaders]
-            cx, cy, cz = convex_combination_rows(lp, w)
-            vx, vy, _ = convex_combination_rows(lv, w)
-            p_d = (cx + off[0], cy + off[1], cz + off[2])
-            n = len(lp)
-            mx = my = mz = 0.0
-            for px, py, pz in lp:
-                mx += px
-                my += py
-                mz += pz
-            # the star's offset from the centroid
-            self._shape = (p_d[0] - mx / n, p_d[1] - my / n, p_d[2] - mz / n)
-            return (p_d[0], p_d[1], spec.cruise_z + off[2]), (vx, vy, 0.0)
-        lpa = np.array([nbrs[leaders[i]].position for i in live], float)
-        lva = np.array([nbrs[leaders[i]].velocity for i in live], float)
-        p_da = lpa.mean(axis=0) + np.asarray(self._shape, float)
-        p_da[:2] = project_into_hull(p_da[:2], lpa[:, :2], margin=0.5)
-        v_da = lva.mean(axis=0)
-        p_da[2] = spec.cruise_z + off[2]
-        v_da[2] = 0.0
-        return p_da.tolist(), v_da.tolist()
+        now = time.monotonic() if self.params.external else 0.0
+        p_d, v_d, lost = pure.desired(self.tick_state, self.params, t, nbrs, now)
+        self._log_lost(lost)
+        return p_d, v_d
 
     def reference(self, state: VehicleState, nbrs: dict[str, SharedState]) -> Reference:
-        """Flocking law (eq. 49) as a velocity reference around the desired point."""
-        p = _floats(state.position)
-        v = _floats(state.velocity)
-        self._here = p
-        p_d, v_d = self._desired(state.t, nbrs)
-        if not _finite(p_d):  # no leader data yet: hold station
-            self._p_d = None
-            p_d, v_d = p, (0.0, 0.0, 0.0)
-        else:
-            self._p_d = p_d
-        obstacles = self.obstacles  # (replaced whole by _on_obstacles)
-        if obstacles is not self._obstacle_src:
-            self._obstacle_rows = obstacles.tolist()
-            self._obstacle_src = obstacles
-        others = nbrs.values()
-        p_j = [m.position for m in others]
-        v_j = [m.velocity for m in others]
-        g = self.spec.flocking
-        if len(p_j) <= flocking.ROWS_MAX and len(self._obstacle_rows) <= flocking.ROWS_MAX:
-            u_r = flocking.total_rows(g, p, v, p_d, p_j, v_j, self._obstacle_rows)
-        else:  # many rows: the vectorised law
-            u_r = flocking.total(g, np.asarray(p, float), np.asarray(v, float),
-                                 np.asarray(p_d, float), np.array(p_j, float).reshape(-1, 3),
-                                 np.array(v_j, float).reshape(-1, 3), obstacles).tolist()
-        v_ref: Sequence[float] = flocking.velocity_reference_rows(g, v_d, u_r)
-        if self.safety is not None and self._obstacle_rows:
-            v_ref = self._safe(p, v, v_ref)
-        return Reference(position=np.array(p, float), velocity=np.array(v_ref, float))
+        """Flocking law (eq. 49) and safety filter as a velocity reference around the desired
+        point (:func:`zfleet.agents.tick.reference`), counted and logged as a tick is."""
+        ref, diag = pure.reference(self.tick_state, self.params, self._inputs(state, nbrs))
+        self._account(diag)
+        return ref
 
-    def _safe(self, p: Sequence[float], v: Sequence[float],
-              v_ref: Sequence[float]) -> Sequence[float]:
-        """The barrier filter on the whole velocity reference (feed-forward included);
-        counts what it did (safety_*_ticks reach metrics.json with the agent's counters)."""
-        assert self.safety is not None
-        res = self.safety.filter(p, v, v_ref, self._p_d, self._obstacle_rows,
-                                 self.spec.flocking.max_speed)
+    def _account(self, diag: TickDiagnostics) -> None:
+        """Counts and logs what a tick reports: leaders lost, the safety filter's work (the
+        safety_*_ticks counters reach metrics.json with the agent's counters), a non-finite
+        command."""
+        if diag.leaders_lost:
+            self._log_lost(diag.leaders_lost)
+        res = diag.safety
+        if res is not None and (res.active or res.infeasible or res.held):
+            self._account_safety(diag, res)
+        if diag.nonfinite:
+            self.node.counters.add("nonfinite_commands")
+            self.node.ratelog.warning("nonfinite", "%s: non-finite command %s", self.spec.id,
+                                      diag.raw)
+
+    def _log_lost(self, lost: Sequence[tuple[str, bool]]) -> None:
+        for lid, heard in lost:
+            if heard:
+                log.warning("%s: leader %s unavailable: re-targeting", self.spec.id, lid)
+            else:  # realtime start-up: its first state is not in yet
+                log.info("%s: leader %s not heard from yet: re-targeting", self.spec.id, lid)
+
+    def _account_safety(self, diag: TickDiagnostics, res: Filtered) -> None:
         counters = self.node.counters
+        p = diag.reference.position.tolist()
         if res.active:
             counters.add("safety_active_ticks")
         if res.infeasible:
@@ -522,27 +428,12 @@ class Agent:
             counters.add("safety_held_ticks")
             if not self._held_logged:
                 self._held_logged = True
-                o = self._obstacle_rows[res.held_obstacle]
+                o = self._obstacles.rows[res.held_obstacle]
                 log.warning("%s: desired point %s is inside the safety margin of obstacle %d "
                             "(centre %s, radius %g): holding off at the margin (counted in "
                             "safety_held_ticks; logged once)", self.spec.id,
-                            tuple(round(x, 2) for x in self._p_d or p), res.held_obstacle,
+                            tuple(round(x, 2) for x in diag.desired or p), res.held_obstacle,
                             tuple(round(x, 2) for x in o[:3]), o[3])
-        return res.velocity
-
-
-def _floats(v: object) -> Sequence[float]:
-    """A vector (tuple from a message, array from a controller) as a sequence of floats."""
-    if type(v) is tuple and v and type(v[0]) is float:  # a message's vector
-        return v
-    if type(v) is np.ndarray:
-        floats: list[float] = v.astype(float, copy=False).tolist()
-        return floats
-    return [float(x) for x in v]  # type: ignore[attr-defined]
-
-
-def _finite(v: Sequence[float]) -> bool:
-    return all(map(math.isfinite, v))
 
 
 class HostFeeds:
