@@ -61,7 +61,8 @@ DIAG_EVERY = 100
 
 
 class Agent:
-    """One vehicle's agent on one Zenoh node: the lock-step protocol around :func:`zfleet.agents.tick.tick`."""
+    """One vehicle's agent on one Zenoh node: the lock-step protocol around the pure tick
+    (:func:`zfleet.agents.tick.tick`)."""
 
     def __init__(self, node: Node, spec: AgentSpec, controller: Cascade,
                  host_fed: bool = False) -> None:

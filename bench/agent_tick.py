@@ -1,22 +1,21 @@
-"""Agent per-tick CPU (issue 9): ``python -m bench.agent_tick``.
+"""Agent per-tick CPU: ``python -m bench.agent_tick``.
 
-Microseconds per call, before / after, measured in the same run: "before" is the frozen copy of
-the agent code in ``bench/agent_ref/`` (flocking, outer loops, guidance, Agent, TickStore as they
-were before the speed-up), "after" the live ``zfleet.agents`` code. Cases:
+Microseconds per call of the live ``zfleet.agents`` code, the best of alternating windows (so
+the numbers hold their ratios on a loaded machine even when the absolute ones move). Cases:
 
-* ``flocking.total`` with 4 and 20 neighbours and 0 / 5 obstacles (both shapes), and the
-  agent's call with 8 neighbours' tuples (old: arrays built from them, new: ``total_rows``);
+* ``flocking.total_rows`` (the agent's per-tick path) with 4 and 20 neighbours and 0 / 5
+  obstacles (both shapes);
 * ``Cascade.command`` for (PD, quadrotor), (PD, mares), (L1, quadrotor), (L1, mares),
-  (PD, point): the same ``Cascade`` / ``PDLaw`` around the old or the new allocator; for L1 the
-  old side is also the old law (``bench/agent_ref/l1.py``, one 7x7 expm per axis in numpy), the
-  new one the fast step (issue 23: a balanced 4x4 per axis, the tick compiled with numba);
-* ``L1Law.accel`` alone, old law against new (no allocator);
-* ``Agent.step`` of a containment leader (quadrotor, path, 3 neighbours) and follower (MARES,
-  4 leaders + 4 followers) on a fake node (no Zenoh: publishers are no-ops, the neighbours'
-  shared states of tick k - 1 are already in the store, so nothing waits).
-
-The two sides are timed in alternating windows and the best window of each is kept, so the
-ratio holds on a loaded machine even when the absolute numbers move.
+  (PD, point), with the delay line full (L1: the realised-input path runs every tick);
+* ``L1Law.accel`` alone (no allocator);
+* a containment leader (uav1: quadrotor, path, 3 neighbours) and follower (auv2: MARES, 4
+  leaders + 4 followers), the scenario's law (L1), each timed twice in alternating windows:
+  ``tick`` is the pure step (``zfleet.agents.tick.tick``: guidance, flocking, safety filter,
+  cascade), ``Agent.step`` the node around it on a fake node (no Zenoh: publishers are no-ops;
+  the neighbours' shared states of tick k - 1 are put into the store first, as the subscriber
+  threads do, so nothing waits). Their difference is the node's own work per tick (the
+  neighbour store, building the messages). At a checkout without ``agents/tick.py`` only the
+  ``Agent.step`` rows are timed.
 
 Then the issue-23 targets: ``Cascade.command`` with L1 <= 60 us on either vehicle, and (unless
 ``--no-rtf`` or ``-k``) the L1 / baseline real-time factor of lock-step containment >= 0.85
@@ -33,9 +32,9 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from zfleet.agents import agent as new_agent
-from zfleet.agents import flocking as new_flocking
-from zfleet.agents import outer_loops as new_ol
+from zfleet.agents import agent as agent_mod
+from zfleet.agents import flocking
+from zfleet.agents import outer_loops as ol
 from zfleet.agents.control import Cascade, PDLaw, PointAllocator, Reference
 from zfleet.agents.factory import build_controller
 from zfleet.agents.l1 import L1Law, L1Params
@@ -44,10 +43,11 @@ from zfleet.launch.scenario import agent_spec, load
 from zfleet.middleware.messages import SharedState, VehicleState
 
 from . import l1_rtf
-from .agent_ref import agent as old_agent
-from .agent_ref import flocking as old_flocking
-from .agent_ref import l1 as old_l1
-from .agent_ref import outer_loops as old_ol
+
+try:
+    from zfleet.agents import tick as pure
+except ImportError:  # a checkout before the pure tick (the baseline of docs/BENCHMARKS.md)
+    pure = None  # type: ignore[assignment]
 
 DT = 0.01
 
@@ -96,45 +96,34 @@ def l1_params() -> L1Params:
     return L1Params(tau=0.1, control_period=DT, kp=1.0, kd=3.0)
 
 
-def cascades(law: str, model: str) -> tuple[Cascade, Cascade, str]:
-    """(old, new, vehicle kind): the law around the frozen and the live allocator (L1: the
-    frozen law around the frozen allocator, the live law around the live one)."""
-    def make_law(old: bool) -> Any:
-        if law == "pd":
-            return PDLaw(kp=1.0, kd=3.0)
-        return old_l1.L1Law(l1_params()) if old else L1Law(l1_params())
-
+def cascade(law: str, model: str) -> tuple[Cascade, str]:
+    """(the live cascade, vehicle kind) of ``law`` around ``model``'s allocator."""
+    made = PDLaw(kp=1.0, kd=3.0) if law == "pd" else L1Law(l1_params())
     delay = 10 if law == "l1" else 0
     if model == "point":
-        return (Cascade(make_law(True), PointAllocator(), delay),
-                Cascade(make_law(False), PointAllocator(), delay), "auv")
+        return Cascade(made, PointAllocator(), delay), "auv"
     if model == "quadrotor":
-        return (Cascade(make_law(True), old_ol.QuadrotorAllocator(), delay),
-                Cascade(make_law(False), new_ol.QuadrotorAllocator(), delay), "uav")
-    return (Cascade(make_law(True), old_ol.AuvAllocator(), delay),
-            Cascade(make_law(False), new_ol.AuvAllocator(), delay), "auv")
+        return Cascade(made, ol.QuadrotorAllocator(), delay), "uav"
+    return Cascade(made, ol.AuvAllocator(), delay), "auv"
 
 
-def l1_law_case() -> tuple[Callable[[], object], Callable[[], object]]:
-    """``L1Law.accel`` of the frozen and of the live law on the same states (no allocator)."""
-    laws = (old_l1.L1Law(l1_params()), L1Law(l1_params()))
+def l1_law_case() -> Callable[[], object]:
+    """``L1Law.accel`` on a cycle of states (no allocator)."""
+    law = L1Law(l1_params())
     rng = np.random.default_rng(2)
     states = [vehicle_state("uav", seed=i) for i in range(50)]
     refs = [Reference(position=np.asarray(s.position) + rng.normal(size=3),
                       velocity=rng.normal(size=3)) for s in states]
-    fns = []
-    for law in laws:
-        law.reset(states[0])
-        i = 0
+    law.reset(states[0])
+    i = 0
 
-        def tick(law: Any = law) -> None:
-            nonlocal i
-            i = (i + 1) % len(states)
-            law.realised(np.array([0.1, -0.2, 0.3]))
-            law.applied(law.accel(states[i], refs[i], DT))
+    def tick() -> None:
+        nonlocal i
+        i = (i + 1) % len(states)
+        law.realised(np.array([0.1, -0.2, 0.3]))
+        law.applied(law.accel(states[i], refs[i], DT))
 
-        fns.append(tick)
-    return fns[0], fns[1]
+    return tick
 
 
 class _Nop:
@@ -171,22 +160,16 @@ class FakeNode:
         return None
 
 
-def agent_case(module: Any, vid: str, ticks: int = 2000) -> Callable[[], None]:
-    """A containment agent (built from the scenario, on a FakeNode) and a closure serving one
-    tick: the neighbours' shared states of the tick before go into the store (what the
-    subscriber threads do, in the same process), then ``Agent.step``. Nothing ever waits."""
+def _containment_ticks(vid: str, ticks: int) -> tuple[Any, list[tuple[list[SharedState],
+                                                                          VehicleState]]]:
+    """The containment spec of ``vid`` and ``ticks`` ticks of inputs: the neighbours' shared
+    states of tick k - 1 and the own state of tick k, drifting along x as the run does."""
     sc = load("containment")
     spec = agent_spec(sc, vid)
-    controller = build_controller(spec)
-    if module is old_agent:  # the same law around the frozen allocator
-        alloc = {"quadrotor": old_ol.QuadrotorAllocator, "mares": old_ol.AuvAllocator}
-        controller = Cascade(controller.law, alloc[spec.model](),
-                             delay_steps=int(round(spec.tau / spec.dt)))
-    agent = module.Agent(FakeNode(), spec, controller)
     rng = np.random.default_rng(1)
     starts = {v.id: np.asarray(v.start, float) for v in sc.vehicles}
     me = starts[vid]
-    ticks_data = []
+    out = []
     for k in range(ticks):
         shared = [SharedState(k=k, t=k * DT, id=nid,
                               position=tuple(map(float, starts[nid] + [0.005 * k, 0.0, 0.0]
@@ -199,7 +182,16 @@ def agent_case(module: Any, vid: str, ticks: int = 2000) -> Callable[[], None]:
                              velocity=tuple(map(float, 0.1 * rng.normal(size=3))),
                              euler=tuple(map(float, 0.05 * rng.normal(size=3))),
                              omega=tuple(map(float, 0.05 * rng.normal(size=3))))
-        ticks_data.append((shared, state))
+        out.append((shared, state))
+    return spec, out
+
+
+def agent_case(vid: str, ticks: int = 2000) -> Callable[[], None]:
+    """A containment agent (built from the scenario, on a FakeNode) and a closure serving one
+    tick: the neighbours' shared states of the tick before go into the store (what the
+    subscriber threads do, in the same process), then ``Agent.step``. Nothing ever waits."""
+    spec, ticks_data = _containment_ticks(vid, ticks)
+    agent = agent_mod.Agent(FakeNode(), spec, build_controller(spec))  # type: ignore[arg-type]
     store = agent.neighbours
     offset = 0  # tick numbers keep growing over repeats (the store drops old ones)
     i = 0
@@ -214,6 +206,26 @@ def agent_case(module: Any, vid: str, ticks: int = 2000) -> Callable[[], None]:
         for m in shared:
             store.put(m.id, k - 1, m)
         agent.step(state if not offset else msgspec.structs.replace(state, k=k))
+
+    return step
+
+
+def tick_case(vid: str, ticks: int = 2000) -> Callable[[], None]:
+    """The pure tick of the same agent on the same inputs (the neighbours' mapping built as
+    ``Agent.gather`` builds it)."""
+    assert pure is not None
+    spec, ticks_data = _containment_ticks(vid, ticks)
+    params = pure.TickParams.from_spec(spec)
+    state = pure.TickState.initial(params, build_controller(spec))
+    inputs = [pure.TickInputs(st, {m.id: m for m in shared}) for shared, st in ticks_data]
+    i = 0
+
+    def step() -> None:
+        nonlocal i
+        if i == ticks:
+            i = 0
+        pure.tick(state, inputs[i], params)
+        i += 1
 
     return step
 
@@ -234,55 +246,51 @@ def _window(fn: Callable[[], object], min_time: float) -> float:
             return dt / n * 1e6
 
 
-def compare(old: Callable[[], object], new: Callable[[], object], rounds: int = 5,
-            min_time: float = 0.1) -> tuple[float, float]:
-    """(old us, new us): best of ``rounds`` alternating windows each."""
-    old(), new()
-    best_old = best_new = float("inf")
+def best(fns: list[Callable[[], object]], rounds: int = 5, min_time: float = 0.1
+         ) -> list[float]:
+    """Microseconds per call of each of ``fns``: best of ``rounds`` alternating windows."""
+    for fn in fns:
+        fn()
+    out = [float("inf")] * len(fns)
     for _ in range(rounds):
-        best_old = min(best_old, _window(old, min_time))
-        best_new = min(best_new, _window(new, min_time))
-    return best_old, best_new
+        for j, fn in enumerate(fns):
+            out[j] = min(out[j], _window(fn, min_time))
+    return out
 
 
-def cases() -> list[tuple[str, Callable[[], object], Callable[[], object]]]:
-    out: list[tuple[str, Callable[[], object], Callable[[], object]]] = []
+def cases() -> list[tuple[str, list[Callable[[], object]]]]:
+    """(name, [fn] or [tick, node]) per case."""
+    out: list[tuple[str, list[Callable[[], object]]]] = []
     for n, n_obs in ((4, 0), (4, 5), (20, 0), (20, 5)):
-        args = flocking_inputs(n, n_obs)
-        out.append((f"flocking.total n={n} obstacles={n_obs}",
-                    lambda a=args: old_flocking.total(*a), lambda a=args: new_flocking.total(*a)))
-    # the agent's path: tuples from the messages (the old agent built arrays from them)
-    g, p_s, v_s, p_d, p_j, v_j, obs = flocking_inputs(8, 0)
-    pt, vt, dt = (tuple(x.tolist()) for x in (p_s, v_s, p_d))
-    pj, vj = [tuple(r) for r in p_j.tolist()], [tuple(r) for r in v_j.tolist()]
-    out.append(("flocking from messages n=8 (total_rows)",
-                lambda: old_flocking.total(g, np.asarray(pt, float), np.asarray(vt, float),
-                                           np.asarray(dt, float), np.array(pj).reshape(-1, 3),
-                                           np.array(vj).reshape(-1, 3), obs),
-                lambda: new_flocking.total_rows(g, pt, vt, dt, pj, vj, [])))
+        g, p_s, v_s, p_d, p_j, v_j, obs = flocking_inputs(n, n_obs)
+        pt, vt, dt = (tuple(x.tolist()) for x in (p_s, v_s, p_d))
+        pj, vj = [tuple(r) for r in p_j.tolist()], [tuple(r) for r in v_j.tolist()]
+        rows = obs.tolist()
+        out.append((f"flocking.total_rows n={n} obstacles={n_obs}",
+                    [lambda g=g, a=(pt, vt, dt, pj, vj, rows): flocking.total_rows(g, *a)]))
     for law, model in (("pd", "quadrotor"), ("pd", "mares"), ("l1", "quadrotor"),
                        ("l1", "mares"), ("pd", "point")):
-        old_c, new_c, kind = cascades(law, model)
+        c, kind = cascade(law, model)
         st = vehicle_state(kind)
         ref = Reference(position=np.asarray(st.position) + 1.0,
                         velocity=np.array([0.3, -0.2, 0.1]), yaw=0.3)
-        for c in (old_c, new_c):
-            c.reset(st)
-            for _ in range(20):  # fill the delay line (L1: the realised-input path runs)
-                c.command(st, ref, DT)
+        c.reset(st)
+        for _ in range(20):  # fill the delay line (L1: the realised-input path runs)
+            c.command(st, ref, DT)
         out.append((f"Cascade.command {law.upper()}+{model}",
-                    lambda c=old_c, s=st, r=ref: c.command(s, r, DT),
-                    lambda c=new_c, s=st, r=ref: c.command(s, r, DT)))
-    out.append(("L1Law.accel (projection, no allocator)", *l1_law_case()))
+                    [lambda c=c, s=st, r=ref: c.command(s, r, DT)]))
+    out.append(("L1Law.accel (projection, no allocator)", [l1_law_case()]))
     for vid, what in (("uav1", "leader, quadrotor"), ("auv2", "follower, mares")):
-        out.append((f"Agent.step containment {vid} ({what})",
-                    agent_case(old_agent, vid), agent_case(new_agent, vid)))
+        fns: list[Callable[[], object]] = [agent_case(vid)]
+        if pure is not None:
+            fns.insert(0, tick_case(vid))
+        out.append((f"containment {vid} ({what})", fns))
     return out
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=5, help="alternating windows per side")
+    ap.add_argument("--rounds", type=int, default=5, help="alternating windows per case")
     ap.add_argument("--window", type=float, default=0.1, help="seconds per window")
     ap.add_argument("-k", default="", help="only cases whose name contains this")
     ap.add_argument("--no-rtf", action="store_true",
@@ -290,14 +298,20 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rtf-duration", type=float, default=20.0, help="sim seconds per run")
     ap.add_argument("--rtf-rounds", type=int, default=3, help="runs per law")
     args = ap.parse_args(argv)
-    print(f"{'case':<48} {'before us':>10} {'after us':>10} {'speed-up':>9}")
+    print(f"{'case':<44} {'us':>8} {'Agent.step us':>14} {'node us':>8}")
     after: dict[str, float] = {}
-    for name, old, new in cases():
+    for name, fns in cases():
         if args.k not in name:
             continue
-        b, a = compare(old, new, args.rounds, args.window)
-        after[name] = a
-        print(f"{name:<48} {b:>10.1f} {a:>10.1f} {b / a:>8.1f}x", flush=True)
+        us = best(fns, args.rounds, args.window)
+        after[name] = us[0]
+        if name.startswith("containment"):
+            node_us = us[-1]
+            tick_us = f"{us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
+            glue = f"{us[-1] - us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
+            print(f"{'tick / ' + name:<44} {tick_us} {node_us:>14.1f} {glue}", flush=True)
+        else:
+            print(f"{name:<44} {us[0]:>8.1f}", flush=True)
     l1_rows = {m: after.get(f"Cascade.command L1+{m}") for m in ("quadrotor", "mares")}
     if all(v is not None for v in l1_rows.values()):
         worst = max(v for v in l1_rows.values() if v is not None)

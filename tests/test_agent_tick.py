@@ -1,362 +1,372 @@
-"""The issue-9 speed-up of the agent's tick changes no result: every sped-up function against the
-frozen copy of the code before it (bench/agent_ref/), on seeded random inputs and edge cases.
+"""The pure agent tick (agents/tick.py) and the Agent node around it.
 
-Equal means rtol 1e-12 with an absolute floor of 1e-12 times the size of the terms (the float
-code may add in another order than numpy's BLAS calls). Where a result goes through sqrt near 0
-(rotor speeds at a clipped lift) the lifts b Omega^2 are compared: sqrt turns a 1e-16 N lift into
-a 2e-6 rad/s speed.
+Unit: invariants of ``tick`` called directly, on generated inputs (desired points, the
+reference's speed cap, the safety filter, hold station, leader loss, non-finite commands,
+tracking error, determinism), and the flocking law's float-row and numpy implementations
+against each other. Then the node: ``Agent.step`` (on an in-process fake node) publishes exactly
+the commands the pure tick computes from the same inputs, over generated runs with leader loss
+and obstacles; and once more through a real Node on a loopback router (system).
+
+Behaviour against the code before the tick was pulled out is what tests/test_golden.py locks
+(the six paper scenarios, lock-step, bit-identical).
 """
 
 from __future__ import annotations
 
+import ast
+import functools
 import math
+import threading
+from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from bench.agent_ref import agent as old_agent
-from bench.agent_ref import faults as old_faults
-from bench.agent_ref import flocking as old_flocking
-from bench.agent_ref import guidance as old_guidance
-from bench.agent_ref import l1 as old_l1
-from bench.agent_ref import outer_loops as old_ol
 from bench.agent_tick import FakeNode, flocking_inputs
-from zfleet.agents import agent as new_agent
-from zfleet.agents import flocking, guidance
-from zfleet.agents import outer_loops as ol
-from zfleet.agents.control import Cascade, PDLaw, Reference
+from zfleet.agents import flocking, tick
+from zfleet.agents.agent import Agent
 from zfleet.agents.factory import build_controller
-from zfleet.agents.l1 import L1Law, L1Params
-from zfleet.agents.spec import FlockingGains, PathSpec
+from zfleet.agents.guidance import project_into_hull
+from zfleet.agents.safety import SafetyFilter, margin_for
+from zfleet.agents.spec import AgentSpec, FlockingGains
+from zfleet.agents.tick import (
+    ExternalCommand,
+    ObstacleTable,
+    TickInputs,
+    TickParams,
+    TickState,
+)
 from zfleet.launch.scenario import agent_spec, load
 from zfleet.middleware.faults import Fault, FaultPlan, TickStore
-from zfleet.middleware.messages import Obstacle, Obstacles, SharedState, VehicleState
+from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.messages import (
+    Command,
+    Obstacle,
+    Obstacles,
+    SharedState,
+    VehicleState,
+)
+from zfleet.middleware.obstacles import obstacle_array
+from zfleet.middleware.qos import topic_profile
 
-pytestmark = pytest.mark.unit
+from .conftest import wait_until
 
-RTOL = 1e-12
-
-
-def same(new, old, scale=None):
-    """new == old to RTOL, with an absolute floor of RTOL * the terms' size (inf/nan alike)."""
-    new, old = np.asarray(new, float), np.asarray(old, float)
-    assert new.shape == old.shape
-    finite = old[np.isfinite(old)]
-    if scale is None:
-        scale = max(1.0, float(np.abs(finite).max())) if finite.size else 1.0
-    np.testing.assert_allclose(new, old, rtol=RTOL, atol=RTOL * scale, equal_nan=True)
+unit = pytest.mark.unit
+DT = 0.01
+OBSTACLES = Obstacles(obstacles=(Obstacle(center=(5.0, 5.0, 0.0), radius=2.0, shape="cylinder"),
+                                 Obstacle(center=(-3.0, 2.0, 4.0), radius=1.0, shape="sphere")))
+TABLE = ObstacleTable.of(obstacle_array(OBSTACLES.obstacles))
 
 
-# --------------------------------------------------------------------------------------------
-# flocking (eqs. 44-49)
+@functools.cache
+def _spec(scenario: str, vid: str, law: str = "baseline", safety: str = "cbf",
+          backup: str | None = None) -> AgentSpec:
+    sc = load(scenario, [f"controller.law={law}", f"flocking.safety={safety}"])
+    return msgspec.structs.replace(agent_spec(sc, vid), backup_leader=backup)
 
 
-def _flocking_cases():
-    """(gains, p_s, v_s, p_d, p_j, v_j, obstacles): random and edge cases."""
+def _pure(spec: AgentSpec) -> tuple[TickState, TickParams]:
+    params = TickParams.from_spec(spec)
+    return TickState.initial(params, build_controller(spec)), params
+
+
+def _state(rng: np.random.Generator, vid: str, kind: str, k: int, centre: np.ndarray,
+           spread: float = 0.5) -> VehicleState:
+    return VehicleState(
+        k=k, t=k * DT, id=vid, kind=kind,  # type: ignore[arg-type]
+        position=tuple((centre + rng.normal(size=3) * spread).tolist()),
+        velocity=tuple((rng.normal(size=3) * 0.5).tolist()),
+        euler=tuple((rng.normal(size=3) * 0.1).tolist()),
+        omega=tuple((rng.normal(size=3) * 0.1).tolist()))
+
+
+def _shared(rng: np.random.Generator, nid: str, k: int, centre: np.ndarray) -> SharedState:
+    return SharedState(k=k, t=k * DT, id=nid,
+                       position=tuple((centre + rng.normal(size=3) * 0.3).tolist()),
+                       velocity=tuple((rng.normal(size=3) * 0.3).tolist()))
+
+
+def _run(spec: AgentSpec, seed: int, ticks: int, gone_at: dict[int, set[str]] | None = None):
+    """Generated lock-step inputs for ``spec``'s agent: (state k, the neighbours' shared states
+    of k - 1 in the spec's order, the neighbours gone at k) per tick, from tick 1."""
+    rng = np.random.default_rng(seed)
+    sc_starts = {v: np.asarray(rng.normal(size=3) * 6.0) for v in (spec.id, *spec.neighbours)}
+    out = []
+    gone: set[str] = set()
+    for k in range(1, ticks + 1):
+        if gone_at and k in gone_at:
+            gone = gone_at[k]
+        drift = np.array([0.02 * k, 0.0, 0.0])
+        shared = [_shared(rng, nid, k - 1, sc_starts[nid] + drift) for nid in spec.neighbours]
+        out.append((_state(rng, spec.id, spec.kind, k, sc_starts[spec.id] + drift), shared,
+                    frozenset(gone)))
+    return out
+
+
+def _nbrs(spec: AgentSpec, shared: list[SharedState], gone: frozenset[str]
+          ) -> dict[str, SharedState]:
+    return {m.id: m for m in shared if m.id not in gone}
+
+
+# ---- the pure tick: invariants ---------------------------------------------------------------
+
+
+@unit
+def test_tick_module_needs_no_transport_and_no_clock():
+    """agents/tick.py imports nothing of Zenoh, the pub/sub seam, threads or the clock."""
+    src = Path(tick.__file__).read_text()
+    names = set()
+    for node in ast.walk(ast.parse(src)):
+        if isinstance(node, ast.Import):
+            names |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            names.add(node.module or "")
+    banned = {"zenoh", "time", "threading", "queue", "zfleet.middleware.pubsub",
+              "zfleet.middleware.session", "logging"}
+    assert not names & banned, names & banned
+
+
+CASES = [("containment", "uav1"), ("containment", "auv2"), ("formation", "uav1"),
+         ("formation", "auv3")]
+
+
+@unit
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=st.sampled_from(CASES), law=st.sampled_from(["baseline", "pid", "l1"]),
+       seed=st.integers(0, 2**31 - 1), obstacles=st.booleans())
+def test_tick_invariants(case, law, seed, obstacles):
+    """On generated ticks: u has the model's input size and is finite; the field's velocity
+    reference is no faster than max_speed; a leader's desired point is its path point plus offset at
+    cruise depth; a containment follower's, with all leaders in, is the convex combination of
+    their positions (inside their hull); the safety filter's output is what the filter gives for
+    the unfiltered reference; the tracking error is the mean |p - p_d|^2 per second."""
+    spec = _spec(*case, law=law)
+    st_, params = _pure(spec)
+    off_spec = msgspec.structs.replace(
+        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off"))
+    raw_st, raw_params = _pure(off_spec)
+    table = TABLE if obstacles else tick.NO_OBSTACLES
+    sq: dict[int, list[float]] = {}
+    for state, shared, gone in _run(spec, seed, 40):
+        nbrs = _nbrs(spec, shared, gone)
+        u, diag = tick.tick(st_, TickInputs(state, nbrs, table), params)
+        ref_raw, _ = tick.reference(raw_st, raw_params, TickInputs(state, nbrs, table))
+        assert len(u) == st_.cascade.allocator.input_dim
+        assert all(type(x) is float and math.isfinite(x) for x in u) and not diag.nonfinite
+        v_ref = diag.reference.velocity
+        # the field's reference is capped (the filter may leave faster, out of a margin)
+        assert float(np.linalg.norm(ref_raw.velocity)) <= spec.flocking.max_speed * (1 + 1e-12)
+        np.testing.assert_array_equal(diag.reference.position, state.position)
+        p_d = diag.desired
+        assert p_d is not None
+        off = spec.offset
+        assert p_d[2] == spec.cruise_z + off[2]
+        if spec.path is not None:
+            x, y, _, _ = params.path.at_xy(state.t)  # type: ignore[union-attr]
+            assert (p_d[0], p_d[1]) == (x + off[0], y + off[1])
+        elif len(spec.leaders) > 1:
+            lp = np.array([nbrs[lid].position for lid in spec.leaders])
+            w = np.asarray(params.weights)
+            np.testing.assert_allclose(p_d[:2], (w[:, None] * lp).sum(0)[:2] + off[:2],
+                                       rtol=0, atol=1e-12)
+        if obstacles:  # the filter on the field's reference
+            assert diag.safety is not None
+            want = SafetyFilter(*margin_for(spec.model)).filter(
+                state.position, state.velocity, ref_raw.velocity.tolist(), p_d, table.rows,
+                spec.flocking.max_speed)
+            assert diag.safety.velocity == want.velocity == tuple(v_ref.tolist())
+        else:
+            assert diag.safety is None
+            np.testing.assert_array_equal(v_ref, ref_raw.velocity)
+        d = np.subtract(state.position, p_d)
+        sq.setdefault(int(state.t), []).append(float(d @ d))
+    np.testing.assert_allclose(st_.tracking_ms(), [np.mean(sq[s]) for s in sorted(sq)],
+                               rtol=1e-12)
+
+
+@unit
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=st.sampled_from(CASES), law=st.sampled_from(["baseline", "l1"]),
+       seed=st.integers(0, 2**31 - 1))
+def test_tick_is_deterministic_and_leaves_its_inputs_alone(case, law, seed):
+    """Two tick states from the same spec fed the same inputs give bit-identical commands;
+    the inputs (the neighbours' mapping, the obstacle rows) are not changed."""
+    spec = _spec(*case, law=law)
+    (a, pa), (b, pb) = _pure(spec), _pure(spec)
+    rows_before = [list(r) for r in TABLE.rows]
+    for state, shared, gone in _run(spec, seed, 30):
+        nbrs = _nbrs(spec, shared, gone)
+        keys = list(nbrs)
+        ua, _ = tick.tick(a, TickInputs(state, nbrs, TABLE), pa)
+        ub, _ = tick.tick(b, TickInputs(state, nbrs, TABLE), pb)
+        assert ua == ub
+        assert list(nbrs) == keys
+    assert TABLE.rows == rows_before
+    assert a.tracking_ms() == b.tracking_ms()
+
+
+@unit
+def test_containment_leader_loss_keeps_the_point_in_the_remaining_hull_and_reports_once():
+    spec = _spec("containment", "auv2")
+    st_, params = _pure(spec)
+    leaders = list(spec.leaders)
+    run = _run(spec, 3, 60, gone_at={20: {leaders[0]}, 40: set()})
+    reports = []
+    for state, shared, gone in run:
+        nbrs = _nbrs(spec, shared, gone)
+        _, diag = tick.tick(st_, TickInputs(state, nbrs), params)
+        reports.extend((state.k, lid, heard) for lid, heard in diag.leaders_lost)
+        if gone:
+            rest = np.array([nbrs[lid].position for lid in leaders[1:]])[:, :2]
+            p = np.asarray(diag.desired)[:2]
+            assert np.allclose(project_into_hull(p, rest), p, atol=1e-9)  # inside already
+    assert reports == [(20, leaders[0], True)]  # once, as a leader that had been heard
+    assert st_.lost == set()  # recovered
+
+
+@unit
+def test_follower_with_no_leader_holds_station_or_follows_its_backup():
+    for backup in (None, "auv1"):
+        spec = _spec("formation", "auv3", backup=backup)
+        st_, params = _pure(spec)
+        for state, shared, _ in _run(spec, 5, 5):
+            nbrs = _nbrs(spec, shared, frozenset(spec.leaders))
+            u, diag = tick.tick(st_, TickInputs(state, nbrs), params)
+            if backup is None:
+                assert diag.desired is None and st_.p_d is None
+                # the reference is the vehicle itself: only the flocking terms move it
+                np.testing.assert_array_equal(diag.reference.position, state.position)
+            else:
+                b = nbrs[backup].position
+                assert diag.desired == (b[0] + spec.offset[0], b[1] + spec.offset[1],
+                                        spec.cruise_z + spec.offset[2])
+            assert all(math.isfinite(x) for x in u)
+        # no desired point, nothing to track; a backup leader's point is tracked
+        assert (st_.tracking_ms() == ()) == (backup is None)
+
+
+@unit
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_nonfinite_state_gives_a_zero_command_and_says_so():
+    spec = _spec("formation", "uav1")
+    st_, params = _pure(spec)
+    rng = np.random.default_rng(1)
+    good = _state(rng, "uav1", "uav", 1, np.zeros(3))
+    tick.tick(st_, TickInputs(good, {}), params)
+    bad = msgspec.structs.replace(good, k=2, t=0.02, velocity=(math.nan, 0.0, 0.0))
+    u, diag = tick.tick(st_, TickInputs(bad, {}), params)
+    assert diag.nonfinite and u == (0.0,) * len(u) and len(u) == 4
+    assert not all(math.isfinite(x) for x in tick.floats(diag.raw))
+
+
+@unit
+def test_external_leader_follows_its_command_until_it_times_out():
+    spec = msgspec.structs.replace(_spec("formation", "uav1"), external=True)
+    st_, params = _pure(spec)
+    rng = np.random.default_rng(2)
+    s1 = _state(rng, "uav1", "uav", 1, np.zeros(3))
+    cmd = ExternalCommand(1.0, 0.0, received=100.0)
+    _, d1 = tick.tick(st_, TickInputs(s1, {}, now=100.1, external=cmd), params)
+    assert d1.desired[:2] == s1.position[:2]  # starts where the vehicle is
+    s2 = msgspec.structs.replace(s1, k=11, t=0.11)
+    _, d2 = tick.tick(st_, TickInputs(s2, {}, now=100.2, external=cmd), params)
+    assert d2.desired[0] == pytest.approx(s1.position[0] + 0.1, abs=1e-12)
+    s3 = msgspec.structs.replace(s1, k=21, t=0.21)
+    _, d3 = tick.tick(st_, TickInputs(s3, {}, now=101.0, external=cmd), params)  # timed out
+    assert d3.desired[:2] == d2.desired[:2]
+
+
+@unit
+def test_flocking_float_rows_equal_the_vectorised_law():
+    """The two implementations of eqs. (44)-(49) (float loops on the agent's per-tick path,
+    numpy beyond ROWS_MAX rows) on seeded inputs, cylinders and spheres, in and beyond range."""
     rng = np.random.default_rng(44)
-    for i in range(400):
-        n = int(rng.integers(0, 70))  # beyond ROWS_MAX too: the numpy path
-        n_obs = int(rng.integers(0, 8)) if i % 10 else int(rng.integers(40, 60))
-        case = list(flocking_inputs(n, n_obs, seed=i))
-        g = case[0]
+    for i in range(200):
+        g, p, v, p_d, p_j, v_j, obs = flocking_inputs(int(rng.integers(0, 30)),
+                                                      int(rng.integers(0, 8)), seed=i)
         if i % 3 == 0:
             g = FlockingGains(k=float(rng.uniform(0.1, 20)), kcoh=float(rng.uniform(0, 20)),
                               ko=float(rng.uniform(0.1, 20)), S=float(rng.uniform(0, 3)),
                               M=float(rng.uniform(0, 3)), C=float(rng.uniform(0, 6)),
                               So=float(rng.uniform(0, 3)), d0=float(rng.uniform(0.5, 4)),
                               r0=float(rng.uniform(0.5, 4)))
-            case[0] = g
-        yield case
-    g = FlockingGains()
-    p = np.array([1.0, -2.0, 3.0])
-    none3, none5 = np.zeros((0, 3)), np.zeros((0, 5))
-    v = np.array([0.5, 0.0, -0.25])
-    at_d0 = np.array([p + [g.d0, 0, 0], p - [0, g.d0, 0], p + [0, 0, 5.0]])
-    coincident = np.array([p, p, p + [0.5, 0, 0]])
-    at_r0 = np.array([[p[0] + 1.0 + g.r0, p[1], 50.0, 1.0, 0.0],   # cylinder, surface at r0
-                      [p[0], p[1] + 2.0 + g.r0, p[2], 2.0, 1.0],    # sphere, surface at r0
-                      [p[0], p[1], p[2] + 0.5, 1.0, 0.0],           # cylinder axis through p
-                      [p[0], p[1], p[2], 1.0, 1.0],                 # sphere centred on p
-                      [p[0] + 1.0, p[1], p[2], 3.0, 1.0]])          # inside a sphere
-    yield g, p, v, p, none3, none3, none5  # alone, at the desired point
-    yield g, p, v, p + 1.0, at_d0, np.ones((3, 3)), none5
-    yield g, p, v, p + 1.0, np.vstack([at_d0, [p + [0.5, 0, 0]]]), np.ones((4, 3)), none5
-    yield g, p, v, p + 1.0, coincident, np.ones((3, 3)), at_r0
-    yield g, p, v, p, none3, none3, at_r0[[0]]
-    yield g, p, v, p, p[None, :] + [[100.0, 0, 0]], v[None, :], at_r0[[0]] + [[100, 0, 0, 0, 0]]
+        rows = flocking.total_rows(g, tuple(p.tolist()), tuple(v.tolist()), tuple(p_d.tolist()),
+                                   [tuple(r) for r in p_j.tolist()],
+                                   [tuple(r) for r in v_j.tolist()], obs.tolist())
+        vec = (g.S * flocking._separation_np(p, np.atleast_2d(p_j), g.k, g.d0)
+               + g.M * flocking.alignment(v, v_j) + g.C * flocking.cohesion(p, p_d, g.kcoh)
+               + g.So * flocking._obstacle_np(p, np.atleast_2d(obs), g.ko, g.r0))
+        scale = max(1.0, float(np.abs(vec).max()))
+        np.testing.assert_allclose(rows, vec, rtol=1e-12, atol=1e-12 * scale)
 
 
-@pytest.mark.parametrize("case", list(_flocking_cases()))
-def test_flocking_equals_reference(case):
-    g, p, v, p_d, p_j, v_j, obs = case
-    same(flocking.separation(p, p_j, g.k, g.d0), old_flocking.separation(p, p_j, g.k, g.d0))
-    same(flocking.alignment(v, v_j), old_flocking.alignment(v, v_j))
-    same(flocking.cohesion(p, p_d, g.kcoh), old_flocking.cohesion(p, p_d, g.kcoh))
-    same(flocking.obstacle_avoidance(p, obs, g.ko, g.r0),
-         old_flocking.obstacle_avoidance(p, obs, g.ko, g.r0))
-    old = old_flocking.total(g, p, v, p_d, p_j, v_j, obs)
-    same(flocking.total(g, p, v, p_d, p_j, v_j, obs), old)
-    # the agent's path: tuples straight from the messages
-    rows = flocking.total_rows(g, tuple(p.tolist()), tuple(v.tolist()), tuple(p_d.tolist()),
-                               [tuple(r) for r in p_j.tolist()], [tuple(r) for r in v_j.tolist()],
-                               obs.tolist())
-    same(rows, old)
-    for scale in (0.0, 1.0, 50.0):  # below and beyond max_speed
-        v_d = np.array([0.3, -0.1, 0.0])
-        same(flocking.velocity_reference(g, v_d, scale * old),
-             old_flocking.velocity_reference(g, v_d, scale * old))
-        same(flocking.velocity_reference_rows(g, tuple(v_d), tuple(scale * old)),
-             old_flocking.velocity_reference(g, v_d, scale * old))
+# ---- the node around it ----------------------------------------------------------------------
 
 
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.parametrize("bad", [math.inf, -math.inf, math.nan])
-def test_flocking_nonfinite_inputs_propagate_as_before(bad):
-    g, p, v, p_d, p_j, v_j, obs = flocking_inputs(6, 4, seed=3)
-    for i in range(3):
-        pj = p_j.copy()
-        pj[1, i] = bad
-        same(flocking.separation(p, pj, g.k, g.d0), old_flocking.separation(p, pj, g.k, g.d0))
-        ob = obs.copy()
-        ob[1, i] = bad
-        same(flocking.obstacle_avoidance(p, ob, g.ko, g.r0),
-             old_flocking.obstacle_avoidance(p, ob, g.ko, g.r0))
-        same(flocking.total(g, p, v, p_d, pj, v_j, ob),
-             old_flocking.total(g, p, v, p_d, pj, v_j, ob))
-        ps = p.copy()
-        ps[i] = bad
-        same(flocking.total(g, ps, v, p_d, p_j, v_j, obs),
-             old_flocking.total(g, ps, v, p_d, p_j, v_j, obs))
-    ob = obs.copy()
-    ob[:, 3] = bad  # radius
-    same(flocking.obstacle_avoidance(p, ob, g.ko, g.r0),
-         old_flocking.obstacle_avoidance(p, ob, g.ko, g.r0))
-    # an infinite gain: the far neighbours' 0 * inf terms count in the vectorised code
-    same(flocking.separation(p, p_j, bad, g.d0), old_flocking.separation(p, p_j, bad, g.d0))
-    same(flocking.obstacle_avoidance(p, obs, bad, g.r0),
-         old_flocking.obstacle_avoidance(p, obs, bad, g.r0))
+class _Recorder:
+    def __init__(self) -> None:
+        self.sent: list[object] = []
+
+    def put(self, msg: object, *_a: object, **_k: object) -> bool:
+        self.sent.append(msg)
+        return True
 
 
-# --------------------------------------------------------------------------------------------
-# outer loops (allocators)
+class _RecordingNode(FakeNode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.pubs: dict[str, _Recorder] = {}
+
+    def publisher(self, key: str, *_a: object, **_k: object) -> _Recorder:  # type: ignore[override]
+        return self.pubs.setdefault(key, _Recorder())
 
 
-def _state(rng, kind="uav", scale=1.0):
-    return VehicleState(
-        k=0, t=0.0, id="v", kind=kind, position=tuple(rng.normal(size=3).tolist()),
-        velocity=tuple((rng.normal(size=3) * scale).tolist()),
-        euler=tuple((rng.normal(size=3) * [0.3, 0.3, 3.0] * min(scale, 1.5)).tolist()),
-        omega=tuple((rng.normal(size=3) * scale).tolist()))
+NODE_CASES = [("containment", "uav1", None), ("containment", "auv2", None),
+              ("formation", "uav1", None), ("formation", "auv3", None),
+              ("formation", "auv3", "auv1")]
 
 
-def _cases(n=300, seed=9):
-    """(state, accel, yaw): mild to saturating accelerations, yaw errors beyond +-pi."""
-    rng = np.random.default_rng(seed)
-    for i in range(n):
-        scale = (0.1, 1.0, 5.0)[i % 3]
-        st = _state(rng, "uav", scale)
-        accel = rng.normal(size=3) * (0.3, 3.0, 30.0)[(i // 3) % 3]
-        if i % 7 == 0:
-            accel[2] = -40.0  # straight up hard: max thrust
-        if i % 11 == 0:
-            accel[2] = 30.0  # down faster than g: min thrust
-        yaw = float(rng.uniform(-10, 10))
-        yield st, accel, yaw
+@unit
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=st.sampled_from(NODE_CASES), law=st.sampled_from(["baseline", "pid", "l1"]),
+       safety=st.sampled_from(["cbf", "off"]), seed=st.integers(0, 2**31 - 1),
+       loss=st.sampled_from(["none", "one", "all"]))
+def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, loss):
+    """``Agent.step`` on an in-process node, with the neighbours' states put into its store as
+    the subscriptions would, against ``tick`` on the same inputs: the same Command (bit for bit)
+    at every tick, through leader loss (the degraded desired point), a full loss (backup leader
+    or hold station) and the recovery; the shared states it sends are its own state's."""
+    scenario, vid, backup = case
+    spec = _spec(scenario, vid, law=law, safety=safety, backup=backup)
+    node = _RecordingNode()
+    agent = Agent(node, spec, build_controller(spec))  # type: ignore[arg-type]
+    agent._on_obstacles(OBSTACLES, "")
+    st_, params = _pure(spec)
+    leaders = set(spec.leaders)
+    gone_at = {"none": {}, "one": {15: set(list(spec.leaders)[:1]), 40: set()},
+               "all": {15: leaders, 40: set()}}[loss]
+    want, states = [], []
+    for state, shared, gone in _run(spec, seed, 60, gone_at):
+        states.append(state)
+        agent.alive = set(spec.neighbours) - gone
+        for m in shared:
+            agent.neighbours.put(m.id, m.k, m)
+        agent.step(state)
+        u, _ = tick.tick(st_, TickInputs(state, _nbrs(spec, shared, gone), TABLE), params)
+        want.append(Command(k=state.k, t=state.t, id=vid, u=u))
+    keys = FleetKeys(spec.fleet)
+    got = node.pubs[keys.cmd(vid)].sent
+    assert got == want
+    sent = node.pubs[keys.shared(vid)].sent
+    assert [(m.k, m.position, m.velocity) for m in sent] == [
+        (s.k, s.position, s.velocity) for s in states]
+    assert agent.tracking_ms() == st_.tracking_ms()
 
 
-def _quad_variants():
-    yield ol.QuadNominal(), ol.QuadGains(), old_ol.QuadNominal(), old_ol.QuadGains()
-    kw = dict(kp=(60.0, 50.0, 20.0), kd=(3.0, 2.5, 1.5), max_tilt=0.3, min_thrust=0.1,
-              max_thrust=0.6, drag_compensation=False)
-    yield ol.QuadNominal(m=0.7), ol.QuadGains(**kw), old_ol.QuadNominal(m=0.7), \
-        old_ol.QuadGains(**kw)
-
-
-@pytest.mark.parametrize("variant", list(_quad_variants()), ids=["default", "other"])
-def test_quadrotor_allocator_equals_reference(variant):
-    nom, gains, onom, ogains = variant
-    new, old = ol.QuadrotorAllocator(nom, gains), old_ol.QuadrotorAllocator(onom, ogains)
-    f_max = nom.b * nom.omega_max**2
-    saturated = clipped = 0
-    for st, accel, yaw in _cases():
-        u_new, a_new = new.allocate(st, accel, yaw, 0.01)
-        u_old, a_old = old.allocate(st, accel, yaw, 0.01)
-        same(nom.b * u_new**2, nom.b * u_old**2, scale=f_max)  # the lifts
-        np.testing.assert_allclose(u_new, u_old, rtol=RTOL, atol=1e-5)
-        same(a_new, a_old)
-        same(new.thrust_vector(accel, st.velocity), old.thrust_vector(accel, st.velocity))
-        same(new.realised(st, u_old), old.realised(st, u_old))
-        saturated += not np.allclose(a_old, accel)
-        clipped += bool(np.any(u_old == 0.0) or np.any(u_old >= nom.omega_max - 1e-9))
-    assert saturated > 50 and clipped > 10  # the limits were exercised
-
-
-def test_quadrotor_rotor_speeds_torque_scaling_equals_reference():
-    new, old = ol.QuadrotorAllocator(), old_ol.QuadrotorAllocator()
-    rng = np.random.default_rng(5)
-    f_max = new.nominal.b * new.nominal.omega_max**2
-    for _ in range(500):
-        thrust = float(rng.uniform(-1.0, 4.5 * f_max))
-        tau = rng.normal(size=3) * rng.choice([1e-3, 0.1, 1.0, 10.0])
-        same(new.nominal.b * new.rotor_speeds(thrust, tau) ** 2,
-             old.nominal.b * old.rotor_speeds(thrust, tau) ** 2, scale=f_max)
-
-
-def _auv_variants():
-    yield ol.AuvNominal(), ol.AuvGains(), old_ol.AuvNominal(), old_ol.AuvGains()
-    nkw = dict(r_g=(0.01, -0.02, 0.03), r_b=(0.0, 0.01, -0.01), d_lin=(1.0, 2.0, 3.0, 0.1, 0.2,
-               0.3), rho=1030.0)
-    gkw = dict(cancel_righting=True, max_accel=3.0)
-    yield ol.AuvNominal(**nkw), ol.AuvGains(**gkw), old_ol.AuvNominal(**nkw), \
-        old_ol.AuvGains(**gkw)
-    yield ol.AuvNominal(), ol.AuvGains(compensate=False), old_ol.AuvNominal(), \
-        old_ol.AuvGains(compensate=False)
-
-
-@pytest.mark.parametrize("variant", list(_auv_variants()), ids=["default", "other", "plain"])
-def test_auv_allocator_equals_reference(variant):
-    nom, gains, onom, ogains = variant
-    new, old = ol.AuvAllocator(nom, gains), old_ol.AuvAllocator(onom, ogains)
-    clipped = 0
-    rng = np.random.default_rng(7)
-    for st, accel, yaw in _cases(seed=10):
-        st = VehicleState(k=0, t=0.0, id="a", kind="auv", position=st.position,
-                          velocity=st.velocity, euler=st.euler, omega=st.omega)
-        u_new, a_new = new.allocate(st, accel, yaw, 0.01)
-        u_old, a_old = old.allocate(st, accel, yaw, 0.01)
-        same(u_new, u_old)
-        same(a_new, a_old)
-        same(new.realised(st, u_old), old.realised(st, u_old))
-        clipped += bool(np.any(np.abs(u_old) >= np.asarray(nom.tau_max) - 1e-12))
-        eul, nu = np.asarray(st.euler), rng.normal(size=6) * 2.0
-        same(new.restoring(eul), old.restoring(eul))
-        for full in (True, False):
-            same(new.bias(eul, nu, full), old.bias(eul, nu, full))
-    assert clipped > 50  # tau_max clipping exercised
-
-
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-def test_allocators_nonfinite_inputs_as_before():
-    st = VehicleState(k=0, t=0.0, id="v", kind="uav", position=(0.0, 0.0, 0.0),
-                      velocity=(0.1, 0.2, 0.3), euler=(0.1, 0.2, 0.3), omega=(0.0, 0.1, 0.0))
-    for bad in (math.nan, math.inf):
-        for i in range(3):
-            accel = np.array([0.5, 0.5, 0.5])
-            accel[i] = bad
-            for new, old in ((ol.QuadrotorAllocator(), old_ol.QuadrotorAllocator()),
-                             (ol.AuvAllocator(), old_ol.AuvAllocator())):
-                for a, b in zip(new.allocate(st, accel, 0.0, 0.01),
-                                old.allocate(st, accel, 0.0, 0.01), strict=True):
-                    same(a, b)
-
-
-def test_helpers_equal_reference():
-    rng = np.random.default_rng(3)
-    for _ in range(200):
-        e = rng.normal(size=3) * 3
-        same(ol._rot(e), old_ol._rot(e))
-        a, b = rng.normal(size=3), rng.normal(size=3)
-        same(ol._cross(a, b), old_ol._cross(a, b))
-        ang = float(rng.uniform(-20, 20))
-        assert ol._wrap(ang) == old_ol._wrap(ang)
-    for ang in (math.pi, -math.pi, 3 * math.pi, 0.0, -0.0):
-        assert ol._wrap(ang) == old_ol._wrap(ang)
-
-
-@pytest.mark.parametrize("law,model", [("pd", "quadrotor"), ("pd", "mares"),
-                                       ("l1", "quadrotor"), ("l1", "mares")])
-def test_cascade_sequence_equals_reference(law, model):
-    """A run of ticks through the stateful laws (L1: the realised-input path every tick; the
-    old side is the L1 law before the issue-23 fast step, the 7x7 expm)."""
-    def make(allocator, old):
-        prm = L1Params(tau=0.1, control_period=0.01)
-        lw = (PDLaw(1.0, 3.0) if law == "pd"
-              else old_l1.L1Law(prm) if old else L1Law(prm))
-        return Cascade(lw, allocator, delay_steps=10 if law == "l1" else 0)
-
-    if model == "quadrotor":
-        new, old = make(ol.QuadrotorAllocator(), False), make(old_ol.QuadrotorAllocator(), True)
-    else:
-        new, old = make(ol.AuvAllocator(), False), make(old_ol.AuvAllocator(), True)
-    rng = np.random.default_rng(11)
-    p, vel = np.zeros(3), np.zeros(3)
-    for k in range(60):
-        vel = 0.9 * vel + 0.1 * rng.normal(size=3)
-        p = p + 0.01 * vel
-        st = VehicleState(k=k, t=k * 0.01, id="v", kind="uav" if model == "quadrotor" else "auv",
-                          position=tuple(p.tolist()), velocity=tuple(vel.tolist()),
-                          euler=tuple((0.1 * rng.normal(size=3)).tolist()),
-                          omega=tuple((0.1 * rng.normal(size=3)).tolist()))
-        if k == 0:
-            new.reset(st)
-            old.reset(st)
-        ref = Reference(position=np.array([1.0, -1.0, 0.5]), velocity=rng.normal(size=3),
-                        yaw=float(rng.uniform(-4, 4)))
-        u_new, u_old = new.command(st, ref, 0.01), old.command(st, ref, 0.01)
-        if model == "quadrotor":
-            b = ol.QuadNominal().b
-            same(b * u_new**2, b * u_old**2, scale=b * 300.0**2)
-        else:
-            same(u_new, u_old, scale=60.0)
-
-
-# --------------------------------------------------------------------------------------------
-# guidance
-
-
-def test_path_and_convex_combination_equal_reference():
-    rng = np.random.default_rng(2)
-    specs = [PathSpec(waypoints=((0.0, 0.0), (30.0, 0.0)), speed=0.5, start_time=5.0),
-             PathSpec(waypoints=((1.0, 2.0),), speed=1.0),
-             PathSpec(waypoints=((0.0, 0.0), (3.0, 4.0), (3.0, 4.0), (-2.0, 7.5)), speed=1.3,
-                      start_time=1.0)]
-    for spec in specs:
-        new, old = guidance.Path(spec), old_guidance.Path(spec)
-        times = [0.0, 1.0, 5.0, 4.99, 1.0 + 5.0 / 1.3, 1e6, *rng.uniform(-5, 80, 300)]
-        for t in times:
-            for a, b in zip(new.at(float(t)), old.at(float(t)), strict=True):
-                same(a, b)
-            x, y, vx, vy = new.at_xy(float(t))
-            same([x, y], old.at(float(t))[0])
-            same([vx, vy], old.at(float(t))[1])
-    for n in (1, 2, 4, 9):
-        pts, w = rng.normal(size=(n, 3)) * 10, rng.dirichlet(np.ones(n))
-        same(guidance.convex_combination(pts, w), old_guidance.convex_combination(pts, w))
-        same(guidance.convex_combination_rows([tuple(r) for r in pts.tolist()], w.tolist()),
-             old_guidance.convex_combination(pts, w))
-
-
-# --------------------------------------------------------------------------------------------
-# fault plan and tick store
-
-
-def test_tickstore_trimming_and_picks_equal_reference():
-    rng = np.random.default_rng(4)
-    plan = [Fault(kind="drop", links=("a->me",), rate=0.3),
-            Fault(kind="delay", links=("b->me",), delay=0.02, jitter=0.02)]
-    for faults, keep in (((), 8), (tuple(plan), 8), ((), 256)):
-        new = TickStore("me", ["a", "b"], FaultPlan(faults, seed=1), keep=keep)
-        old = old_faults.TickStore("me", ["a", "b"], old_faults.FaultPlan(faults, seed=1),
-                                   keep=keep)
-        k = 0
-        for step in range(1500):
-            src = "ab"[int(rng.integers(0, 2))]
-            r = rng.random()
-            tick = k if r < 0.8 else max(0, k - int(rng.integers(1, 20)))  # late / duplicate
-            k += r < 0.8
-            assert new.put(src, tick, (src, tick, step)) == old.put(src, tick, (src, tick, step))
-            assert new._by_src[src].keys() == old._by_src[src].keys()
-            if step % 5 == 0:
-                want = k - int(rng.integers(0, 12))
-                assert new.pick(src, want, 0.0) == old.pick(src, want, 0.0)
-                assert new.get(src, want) == old.get(src, want)
-                assert new.latest(src) == old.latest(src)
-                assert new.wanted_tick(src, want) == old.wanted_tick(src, want)
-        assert new.dropped == old.dropped
-        assert not new.put("zz", 1, None)
-
-
+@unit
 def test_faultplan_sees_added_faults():
     plan = FaultPlan(seed=2)
     assert plan.empty and not plan.dropped("a", "b", 10)
@@ -368,9 +378,8 @@ def test_faultplan_sees_added_faults():
     assert plan.dropped("c", "b", 3)
 
 
+@unit
 def test_tickstore_pick_waits_for_a_late_sample():
-    import threading
-
     store = TickStore("me", ["a"])
     store.put("a", 0, "zero")
     timer = threading.Timer(0.05, lambda: store.put("a", 1, "one"))
@@ -379,95 +388,52 @@ def test_tickstore_pick_waits_for_a_late_sample():
     assert store.pick("a", 2, timeout=0.01) == ("one", False)
 
 
-# --------------------------------------------------------------------------------------------
-# the whole tick
+@pytest.mark.system
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("vid,law", [("auv2", "l1"), ("uav1", "baseline")])
+def test_agent_on_a_real_node_commands_what_the_pure_tick_computes(fleet, vid, law):
+    """An Agent on a real Node (a client of a loopback router), fed lock-step by a test world
+    over Zenoh: obstacles (TRANSIENT_LOCAL), the neighbours' shared states of k - 1, its state
+    k; every Command it publishes equals the pure tick's on the same inputs."""
+    client, _ = fleet
+    spec = msgspec.structs.replace(_spec("containment", vid, law=law), fleet="tick")
+    keys = FleetKeys(spec.fleet)
+    agent_node = client(vid, callbacks="direct")
+    world = client("world")
+    got: dict[int, Command] = {}
+    cond = threading.Condition()
 
+    def on_cmd(msg: Command, _key: str) -> None:
+        with cond:
+            got[msg.k] = msg
+            cond.notify_all()
 
-class _Recorder:
-    def __init__(self):
-        self.sent = []
-
-    def put(self, msg, *_a, **_k):
-        self.sent.append(msg)
-
-
-class _RecordingNode(FakeNode):
-    def __init__(self):
-        super().__init__()
-        self.pubs = {}
-
-    def publisher(self, key, *_a, **_k):
-        return self.pubs.setdefault(key, _Recorder())
-
-
-def _agent(module, spec, allocator):
-    law = build_controller(spec).law
-    node = _RecordingNode()
-    a = module.Agent(node, spec, Cascade(law, allocator, delay_steps=10))
-    return a, node
-
-
-@pytest.mark.parametrize("vid,sc_name,backup", [
-    ("uav1", "containment", None), ("auv2", "containment", None), ("uav1", "formation", None),
-    ("auv3", "formation", None), ("auv3", "formation", "auv1")])
-def test_agent_step_equals_reference(vid, sc_name, backup):
-    """Lock-step ticks of a leader / follower, with obstacles, through a leader loss (the
-    degraded desired point), a full loss (backup leader or hold station) and the recovery."""
-    sc = load(sc_name)
-    spec = msgspec.structs.replace(agent_spec(sc, vid), backup_leader=backup)
-    # the reference predates the safety filter (tests/test_safety.py tests the agent with it)
-    spec = msgspec.structs.replace(
-        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off"))
-    alloc = {"quadrotor": (ol.QuadrotorAllocator, old_ol.QuadrotorAllocator),
-             "mares": (ol.AuvAllocator, old_ol.AuvAllocator)}[spec.model]
-    new, new_node = _agent(new_agent, spec, alloc[0]())
-    old, old_node = _agent(old_agent, spec, alloc[1]())
-    obstacles = Obstacles(obstacles=(Obstacle(center=(5.0, 5.0, 0.0), radius=2.0, shape="cylinder"),
-                                     Obstacle(center=(-3.0, 2.0, 4.0), radius=1.0, shape="sphere")))
-    for a in (new, old):
-        a._on_obstacles(obstacles, "")
-    rng = np.random.default_rng(8)
-    starts = {v.id: np.asarray(v.start, float) for v in sc.vehicles}
-    leaders = list(spec.leaders)
-    for k in range(1, 400):
-        gone = set()
-        if 100 <= k < 200 and leaders:
-            gone = {leaders[0]}
-        elif 200 <= k < 260 and leaders:
-            gone = set(leaders)
-        for a in (new, old):
-            a.alive = set(spec.neighbours) - gone
-        for nid in spec.neighbours:
-            p = starts[nid] + [0.02 * k, 0.0, 0.0] + rng.normal(size=3) * 0.3
-            msg = SharedState(k=k - 1, t=(k - 1) * 0.01, id=nid, position=tuple(p.tolist()),
-                              velocity=tuple((rng.normal(size=3) * 0.3).tolist()))
-            for a in (new, old):
-                a.neighbours.put(nid, k - 1, msg)
-        me = starts[vid] + [0.02 * k, 0.0, 0.0] + rng.normal(size=3) * 0.5
-        st = VehicleState(k=k, t=k * 0.01, id=vid, kind=spec.kind, position=tuple(me.tolist()),
-                          velocity=tuple((rng.normal(size=3) * 0.5).tolist()),
-                          euler=tuple((rng.normal(size=3) * 0.1).tolist()),
-                          omega=tuple((rng.normal(size=3) * 0.1).tolist()))
-        nbrs = new.gather(k)
-        same(new.desired(st.t, nbrs)[0], old.desired(st.t, nbrs)[0])
-        same(new.desired(st.t, nbrs)[1], old.desired(st.t, nbrs)[1])
-        r_new, r_old = new.reference(st, nbrs), old.reference(st, nbrs)
-        same(r_new.position, r_old.position)
-        same(r_new.velocity, r_old.velocity)
-        new.step(st)
-        old.step(st)
-    for key, rec in old_node.pubs.items():
-        got = new_node.pubs[key].sent
-        assert len(got) == len(rec.sent), key
-        for m_new, m_old in zip(got, rec.sent, strict=True):
-            if hasattr(m_old, "u"):
-                u_new, u_old = np.asarray(m_new.u), np.asarray(m_old.u)
-                if spec.model == "quadrotor":
-                    b = ol.QuadNominal().b
-                    same(b * u_new**2, b * u_old**2, scale=b * 300.0**2)
-                else:
-                    same(u_new, u_old, scale=60.0)
-            else:
-                assert m_new == m_old
-    same(new.tracking_ms(), old.tracking_ms())
-    assert len(new.tracking_ms()) == 4
+    world.subscriber(keys.cmd(vid), Command, topic_profile({}, "cmd"), on_cmd)
+    up = threading.Event()
+    world.liveliness(keys.alive("agent", vid), lambda _k, alive: up.set() if alive else None)
+    obstacles = world.publisher(keys.obstacles, topic_profile({}, "obstacles"))
+    obstacles.put(OBSTACLES)
+    state_pub = world.publisher(keys.state(vid), topic_profile({}, "state"))
+    shared_pubs = {n: world.publisher(keys.shared(n), topic_profile({}, "shared"))
+                   for n in spec.neighbours}
+    agent = Agent(agent_node, spec, build_controller(spec))
+    runner = threading.Thread(target=agent.run, daemon=True)
+    runner.start()
+    try:
+        assert up.wait(20), "agent's liveliness token never seen"
+        assert wait_until(lambda: len(agent.obstacles) == 2, timeout=20)
+        st_, params = _pure(spec)
+        ticks = 80
+        for state, shared, gone in _run(spec, 7, ticks):
+            for m in shared:
+                shared_pubs[m.id].put(m)
+            state_pub.put(state)
+            u, _ = tick.tick(st_, TickInputs(state, _nbrs(spec, shared, gone), TABLE), params)
+            with cond:
+                assert cond.wait_for(lambda k=state.k: k in got, timeout=20), state.k
+            assert got[state.k] == Command(k=state.k, t=state.t, id=vid, u=u), state.k
+        assert sorted(got) == list(range(1, ticks + 1))
+    finally:
+        agent.stop()
+        runner.join(timeout=10)
+    assert not runner.is_alive()
