@@ -359,10 +359,17 @@ class Agent:
         """Every live neighbour's shared state for use at tick k (tick k-1, or what the fault
         plan leaves of it). Lock-step waits for it; realtime takes what has arrived."""
         spec = self.spec
+        present = self._present()
+        if self.plan.empty and not self._joined and not self._away:
+            # no fault plan, no roster: every wanted tick is k - 1, and the usual case is that
+            # all are in (one lock for all instead of a pick per neighbour)
+            got = self.neighbours.take_all(present, max(k - 1, 0))
+            if got is not None:
+                return dict(zip(present, got, strict=True))  # type: ignore[arg-type]
         wait = spec.neighbour_timeout if spec.mode == "lockstep" else 0.0
         before = self.neighbours.dropped
         out: dict[str, SharedState] = {}
-        for nid in self._present():
+        for nid in present:
             msg, on_time = self.neighbours.pick(nid, self._want(nid, k), wait)
             if msg is None:  # nothing that old (we just (re)started): the newest will do
                 msg = self.neighbours.latest(nid)

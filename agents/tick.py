@@ -27,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -71,9 +72,9 @@ class ExternalCommand:
     received: float
 
 
-@dataclass(frozen=True, slots=True)
-class TickInputs:
-    """What the agent heard for one tick."""
+class TickInputs(NamedTuple):
+    """What the agent heard for one tick (a tuple: built every tick, ~3x cheaper than a
+    frozen dataclass)."""
 
     state: VehicleState
     # the neighbours' shared states to use at this tick (lock-step: those of tick k - 1)

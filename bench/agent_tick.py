@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -48,6 +49,8 @@ try:
     from zfleet.agents import tick as pure
 except ImportError:  # a checkout before the pure tick (the baseline of docs/BENCHMARKS.md)
     pure = None  # type: ignore[assignment]
+if pure is not None and Path(pure.__file__).parent != Path(agent_mod.__file__).parent:
+    pure = None  # type: ignore[assignment]  # an older tree on sys.path, this one installed
 
 DT = 0.01
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -301,12 +302,58 @@ def zfleet_run(scenario: str, duration: float, extra: list[str]) -> dict[str, An
 CASES = ("zfleet", "skeleton", "skeleton-zero")
 
 
-def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] = print
-        ) -> dict[str, list[float]]:
+def _children_cpu() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_case_cpu(case: str, scenario: str, duration: float) -> tuple[float, float]:
+    """(CPU seconds of every process, real-time factor) of one run of ``case`` in a fresh
+    process tree (router, world, agents, start-up included)."""
+    if case == "zfleet":
+        with tempfile.TemporaryDirectory(prefix="zfleet-skel-") as tmp:
+            from .scenarios import zfleet_bin
+
+            out = Path(tmp) / "run"
+            cpu0 = _children_cpu()
+            subprocess.run([*zfleet_bin(), "run", scenario, "--duration", str(duration),
+                            "--out", str(out), "--no-report"], cwd=ROOT,
+                           capture_output=True, timeout=600, check=True)
+            cpu = _children_cpu() - cpu0
+            rtf = json.loads((out / "metrics.json").read_text())["realtime_factor"]
+        return cpu, float(rtf)
+    cpu0 = _children_cpu()
+    proc = subprocess.run([sys.executable, "-m", "bench.skeleton", "--case", case,
+                           "--scenario", scenario, "--duration", str(duration), "--repeat",
+                           "1"], cwd=ROOT, capture_output=True, text=True, timeout=600,
+                          check=True)
+    cpu = _children_cpu() - cpu0
+    rtf = float(proc.stdout.split(f"median {case}")[1].split("x")[0])
+    return cpu, rtf
+
+
+def cpu_per_tick(scenario: str, short: float, long: float, dt: float,
+                 cases: tuple[str, ...] = ("zfleet", "skeleton"),
+                 log: Callable[[str], None] = print) -> dict[str, float]:
+    """Milliseconds of CPU per tick of each case, all processes together: the CPU of a
+    ``long`` run less that of a ``short`` one, over the ticks between (start-up and shutdown
+    cancel out). Unlike the real-time factor it hardly moves with a shared machine's load."""
+    out = {}
+    for case in cases:
+        (c1, r1), (c2, r2) = (run_case_cpu(case, scenario, short),
+                              run_case_cpu(case, scenario, long))
+        out[case] = (c2 - c1) / ((long - short) / dt) * 1e3
+        log(f"  {case:<14} CPU {c1:.1f} s ({short:g} s sim, rtf {r1:.2f}x), {c2:.1f} s "
+            f"({long:g} s, rtf {r2:.2f}x): {out[case]:.2f} ms per tick")
+    return out
+
+
+def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] = print,
+        cases: tuple[str, ...] = CASES) -> dict[str, list[float]]:
     """``repeat`` interleaved rounds of every case; real-time factors per case."""
-    rtf: dict[str, list[float]] = {c: [] for c in CASES}
+    rtf: dict[str, list[float]] = {c: [] for c in cases}
     for r in range(repeat):
-        for case in CASES:
+        for case in cases:
             res = (zfleet_run(scenario, duration, []) if case == "zfleet"
                    else skeleton(scenario, duration, zero=case == "skeleton-zero"))
             if res.get("error"):
@@ -326,13 +373,27 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="containment")
     ap.add_argument("--duration", type=float, default=8.0, help="sim seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds")
+    ap.add_argument("--case", choices=CASES, action="append",
+                    help="only this case (repeatable; default: all)")
+    ap.add_argument("--cpu", metavar="SHORT,LONG",
+                    help="instead: CPU ms per tick of zfleet and the skeleton, all processes, "
+                         "from runs of SHORT and LONG sim seconds")
     ap.add_argument("--agents", help=argparse.SUPPRESS)  # child process mode
     a = ap.parse_args(argv)
     if a.agents:
         return run_agents(json.loads(a.agents))
     print(f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
           f"loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
-    rtf = run(a.scenario, a.duration, a.repeat)
+    if a.cpu:
+        short, long = (float(x) for x in a.cpu.split(","))
+        dt = _scenario(a.scenario, short).clock.dt
+        ms = cpu_per_tick(a.scenario, short, long, dt,
+                          tuple(a.case or ("zfleet", "skeleton")))
+        if "zfleet" in ms and "skeleton" in ms:
+            print(f"  zfleet - skeleton           {ms['zfleet'] - ms['skeleton']:.2f} ms per "
+                  f"tick ({ms['zfleet'] / ms['skeleton']:.2f}x the CPU)")
+        return 0
+    rtf = run(a.scenario, a.duration, a.repeat, cases=tuple(a.case or CASES))
     med = {c: statistics.median(v) for c, v in rtf.items() if v}
     for c, v in med.items():
         print(f"  median {c:<14} {v:.2f}x real time ({len(rtf[c])} runs)")

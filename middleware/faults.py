@@ -16,7 +16,7 @@ import hashlib
 import math
 import struct
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from typing import Annotated, Literal
 
 import msgspec
@@ -308,6 +308,19 @@ class TickStore:
         with self._lock:
             by_src = self._by_src
             return all(k in by_src.get(src, ()) for src in srcs)
+
+    def take_all(self, srcs: Sequence[str], k: int) -> list[object] | None:
+        """Every source's sample of tick ``k``, in the order of ``srcs``, if all are in (one
+        lock, no fault-plan walk); None if one is missing."""
+        with self._lock:
+            by_src = self._by_src
+            out = []
+            for src in srcs:
+                table = by_src.get(src)
+                if table is None or k not in table:
+                    return None
+                out.append(table[k])
+            return out
 
     def wait_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
         """Wait (on this store's condition) until predicate() holds; True if it does."""
