@@ -1,7 +1,7 @@
 """Agent per-tick CPU: ``python -m bench.agent_tick``.
 
-Microseconds per call of the live ``zfleet.agents`` code, the best of alternating windows (so
-the numbers hold their ratios on a loaded machine even when the absolute ones move). Cases:
+CPU microseconds per call of the live ``zfleet.agents`` code (the thread's CPU time, so time
+spent preempted on a loaded machine does not count), the best of alternating windows. Cases:
 
 * ``flocking.total_rows`` (the agent's per-tick path) with 4 and 20 neighbours and 0 / 5
   obstacles (both shapes);
@@ -238,13 +238,16 @@ def tick_case(vid: str, ticks: int = 2000) -> Callable[[], None]:
 
 
 def _window(fn: Callable[[], object], min_time: float) -> float:
-    """Microseconds per call of fn over one window of at least min_time seconds."""
-    n, t0 = 0, time.perf_counter()
+    """CPU microseconds per call of fn (this thread's CPU time, ``time.thread_time``: time the
+    thread spends preempted by a loaded machine's other processes does not count) over one
+    window of at least min_time seconds of it."""
+    clock = time.thread_time
+    n, t0 = 0, clock()
     while True:
         for _ in range(50):
             fn()
         n += 50
-        dt = time.perf_counter() - t0
+        dt = clock() - t0
         if dt >= min_time:
             return dt / n * 1e6
 
