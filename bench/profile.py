@@ -4,21 +4,30 @@
 (a follower and a leader) of one ``zfleet run``; each sample is put in one category by its leaf
 frame (waiting) or its deepest zfleet frame (what zfleet code was running), summed per process
 kind. ``python -m bench.profile [SCENARIO] [--duration S] [--rate HZ] [--keep DIR]``.
+
+``--threads world,auv2`` measures instead the CPU per tick of each thread kind of those
+processes from the kernel's accounting (/proc task stats) between two moments of the running
+loop: py-spy's "on-CPU" samples count a thread that is runnable but waiting for a core, which
+on a loaded 2-core machine inflates every thread that wakes often.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from zfleet.launch.scenario import load
 
 from .scenarios import ROOT, zfleet_bin
 
@@ -234,6 +243,107 @@ def profile(scenario: str = "containment", duration: float = 10.0, rate: int = 5
     return prof, rtf
 
 
+def _thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds per thread kind of a live process (/proc task stats; Zenoh's threads are
+    named ``rx-N``, ``app-N``, ...; Python's own threads all show as ``python``)."""
+    hz = os.sysconf("SC_CLK_TCK")
+    out: dict[str, float] = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                comm = re.sub(r"\d+$", "N", f.read().strip())
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:  # the thread ended
+            continue
+        out[comm] = out.get(comm, 0.0) + (int(fields[11]) + int(fields[12])) / hz
+    return out
+
+
+def _skeleton_pids(parent: int, targets: tuple[str, ...]) -> dict[str, int]:
+    """The skeleton's processes: its world is the bench process itself, each agent a child
+    whose command line names its id."""
+    out = {"world": parent} if "world" in targets else {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/cmdline") as f:
+                args = f.read()
+            with open(f"/proc/{pid}/stat") as f:
+                ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+        except OSError:
+            continue
+        if ppid == parent and "--agents" in args:
+            for name in targets:
+                if f'"ids": ["{name}"]' in args:
+                    out[name] = int(pid)
+    return out
+
+
+def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...],
+                        skeleton: bool = False, skip: float = 1.0
+                        ) -> dict[str, dict[str, float]]:
+    """CPU milliseconds per tick, per thread kind, of ``targets`` (world, agent ids,
+    ``launcher``: zfleet's router process) of one lock-step run (``zfleet run``, or with
+    ``skeleton`` the raw-zenoh skeleton of ``bench.skeleton``): the growth of each thread's
+    CPU time between two moments of the running loop (from ``skip`` s of sim time to the last
+    progress line before the end), over the ticks the world logged in between. Start-up and
+    shutdown stay out, and unlike samples of "on-CPU" stacks, the kernel's accounting does not
+    count time a thread waits for a core."""
+    tmp = Path(tempfile.mkdtemp(prefix="zfleet-threads-"))
+    run_dir = tmp / "run"
+    cmd = ([sys.executable, "-m", "bench.skeleton", "--case", "skeleton", "--repeat", "1",
+            "--scenario", scenario, "--duration", str(duration)] if skeleton else
+           [*zfleet_bin(), "run", scenario, "--duration", str(duration), "--out", str(run_dir),
+            "--no-report"])
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    sim = [0.0]
+    progress = re.compile(r"\.world: t=([\d.]+)/")
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            m = progress.search(line)
+            if m:
+                sim[0] = float(m[1])
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    snaps: list[tuple[float, dict[str, dict[str, float]]]] = []
+    try:
+        pids: dict[str, int] = {}
+        end = time.monotonic() + 300
+        while len(pids) < len(targets) and time.monotonic() < end and proc.poll() is None:
+            time.sleep(0.1)
+            if skeleton:
+                pids = _skeleton_pids(proc.pid, targets)
+            elif (run_dir / "pids.json").exists():
+                time.sleep(0.1)
+                # the launcher hosts the router, as the skeleton's world process does
+                pids = {**json.loads((run_dir / "pids.json").read_text()),
+                        "launcher": proc.pid}
+        while proc.poll() is None:
+            t = sim[0]
+            if skip <= t < duration - 0.2:
+                try:
+                    snaps.append((t, {n: _thread_cpu(pids[n]) for n in targets}))
+                except (OSError, KeyError):
+                    pass
+            time.sleep(0.25)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait()
+        shutil.rmtree(tmp, ignore_errors=True)
+    if len(snaps) < 2:
+        raise RuntimeError("the run ended before two snapshots of its running loop")
+    (t0, a), (t1, b) = snaps[0], snaps[-1]
+    ticks = (t1 - t0) / load(scenario).clock.dt
+    return {n: {k: (v - a[n].get(k, 0.0)) / ticks * 1e3 for k, v in b[n].items()}
+            for n in targets}
+
+
 def render(prof: Profile, top: int = 8) -> list[str]:
     lines = []
     for kind in ("world", "agent"):
@@ -256,7 +366,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=int, default=50)
     ap.add_argument("--keep", type=Path, help="also write py-spy's raw stacks to this folder")
     ap.add_argument("--parse", type=Path, help="only aggregate an existing raw file")
+    ap.add_argument("--threads", metavar="NAMES", help="instead: CPU ms per tick per thread "
+                    "kind of these processes (comma-separated: world,auv2,...), from /proc")
+    ap.add_argument("--skeleton", action="store_true",
+                    help="with --threads: of bench.skeleton's raw-zenoh run instead")
     a = ap.parse_args(argv)
+    if a.threads:
+        res = thread_cpu_per_tick(a.scenario, a.duration, tuple(a.threads.split(",")),
+                                  skeleton=a.skeleton)
+        for name, kinds in res.items():
+            print(f"{name}: {sum(kinds.values()):.3f} ms CPU per tick")
+            for kind, ms in sorted(kinds.items(), key=lambda kv: -kv[1]):
+                print(f"  {ms:7.3f} ms  {kind}")
+        return 0
     if a.parse:
         prof, rtf = parse(a.parse.read_text(), "world" if "world" in a.parse.name else None), None
     else:

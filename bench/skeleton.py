@@ -212,6 +212,8 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     t0 = time.perf_counter()
     for k in range(ticks):
         t = k * spec.dt
+        if k % 50 == 0:  # progress, as zfleet's world logs it (bench.profile --threads)
+            print(f"skeleton.world: t={t:.1f}/{spec.duration:g} s", flush=True)
         with lock:
             want["k"], cmds = k, {}
             all_in.clear()
