@@ -379,6 +379,23 @@ def test_faultplan_sees_added_faults():
 
 
 @unit
+@settings(max_examples=200, deadline=None)
+@given(puts=st.lists(st.tuples(st.sampled_from("abc"), st.integers(0, 6)), max_size=30),
+       srcs=st.lists(st.sampled_from("abcz"), max_size=4), k=st.integers(0, 6))
+def test_tickstore_take_all_is_every_pick_or_none(puts, srcs, k):
+    """``take_all`` (the agent's one-lock gather) returns what ``get`` of each source at
+    exactly tick k returns, in the order asked, or None when one is missing."""
+    store = TickStore("me", ["a", "b", "c"])
+    for i, (src, tick_) in enumerate(puts):
+        store.put(src, tick_, (src, tick_, i))
+    got = store.take_all(srcs, k)
+    if all(store.has(s, k) for s in srcs):
+        assert got == [store.get(s, k) for s in srcs]
+    else:
+        assert got is None
+
+
+@unit
 def test_tickstore_pick_waits_for_a_late_sample():
     store = TickStore("me", ["a"])
     store.put("a", 0, "zero")
