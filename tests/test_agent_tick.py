@@ -48,6 +48,7 @@ from zfleet.middleware.messages import (
     Obstacles,
     SharedState,
     VehicleState,
+    VelocityCommand,
 )
 from zfleet.middleware.obstacles import obstacle_array
 from zfleet.middleware.qos import topic_profile
@@ -277,6 +278,40 @@ def test_external_leader_follows_its_command_until_it_times_out():
     s3 = msgspec.structs.replace(s1, k=21, t=0.21)
     _, d3 = tick.tick(st_, TickInputs(s3, {}, now=101.0, external=cmd), params)  # timed out
     assert d3.desired[:2] == d2.desired[:2]
+
+
+@unit
+def test_agent_feeds_an_external_leaders_command_to_the_tick():
+    """The node's VelocityCommand subscription becomes the tick's ExternalCommand: the leader's
+    desired point starts where it is and moves with the command; another leader's id is not
+    taken, and the counter counts the ones that were."""
+    import time
+
+    spec = msgspec.structs.replace(_spec("formation", "uav1"), external=True)
+
+    class Counting(_RecordingNode):
+        def __init__(self) -> None:
+            super().__init__()
+            self.counts: dict[str, int] = {}
+            outer = self
+
+            class C:
+                def add(self, name: str, n: int = 1) -> None:
+                    outer.counts[name] = outer.counts.get(name, 0) + n
+            self.counters = C()  # type: ignore[assignment]
+
+    node = Counting()
+    agent = Agent(node, spec, build_controller(spec))  # type: ignore[arg-type]
+    agent._on_external(VelocityCommand(t=time.time(), id="uav9", velocity=(5.0, 5.0, 0.0)), "")
+    agent._on_external(VelocityCommand(t=time.time(), id="uav1", velocity=(1.0, 0.0, 0.0)), "")
+    assert node.counts == {"external_commands": 1}
+    rng = np.random.default_rng(4)
+    s1 = _state(rng, "uav1", "uav", 1, np.zeros(3))
+    agent.step(s1)
+    assert agent.tick_state.p_d[:2] == s1.position[:2]
+    agent.step(msgspec.structs.replace(s1, k=11, t=0.11))
+    assert agent.tick_state.p_d[0] == pytest.approx(s1.position[0] + 0.1, abs=1e-12)
+    assert agent.tick_state.p_d[1] == s1.position[1]
 
 
 @unit
