@@ -158,8 +158,9 @@ def cmd_agents(args: argparse.Namespace) -> int:
     first non-zero agent code (1 if an agent raised), else 0."""
     import threading
 
-    from zfleet.agents.agent import Agent, HostFeeds
+    from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
+    from zfleet.agents.host import HostFeeds
     from zfleet.middleware.discovery import Discovery
     from zfleet.middleware.isolation import host_session_name
     from zfleet.middleware.pubsub import Node

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 
-from zfleet.agents.agent import HostFeeds
+from zfleet.agents.host import HostFeeds
 from zfleet.middleware.keys import FleetKeys
 from zfleet.middleware.messages import Obstacle, Obstacles, WorldStatus
 from zfleet.middleware.qos import topic_profile

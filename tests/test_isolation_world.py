@@ -60,7 +60,7 @@ def test_a_host_passes_a_foreign_world_token_on_but_does_not_keep_it(fleet) -> N
 
     from tests.conftest import wait_until
     from tests.test_host_feeds import _Sink
-    from zfleet.agents.agent import HostFeeds
+    from zfleet.agents.host import HostFeeds
 
     client, _ = fleet
     keys = FleetKeys("feeds2")
