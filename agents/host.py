@@ -1,20 +1,343 @@
 """The multi-agent host: K agents in one process (``zfleet agents``), and what they share.
 
-:class:`HostFeeds` subscribes once per host to the world-wide topics and hands them to each
-agent in-process.
+:class:`Host` runs the K agents of one process, each its own :class:`~zfleet.agents.agent.Agent`
+on its own ``Node`` (one Zenoh session each, or one for the host with ``share_session``) and
+its own thread. :class:`HostFeeds` subscribes once per host to the world-wide topics and hands
+them to each agent in-process.
+
+**Batching** (issue 23.1; ``batch`` = K, the launcher's grouping, ``keys.host_groups``): the
+world puts one :class:`States` per host and tick on ``batch/state/<host>``; the host puts one
+:class:`Commands` and one :class:`SharedStates` per tick on ``batch/cmd/<host>`` and
+``batch/shared/<host>``, and a shared state reaches the neighbours on the same host in process.
+The agents do not know: each gets a :class:`_BatchedNode` that routes its own state, command
+and shared-state entities and its neighbours' shared-state subscriptions to the host's
+:class:`Batcher` and everything else to its real ``Node``. The per-vehicle keys stay declared
+and are put on demand (``middleware/demand.py``) for observers, tools and the bridges. An agent
+uses exactly tick k - 1 of every neighbour whichever way it came, so lock-step trajectories are
+those of one process per agent, bit for bit (tests/test_batch.py).
 """
 
 from __future__ import annotations
 
+import logging
 import threading
+from collections.abc import Callable, Sequence
+from typing import Any, cast
 
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import Obstacles, WorldStatus
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import topic_profile
+from zfleet.middleware.demand import Demand
+from zfleet.middleware.exitcodes import ExitCode
+from zfleet.middleware.keys import FleetKeys, host_groups
+from zfleet.middleware.messages import (
+    Command,
+    Commands,
+    Obstacles,
+    SharedState,
+    SharedStates,
+    States,
+    VehicleState,
+    WorldStatus,
+)
+from zfleet.middleware.pubsub import Node, Publisher
+from zfleet.middleware.qos import QoSProfile, topic_profile
 
 from .agent import Agent
+from .control import Cascade
 from .spec import AgentSpec
+
+log = logging.getLogger("zfleet.agent")
+StateCallback = Callable[[VehicleState, str], None]
+SharedCallback = Callable[[SharedState, str], None]
+
+
+def host_name(fleet_ids: Sequence[str], ids: Sequence[str], batch: int) -> str:
+    """The name of the host of ``ids`` in the launcher's grouping of ``fleet_ids`` by ``batch``
+    (``agents-<n>``); ValueError naming the ids when they are not one of its groups."""
+    for name, members in host_groups(list(fleet_ids), batch).items():
+        if members == list(ids):
+            return name
+    raise ValueError(f"--ids {','.join(ids)}: not one host of --batch {batch} (the launcher "
+                     f"hosts the scenario's vehicles {batch} per process, in scenario order)")
+
+
+class Batcher:
+    """A host's per-tick batches (see the module): the States subscription, the Commands and
+    SharedStates writers, in-process delivery of shared states, and the subscriptions to the
+    other hosts' SharedStates its agents need.
+
+    A tick's batch goes out when every agent the world served at that tick (the ids in its
+    :class:`States`) has put its sample; a batch still incomplete when a later tick's sample
+    comes in (an agent skipped a tick) goes out as it is, first."""
+
+    def __init__(self, node: Node, name: str, specs: Sequence[AgentSpec],
+                 fleet_ids: Sequence[str], batch: int) -> None:
+        spec0 = specs[0]
+        self.node = node
+        self.name = name
+        self.keys = k = FleetKeys(spec0.fleet)
+        self.members = [s.id for s in specs]
+        self.host_of = {vid: h for h, ids in host_groups(list(fleet_ids), batch).items()
+                        for vid in ids}
+
+        def q(topic: str) -> QoSProfile:
+            return topic_profile(spec0.qos, topic)
+
+        self.state_cbs: dict[str, StateCallback] = {}
+        self.shared_cbs: dict[str, list[SharedCallback]] = {}
+        self._state_key = {vid: k.state(vid) for vid in self.members}
+        self._shared_key: dict[str, str] = {}
+        self._lock = threading.Lock()
+        self._expect: dict[int, int] = {}  # tick -> how many agents the world served at it
+        self._cmds: dict[int, list[Command]] = {}
+        self._shared: dict[int, list[SharedState]] = {}
+        self.cmd_pub = node.publisher(k.host_cmds(name), q("cmd"))
+        self.shared_pub = node.publisher(k.host_shared(name), q("shared"))
+        # the other hosts whose agents ours listen to: subscribed now, before any agent's
+        # liveliness token, so nothing of tick 0 can be missed
+        remote = sorted({self.host_of[n] for s in specs for n in s.neighbours
+                         if n in self.host_of} - {name})
+        for h in remote:
+            node.subscriber(k.host_shared(h), SharedStates, q("shared"), self._on_remote)
+        node.subscriber(k.host_states(name), States, q("state"), self._on_states)
+
+    # ---- inbound ---------------------------------------------------------------------------
+    def _on_states(self, msg: States, key: str) -> None:
+        if msg.host != self.name or FleetKeys.last_chunk(key) != self.name:
+            self.node.counters.add("rejected")
+            self.node.ratelog.warning("states", "States on %s claims host %r", key, msg.host)
+            return
+        cbs = self.state_cbs
+        served = [s for s in msg.states if s.id in cbs]
+        if len(served) != len(msg.states):
+            self.node.counters.add("rejected", len(msg.states) - len(served))
+        with self._lock:
+            self._expect[msg.k] = len(served)
+        for s in served:
+            cbs[s.id](s, self._state_key[s.id])
+
+    def _on_remote(self, msg: SharedStates, key: str) -> None:
+        host = FleetKeys.last_chunk(key)
+        if msg.host != host:
+            self.node.counters.add("rejected")
+            self.node.ratelog.warning("shared", "SharedStates on %s claims host %r", key,
+                                      msg.host)
+            return
+        for s in msg.shared:
+            if self.host_of.get(s.id) != host:  # not one of that host's vehicles
+                self.node.counters.add("rejected")
+                self.node.ratelog.warning("shared", "SharedStates of %s carries %r", host, s.id)
+                continue
+            self._deliver(s)
+
+    def _deliver(self, s: SharedState) -> None:
+        cbs = self.shared_cbs.get(s.id)
+        if cbs:
+            key = self._shared_key.get(s.id) or self._shared_key.setdefault(
+                s.id, self.keys.shared(s.id))
+            for cb in cbs:
+                cb(s, key)
+
+    # ---- outbound --------------------------------------------------------------------------
+    def add_command(self, msg: Command) -> None:
+        self._add(self._cmds, msg, self._put_cmds)
+
+    def add_shared(self, msg: SharedState) -> None:
+        self._deliver(msg)  # neighbours on this host: at once, in process
+        self._add(self._shared, msg, self._put_shared)
+
+    def _add(self, buckets: dict[int, list[Any]], msg: Any,
+             put: Callable[[int, list[Any]], None]) -> None:
+        k = msg.k
+        with self._lock:  # puts inside: batches leave in tick order
+            for old in sorted(b for b in buckets if b < k):
+                put(old, buckets.pop(old))  # an agent skipped that tick
+            bucket = buckets.setdefault(k, [])
+            bucket.append(msg)
+            if len(bucket) >= self._expect.get(k, len(self.members)):
+                put(k, buckets.pop(k))
+                self._forget(k)
+
+    def _forget(self, k: int) -> None:
+        if k not in self._cmds and k not in self._shared:
+            for old in [t for t in self._expect if t <= k]:
+                del self._expect[old]
+
+    def _put_cmds(self, k: int, cmds: list[Command]) -> None:
+        self.cmd_pub.put(Commands(k=k, host=self.name, commands=tuple(cmds)))
+
+    def _put_shared(self, k: int, shared: list[SharedState]) -> None:
+        self.shared_pub.put(SharedStates(k=k, host=self.name, shared=tuple(shared)))
+
+
+class _Slot:
+    """An agent's command or shared-state writer under batching: into the host's batch, and on
+    the per-vehicle key while someone reads it."""
+
+    def __init__(self, add: Callable[[Any], None], real: Publisher[Any]) -> None:
+        self._add = add
+        self.real = real
+        self.demand = Demand(real)
+
+    def put(self, msg: Any) -> bool:
+        self._add(msg)
+        if self.demand.wanted:
+            return self.real.put(msg)
+        return True
+
+
+class _BatchedNode:
+    """An agent's ``Node`` under batching: its own state, command and shared-state entities and
+    its neighbours' shared-state subscriptions go to the host's :class:`Batcher`; everything
+    else (diagnostics, roster, chaos, liveliness, counters) is the real node's."""
+
+    def __init__(self, node: Node, batcher: Batcher, vid: str) -> None:
+        self._node = node
+        self._batcher = batcher
+        k = batcher.keys
+        self._cmd, self._shared_own, self._state = k.cmd(vid), k.shared(vid), k.state(vid)
+        self._shared_prefix = k.shared("")
+        self.slots: list[_Slot] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._node, name)
+
+    def publisher(self, key: str, qos: QoSProfile, *args: Any, **kwargs: Any) -> Any:
+        real = self._node.publisher(key, qos, *args, **kwargs)
+        b = self._batcher
+        if key == self._cmd:
+            slot = _Slot(b.add_command, real)
+        elif key == self._shared_own:
+            slot = _Slot(b.add_shared, real)
+        else:
+            return real
+        self.slots.append(slot)
+        return slot
+
+    def subscriber(self, key: str, msg_type: type, qos: QoSProfile,
+                   callback: Callable[[Any, str], None] | None = None, *args: Any,
+                   **kwargs: Any) -> Any:
+        b = self._batcher
+        if callback is not None and key == self._state:
+            b.state_cbs[FleetKeys.last_chunk(key)] = callback
+            return None
+        if (callback is not None and key.startswith(self._shared_prefix)
+                and FleetKeys.last_chunk(key) in b.host_of):
+            b.shared_cbs.setdefault(FleetKeys.last_chunk(key), []).append(callback)
+            return None
+        return self._node.subscriber(key, msg_type, qos, callback, *args, **kwargs)
+
+    def close_demand(self) -> None:
+        for s in self.slots:
+            s.demand.close()
+
+
+class Host:
+    """The agents of one process: each its own Node and liveliness token, each ``run()`` in its
+    own thread. :meth:`stop` (SIGTERM / SIGINT) stops them all; :meth:`run` returns the first
+    non-zero agent code (1 if an agent raised), else 0.
+
+    ``open_session(name)`` opens a fleet session under that name (the isolation layer's Zenoh
+    ids: an agent's id, ``host-<first id>``). ``batch`` > 0: batches as the module says, with
+    ``fleet_ids`` the scenario's vehicle ids in order (ValueError if ``built``'s ids are not
+    one host of that grouping)."""
+
+    def __init__(self, built: Sequence[tuple[AgentSpec, Cascade]],
+                 open_session: Callable[[str], Any], share_session: bool = False,
+                 batch: int = 0, fleet_ids: Sequence[str] = ()) -> None:
+        self.built = list(built)
+        self.ids = [s.id for s, _ in self.built]
+        self._open = open_session
+        self.share_session = share_session
+        self.batch = batch
+        self.fleet_ids = list(fleet_ids)
+        self.name = host_name(self.fleet_ids, self.ids, batch) if batch else ""
+        self.agents: list[Agent] = []
+        self._stopping = threading.Event()
+        self.codes: dict[str, int] = {}
+
+    def stop(self) -> None:
+        self._stopping.set()
+        for a in list(self.agents):
+            a.stop()
+
+    def _serve(self, agent: Agent) -> None:
+        try:
+            self.codes[agent.spec.id] = agent.run()
+        except Exception:
+            log.exception("%s: agent failed", agent.spec.id)
+            self.codes[agent.spec.id] = ExitCode.FAILED
+
+    def run(self) -> int:
+        from zfleet.middleware.discovery import Discovery
+        from zfleet.middleware.isolation import host_session_name
+        from zfleet.middleware.ratelimit import RateLimitedLog
+
+        ids, built = self.ids, self.built
+        threads: list[threading.Thread] = []
+        nodes: list[Node] = []
+        proxies: list[_BatchedNode] = []
+        shared = self._open(host_session_name(ids[0])) if self.share_session else None
+        # without a shared session, the host's own entities go on the first agent's session:
+        # its liveliness token, declared after them on the same link, vouches for them
+        first = self._open(ids[0]) if shared is None and self.batch else None
+        feeds: HostFeeds | None = None
+        batcher: Batcher | None = None
+        # one QoS discovery subscription for the whole host (middleware/discovery.py)
+        hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
+                         watch_all=True) if shared is not None else None)
+        try:
+            if shared is not None or first is not None:
+                host = Node(shared if shared is not None else first, f"host-{ids[0]}",
+                            owns_session=False, callbacks="direct", discovery=hub)
+                nodes.append(host)
+                if shared is not None:  # the world-wide topics once per host, not per agent
+                    feeds = HostFeeds(host, built[0][0])
+                if self.batch:
+                    batcher = Batcher(host, self.name, [s for s, _ in built],
+                                      self.fleet_ids, self.batch)
+            for n, (spec, controller) in enumerate(built):
+                if self._stopping.is_set():
+                    break
+                if shared is not None:
+                    node = Node(shared, spec.id, owns_session=False, callbacks="direct",
+                                discovery=hub)
+                else:
+                    session = first if n == 0 and first is not None else self._open(spec.id)
+                    node = Node(session, spec.id, callbacks="direct")
+                nodes.append(node)
+                agent_node: Any = node
+                if batcher is not None:
+                    agent_node = _BatchedNode(node, batcher, spec.id)
+                    proxies.append(agent_node)
+                agent = Agent(cast(Node, agent_node), spec, controller,
+                              host_fed=feeds is not None)
+                if feeds is not None:
+                    feeds.add(agent)
+                self.agents.append(agent)
+                if self._stopping.is_set():  # a signal between stop()'s loop and the append
+                    agent.stop()
+                t = threading.Thread(target=self._serve, args=(agent,),
+                                     name=f"agent-{spec.id}", daemon=True)
+                t.start()
+                threads.append(t)
+            while any(t.is_alive() for t in threads):
+                for t in threads:
+                    t.join(timeout=0.2)  # short joins: the main thread keeps handling signals
+        finally:
+            self.stop()
+            for t in threads:
+                t.join(timeout=5.0)
+            for p in proxies:
+                p.close_demand()
+            # the host node first: it may live on the first agent's session
+            for node in nodes:
+                node.close()
+            if hub is not None:
+                hub.close()
+            if shared is not None:
+                shared.close()
+        failed = [self.codes.get(i, ExitCode.FAILED) for i in ids[: len(threads)]
+                  if self.codes.get(i, ExitCode.FAILED) != ExitCode.OK]
+        return failed[0] if failed else ExitCode.OK
 
 
 class HostFeeds:

@@ -118,10 +118,12 @@ def cmd_world(args: argparse.Namespace) -> int:
 
     _setup_logging(args.verbose)
     spec = world_spec(_load(args.scenario, _scenario_sets(args)))
+    if args.batch < 0:
+        raise UsageError(f"--batch {args.batch}: must be >= 1 (or 0: no batches)")
     out = Path(args.out or ".")
     node = Node(_session(args, 10.0, fleet_name="world"), "world", callbacks="direct")
     try:
-        server = WorldServer(node, spec, out)
+        server = WorldServer(node, spec, out, batch=args.batch)
         _stop_on_signals(server.stop)
         return server.run()
     finally:
@@ -153,18 +155,12 @@ def cmd_agent(args: argparse.Namespace) -> int:
 
 
 def cmd_agents(args: argparse.Namespace) -> int:
-    """Several agents in one process: each its own Node, Zenoh session and liveliness token,
-    each ``run()`` in its own thread. SIGTERM / SIGINT stop them all; the exit code is the
-    first non-zero agent code (1 if an agent raised), else 0."""
-    import threading
-
-    from zfleet.agents.agent import Agent
+    """Several agents in one process (agents/host.py): each its own Node, Zenoh session (or one
+    for the host: ``--share-session``) and liveliness token, each ``run()`` in its own thread;
+    ``--batch K``: per-host batches on the lock-step path. SIGTERM / SIGINT stop them all; the
+    exit code is the first non-zero agent code (1 if an agent raised), else 0."""
     from zfleet.agents.factory import build_controller
-    from zfleet.agents.host import HostFeeds
-    from zfleet.middleware.discovery import Discovery
-    from zfleet.middleware.isolation import host_session_name
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.ratelimit import RateLimitedLog
+    from zfleet.agents.host import Host
 
     from .scenario import ScenarioError, agent_spec
 
@@ -172,79 +168,18 @@ def cmd_agents(args: argparse.Namespace) -> int:
     ids = [x.strip() for x in args.ids.split(",") if x.strip()]
     if not ids or len(set(ids)) != len(ids):
         raise UsageError(f"--ids {args.ids!r}: give distinct, comma-separated vehicle ids")
+    if args.batch < 0:
+        raise UsageError(f"--batch {args.batch}: must be >= 1 (or 0: no batches)")
     sc = _load(args.scenario, _scenario_sets(args))
     try:
         built = [(s, build_controller(s)) for s in (agent_spec(sc, i) for i in ids)]
+        host = Host(built, lambda name: _session(args, sc.clock.start_timeout, fleet_name=name),
+                    share_session=args.share_session, batch=args.batch,
+                    fleet_ids=[v.id for v in sc.vehicles])
     except (ScenarioError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    agents: list[Agent] = []
-    nodes: list[Node] = []
-    stopping = threading.Event()
-
-    def stop_all() -> None:
-        stopping.set()
-        for a in agents:
-            a.stop()
-
-    _stop_on_signals(stop_all)
-    codes: dict[str, int] = {}
-
-    def serve(agent: Agent) -> None:
-        try:
-            codes[agent.spec.id] = agent.run()
-        except Exception:
-            logging.getLogger("zfleet.agent").exception("%s: agent failed", agent.spec.id)
-            codes[agent.spec.id] = ExitCode.FAILED
-
-    threads: list[threading.Thread] = []
-    shared = (_session(args, sc.clock.start_timeout, fleet_name=host_session_name(ids[0]))
-              if args.share_session else None)
-    feeds: HostFeeds | None = None
-    # one QoS discovery subscription for the whole host (middleware/discovery.py)
-    hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
-                     watch_all=True) if shared is not None else None)
-    try:
-        if shared is not None:  # the world-wide topics once per host, not once per agent
-            host = Node(shared, f"host-{ids[0]}", owns_session=False, callbacks="direct",
-                        discovery=hub)
-            nodes.append(host)
-            feeds = HostFeeds(host, built[0][0])
-        for spec, controller in built:
-            if stopping.is_set():
-                break
-            if shared is not None:
-                node = Node(shared, spec.id, owns_session=False, callbacks="direct",
-                            discovery=hub)
-            else:
-                node = Node(_session(args, sc.clock.start_timeout, fleet_name=spec.id), spec.id,
-                            callbacks="direct")
-            nodes.append(node)
-            agent = Agent(node, spec, controller, host_fed=feeds is not None)
-            if feeds is not None:
-                feeds.add(agent)
-            agents.append(agent)
-            if stopping.is_set():  # a signal between the handler's loop and the append
-                agent.stop()
-            t = threading.Thread(target=serve, args=(agent,), name=f"agent-{spec.id}",
-                                 daemon=True)
-            t.start()
-            threads.append(t)
-        while any(t.is_alive() for t in threads):
-            for t in threads:
-                t.join(timeout=0.2)  # short joins: the main thread keeps handling signals
-    finally:
-        stop_all()
-        for t in threads:
-            t.join(timeout=5.0)
-        for node in nodes:
-            node.close()
-        if hub is not None:
-            hub.close()
-        if shared is not None:
-            shared.close()
-    failed = [codes.get(i, ExitCode.FAILED) for i in ids[: len(threads)]
-              if codes.get(i, ExitCode.FAILED) != ExitCode.OK]
-    return failed[0] if failed else ExitCode.OK
+    _stop_on_signals(host.stop)
+    return host.run()
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -292,7 +227,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         result = Launcher(sc, out, listen=args.listen or (),
                           observers=_observers(args, sc, out),
                           secure=getattr(args, "secure", False), agents_per_process=per,
-                          share_session=getattr(args, "share_session", False)).run()
+                          share_session=getattr(args, "share_session", False),
+                          batch=not getattr(args, "no_batch", False)).run()
     except OutputError as exc:
         print(f"zfleet run: {exc}", file=sys.stderr)
         return ExitCode.FAILED
@@ -462,6 +398,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--share-session", action="store_true",
                    help="with --agents-per-process K: the K agents of a process share one "
                         "Zenoh session (each keeps its own entities and liveliness token)")
+    p.add_argument("--no-batch", action="store_true",
+                   help="with --agents-per-process K: per-vehicle keys on the lock-step path "
+                        "instead of one States / Commands / shared-state batch per host and "
+                        "tick (the default; same trajectories, fewer messages)")
     p.add_argument("--secure", action="store_true",
                    help="mutual TLS with per-role certificates (made in <run>/secure) and a "
                         "router access-control list (docs/SECURITY.md)")
@@ -477,6 +417,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="built-in scenario name or TOML file (the same for every process)")
     p.add_argument("--out", metavar="DIR", help="where trajectories.npz / metrics.json go "
                    "(default: the current folder)")
+    p.add_argument("--batch", type=int, default=0, metavar="K",
+                   help="the agents run K per process (zfleet run's grouping): one States "
+                        "sample per host and tick, the hosts' Commands batches; the "
+                        "per-vehicle state keys are put only while someone reads them; "
+                        "default 0: per-vehicle keys")
     _scenario_flags(p)
     _zenoh_flags(p)
     p.set_defaults(func=cmd_world)
@@ -493,6 +438,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("agents", help="several agents in one process, one thread and one "
                                       "Zenoh session each")
     p.add_argument("--ids", required=True, metavar="ID,ID,...", help="vehicle ids to host")
+    p.add_argument("--batch", type=int, default=0, metavar="K",
+                   help="the world batches per host of K agents (zfleet run's grouping: the "
+                        "scenario's vehicles K per process, in order): take this host's states "
+                        "in one sample per tick and send its commands and shared states in one "
+                        "each; default 0: per-vehicle keys")
     p.add_argument("--share-session", action="store_true",
                    help="one Zenoh session for all hosted agents (each keeps its own "
                         "publishers, subscribers and liveliness token): for hundreds of agents "

@@ -37,7 +37,7 @@ import msgspec
 from zfleet.middleware import isolation
 from zfleet.middleware.acl import OPERATOR_CN
 from zfleet.middleware.faults import MAX_TICK, PROCESS_FAULTS, SUPERVISED_ENV, Fault, fault_tick
-from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.keys import FleetKeys, host_groups
 from zfleet.middleware.messages import ChaosRequest, ClockTick, FaultDone, FaultHold
 from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import CONTROL, SENSOR_DATA
@@ -133,9 +133,11 @@ class Launcher:
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
                  grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
                  secure: bool = False, agents_per_process: int = 1,
-                 share_session: bool = False) -> None:
+                 share_session: bool = False, batch: bool = True) -> None:
         self.sc = sc
         self.share_session = share_session
+        # K > 1: the world and the hosts exchange one batch per host and tick (agents/host.py)
+        self.batch = batch
         # K > 1: vehicles are hosted K per child ``agents-<i>`` (``zfleet agents --ids ...``)
         self.agents_per_process = max(1, int(agents_per_process))
         self.group_of: dict[str, str] = {}  # vehicle id -> the child that hosts it
@@ -236,13 +238,15 @@ class Launcher:
             for name, args in self.observers:  # first, so they see the run from its start
                 # readers outside the fleet: no fleet id, so the router drops for them
                 self._spawn(name, [*args, *connect], width, fleet=False).optional = True
+            batch = (["--batch", str(self.agents_per_process)]
+                     if self.batch and self.agents_per_process > 1 else [])
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
-                                          "--out", str(self.out_dir), *connect], width)
+                                          "--out", str(self.out_dir), *batch, *connect], width)
             for name, ids in groups.items():
                 if self.agents_per_process == 1:
                     args = ["agent", "--id", ids[0]]
                 else:
-                    args = ["agents", "--ids", ",".join(ids)]
+                    args = ["agents", "--ids", ",".join(ids), *batch]
                     if self.share_session:
                         args.append("--share-session")
                 self._spawn(name, [*args, "--scenario", str(scenario_file), *connect], width)
@@ -290,7 +294,7 @@ class Launcher:
         if per == 1:
             groups = {i: [i] for i in ids}
         else:
-            groups = {f"agents-{n}": ids[j:j + per] for n, j in enumerate(range(0, len(ids), per))}
+            groups = host_groups(ids, per)
         self.group_of = {i: name for name, members in groups.items() for i in members}
         return groups
 

@@ -64,6 +64,17 @@ class FleetKeys:
     def shared(self, agent: str = "*") -> str:
         return f"{self.root}/shared/{agent}"
 
+    # A host process's batches (issue 23.1): the world's States for its agents, their
+    # Commands, their SharedStates; the last chunk is the host's name (:func:`host_groups`).
+    def host_states(self, host: str = "*") -> str:
+        return f"{self.root}/batch/state/{host}"
+
+    def host_cmds(self, host: str = "*") -> str:
+        return f"{self.root}/batch/cmd/{host}"
+
+    def host_shared(self, host: str = "*") -> str:
+        return f"{self.root}/batch/shared/{host}"
+
     @property
     def chaos(self) -> str:
         """Control key for runtime faults: only the launcher and `zfleet chaos` publish here."""
@@ -113,3 +124,12 @@ class FleetKeys:
     def last_chunk(key: str) -> str:
         """The agent id at the end of ``.../state/<id>``-style keys."""
         return str(key).rsplit("/", 1)[-1]
+
+
+def host_groups(ids: list[str] | tuple[str, ...], per: int) -> dict[str, list[str]]:
+    """Host process name -> the vehicle ids it hosts, ``per`` consecutive ids each, named
+    ``agents-0``, ``agents-1``, ...: the one grouping the launcher starts and a batching world
+    and host address (``--batch K``)."""
+    if per < 1:
+        raise ValueError(f"agents per process {per}: must be >= 1")
+    return {f"agents-{n}": list(ids[j:j + per]) for n, j in enumerate(range(0, len(ids), per))}

@@ -128,6 +128,45 @@ class Command(Message, frozen=True, kw_only=True):
     __post_init__ = _check_own_id  # type: ignore[misc]  # (a plain function is a method)
 
 
+def _check_host(self: msgspec.Struct) -> None:
+    check_id("host", self.host)  # type: ignore[attr-defined]
+
+
+class States(Message, frozen=True, kw_only=True):
+    """The world's :class:`VehicleState` of tick k for the agents of one host process, in one
+    sample (issue 23.1: one put per host and tick instead of one per vehicle). ``states`` holds
+    only the host's vehicles the world serves at k (an absent agent or a dropped state has
+    none)."""
+
+    k: Tick
+    t: Finite
+    host: Id
+    states: Annotated[tuple[VehicleState, ...], msgspec.Meta(max_length=MAX_VEHICLES)]
+
+    __post_init__ = _check_host  # type: ignore[misc]  # (a plain function is a method)
+
+
+class Commands(Message, frozen=True, kw_only=True):
+    """The :class:`Command` of tick k of every agent of one host that computed one."""
+
+    k: Tick
+    host: Id
+    commands: Annotated[tuple[Command, ...], msgspec.Meta(max_length=MAX_VEHICLES)]
+
+    __post_init__ = _check_host  # type: ignore[misc]  # (a plain function is a method)
+
+
+class SharedStates(Message, frozen=True, kw_only=True):
+    """The :class:`SharedState` of tick k of the agents of one host, for the agents of other
+    hosts (neighbours on the same host get them in process)."""
+
+    k: Tick
+    host: Id
+    shared: Annotated[tuple[SharedState, ...], msgspec.Meta(max_length=MAX_VEHICLES)]
+
+    __post_init__ = _check_host  # type: ignore[misc]  # (a plain function is a method)
+
+
 class VelocityCommand(Message, frozen=True, kw_only=True):
     """A velocity for a leader driven from outside the fleet (scenario ``external = true``),
     NED world frame, m/s; ``t`` the sender's wall-clock time (Unix s). The leader's desired

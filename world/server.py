@@ -24,6 +24,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from zfleet.middleware.demand import Demand
 from zfleet.middleware.exitcodes import ExitCode
 from zfleet.middleware.faults import (
     PROCESS_FAULTS,
@@ -33,13 +34,14 @@ from zfleet.middleware.faults import (
     TickStore,
     fault_tick,
 )
-from zfleet.middleware.keys import FleetKeys
+from zfleet.middleware.keys import FleetKeys, host_groups
 from zfleet.middleware.messages import (
     AgentDiag,
     ChaosEnvelope,
     ChaosReply,
     ClockTick,
     Command,
+    Commands,
     FaultDone,
     FaultHold,
     MetricsSample,
@@ -47,6 +49,7 @@ from zfleet.middleware.messages import (
     Roster,
     RosterAck,
     ScenarioSummary,
+    States,
     VehicleState,
     WorldStatus,
     gate_chaos,
@@ -68,7 +71,10 @@ log = logging.getLogger("zfleet.world")
 class WorldServer:
     """Runs one scenario on one Zenoh node and writes trajectories.npz + metrics.json."""
 
-    def __init__(self, node: Node, spec: WorldSpec, out_dir: Path) -> None:
+    def __init__(self, node: Node, spec: WorldSpec, out_dir: Path, batch: int = 0) -> None:
+        """``batch`` K > 0: the agents run K per host process (``keys.host_groups``); the world
+        puts one :class:`States` per host and tick, takes the hosts' :class:`Commands`, and
+        puts the per-vehicle states only while someone reads them (agents/host.py)."""
         self.node = node
         self.spec = spec
         self.out_dir = out_dir
@@ -135,11 +141,24 @@ class WorldServer:
 
         self.clock_pub = node.publisher(k.clock, q("clock"))
         self.state_pubs = [node.publisher(k.state(vid), q("state")) for vid in self.ids]
+        # batching (issue 23.1): host -> its vehicles' indices, the States writers, and
+        # whether anyone reads each per-vehicle state key
+        self.hosts = host_groups(self.ids, batch) if batch else {}
+        self._host_ids = {h: frozenset(ids) for h, ids in self.hosts.items()}
+        self._host_of = [""] * len(self.ids)
+        for h, ids in self.hosts.items():
+            for vid in ids:
+                self._host_of[self.index[vid]] = h
+        self.host_pubs = {h: node.publisher(k.host_states(h), q("state")) for h in self.hosts}
+        self._state_demand = [Demand(p) for p in self.state_pubs] if batch else []
         self.metrics_pub = node.publisher(k.metrics, q("metrics"))
         self.status_pub = node.publisher(k.status, q("status"))
         self.obstacles_pub = node.publisher(k.obstacles, q("obstacles"))
         self.scenario_pub = node.publisher(k.scenario, q("scenario"))
-        node.subscriber(k.cmd("*"), Command, q("cmd"), self._on_cmd)
+        if batch:  # the hosts' batches; cmd/<id> is then put only for its readers
+            node.subscriber(k.host_cmds("*"), Commands, q("cmd"), self._on_cmds)
+        else:
+            node.subscriber(k.cmd("*"), Command, q("cmd"), self._on_cmd)
         node.subscriber(k.diag("*"), AgentDiag, q("diag"), self._on_diag)
         # the envelope: a request whose fault fails the gate is still answered (ChaosReply)
         node.subscriber(k.chaos, ChaosEnvelope, CONTROL, self._on_chaos)
@@ -153,8 +172,26 @@ class WorldServer:
         node.declare_token(k.world_alive)
 
     # ---- inbound -------------------------------------------------------------------------
+    def _on_cmds(self, msg: Commands, key: str) -> None:
+        """A host's batch: each command as if on its own key, if the host hosts its vehicle."""
+        host = FleetKeys.last_chunk(key)
+        ids = self._host_ids.get(host)
+        if ids is None or msg.host != host:
+            self.node.counters.add("rejected")
+            self.node.ratelog.warning("cmds", "rejected Commands on %s (host %r)", key, msg.host)
+            return
+        for c in msg.commands:
+            if c.id in ids:
+                self._take_cmd(c.id, c, key)
+            else:
+                self.node.counters.add("rejected")
+                self.node.ratelog.warning("cmds", "rejected command for %r in %s's batch",
+                                          c.id, host)
+
     def _on_cmd(self, msg: Command, key: str) -> None:
-        vid = FleetKeys.last_chunk(key)
+        self._take_cmd(FleetKeys.last_chunk(key), msg, key)
+
+    def _take_cmd(self, vid: str, msg: Command, key: str) -> None:
         i = self.index.get(vid)
         if (i is None or msg.id != vid or len(msg.u) != self.dims[i]
                 or msg.k > self.tick + 1):  # a command from the future is forged or broken
@@ -252,15 +289,28 @@ class WorldServer:
         self.clock_pub.put(ClockTick(k=k, t=t, dt=self.spec.dt))
         faulty = not self.plan.empty
         absent = self.absent
+        batches: dict[str, list[VehicleState]] | None = (
+            {h: [] for h in self.hosts} if self.hosts else None)
+        demand, host_of = self._state_demand, self._host_of
         for i, v in enumerate(self.spec.vehicles):
             if absent and v.id in absent:  # no process to read it (a frozen one would later)
                 continue
             if faulty and self.plan.dropped("world", v.id, k):
                 self.node.counters.add("fault_dropped")
                 continue
-            self.state_pubs[i].put(VehicleState(
+            msg = VehicleState(
                 k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
-                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i])))
+                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i]))
+            if batches is None:
+                self.state_pubs[i].put(msg)
+                continue
+            batches[host_of[i]].append(msg)
+            if demand[i].wanted:  # an observer, a tool, a bridge reads state/<id>
+                self.state_pubs[i].put(msg)
+        if batches is not None:
+            for h, states in batches.items():
+                if states:
+                    self.host_pubs[h].put(States(k=k, t=t, host=h, states=tuple(states)))
 
     def _alive_agents(self) -> set[str]:
         """The fleet's agents whose liveliness token is up (the same test as _missing)."""
