@@ -6,9 +6,9 @@ its own thread. :class:`HostFeeds` subscribes once per host to the world-wide to
 them to each agent in-process.
 
 **Batching** (issue 23.1; ``batch`` = K, the launcher's grouping, ``keys.host_groups``): the
-world puts one :class:`States` per host and tick on ``batch/state/<host>``; the host puts one
-:class:`Commands` and one :class:`SharedStates` per tick on ``batch/cmd/<host>`` and
-``batch/shared/<host>``, and a shared state reaches the neighbours on the same host in process.
+world puts one :class:`States` per host and tick on ``batch/states/<host>``; the host puts one
+:class:`Commands` and one :class:`SharedStates` per tick on ``batch/cmds/<host>`` and
+``batch/shares/<host>``, and a shared state reaches the neighbours on the same host in process.
 The agents do not know: each gets a :class:`_BatchedNode` that routes its own state, command
 and shared-state entities and its neighbours' shared-state subscriptions to the host's
 :class:`Batcher` and everything else to its real ``Node``. The per-vehicle keys stay declared
@@ -90,13 +90,13 @@ class Batcher:
         self._cmds: dict[int, list[Command]] = {}
         self._shared: dict[int, list[SharedState]] = {}
         self.cmd_pub = node.publisher(k.host_cmds(name), q("cmd"))
-        self.shared_pub = node.publisher(k.host_shared(name), q("shared"))
+        self.shared_pub = node.publisher(k.host_shares(name), q("shared"))
         # the other hosts whose agents ours listen to: subscribed now, before any agent's
         # liveliness token, so nothing of tick 0 can be missed
         remote = sorted({self.host_of[n] for s in specs for n in s.neighbours
                          if n in self.host_of} - {name})
         for h in remote:
-            node.subscriber(k.host_shared(h), SharedStates, q("shared"), self._on_remote)
+            node.subscriber(k.host_shares(h), SharedStates, q("shared"), self._on_remote)
         node.subscriber(k.host_states(name), States, q("state"), self._on_states)
 
     # ---- inbound ---------------------------------------------------------------------------
@@ -138,14 +138,16 @@ class Batcher:
 
     # ---- outbound --------------------------------------------------------------------------
     def add_command(self, msg: Command) -> None:
-        self._add(self._cmds, msg, self._put_cmds)
+        self._add(self._cmds, msg, self._put_cmds, last=True)
 
     def add_shared(self, msg: SharedState) -> None:
         self._deliver(msg)  # neighbours on this host: at once, in process
-        self._add(self._shared, msg, self._put_shared)
+        self._add(self._shared, msg, self._put_shared, last=False)
 
     def _add(self, buckets: dict[int, list[Any]], msg: Any,
-             put: Callable[[int, list[Any]], None]) -> None:
+             put: Callable[[int, list[Any]], None], last: bool) -> None:
+        """``last``: the command batch, the tick's last (an agent shares before it commands),
+        whose flush ends the tick's expectation."""
         k = msg.k
         with self._lock:  # puts inside: batches leave in tick order
             for old in sorted(b for b in buckets if b < k):
@@ -154,12 +156,9 @@ class Batcher:
             bucket.append(msg)
             if len(bucket) >= self._expect.get(k, len(self.members)):
                 put(k, buckets.pop(k))
-                self._forget(k)
-
-    def _forget(self, k: int) -> None:
-        if k not in self._cmds and k not in self._shared:
-            for old in [t for t in self._expect if t <= k]:
-                del self._expect[old]
+                if last:
+                    for t in [t for t in self._expect if t <= k]:
+                        del self._expect[t]
 
     def _put_cmds(self, k: int, cmds: list[Command]) -> None:
         self.cmd_pub.put(Commands(k=k, host=self.name, commands=tuple(cmds)))

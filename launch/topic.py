@@ -35,10 +35,13 @@ from .errors import add_zenoh_flags, session_from_args
 
 TYPES: dict[str, type[msgspec.Struct]] = {
     t.__name__: t for t in (m.VehicleState, m.SharedState, m.Command, m.Obstacles, m.ClockTick,
-                            m.WorldStatus, m.MetricsSample, m.ScenarioSummary, m.AgentDiag)
+                            m.WorldStatus, m.MetricsSample, m.ScenarioSummary, m.AgentDiag,
+                            m.States, m.Commands, m.SharedStates)
 }
 # (key fragment, type): the first fragment found in a key decides.
 KEY_TYPES: tuple[tuple[str, type[msgspec.Struct]], ...] = (
+    ("/batch/states/", m.States), ("/batch/cmds/", m.Commands),
+    ("/batch/shares/", m.SharedStates),  # a host's batches (agents/host.py)
     ("/state/", m.VehicleState), ("/shared/", m.SharedState), ("/cmd/", m.Command),
     ("/world/obstacles", m.Obstacles), ("/world/clock", m.ClockTick),
     ("/world/status", m.WorldStatus), ("/world/scenario", m.ScenarioSummary),

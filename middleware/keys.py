@@ -67,13 +67,13 @@ class FleetKeys:
     # A host process's batches (issue 23.1): the world's States for its agents, their
     # Commands, their SharedStates; the last chunk is the host's name (:func:`host_groups`).
     def host_states(self, host: str = "*") -> str:
-        return f"{self.root}/batch/state/{host}"
+        return f"{self.root}/batch/states/{host}"
 
     def host_cmds(self, host: str = "*") -> str:
-        return f"{self.root}/batch/cmd/{host}"
+        return f"{self.root}/batch/cmds/{host}"
 
-    def host_shared(self, host: str = "*") -> str:
-        return f"{self.root}/batch/shared/{host}"
+    def host_shares(self, host: str = "*") -> str:
+        return f"{self.root}/batch/shares/{host}"
 
     @property
     def chaos(self) -> str:
