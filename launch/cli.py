@@ -219,6 +219,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     per = int(getattr(args, "agents_per_process", 1) or 1)
     if per < 1:
         raise UsageError(f"--agents-per-process {per}: must be >= 1")
+    if getattr(args, "data_path", "router") == "p2p" and getattr(args, "secure", False):
+        raise UsageError("--data-path p2p links the world and the agents without the router, "
+                         "whose TLS and access control --secure relies on: use --data-path "
+                         "router with --secure")
     if per > 1 and getattr(args, "secure", False):
         raise UsageError("--secure gives every agent process its own certificate: "
                          "use it with --agents-per-process 1")
@@ -228,7 +232,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                           observers=_observers(args, sc, out),
                           secure=getattr(args, "secure", False), agents_per_process=per,
                           share_session=getattr(args, "share_session", False),
-                          batch=not getattr(args, "no_batch", False)).run()
+                          batch=not getattr(args, "no_batch", False),
+                          data_path=getattr(args, "data_path", "router")).run()
     except OutputError as exc:
         print(f"zfleet run: {exc}", file=sys.stderr)
         return ExitCode.FAILED
@@ -402,6 +407,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --agents-per-process K: per-vehicle keys on the lock-step path "
                         "instead of one States / Commands / shared-state batch per host and "
                         "tick (the default; same trajectories, fewer messages)")
+    p.add_argument("--data-path", choices=["router", "p2p"], default="router",
+                   help="the lock-step traffic: through the launcher's router (default), or "
+                        "peer to peer between the world and the agents (Zenoh peers on "
+                        "loopback; observers and tools still attach through the router)")
     p.add_argument("--secure", action="store_true",
                    help="mutual TLS with per-role certificates (made in <run>/secure) and a "
                         "router access-control list (docs/SECURITY.md)")

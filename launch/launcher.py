@@ -41,13 +41,16 @@ from zfleet.middleware.keys import FleetKeys, host_groups
 from zfleet.middleware.messages import ChaosRequest, ClockTick, FaultDone, FaultHold
 from zfleet.middleware.pubsub import Node
 from zfleet.middleware.qos import CONTROL, SENSOR_DATA
-from zfleet.middleware.session import open_router
+from zfleet.middleware.session import free_port, open_router, tcp_endpoint
 from zfleet.world.outputs import OutputError, mark_partial, output_error, write_json
 
 from .endpoints import register
 from .scenario import Scenario, to_toml
 
 log = logging.getLogger("zfleet.launch")
+# Where the lock-step traffic flows: through the launcher's router (every session a client of
+# it), or peer to peer between the world and the agents (docs/ARCHITECTURE.md "Large fleets").
+DATA_PATHS = ("router", "p2p")
 
 
 @dataclass
@@ -133,8 +136,14 @@ class Launcher:
     def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
                  grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
                  secure: bool = False, agents_per_process: int = 1,
-                 share_session: bool = False, batch: bool = True) -> None:
+                 share_session: bool = False, batch: bool = True,
+                 data_path: str = "router") -> None:
         self.sc = sc
+        if data_path not in DATA_PATHS:
+            raise ValueError(f"data path {data_path!r}: one of {', '.join(DATA_PATHS)}")
+        # p2p: the world and the agents are Zenoh peers linked directly (the world listens on
+        # a loopback port of its own), the router only for discovery, observers and tools
+        self.data_path = data_path
         self.share_session = share_session
         # K > 1: the world and the hosts exchange one batch per host and tick (agents/host.py)
         self.batch = batch
@@ -240,8 +249,15 @@ class Launcher:
                 self._spawn(name, [*args, *connect], width, fleet=False).optional = True
             batch = (["--batch", str(self.agents_per_process)]
                      if self.batch and self.agents_per_process > 1 else [])
+            world_p2p: list[str] = []
+            agent_p2p: list[str] = []
+            if self.data_path == "p2p":
+                world_ep = tcp_endpoint(free_port())
+                world_p2p = ["--zmode", "peer", "--listen", world_ep]
+                agent_p2p = ["--zmode", "peer", "--connect", world_ep]
             world = self._spawn("world", ["world", "--scenario", str(scenario_file),
-                                          "--out", str(self.out_dir), *batch, *connect], width)
+                                          "--out", str(self.out_dir), *batch, *world_p2p,
+                                          *connect], width)
             for name, ids in groups.items():
                 if self.agents_per_process == 1:
                     args = ["agent", "--id", ids[0]]
@@ -249,7 +265,8 @@ class Launcher:
                     args = ["agents", "--ids", ",".join(ids), *batch]
                     if self.share_session:
                         args.append("--share-session")
-                self._spawn(name, [*args, "--scenario", str(scenario_file), *connect], width)
+                self._spawn(name, [*args, "--scenario", str(scenario_file), *agent_p2p,
+                                   *connect], width)
             self._write_pids()
             self._supervise(world)
         except OutputError as exc:

@@ -1,11 +1,11 @@
-"""Hosts that batch (issue 23.1, agents/host.py): with K agents per process the world puts one
-States per host and tick, a host one Commands and one SharedStates batch, neighbours on a host
-get shared states in process.
+"""Hosts that batch (issue 23.1, agents/host.py) and the router off the lock-step path (23.2).
+With K agents per process the world puts one States per host and tick, a host one Commands and
+one SharedStates batch, neighbours on a host get shared states in process.
 
 - lock-step trajectories equal those of one process per agent, array by array (containment with
   and without a shared session; a swarm whose last host is short, and --no-batch);
 - the per-vehicle keys are still there for the tools: topic list / echo of state, cmd and shared
-  on a batched realtime fleet;
+  on a batched realtime fleet, with the lock-step traffic through the router or peer to peer;
 - the batcher's rule (one batch per tick holding exactly the agents the world served, in tick
   order, shared states delivered in process), over generated interleavings.
 """
@@ -75,6 +75,11 @@ def test_containment_batched_hosts_equal_one_process_per_agent(tmp_path):
                    for a in m["per_agent"].values())
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k4")
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k3")
+    mp = _run(tmp_path / "p2p", "containment",
+              [*common, "--agents-per-process", "4", "--share-session", "--data-path", "p2p"])
+    assert mp["late_commands"] == 0 and all(a["commands"] == 150  # none twice, none lost
+                                            for a in mp["per_agent"].values())
+    _assert_same_arrays(tmp_path / "k1", tmp_path / "p2p")
     pids = json.loads((tmp_path / "k4" / "pids.json").read_text())
     assert set(pids) == {"world", "agents-0", "agents-1", "agents-2"}  # 9 vehicles, 4 a host
 
@@ -92,15 +97,18 @@ def test_swarm_batched_hosts_equal_one_process_per_agent(tmp_path):
 
 
 # ---- what a user sees: the per-vehicle keys, on demand ----------------------------------------
-@pytest.fixture(scope="module")
-def batched(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
-    """A realtime formation fleet, 2 agents per host, registered in a private registry."""
+@pytest.fixture(scope="module", params=["router", "p2p"])
+def batched(request: pytest.FixtureRequest,
+            tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+    """A realtime formation fleet, 2 agents per host, registered in a private registry; its
+    lock-step traffic through the router or peer to peer (the tools attach to the router)."""
     tmp = tmp_path_factory.mktemp("batched")
     env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
     out = tmp / "run"
     p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "60",
                           "--set", "clock.dt=0.02", "--controller", "baseline", "--out", str(out),
-                          "--no-report", "--agents-per-process", "2", "--share-session", *POINT],
+                          "--no-report", "--agents-per-process", "2", "--share-session",
+                          "--data-path", request.param, *POINT],
                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
