@@ -9,7 +9,7 @@ them to each agent in-process.
 world puts one :class:`States` per host and tick on ``batch/states/<host>``; the host puts one
 :class:`Commands` and one :class:`SharedStates` per tick on ``batch/cmds/<host>`` and
 ``batch/shares/<host>``, and a shared state reaches the neighbours on the same host in process.
-The agents do not know: each gets a :class:`_BatchedNode` that routes its own state, command
+The agents do not know: each gets a :class:`BatchedNode` that routes its own state, command
 and shared-state entities and its neighbours' shared-state subscriptions to the host's
 :class:`Batcher` and everything else to its real ``Node``. The per-vehicle keys stay declared
 and are put on demand (``middleware/demand.py``) for observers, tools and the bridges. An agent
@@ -183,7 +183,7 @@ class _Slot:
         return True
 
 
-class _BatchedNode:
+class BatchedNode:
     """An agent's ``Node`` under batching: its own state, command and shared-state entities and
     its neighbours' shared-state subscriptions go to the host's :class:`Batcher`; everything
     else (diagnostics, roster, chaos, liveliness, counters) is the real node's."""
@@ -273,7 +273,7 @@ class Host:
         ids, built = self.ids, self.built
         threads: list[threading.Thread] = []
         nodes: list[Node] = []
-        proxies: list[_BatchedNode] = []
+        proxies: list[BatchedNode] = []
         shared = self._open(host_session_name(ids[0])) if self.share_session else None
         # without a shared session, the host's own entities go on the first agent's session:
         # its liveliness token, declared after them on the same link, vouches for them
@@ -305,7 +305,7 @@ class Host:
                 nodes.append(node)
                 agent_node: Any = node
                 if batcher is not None:
-                    agent_node = _BatchedNode(node, batcher, spec.id)
+                    agent_node = BatchedNode(node, batcher, spec.id)
                     proxies.append(agent_node)
                 agent = Agent(cast(Node, agent_node), spec, controller,
                               host_fed=feeds is not None)

@@ -110,17 +110,26 @@ def run_agents(cfg: dict[str, Any]) -> int:
     """One process hosting ``cfg['ids']`` (one agent each by default)."""
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
+    from zfleet.agents.host import BatchedNode, Batcher, host_name
     from zfleet.launch.scenario import agent_spec
     from zfleet.middleware.keys import FleetKeys
     from zfleet.middleware.messages import Command, VehicleState
     from zfleet.middleware.session import open_session
 
     sc = _scenario(cfg["scenario"], cfg["duration"])
-    session = open_session("client", connect=cfg["connect"])
+    session = open_session(cfg.get("zmode", "client"), connect=cfg["connect"])
     threads, agents = [], []
+    batcher: Batcher | None = None
+    if cfg.get("batch"):  # zfleet's own batcher (agents/host.py) on a RawNode
+        fleet_ids = [v.id for v in sc.vehicles]
+        batcher = Batcher(RawNode(session, f"host-{cfg['ids'][0]}"),  # type: ignore[arg-type]
+                          host_name(fleet_ids, cfg["ids"], cfg["batch"]),
+                          [agent_spec(sc, v) for v in cfg["ids"]], fleet_ids, cfg["batch"])
     for vid in cfg["ids"]:
         spec = agent_spec(sc, vid)
-        node = RawNode(session, vid)
+        node: Any = RawNode(session, vid)
+        if batcher is not None:
+            node = BatchedNode(node, batcher, vid)
         if cfg["zero"]:  # no compute: a zero command per state, at once
             keys = FleetKeys(spec.fleet)
             pub, dims = RawPublisher(session, keys.cmd(vid)), cfg["dims"][vid]
@@ -153,11 +162,13 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     import numpy as np
 
     from zfleet.launch.scenario import world_spec
-    from zfleet.middleware.keys import FleetKeys
+    from zfleet.middleware.keys import FleetKeys, host_groups
     from zfleet.middleware.messages import (
         ClockTick,
         Command,
+        Commands,
         Obstacles,
+        States,
         VehicleState,
         WorldStatus,
     )
@@ -168,7 +179,8 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
 
     spec = world_spec(_scenario(cfg["scenario"], cfg["duration"]))
     keys = FleetKeys(spec.fleet)
-    session = open_session("client", connect=cfg["connect"])
+    session = open_session(cfg.get("zmode", "client"), connect=cfg["connect"],
+                           listen=cfg.get("listen", ()))
     plant = Plant(spec)
     ids = plant.ids
     hover = plant.hover_inputs()
@@ -187,15 +199,30 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
             if len(ready) == len(ids):
                 all_ready.set()
 
+    def take(c: Command) -> None:
+        if c.k == want["k"]:
+            cmds[c.id] = c
+            if len(cmds) == len(ids):
+                all_in.set()
+
     def on_cmd(sample: Any) -> None:
         c = dec(sample.payload.to_bytes())
         with lock:
-            if c.k == want["k"]:
-                cmds[c.id] = c
-                if len(cmds) == len(ids):
-                    all_in.set()
+            take(c)
+    batch = int(cfg.get("batch") or 0)
+    dec_batch = msgspec.msgpack.Decoder(Commands).decode
+
+    def on_cmds(sample: Any) -> None:
+        b = dec_batch(sample.payload.to_bytes())
+        with lock:
+            for c in b.commands:
+                take(c)
     subs = [session.declare_subscriber(READY, on_ready),
-            session.declare_subscriber(keys.cmd("*"), on_cmd)]
+            session.declare_subscriber(keys.host_cmds("*") if batch else keys.cmd("*"),
+                                       on_cmds if batch else on_cmd)]
+    hosts = host_groups(ids, batch) if batch else {}
+    host_of = {v: h for h, m in hosts.items() for v in m}
+    host_pubs = {h: RawPublisher(session, keys.host_states(h)) for h in hosts}
     status = RawPublisher(session, keys.status)
     clock = RawPublisher(session, keys.clock)
     state_pubs = [RawPublisher(session, keys.state(v)) for v in ids]
@@ -217,10 +244,17 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
         pos, vel = plant.positions().tolist(), plant.velocities().tolist()
         eul, om, xs = plant.eulers().tolist(), plant.omegas().tolist(), plant.full_states()
         clock.put(ClockTick(k=k, t=t, dt=spec.dt))
+        batches: dict[str, list[VehicleState]] = {h: [] for h in hosts}
         for i, v in enumerate(spec.vehicles):
-            state_pubs[i].put(VehicleState(
+            msg = VehicleState(
                 k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
-                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i])))
+                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i]))
+            if batch:
+                batches[host_of[v.id]].append(msg)
+            else:
+                state_pubs[i].put(msg)
+        for h, states in batches.items():
+            host_pubs[h].put(States(k=k, t=t, host=h, states=tuple(states)))
         if not cfg["zero"]:  # physics of inputs issued at k - 1, overlapped as the world does
             wind, current = dist.step(spec.dt)
             plant.step(delay.peek(), wind, current, spec.dt, k)
@@ -240,11 +274,14 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
             "late_commands": late}
 
 
-def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1
-             ) -> dict[str, Any]:
-    """One skeleton run: router here, agents as child processes, the world loop here."""
+def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1,
+             batch: bool = False, p2p: bool = False) -> dict[str, Any]:
+    """One skeleton run: router here, agents as child processes, the world loop here.
+    ``per_process`` agents per child; ``batch``: the per-host batches of agents/host.py (its
+    Batcher on a RawNode); ``p2p``: world and agents are peers, the world listening on its own
+    loopback port (zfleet's ``--data-path p2p``)."""
     from zfleet.launch.scenario import world_spec
-    from zfleet.middleware.session import open_router
+    from zfleet.middleware.session import free_port, open_router, tcp_endpoint
     from zfleet.world.plant import Plant
 
     spec = world_spec(_scenario(scenario, duration))
@@ -258,17 +295,24 @@ def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1
     ids = list(plant.ids)
     groups = [ids[i:i + per_process] for i in range(0, len(ids), per_process)]
     kids: list[subprocess.Popen[str]] = []
+    world_ep = tcp_endpoint(free_port())
+    net: dict[str, Any] = ({"zmode": "peer", "connect": [*eps, world_ep]} if p2p
+                           else {"connect": eps})
+    k_batch = per_process if batch else 0
 
     def spawn() -> None:
         for g in groups:
-            cfg = {"scenario": scenario, "duration": duration, "connect": eps, "ids": g,
-                   "zero": zero, "dims": dims}
+            cfg = {"scenario": scenario, "duration": duration, "ids": g,
+                   "zero": zero, "dims": dims, "batch": k_batch, **net}
             kids.append(subprocess.Popen(
                 [sys.executable, "-m", "bench.skeleton", "--agents", json.dumps(cfg)],
                 cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
     try:
-        return run_world({"scenario": scenario, "duration": duration, "connect": eps,
-                          "zero": zero}, spawn)
+        world: dict[str, Any] = {"scenario": scenario, "duration": duration, "connect": eps,
+                                 "zero": zero, "batch": k_batch}
+        if p2p:
+            world |= {"zmode": "peer", "listen": [world_ep]}
+        return run_world(world, spawn)
     finally:
         for p in kids:
             try:
@@ -298,22 +342,37 @@ def zfleet_run(scenario: str, duration: float, extra: list[str]) -> dict[str, An
                                       "late_commands")}
 
 
-CASES = ("zfleet", "skeleton", "skeleton-zero")
+# 1e: one process per agent (the paper scenarios' default) against its skeleton; zfleet-p2p is
+# the same with --data-path p2p (the router off the lock-step path)
+CASES = ("zfleet", "zfleet-p2p", "skeleton", "skeleton-zero")
+# 1f: one host of every agent, batched (agents/host.py), through the router and peer to peer
+HOST_CASES = ("zfleet-host", "zfleet-host-p2p", "skeleton-host", "skeleton-host-p2p")
+ONE_HOST = 64  # agents per process for the one-host cases: all of them
 
 
-def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] = print
-        ) -> dict[str, list[float]]:
+def run_case(case: str, scenario: str, duration: float) -> dict[str, Any]:
+    """One run of ``case`` (:data:`CASES`, :data:`HOST_CASES`)."""
+    p2p = case.endswith("-p2p")
+    host = "-host" in case
+    if case.startswith("zfleet"):
+        extra = (["--agents-per-process", str(ONE_HOST), "--share-session"] if host else [])
+        return zfleet_run(scenario, duration, [*extra, *(["--data-path", "p2p"] if p2p else [])])
+    return skeleton(scenario, duration, zero=case == "skeleton-zero",
+                    per_process=ONE_HOST if host else 1, batch=host, p2p=p2p)
+
+
+def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] = print,
+        cases: tuple[str, ...] = CASES) -> dict[str, list[float]]:
     """``repeat`` interleaved rounds of every case; real-time factors per case."""
-    rtf: dict[str, list[float]] = {c: [] for c in CASES}
+    rtf: dict[str, list[float]] = {c: [] for c in cases}
     for r in range(repeat):
-        for case in CASES:
-            res = (zfleet_run(scenario, duration, []) if case == "zfleet"
-                   else skeleton(scenario, duration, zero=case == "skeleton-zero"))
+        for case in cases:
+            res = run_case(case, scenario, duration)
             if res.get("error"):
-                log(f"  round {r + 1} {case:<14} ERROR {res['error']}")
+                log(f"  round {r + 1} {case:<18} ERROR {res['error']}")
                 continue
             rtf[case].append(float(res["realtime_factor"]))
-            log(f"  round {r + 1} {case:<14} rtf {res['realtime_factor']:.2f}x  "
+            log(f"  round {r + 1} {case:<18} rtf {res['realtime_factor']:.2f}x  "
                 f"late {res.get('late_commands')}")
     return rtf
 
@@ -326,20 +385,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="containment")
     ap.add_argument("--duration", type=float, default=8.0, help="sim seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds")
+    ap.add_argument("--hosts", action="store_true",
+                    help="also the one-host batched cases (1f: " + ", ".join(HOST_CASES) + ")")
+    ap.add_argument("--only-hosts", action="store_true", help="only the one-host cases")
     ap.add_argument("--agents", help=argparse.SUPPRESS)  # child process mode
     a = ap.parse_args(argv)
     if a.agents:
         return run_agents(json.loads(a.agents))
+    cases = (HOST_CASES if a.only_hosts else CASES + HOST_CASES if a.hosts else CASES)
     print(f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
           f"loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
-    rtf = run(a.scenario, a.duration, a.repeat)
+    rtf = run(a.scenario, a.duration, a.repeat, cases=cases)
     med = {c: statistics.median(v) for c, v in rtf.items() if v}
     for c, v in med.items():
-        print(f"  median {c:<14} {v:.2f}x real time ({len(rtf[c])} runs)")
-    if "zfleet" in med and "skeleton" in med:
-        print(f"  zfleet / skeleton          {med['zfleet'] / med['skeleton']:.2f}x")
-    if "skeleton" in med and "skeleton-zero" in med:
-        print(f"  skeleton / skeleton-zero   {med['skeleton'] / med['skeleton-zero']:.2f}x")
+        print(f"  median {c:<18} {v:.2f}x real time ({len(rtf[c])} runs)")
+    for a_, b_ in (("zfleet", "skeleton"), ("zfleet-p2p", "zfleet"),
+                   ("skeleton", "skeleton-zero"), ("zfleet-host", "skeleton-host"),
+                   ("zfleet-host-p2p", "skeleton-host-p2p"), ("zfleet-host-p2p", "zfleet-host")):
+        if a_ in med and b_ in med:
+            print(f"  {a_ + ' / ' + b_:<38} {med[a_] / med[b_]:.2f}x")
     return 0
 
 
