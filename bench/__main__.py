@@ -35,6 +35,7 @@ class Target:
     limit: float
     higher_is_better: bool
     detail: str
+    unit: str = "x"  # how the measured value and the limit print ("x": a ratio)
 
     @property
     def verdict(self) -> str:
@@ -44,10 +45,10 @@ class Target:
         return "PASS" if ok else "MISS"
 
     def line(self) -> str:
-        r = "-" if self.ratio is None else f"{self.ratio:.2f}x"
+        r = "-" if self.ratio is None else f"{self.ratio:.2f}{self.unit}"
         op = ">=" if self.higher_is_better else "<="
-        return f"{self.verdict:<4}  {self.name:<44} {r:>8} (target {op} {self.limit:g}x)  " \
-               f"{self.detail}"
+        return f"{self.verdict:<4}  {self.name:<44} {r:>8} (target {op} " \
+               f"{self.limit:g}{self.unit})  {self.detail}"
 
 
 def _version(dist: str) -> str:
@@ -87,6 +88,40 @@ def _f(x: float | None, nd: int = 1, suffix: str = "") -> str:
 
 def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b else None
+
+
+def host_targets(skel: dict[str, float] | None,
+                 scale: list[scale_mod.ScaleResult] | None) -> list[Target]:
+    """Issue 23's rows for hosts that batch and large fleets (bench/skeleton.py 1f cases,
+    bench/scale.py): one host's real-time factor and its ratio to its skeleton, 100 agents at
+    50 Hz realtime, 500 agents' lock-step start-up."""
+    skel = skel or {}
+    host, sk = skel.get("zfleet-host"), skel.get("skeleton-host")
+    hp, skp = skel.get("zfleet-host-p2p"), skel.get("skeleton-host-p2p")
+    why = ", ".join(f"{k} {skel[k]:.2f}x" for k in skeleton_mod.HOST_CASES if k in skel)
+    out = [
+        Target("one host, batched: containment real-time factor", host, 8.0, True,
+               f"all 9 agents in one process (--share-session), router; p2p {_f(hp, 2, 'x')}"
+               if host else "not run"),
+        Target("one host, batched / its skeleton (router)", _ratio(host, sk), 0.7, True,
+               why or "not run"),
+        Target("one host, batched / its skeleton (p2p)", _ratio(hp, skp), 0.7, True,
+               why or "not run"),
+    ]
+    scale = scale or []
+    rt = next((r for r in scale if r.n == 100 and r.mode == "realtime" and not r.skipped
+               and r.ticks), None)
+    bad = None if rt is None else float((rt.late or 0) + (rt.overruns or 0))
+    out.append(Target("100 agents, 50 Hz realtime: late cmds + overrun ticks", bad, 0.0, False,
+                      f"{rt.late} late, {rt.overruns} overrun of {rt.ticks} ticks, K = {rt.k}, "
+                      f"batched hosts" if rt else "not run (python -m bench --scale)", unit=""))
+    big = next((r for r in scale if r.n == scale_mod.TARGET_N and r.mode == "lockstep"
+                and not r.skipped), None)
+    out.append(Target(f"{scale_mod.TARGET_N} agents lock-step start-up (launch to tick 0)",
+                      big.startup_s if big else None, 10.0, False,
+                      f"K = {big.k}, batched hosts, wall {_f(big.wall_s)} s" if big
+                      else "not run (python -m bench --scale)", unit=" s"))
+    return out
 
 
 def targets(res: dict[str, pubsub.Result], scen: list[scenarios.ScenarioResult],
@@ -131,7 +166,8 @@ def targets(res: dict[str, pubsub.Result], scen: list[scenarios.ScenarioResult],
         Target("containment lock-step / same-layout raw-zenoh skeleton",
                _ratio(skel.get("zfleet"), skel.get("skeleton")) if skel else None, 0.9, True,
                "median real-time factors, interleaved (bench/skeleton.py): "
-               + ", ".join(f"{k} {v:.2f}x" for k, v in skel.items()) if skel else "not run"),
+               + ", ".join(f"{k} {v:.2f}x" for k, v in skel.items()
+                           if k in skeleton_mod.CASES) if skel else "not run"),
         Target("containment lock-step real-time factor",
                cont.realtime_factor if cont else None, 5.0, True,
                f"{cont.ticks} ticks, 9 vehicles" if cont and cont.ticks else "not run"),
@@ -226,8 +262,9 @@ def tables(res: list[pubsub.Result], subs: tuple[int, ...], scen: list[scenarios
         h("3. Targets")
         if md:
             table(["verdict", "target", "measured", "limit", "note"],
-                  [[t.verdict, t.name, _f(t.ratio, 2, "x"),
-                    (">= " if t.higher_is_better else "<= ") + f"{t.limit:g}x", t.detail]
+                  [[t.verdict, t.name, _f(t.ratio, 2, t.unit),
+                    (">= " if t.higher_is_better else "<= ") + f"{t.limit:g}{t.unit}",
+                    t.detail]
                    for t in tg])
         else:
             out.extend([*(t.line() for t in tg), ""])
@@ -359,10 +396,11 @@ def main(argv: list[str] | None = None) -> int:
         scen = scenarios.run(a.duration)
     skel: dict[str, float] = {}
     if not a.no_skeleton:
-        print(f"1e. containment vs the raw-zenoh skeleton ({a.duration:g} s sim, 3 rounds) ...",
-              flush=True)
+        print(f"1e/1f. containment vs the raw-zenoh skeleton, one process per agent and one "
+              f"batched host ({a.duration:g} s sim, 3 rounds) ...", flush=True)
         rtf = skeleton_mod.run("containment", a.duration, 3,
-                               log=lambda line: print(line, flush=True))
+                               log=lambda line: print(line, flush=True),
+                               cases=skeleton_mod.CASES + skeleton_mod.HOST_CASES)
         skel = {c: statistics.median(v) for c, v in rtf.items() if v}
     scale: list[scale_mod.ScaleResult] = []
     if a.scale:
@@ -381,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  profile skipped: {exc}")
             findings = f"Profile not run: {exc}\n"
 
-    tg = targets({r.label: r for r in res}, scen, skel)
+    tg = targets({r.label: r for r in res}, scen, skel) + host_targets(skel, scale)
     print()
     print("\n".join(tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=False,
                            scale=scale)))
