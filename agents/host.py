@@ -284,9 +284,10 @@ class Host:
         hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
                          watch_all=True) if shared is not None else None)
         try:
-            if shared is not None or first is not None:
-                host = Node(shared if shared is not None else first, f"host-{ids[0]}",
-                            owns_session=False, callbacks="direct", discovery=hub)
+            host_session = shared if shared is not None else first
+            if host_session is not None:
+                host = Node(host_session, f"host-{ids[0]}", owns_session=False,
+                            callbacks="direct", discovery=hub)
                 nodes.append(host)
                 if shared is not None:  # the world-wide topics once per host, not per agent
                     feeds = HostFeeds(host, built[0][0])

@@ -140,7 +140,7 @@ def run_agents(cfg: dict[str, Any]) -> int:
             node.subscriber(keys.state(vid), VehicleState, None, answer)
             node.declare_token(vid)
             continue
-        agent = Agent(node, spec, build_controller(spec))  # type: ignore[arg-type]
+        agent = Agent(node, spec, build_controller(spec))
         agents.append(agent)
         t = threading.Thread(target=agent.run, daemon=True)
         t.start()
