@@ -85,16 +85,17 @@ def _cpu_s(pids: list[int]) -> float:
 
 
 def run_one(n: int, k: int, mode: str, duration: float, root: Path,
-            timeout: float = 180.0) -> ScaleResult:
-    """One swarm run of ``n`` vehicles, ``k`` per agent process."""
+            timeout: float = 180.0, extra: tuple[str, ...] = ()) -> ScaleResult:
+    """One swarm run of ``n`` vehicles, ``k`` per agent process (hosts batch when k > 1:
+    agents/host.py; ``extra``: more ``zfleet run`` flags, e.g. ``--no-batch``)."""
     res = ScaleResult(n, k, mode, processes=math.ceil(n / k))
     res.msgs_per_tick = messages_per_tick(n)
     res.msgs_per_tick_all = messages_per_tick(n, "all")
-    out = root / f"n{n}-{mode}"
+    out = root / f"n{n}-{mode}{''.join(extra).replace('-', '_')}"
     cmd = [*zfleet_bin(), "run", "swarm", "--set", f"swarm.followers={n - 4}",
            "--set", f"clock.dt={DT}", "--set", "clock.physics_dt=0.01", "--mode", mode,
            "--duration", str(duration), "--agents-per-process", str(k), "--out", str(out),
-           "--no-report", *(["--share-session"] if n >= SHARE_FROM and k > 1 else [])]
+           "--no-report", *(["--share-session"] if n >= SHARE_FROM and k > 1 else []), *extra]
     before = os.times()
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -262,7 +263,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", type=float, default=60.0,
                     help="skip larger N once a run takes longer than this many wall seconds")
     ap.add_argument("--realtime-max", type=int, default=100, help="largest N run in realtime")
+    ap.add_argument("--startup", type=int, metavar="N",
+                    help="only N agents' lock-step start-up (launch to tick 0), batched hosts "
+                         "and --no-batch, 1 s of sim each")
     a = ap.parse_args(argv)
+    if a.startup:
+        k = max(1, math.ceil(a.startup / a.processes))
+        with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
+            for extra in ((), ("--no-batch",)):
+                r = run_one(a.startup, k, "lockstep", 1.0, Path(tmp), timeout=TARGET_TIMEOUT,
+                            extra=extra)
+                print(f"  {' '.join(extra) or 'batched':<10} {line(r)}  start-up "
+                      f"{_f(r.startup_s)} s", flush=True)
+        return 0
     ns = tuple(int(x) for x in a.ns.split(",") if x)
     res = run(ns, a.duration, a.processes, a.budget, a.realtime_max)
     print()
