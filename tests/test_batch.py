@@ -96,6 +96,64 @@ def test_swarm_batched_hosts_equal_one_process_per_agent(tmp_path):
     _assert_same_arrays(tmp_path / "k1", tmp_path / "nb")
 
 
+def _faulty(tmp_path: Path, body: str) -> str:
+    f = tmp_path / "s.toml"
+    f.write_text('extends = "formation"\nname = "batch-faults"\n' + body)
+    return str(f)
+
+
+@pytest.mark.system
+def test_drops_and_delays_batched_equal_one_process_per_agent(tmp_path):
+    """World -> agent drops leave agents out of their host's States (a batch then holds only
+    the agents served); agent -> agent drops and a delayed command link apply where the
+    samples are used, as with one process per agent."""
+    sc = _faulty(tmp_path, """
+[[faults]]
+kind = "drop"
+links = ["world->auv2", "uav1->auv*", "auv1->*"]
+rate = 0.3
+start = 0.5
+duration = 1.5
+
+[[faults]]
+kind = "delay"
+links = ["auv3->world"]
+delay = 0.05
+start = 0.5
+duration = 1.5
+""")
+    common = ["--duration", "2.5", *POINT]
+    m1 = _run(tmp_path / "k1", sc, common)
+    m2 = _run(tmp_path / "k2", sc, [*common, "--agents-per-process", "2", "--share-session"])
+    _assert_same_arrays(tmp_path / "k1", tmp_path / "k2")
+    for m in (m1, m2):
+        assert m["late_commands"] == 0 and m["complete"]
+    assert m1["faults"]["dropped_messages"] > 20
+    assert m1["faults"]["dropped_messages"] == m2["faults"]["dropped_messages"]
+    assert m1["faults"]["held_commands"] == m2["faults"]["held_commands"] > 0
+
+
+@pytest.mark.system
+def test_a_frozen_batched_host_is_held_for_as_an_unbatched_one(tmp_path):
+    """A freeze of auv3 stops its host (auv2, auv3) at a lock-step hold, batched or not: the
+    same ticks held, the same uncontrolled ticks, the same trajectories."""
+    sc = _faulty(tmp_path, """
+[[faults]]
+kind = "freeze"
+agents = ["auv3"]
+start = 1.0
+duration = 0.3
+""")
+    common = ["--duration", "2", "--agents-per-process", "2", *POINT]
+    mb = _run(tmp_path / "b", sc, common)
+    mn = _run(tmp_path / "n", sc, [*common, "--no-batch"])
+    _assert_same_arrays(tmp_path / "b", tmp_path / "n")
+    for m in (mb, mn):
+        assert m["complete"] and m["faults"]["holds"] == [100, 130]
+        ticks = {a: row["uncontrolled_ticks"] for a, row in m["per_agent"].items()}
+        assert ticks == {"uav1": 0, "auv1": 0, "auv2": 30, "auv3": 30}
+
+
 # ---- what a user sees: the per-vehicle keys, on demand ----------------------------------------
 @pytest.fixture(scope="module", params=["router", "p2p"])
 def batched(request: pytest.FixtureRequest,
