@@ -51,7 +51,7 @@ from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
 from . import flocking
 from .control import Cascade, Reference
 from .guidance import ExternalReference, Path, convex_combination_rows, project_into_hull
-from .safety import SafetyFilter, margin_for
+from .safety import Peer, SafetyFilter, margin_for, peer
 from .spec import AgentSpec
 
 log = logging.getLogger("zfleet.agent")
@@ -112,6 +112,13 @@ class Agent:
         self.safety = (SafetyFilter(*margin_for(spec.model)) if spec.flocking.safety == "cbf"
                        else None)
         self._held_logged = False
+        # per neighbour: (radius, yields) for the pair barrier; a follower's leaders do not
+        # hear it (they listen to leaders only), so they do not yield
+        models = dict(zip(spec.neighbours, spec.neighbour_models, strict=False))
+        self._peer_info = {
+            n: (margin_for(models.get(n, ""))[0],
+                not (spec.role == "follower" and n in spec.leaders))
+            for n in spec.neighbours}
         self.exit_code = ExitCode.OK
         k = self.keys
         def q(topic: str) -> QoSProfile:
@@ -499,20 +506,35 @@ class Agent:
                                  np.asarray(p_d, float), np.array(p_j, float).reshape(-1, 3),
                                  np.array(v_j, float).reshape(-1, 3), obstacles).tolist()
         v_ref: Sequence[float] = flocking.velocity_reference_rows(g, v_d, u_r)
-        if self.safety is not None and self._obstacle_rows:
-            v_ref = self._safe(p, v, v_ref)
+        if self.safety is not None and (self._obstacle_rows or nbrs):
+            v_ref = self._safe(p, v, v_ref, self._peers(state.t, p, v, nbrs))
         return Reference(position=np.array(p, float), velocity=np.array(v_ref, float))
 
+    def _peers(self, t: float, p: Sequence[float], v: Sequence[float],
+               nbrs: dict[str, SharedState]) -> list[Peer]:
+        """The neighbours near enough for the pair barrier to bind (agents/safety.py)."""
+        assert self.safety is not None
+        max_speed = self.spec.flocking.max_speed
+        out = []
+        for nid, m in nbrs.items():
+            radius, yields = self._peer_info.get(nid, (margin_for("")[0], True))
+            age = t - m.t
+            if self.safety.may_bind(p, v, m.position, m.velocity, age, radius, max_speed):
+                out.append(peer(m.position, m.velocity, age, radius, yields))
+        return out
+
     def _safe(self, p: Sequence[float], v: Sequence[float],
-              v_ref: Sequence[float]) -> Sequence[float]:
+              v_ref: Sequence[float], peers: Sequence[Peer] = ()) -> Sequence[float]:
         """The barrier filter on the whole velocity reference (feed-forward included);
         counts what it did (safety_*_ticks reach metrics.json with the agent's counters)."""
         assert self.safety is not None
         res = self.safety.filter(p, v, v_ref, self._p_d, self._obstacle_rows,
-                                 self.spec.flocking.max_speed)
+                                 self.spec.flocking.max_speed, peers)
         counters = self.node.counters
         if res.active:
             counters.add("safety_active_ticks")
+        if res.pair_active:
+            counters.add("safety_pair_ticks")
         if res.infeasible:
             counters.add("safety_infeasible_ticks")
             self.node.ratelog.warning("safety-infeasible", "%s: no velocity keeps every "

@@ -34,6 +34,19 @@ result. Where the desired point itself is inside an obstacle's margin there is n
 reach it: the vehicle holds off at the margin, and the agent counts it (``safety_held_ticks``)
 and says so once.
 
+Vehicle pairs: the same barrier on the distance between two vehicles' centres,
+
+    h_ij = |p_i - p_j| - margin_ij,  margin_ij = r_i + r_j + lag * max(0, -n_ij . (v_i - v_j))
+
+(n_ij = (p_i - p_j) / |p_i - p_j|, p_j and v_j from the neighbour's shared state, extrapolated
+over its age), enforced on the relative velocity n_ij . (v_i - v_j) >= -gamma h_ij. Each agent
+takes its half, as in decentralised CBFs (Wang, Ames and Egerstedt, "Safety barrier
+certificates for collisions-free multirobot systems", IEEE T-RO 2017): i enforces
+n_ij . v_i >= -gamma h_ij / 2 and j the mirror, so the sum is the pair's condition; neither
+needs the other's reference. A neighbour that does not hear this agent (a follower's leader:
+leaders listen to leaders only) does not yield, so the agent takes all of it,
+n_ij . v_i >= n_ij . v_j - gamma h_ij. :class:`Peer` is one such row.
+
 Pure Python on 3-vectors: a numpy call costs ~1 us, the filter with a few obstacles ~10 us.
 """
 
@@ -66,6 +79,27 @@ LAG_S = {"mares": 1.1, "quadrotor": 0.65, "point": 1.2}
 _TOL = 1e-12
 
 
+@dataclass(frozen=True)
+class Peer:
+    """A neighbour as the pairwise barrier sees it: its shared position and velocity (already
+    extrapolated to this tick), its bounding radius, and whether it yields (runs the mirror
+    half of the constraint: it hears this agent)."""
+
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    radius: float
+    yields: bool = True
+
+
+def peer(position: Vec, velocity: Vec, age: float, radius: float, yields: bool = True) -> Peer:
+    """A :class:`Peer` from a shared state ``age`` seconds old (position moved on by its
+    velocity: lock-step shares tick k - 1, so a neighbour is always one tick behind)."""
+    vx, vy, vz = float(velocity[0]), float(velocity[1]), float(velocity[2])
+    a = age if age > 0.0 else 0.0
+    return Peer((float(position[0]) + a * vx, float(position[1]) + a * vy,
+                 float(position[2]) + a * vz), (vx, vy, vz), radius, yields)
+
+
 @dataclass
 class Filtered:
     """What the filter did this tick."""
@@ -76,6 +110,8 @@ class Filtered:
     infeasible: bool = False  # no velocity met every constraint (inside several margins)
     held_obstacle: int = -1  # index of the obstacle that holds the vehicle off
     min_h: float = math.inf  # smallest barrier value (m) this tick
+    pair_active: bool = False  # a vehicle-pair constraint was violated by the reference
+    min_pair_h: float = math.inf  # smallest vehicle-pair barrier value (m) this tick
 
 
 def margin_for(model: str) -> tuple[float, float]:
@@ -102,16 +138,74 @@ class SafetyFilter:
         margin = self.radius + self.lag * (approach if approach > 0.0 else 0.0)
         return d - margin, nx, ny, nz
 
+    def pair_barrier(self, p: Vec, v: Vec, other: Peer) -> tuple[float, float, float, float]:
+        """(h_ij, n_ij) of the pair (this vehicle at ``p``, ``v``; ``other``): module
+        docstring. Coincident centres: n = +x (the pair's mirror sees -x only if it sorts the
+        same way, so this is only a tie-break for a state that is already a collision)."""
+        q = other.position
+        dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
+        d = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if d < 1e-9:
+            nx, ny, nz = 1.0, 0.0, 0.0
+        else:
+            nx, ny, nz = dx / d, dy / d, dz / d
+        w = other.velocity
+        closing = -((v[0] - w[0]) * nx + (v[1] - w[1]) * ny + (v[2] - w[2]) * nz)
+        margin = self.radius + other.radius + self.lag * (closing if closing > 0.0 else 0.0)
+        return d - margin, nx, ny, nz
+
+    def may_bind(self, p: Vec, v: Vec, q: Vec, w: Vec, age: float, other_radius: float,
+                 max_speed: float) -> bool:
+        """Whether the pair barrier with a neighbour at ``q`` moving at ``w`` (shared ``age``
+        s ago) can bind for a reference no faster than ``max_speed`` (a cheap bound, so far
+        neighbours of a large fleet cost no :class:`Peer`): it binds only where
+        gamma h < 2 max_speed (yielding) or < max_speed + |w| (not), and h is at least
+        d - r_i - r_j - lag (|v| + |w|) - age |w|."""
+        dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
+        sv = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        sw = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        reach = (self.radius + other_radius + self.lag * (sv + sw) + max(age, 0.0) * sw
+                 + (2.0 * max_speed + sw) / self.gamma)
+        d2 = dx * dx + dy * dy + dz * dz
+        return not d2 > reach * reach  # (a NaN state: let the filter skip it, counted there)
+
     def filter(self, p: Vec, v: Vec, v_ref: Vec, p_d: Vec | None,
-               obstacles: Sequence[Sequence[float]], max_speed: float) -> Filtered:
+               obstacles: Sequence[Sequence[float]], max_speed: float,
+               peers: Sequence[Peer] = ()) -> Filtered:
         """The safe velocity nearest ``v_ref`` for a vehicle at ``p`` moving at ``v`` towards
-        the desired point ``p_d`` (None: none), and what it took."""
+        the desired point ``p_d`` (None: none), among ``obstacles`` and the neighbours
+        ``peers``, and what it took."""
         vx, vy, vz = float(v_ref[0]), float(v_ref[1]), float(v_ref[2])
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         gamma = self.gamma
         cons: list[tuple[float, float, float, float]] = []  # (nx, ny, nz, b): n . v >= b
         held, held_i, min_h = False, -1, math.inf
         tx = ty = tz = 0.0  # tangential redirection of blocked components
+        pair_active, min_pair_h = False, math.inf
+        for o in peers:
+            h, nx, ny, nz = self.pair_barrier(p, v, o)
+            if not math.isfinite(h):
+                continue  # a non-finite shared state: the store / decoder counts it
+            if h < min_pair_h:
+                min_pair_h = h
+            if o.yields:  # its half: n . v_i >= -gamma h / 2 (the neighbour does the other)
+                b = -0.5 * gamma * h
+            else:  # all of it: n . (v_i - v_j) >= -gamma h
+                w = o.velocity
+                b = nx * w[0] + ny * w[1] + nz * w[2] - gamma * h
+            if -b >= speed:
+                continue  # cannot bind (n . v_out >= -|v_out| >= -speed >= b)
+            cons.append((nx, ny, nz, b))
+            along = nx * vx + ny * vy + nz * vz
+            if along >= b:
+                continue
+            pair_active = True
+            deficit = min(b - along, -along)
+            if deficit <= 0.0:
+                continue
+            if p_d is not None and math.dist(p_d, o.position) <= self.radius + o.radius:
+                continue  # the neighbour is on the goal: wait for it (no orbiting)
+            tx, ty = _tangent(tx, ty, nx, ny, deficit, vx, vy, p, p_d)
         for i, row in enumerate(obstacles):
             h, nx, ny, nz = self.barrier(p, v, row)
             if not math.isfinite(h):
@@ -130,20 +224,9 @@ class SafetyFilter:
             if p_d is not None and surface(p_d, row)[0] - self.radius <= 0.0:
                 held, held_i = True, i  # the goal is in the margin: hold off, no way round
                 continue
-            # the horizontal tangent, on the side the reference (else the goal) leans to
-            hx, hy = -ny, nx
-            hn = math.sqrt(hx * hx + hy * hy)
-            if hn < 1e-6:
-                continue  # a horizontal face (a cap, a sphere's pole): nothing to go round
-            hx, hy = hx / hn, hy / hn
-            side = hx * vx + hy * vy
-            if abs(side) < 1e-9 and p_d is not None:
-                side = hx * (p_d[0] - p[0]) + hy * (p_d[1] - p[1])
-            s = -1.0 if side < 0.0 else 1.0
-            tx += s * deficit * hx
-            ty += s * deficit * hy
+            tx, ty = _tangent(tx, ty, nx, ny, deficit, vx, vy, p, p_d)
         if not cons:
-            return Filtered((vx, vy, vz), min_h=min_h)
+            return Filtered((vx, vy, vz), min_h=min_h, min_pair_h=min_pair_h)
         nomx, nomy, nomz = vx + tx, vy + ty, vz + tz
         n = math.sqrt(nomx * nomx + nomy * nomy + nomz * nomz)
         if n > speed > 0.0:  # the redirection does not speed the vehicle up
@@ -154,7 +237,26 @@ class SafetyFilter:
             out = _escape(cons, max_speed)
         active = (abs(out[0] - vx) + abs(out[1] - vy) + abs(out[2] - vz)) > 1e-12
         return Filtered(out, active=active, held=held and active, infeasible=not ok,
-                        held_obstacle=held_i if held and active else -1, min_h=min_h)
+                        held_obstacle=held_i if held and active else -1, min_h=min_h,
+                        pair_active=pair_active and active, min_pair_h=min_pair_h)
+
+
+def _tangent(tx: float, ty: float, nx: float, ny: float, deficit: float, vx: float, vy: float,
+             p: Vec, p_d: Vec | None) -> tuple[float, float]:
+    """(tx, ty) plus ``deficit`` along the horizontal tangent of normal n, on the side the
+    reference (vx, vy), else the goal, leans to (else a fixed side): the blocked approach
+    turned into going round. A horizontal face (a cap, a pole, a pair one above the other):
+    nothing to go round, unchanged."""
+    hx, hy = -ny, nx
+    hn = math.sqrt(hx * hx + hy * hy)
+    if hn < 1e-6:
+        return tx, ty
+    hx, hy = hx / hn, hy / hn
+    side = hx * vx + hy * vy
+    if abs(side) < 1e-9 and p_d is not None:
+        side = hx * (p_d[0] - p[0]) + hy * (p_d[1] - p[1])
+    s = -1.0 if side < 0.0 else 1.0
+    return tx + s * deficit * hx, ty + s * deficit * hy
 
 
 def _escape(cons: Sequence[tuple[float, float, float, float]],

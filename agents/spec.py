@@ -91,6 +91,9 @@ class AgentSpec(msgspec.Struct, frozen=True, kw_only=True):
     tau: Delay = 0.1
     cruise_z: Meters = 0.0
     neighbours: tuple[Id, ...] = ()
+    # the models of ``neighbours``, same order (the safety filter's pair margins: their radii);
+    # empty or shorter: the unknown ones get the largest radius
+    neighbour_models: tuple[Id, ...] = ()
     leaders: tuple[Id, ...] = ()
     weights: tuple[Fraction, ...] = ()
     offset: Vec3 = (0.0, 0.0, 0.0)

@@ -692,10 +692,12 @@ def agent_spec(sc: Scenario, vid: str) -> AgentSpec:
     v = next(x for x in sc.vehicles if x.id == vid)
     leaders, weights = _leader_weights(sc, v)
     cruise = _cruise_z(sc, v)
+    nbrs = neighbours_of(sc, vid)
+    models = {x.id: x for x in sc.vehicles}
     return AgentSpec(
         id=v.id, kind=v.kind, role=v.role, model=model_of(sc, v), fleet=sc.fleet,
         mode=sc.clock.mode, dt=sc.clock.dt, tau=v.tau, cruise_z=cruise,
-        neighbours=neighbours_of(sc, vid),
+        neighbours=nbrs, neighbour_models=tuple(model_of(sc, models[n]) for n in nbrs),
         leaders=leaders, weights=weights, offset=v.offset,
         path=sc.path if v.role == "leader" else None, flocking=sc.flocking,
         controller=v.controller or sc.controller, neighbour_timeout=sc.neighbour_timeout,
