@@ -11,7 +11,8 @@ default) and, for the cost, once with the field alone (``--set flocking.safety=o
 Printed: collisions with the filter (must be 0) and without, the distribution of the minimum
 clearance, and the formation / containment error with the filter against without (same case,
 same fixed window t >= ``metrics.window_start``). ``python -m bench.safety [--cases 200]
-[--seed 0] [--controller l1] [--duration 14] [--no-off] [--keep DIR]``; every case's row goes
+[--seed 0] [--controller l1] [--duration 14] [--no-off] [--keep DIR] [--resume]
+[--reuse-off PREV]``; every case's row goes
 to DIR/results.jsonl as it finishes, and ``--summarise DIR`` prints the table of a sweep that
 was stopped early. tests/test_safety_fleet.py draws cases from the same :func:`build_case`
 with hypothesis.
@@ -390,7 +391,8 @@ def _q(values: list[float], q: float) -> float:
 
 COST_KEYS = (("formation_rms_window_m", "formation RMS"),
              ("containment_error_max_window_m", "containment error max"))
-ROW_KEYS = ("collisions", "min_clearance_m", "safety", *(k for k, _ in COST_KEYS))
+ROW_KEYS = ("collisions", "min_clearance_m", "min_separation_m", "safety",
+            *(k for k, _ in COST_KEYS))
 
 
 def _row(m: dict[str, Any] | None) -> dict[str, Any] | None:
@@ -421,6 +423,7 @@ def table(rows: list[dict[str, Any]], wall: float | None = None) -> list[str]:
            f"{sum(c < 0 for c in clear)}",
            f"min clearance (m) with the filter: min {min(clear):.3f}  p5 {_q(clear, 0.05):.3f}"
            f"  p50 {_q(clear, 0.5):.3f}  p95 {_q(clear, 0.95):.3f}",
+           *_separation_lines("with the filter", [r["on"] for r in done]),
            f"cases where a vehicle held off at a margin (goal inside it): "
            f"{sum(r['on']['safety_counts'].get('safety_held_ticks', 0) > 0 for r in done)}",
            f"cases with infeasible ticks: "
@@ -434,6 +437,7 @@ def table(rows: list[dict[str, Any]], wall: float | None = None) -> list[str]:
                    f"entry in {sum(c < 0 for c in off_clear)}; min clearance "
                    f"min {min(off_clear):.3f}  p5 {_q(off_clear, 0.05):.3f}  p50 "
                    f"{_q(off_clear, 0.5):.3f}")
+        out += _separation_lines("field alone", [r["off"] for r in pairs])
         for key, name in COST_KEYS:
             a = [float(r["on"][key] or 0.0) for r in pairs]
             b = [float(r["off"][key] or 0.0) for r in pairs]
@@ -442,6 +446,33 @@ def table(rows: list[dict[str, Any]], wall: float | None = None) -> list[str]:
                        f"alone p50 {_q(b, 0.5):.3f} p95 {_q(b, 0.95):.3f} | cost (filter - "
                        f"field) p50 {_q(d, 0.5):+.3f} p95 {_q(d, 0.95):+.3f} max {max(d):+.3f}")
     return out
+
+
+def _separation_lines(arm: str, runs: list[dict[str, Any]]) -> list[str]:
+    """The vehicle-pair line of the table: min distance between two vehicles' centres (rows
+    of sweeps from before it was kept have none: left out, and the count says so)."""
+    sep = [float(r["min_separation_m"]) for r in runs if r.get("min_separation_m") is not None]
+    if not sep:
+        return []
+    return [f"min vehicle-pair separation (m) {arm} ({len(sep)} of {len(runs)} cases): min "
+            f"{min(sep):.3f}  p5 {_q(sep, 0.05):.3f}  p50 {_q(sep, 0.5):.3f}  p95 "
+            f"{_q(sep, 0.95):.3f}"]
+
+
+def reused_off(prev: Path, c: int, sc: dict[str, Any]) -> dict[str, Any] | None:
+    """The field-alone row of case ``c`` from an earlier ``--keep`` folder ``prev``, re-read
+    from its metrics.json, if that run exists, completed, and is of the same draw (its
+    case.toml equals this one's): the field alone does not depend on the filter, so a sweep of
+    a changed filter need not rerun it. None otherwise (the caller runs it)."""
+    case = prev / f"case{c:03d}" / "off"
+    try:
+        same = (case / "case.toml").read_text() == to_toml(sc)
+        m = json.loads((case / "run" / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not same or not m.get("complete"):
+        return None
+    return _row(m)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -456,6 +487,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--resume", action="store_true",
                     help="with --keep: run only the cases DIR/results.jsonl does not hold yet "
                          "(the same draws: a stopped sweep goes on where it stopped)")
+    ap.add_argument("--reuse-off", type=Path, default=None, metavar="DIR",
+                    help="take each case's field-alone run from an earlier --keep DIR where it "
+                         "holds the same draw (run it otherwise): only the filter arm reruns")
     ap.add_argument("--summarise", type=Path, default=None, metavar="DIR",
                     help="run nothing: print the table of DIR/results.jsonl (an earlier --keep "
                          "DIR, complete or interrupted)")
@@ -486,8 +520,11 @@ def main(argv: list[str] | None = None) -> int:
         try:  # a run that fails is counted and shown, the sweep goes on
             row["on"] = _row(run_case(sc, root / f"case{c:03d}" / "cbf", extra))
             if not args.no_off:
-                row["off"] = _row(run_case(sc, root / f"case{c:03d}" / "off",
-                                           (*extra, "--set", "flocking.safety=off")))
+                reused = reused_off(args.reuse_off, c, sc) if args.reuse_off else None
+                if reused is not None:
+                    row["off_from"] = str(args.reuse_off / f"case{c:03d}" / "off")
+                row["off"] = reused or _row(run_case(sc, root / f"case{c:03d}" / "off",
+                                                     (*extra, "--set", "flocking.safety=off")))
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             row["error"] = str(exc)[-2000:]
             print(f"case {c:3d}: run failed: {str(exc)[-600:]}", flush=True)
