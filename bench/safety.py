@@ -224,6 +224,15 @@ def random_case(rng: np.random.Generator, duration: float = DURATION) -> dict[st
                       lambda a, b: int(rng.integers(a, b + 1)), duration)
 
 
+def sweep_case(seed: int, c: int, duration: float = DURATION) -> dict[str, Any]:
+    """Case ``c`` of the sweep ``python -m bench.safety --seed SEED`` (the same draws: the
+    sweep's cases are drawn in order from one generator), for pinning one as a regression."""
+    rng = np.random.default_rng(seed)
+    for _ in range(c):
+        random_case(rng, duration)
+    return random_case(rng, duration)
+
+
 def run_case(sc: dict[str, Any], out: Path, extra: tuple[str, ...] = (),
              timeout: float = 300.0) -> dict[str, Any]:
     """Write ``sc`` as TOML, ``zfleet run`` it into ``out`` and return metrics.json;

@@ -17,7 +17,7 @@ import pytest
 from hypothesis import HealthCheck, given, note, settings
 from hypothesis import strategies as st
 
-from bench.safety import cases, run_case, safety_counts, to_toml
+from bench.safety import cases, run_case, safety_counts, sweep_case, to_toml
 from tests.conftest import assert_no_orphans
 
 pytestmark = pytest.mark.system
@@ -62,6 +62,34 @@ def test_issue_17_follower_no_longer_drives_into_the_obstacle_on_its_lane(tmp_pa
     # MARES' radius is in the margin: it stays out by more than that
     assert auv3["min_clearance_m"] > 0.75
     assert auv3["counters"]["safety_held_ticks"] > 0  # its desired point crossed the pillar
+
+
+# The sweep's cases (python -m bench.safety --seed 0 --controller l1) where, before the pair
+# barrier, a follower going round an obstacle passed within collision_distance_m (0.5 m) of a
+# neighbour: case -> (vehicles, obstacles) of the draw, the pair and its min separation then.
+PAIR_CASES = {11: (16, 2, "auv4-auv7 0.245 m"), 56: (11, 3, "auv1-auv6 0.472 m"),
+              85: (11, 1, "auv1-auv6 0.221 m"), 110: (10, 4, "auv1-auv2 0.369 m")}
+
+
+@pytest.mark.timeout(600)
+def test_followers_going_round_an_obstacle_keep_clear_of_their_neighbours(tmp_path):
+    """The four cases of the 200-case sweep with a vehicle pair within 0.5 m under the filter,
+    through the real processes (14 s, L1, two at a time): now 0 collisions, no obstacle
+    entered, and every pair of MARES keeps the sum of their radii (1.5 m) between centres."""
+    def one(c: int) -> tuple[int, dict]:
+        sc = sweep_case(0, c)
+        n_veh, n_obs, _ = PAIR_CASES[c]
+        assert (len(sc["vehicles"]), len(sc["obstacles"])) == (n_veh, n_obs), "not the draw"
+        return c, _run(tmp_path, sc, f"case{c:03d}", ["--controller", "l1"])
+
+    with ThreadPoolExecutor(2) as pool:
+        runs = dict(pool.map(one, sorted(PAIR_CASES)))
+    for c, m in runs.items():
+        why = (c, PAIR_CASES[c], m["min_separation_m"], m["safety"])
+        assert m["collisions"] == 0, why
+        assert m["min_clearance_m"] > 0.0, why
+        assert m["min_separation_m"] > 2 * 0.75, why
+        assert safety_counts(m).get("safety_pair_ticks", 0) > 0, why
 
 
 # The suite's generated cases: short (5 s: the strategy puts every obstacle where the fleet
