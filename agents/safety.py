@@ -1,4 +1,5 @@
-"""Obstacle safety layer: a control-barrier-function (CBF) filter on the velocity reference.
+"""Safety layer: a control-barrier-function (CBF) filter on the velocity reference that keeps
+obstacles out and vehicles apart.
 
 The paper's potential field (eq. 49) shapes the motion near obstacles but cannot keep a vehicle
 out of one: the leaders' feed-forward (0.5 m/s) and the cohesion pull outweigh it near the
