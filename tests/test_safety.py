@@ -278,3 +278,24 @@ def test_the_agent_filters_its_reference_and_counts_the_hold():
     cbf.reference(st, lead)
     assert node.counts["safety_held_ticks"] == 2 and node.counts["safety_active_ticks"] == 2
     assert cbf._held_logged
+
+
+def test_reuse_off_takes_only_the_same_draw(tmp_path):
+    """bench.safety --reuse-off: a case's field-alone row is re-read from the earlier sweep's
+    metrics.json only when its case.toml is this draw's, and the run completed."""
+    import json
+
+    from bench.safety import reused_off, sweep_case, to_toml
+    sc = sweep_case(0, 3)
+    off = tmp_path / "case003" / "off"
+    (off / "run").mkdir(parents=True)
+    (off / "case.toml").write_text(to_toml(sc))
+    m = {"collisions": 2, "min_clearance_m": -0.5, "min_separation_m": 2.2, "complete": True,
+         "per_agent": {"uav1": {"law": "l1/projection", "counters": {}}}}
+    (off / "run" / "metrics.json").write_text(json.dumps(m))
+    row = reused_off(tmp_path, 3, sc)
+    assert row is not None and row["collisions"] == 2 and row["min_separation_m"] == 2.2
+    assert reused_off(tmp_path, 3, sweep_case(0, 4)) is None  # another draw
+    assert reused_off(tmp_path, 5, sc) is None  # no such case
+    (off / "run" / "metrics.json").write_text(json.dumps({**m, "complete": False}))
+    assert reused_off(tmp_path, 3, sc) is None
