@@ -427,6 +427,8 @@ class Agent:
         p = diag.reference.position.tolist()
         if res.active:
             counters.add("safety_active_ticks")
+        if res.pair_active:
+            counters.add("safety_pair_ticks")
         if res.infeasible:
             counters.add("safety_infeasible_ticks")
             self.node.ratelog.warning("safety-infeasible", "%s: no velocity keeps every "

@@ -37,7 +37,7 @@ from zfleet.middleware.obstacles import COLUMNS
 from . import flocking
 from .control import Cascade, Reference
 from .guidance import ExternalReference, Path, convex_combination_rows, project_into_hull
-from .safety import Filtered, SafetyFilter, margin_for
+from .safety import Filtered, Peer, SafetyFilter, margin_for, peer
 from .spec import AgentSpec, FlockingGains
 
 Vec = Sequence[float]
@@ -100,6 +100,9 @@ class TickParams:
     path: Path | None
     external: bool  # a leader driven by VelocityCommands instead of its path
     safety: SafetyFilter | None
+    # per neighbour: (radius, yields) for the pair barrier; a follower's leaders do not hear
+    # it (they listen to leaders only), so it does not yield to them
+    peers: Mapping[str, tuple[float, bool]] = field(default_factory=dict)
 
     @classmethod
     def from_spec(cls, spec: AgentSpec) -> TickParams:
@@ -113,7 +116,15 @@ class TickParams:
             gains=spec.flocking, path=Path(spec.path) if spec.path is not None else None,
             external=bool(spec.external and spec.role == "leader"),
             safety=(SafetyFilter(*margin_for(spec.model)) if spec.flocking.safety == "cbf"
-                    else None))
+                    else None),
+            peers=_peer_table(spec))
+
+
+def _peer_table(spec: AgentSpec) -> dict[str, tuple[float, bool]]:
+    models = dict(zip(spec.neighbours, spec.neighbour_models, strict=False))
+    return {n: (margin_for(models.get(n, ""))[0],
+                not (spec.role == "follower" and n in spec.leaders))
+            for n in spec.neighbours}
 
 
 @dataclass(slots=True)
@@ -251,12 +262,26 @@ def reference(st: TickState, params: TickParams, inputs: TickInputs
                              inputs.obstacles.array).tolist()
     v_ref: Vec = flocking.velocity_reference_rows(g, v_d, u_r)
     safe: Filtered | None = None
-    if params.safety is not None and rows:
+    if params.safety is not None and (rows or inputs.neighbours):
         # the barrier filter on the whole velocity reference (feed-forward included)
-        safe = params.safety.filter(p, v, v_ref, st.p_d, rows, g.max_speed)
+        peers = _peers(params, params.safety, state.t, p, v, inputs.neighbours)
+        safe = params.safety.filter(p, v, v_ref, st.p_d, rows, g.max_speed, peers)
         v_ref = safe.velocity
     ref = Reference(position=np.array(p, float), velocity=np.array(v_ref, float))
     return ref, TickDiagnostics(reference=ref, desired=st.p_d, safety=safe, leaders_lost=lost)
+
+
+def _peers(params: TickParams, safety: SafetyFilter, t: float, p: Vec, v: Vec,
+           nbrs: Mapping[str, SharedState]) -> list[Peer]:
+    """The neighbours near enough for the pair barrier to bind (agents/safety.py)."""
+    max_speed = params.gains.max_speed
+    out = []
+    for nid, m in nbrs.items():
+        radius, yields = params.peers.get(nid, (margin_for("")[0], True))
+        age = t - m.t
+        if safety.may_bind(p, v, m.position, m.velocity, age, radius, max_speed):
+            out.append(peer(m.position, m.velocity, age, radius, yields))
+    return out
 
 
 def _track(st: TickState, t: float, p: Vec) -> None:
