@@ -173,11 +173,13 @@ def test_tick_invariants(case, law, seed, obstacles):
             w = np.asarray(params.weights)
             np.testing.assert_allclose(p_d[:2], (w[:, None] * lp).sum(0)[:2] + off[:2],
                                        rtol=0, atol=1e-12)
-        if obstacles:  # the filter on the field's reference
-            assert diag.safety is not None
+        if obstacles or nbrs:  # the filter on the field's reference (obstacles and pairs)
+            assert diag.safety is not None and params.safety is not None
+            p, v = tick.floats(state.position), tick.floats(state.velocity)
+            peers = tick._peers(params, params.safety, state.t, p, v, nbrs)
             want = SafetyFilter(*margin_for(spec.model)).filter(
                 state.position, state.velocity, ref_raw.velocity.tolist(), p_d, table.rows,
-                spec.flocking.max_speed)
+                spec.flocking.max_speed, peers)
             assert diag.safety.velocity == want.velocity == tuple(v_ref.tolist())
         else:
             assert diag.safety is None

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from zfleet.agents.safety import GAMMA, RADIUS, Peer, SafetyFilter, margin_for, peer
 from zfleet.launch import scenario as S
+from zfleet.middleware.vehicles import MODEL_KINDS
 
 pytestmark = pytest.mark.unit
 
@@ -130,7 +131,7 @@ def test_neighbour_models_reach_the_agent_spec():
     kinds = {v.id: v.kind for v in sc.vehicles}
     for n, mod in zip(spec.neighbours, spec.neighbour_models, strict=True):
         assert mod == S.model_of(sc, next(v for v in sc.vehicles if v.id == n))
-        assert mod in S.KNOWN_MODELS[kinds[n]]
+        assert kinds[n] in MODEL_KINDS[mod]
 
 
 def test_the_agent_filters_against_a_close_follower_and_counts_it():
