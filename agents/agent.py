@@ -543,4 +543,3 @@ def _floats(v: object) -> Sequence[float]:
 
 def _finite(v: Sequence[float]) -> bool:
     return all(map(math.isfinite, v))
-
