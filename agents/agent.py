@@ -444,4 +444,3 @@ class Agent:
                             "safety_held_ticks; logged once)", self.spec.id,
                             tuple(round(x, 2) for x in diag.desired or p), res.held_obstacle,
                             tuple(round(x, 2) for x in o[:3]), o[3])
-
