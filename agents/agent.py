@@ -31,10 +31,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.faults import CRASH_EXIT, SELF_CRASH_ENV, FaultPlan, TickStore
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import (
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL, QoSProfile
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.faults import CRASH_EXIT, SELF_CRASH_ENV, FaultPlan
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import (
     AgentDiag,
     ChaosRequest,
     Command,
@@ -46,9 +48,9 @@ from zfleet.middleware.messages import (
     VelocityCommand,
     WorldStatus,
 )
-from zfleet.middleware.obstacles import obstacle_array
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
+from zfleet.middleware.fleet.tickstore import TickStore
+from zfleet.middleware.fleet.topics import topic_profile
+from zfleet.middleware.models.obstacles import obstacle_array
 
 from . import tick as pure
 from .control import Cascade, Reference

@@ -19,7 +19,7 @@ from typing import Protocol
 
 import numpy as np
 
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 
 @dataclass

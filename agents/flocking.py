@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zfleet.middleware.obstacles import surface, surfaces
+from zfleet.middleware.models.obstacles import surface, surfaces
 
 from .spec import FlockingGains
 

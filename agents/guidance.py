@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zfleet.middleware.hull import hull_ring
+from zfleet.middleware.models.hull import hull_ring
 
 from .spec import PathSpec
 

@@ -12,7 +12,7 @@ world puts one :class:`States` per host and tick on ``batch/states/<host>``; the
 The agents do not know: each gets a :class:`BatchedNode` that routes its own state, command
 and shared-state entities and its neighbours' shared-state subscriptions to the host's
 :class:`Batcher` and everything else to its real ``Node``. The per-vehicle keys stay declared
-and are put on demand (``middleware/demand.py``) for observers, tools and the bridges. An agent
+and are put on demand (``middleware/dds/demand.py``) for observers, tools and the bridges. An agent
 uses exactly tick k - 1 of every neighbour whichever way it came, so lock-step trajectories are
 those of one process per agent, bit for bit (tests/test_batch.py).
 """
@@ -24,10 +24,12 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any, cast
 
-from zfleet.middleware.demand import Demand
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.keys import FleetKeys, host_groups
-from zfleet.middleware.messages import (
+from zfleet.middleware.dds.demand import Demand
+from zfleet.middleware.dds.pubsub import Node, Publisher
+from zfleet.middleware.dds.qos import QoSProfile
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+from zfleet.middleware.fleet.messages import (
     Command,
     Commands,
     Obstacles,
@@ -37,8 +39,7 @@ from zfleet.middleware.messages import (
     VehicleState,
     WorldStatus,
 )
-from zfleet.middleware.pubsub import Node, Publisher
-from zfleet.middleware.qos import QoSProfile, topic_profile
+from zfleet.middleware.fleet.topics import topic_profile
 
 from .agent import Agent
 from .control import Cascade
@@ -266,9 +267,9 @@ class Host:
             self.codes[agent.spec.id] = ExitCode.FAILED
 
     def run(self) -> int:
-        from zfleet.middleware.discovery import Discovery
-        from zfleet.middleware.isolation import host_session_name
-        from zfleet.middleware.ratelimit import RateLimitedLog
+        from zfleet.middleware.dds.discovery import Discovery
+        from zfleet.middleware.dds.ratelimit import RateLimitedLog
+        from zfleet.middleware.fleet.isolation import host_session_name
 
         ids, built = self.ids, self.built
         threads: list[threading.Thread] = []
@@ -280,7 +281,7 @@ class Host:
         first = self._open(ids[0]) if shared is None and self.batch else None
         feeds: HostFeeds | None = None
         batcher: Batcher | None = None
-        # one QoS discovery subscription for the whole host (middleware/discovery.py)
+        # one QoS discovery subscription for the whole host (middleware/dds/discovery.py)
         hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
                          watch_all=True) if shared is not None else None)
         try:

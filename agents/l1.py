@@ -51,8 +51,8 @@ from typing import Literal
 import numpy as np
 
 from zfleet.agents.control import Reference, clip_norm
-from zfleet.middleware.jit import ensure_cache_dir, jit_requested, numba_installed
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
+from zfleet.middleware.models.jit import ensure_cache_dir, jit_requested, numba_installed
 
 log = logging.getLogger("zfleet.agent")
 

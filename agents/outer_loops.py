@@ -1,7 +1,7 @@
 """Vehicle outer loops (allocators): desired NED acceleration + yaw -> the world model's input.
 
 The allocators know only NOMINAL parameters: the paper's Tables 2-5 as
-``middleware/vehicles.py`` holds them for the world too (agents never import
+``middleware/models/vehicles.py`` holds them for the world too (agents never import
 ``zfleet.world``; the true plant may differ). Both are designed for the world's actuator
 delay tau = 0.1 s: gains are chosen so that the loops keep their margins with the delay (see
 docs/DYNAMICS.md for the numbers).
@@ -26,8 +26,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from zfleet.middleware.messages import VehicleState
-from zfleet.middleware.vehicles import MaresParams, QuadrotorParams, added_mass, rigid_body_mass
+from zfleet.middleware.fleet.messages import VehicleState
+from zfleet.middleware.models.vehicles import (
+    MaresParams,
+    QuadrotorParams,
+    added_mass,
+    rigid_body_mass,
+)
 
 _TWO_PI = 2.0 * math.pi
 _F64 = np.dtype(float)
@@ -135,7 +140,8 @@ class _Sparse:
 # Quadrotor
 
 
-# The nominal parameters the agent assumes are the tables' values (middleware/vehicles.py): the
+# The nominal parameters the agent assumes are the tables' values
+# (middleware/models/vehicles.py): the
 # same struct as the world's true plant, which may be perturbed (water density, inertia).
 QuadNominal = QuadrotorParams
 

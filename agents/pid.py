@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from zfleet.agents.control import Reference
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 
 class PIDLaw:

@@ -58,7 +58,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
 
-from zfleet.middleware.obstacles import surface
+from zfleet.middleware.models.obstacles import surface
 
 Vec = Sequence[float]
 

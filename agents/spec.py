@@ -6,9 +6,9 @@ from typing import Annotated, Literal, get_args
 
 import msgspec
 
-from zfleet.middleware.faults import Fault
-from zfleet.middleware.messages import VehicleKind
-from zfleet.middleware.units import (
+from zfleet.middleware.fleet.faults import Fault
+from zfleet.middleware.fleet.messages import VehicleKind
+from zfleet.middleware.fleet.units import (
     ControlPeriod,
     Delay,
     Fraction,

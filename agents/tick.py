@@ -31,8 +31,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from zfleet.middleware.messages import TRACKING_MAX_S, SharedState, VehicleState
-from zfleet.middleware.obstacles import COLUMNS
+from zfleet.middleware.fleet.messages import TRACKING_MAX_S, SharedState, VehicleState
+from zfleet.middleware.models.obstacles import COLUMNS
 
 from . import flocking
 from .control import Cascade, Reference

@@ -300,7 +300,7 @@ NOTES = """\
     message (`msgspec.structs.replace`), decoded to a typed Struct on the other side.
   - `raw@*`: `session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)`
     `.put(same bytes)` and `declare_subscriber(key, cb)` with `sample.payload.to_bytes()`; same
-    session config (`zfleet.middleware.session.open_session`).
+    session config (`zfleet.middleware.dds.session.open_session`).
   - `decode@*`: `raw@*` plus, by hand, the least any typed layer in Python must do: the writer
     builds and encodes each VehicleState, the reader (and the echo) decodes it with msgspec.
     Its ratio to raw is the ceiling for zfleet's.

@@ -41,7 +41,7 @@ from zfleet.agents.factory import build_controller
 from zfleet.agents.l1 import L1Law, L1Params
 from zfleet.agents.spec import FlockingGains
 from zfleet.launch.scenario import agent_spec, load
-from zfleet.middleware.messages import SharedState, VehicleState
+from zfleet.middleware.fleet.messages import SharedState, VehicleState
 
 from . import l1_rtf
 
@@ -144,7 +144,7 @@ class _Nop:
 
 
 class FakeNode:
-    """Just enough of zfleet.middleware.pubsub.Node for Agent.__init__ and Agent.step."""
+    """Just enough of zfleet.middleware.dds.pubsub.Node for Agent.__init__ and Agent.step."""
 
     def __init__(self) -> None:
         self.counters = _Nop()

@@ -124,11 +124,11 @@ def main(argv: list[str] | None = None) -> int:
     from cyclonedds.util import duration
 
     from zfleet.launch.ros_types import Odometry
-    from zfleet.middleware.keys import FleetKeys
-    from zfleet.middleware.messages import VehicleState
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.qos import topic_profile
-    from zfleet.middleware.session import open_router, open_session
+    from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.session import open_router, open_session
+    from zfleet.middleware.fleet.keys import FleetKeys
+    from zfleet.middleware.fleet.messages import VehicleState
+    from zfleet.middleware.fleet.topics import topic_profile
 
     dp = DomainParticipant(domain)
     rq = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1000))

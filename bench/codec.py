@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import msgspec
 
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 from .payload import sample_state
 

@@ -1,4 +1,4 @@
-"""What the router's reader isolation costs (issue 18; middleware/isolation.py).
+"""What the router's reader isolation costs (issue 18; middleware/fleet/isolation.py).
 
 ``python -m bench.isolation [N]``: one in-process router, a fleet publisher and subscriber
 (sessions with the ids the rules name), with and without a subscriber outside the fleet.
@@ -16,8 +16,8 @@ import time
 
 import zenoh
 
-from zfleet.middleware.isolation import fleet_zid, new_seed, router_overrides
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.dds.session import open_router, open_session
+from zfleet.middleware.fleet.isolation import fleet_zid, new_seed, router_overrides
 
 
 def rate(isolated: bool, n: int, outsider: bool) -> float:

@@ -6,7 +6,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 STATE_LEN = 12  # both vehicle models carry a 12-element state vector
 

@@ -74,8 +74,8 @@ class ZenohBackend:
     def __init__(self, cfg: dict[str, Any], typed: bool, decode: bool = False) -> None:
         import zenoh
 
-        from zfleet.middleware.pubsub import Node
-        from zfleet.middleware.session import open_session
+        from zfleet.middleware.dds.pubsub import Node
+        from zfleet.middleware.dds.session import open_session
 
         self.zenoh = zenoh
         self.typed = typed
@@ -97,7 +97,7 @@ class ZenohBackend:
 
     def sender(self, key: str) -> Callable[[int], None]:
         if self.typed:
-            from zfleet.middleware.qos import TABLE6
+            from zfleet.middleware.fleet.topics import TABLE6
 
             pub = self.node.publisher(key, TABLE6)
             base = sample_state()
@@ -113,12 +113,12 @@ class ZenohBackend:
 
     def subscribe(self, key: str, cb: Callable[[], None]) -> None:
         if self.typed:
-            from zfleet.middleware.messages import VehicleState
-            from zfleet.middleware.qos import TABLE6
+            from zfleet.middleware.fleet.messages import VehicleState
+            from zfleet.middleware.fleet.topics import TABLE6
 
             self.node.subscriber(key, VehicleState, TABLE6, lambda _m, _k: cb())
         elif self.decode:
-            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.fleet.messages import VehicleState
 
             dec = msgspec.msgpack.Decoder(VehicleState).decode
 
@@ -134,13 +134,13 @@ class ZenohBackend:
 
     def echoer(self, in_key: str, out_key: str) -> None:
         if self.typed:
-            from zfleet.middleware.messages import VehicleState
-            from zfleet.middleware.qos import TABLE6
+            from zfleet.middleware.fleet.messages import VehicleState
+            from zfleet.middleware.fleet.topics import TABLE6
 
             pub = self.node.publisher(out_key, TABLE6)
             self.node.subscriber(in_key, VehicleState, TABLE6, lambda m, _k: pub.put(m))
         elif self.decode:
-            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.fleet.messages import VehicleState
 
             dec, enc = msgspec.msgpack.Decoder(VehicleState).decode, msgspec.msgpack.encode
             raw = self._raw_pub(out_key)
@@ -241,7 +241,7 @@ class DdsBackend:
 
     def subscribe(self, key: str, cb: Callable[[], None]) -> None:
         if self.octets:
-            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.fleet.messages import VehicleState
 
             dec = msgspec.msgpack.Decoder(VehicleState).decode
 
@@ -258,7 +258,7 @@ class DdsBackend:
     def echoer(self, in_key: str, out_key: str) -> None:
         w, cls = self._writer(out_key), self.cls
         if self.octets:  # decode and re-encode, as zfleet's typed echo does
-            from zfleet.middleware.messages import VehicleState
+            from zfleet.middleware.fleet.messages import VehicleState
 
             dec, enc = msgspec.msgpack.Decoder(VehicleState).decode, msgspec.msgpack.encode
 

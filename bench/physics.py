@@ -27,7 +27,7 @@ from zfleet.agents.l1 import L1Law, L1Params
 from zfleet.agents.outer_loops import AuvAllocator, QuadrotorAllocator
 from zfleet.agents.pid import PIDLaw
 from zfleet.launch.scenario import load, world_spec
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 from zfleet.world import fast
 from zfleet.world.mares import Mares
 from zfleet.world.model import Environment, VehicleModel, integrate

@@ -99,15 +99,15 @@ def classify(kind: str, thread: str, frames: list[tuple[str, str]]) -> str:
                 return where[fn]
         return "waiting: other" if thread == "MainThread" else "idle: background thread"
     dfunc, dfile = deepest
-    if dfile in ("middleware/session.py", "launch/cli.py", "launch/scenario.py") or \
+    if dfile in ("middleware/dds/session.py", "launch/cli.py", "launch/scenario.py") or \
             dfunc in ("__init__", "_declare_discovery", "close", "undeclare"):
         return "start-up (sessions, declarations, scenario) / shutdown"
-    if dfile in ("middleware/publisher.py", "middleware/writer_history.py") and \
+    if dfile in ("middleware/dds/publisher.py", "middleware/dds/writer_history.py") and \
             dfunc in ("put", "_send"):
         return "publishing (msgspec encode + zenoh put)"
-    if dfile == "middleware/subscriber.py" and dfunc in ("_on_sample", "_decode_sample"):
+    if dfile == "middleware/dds/subscriber.py" and dfunc in ("_on_sample", "_decode_sample"):
         return "receiving (msgspec decode + zenoh sample)"
-    if any(f == "middleware/subscriber.py" and fn == "_on_sample" for fn, f in ours):
+    if any(f == "middleware/dds/subscriber.py" and fn == "_on_sample" for fn, f in ours):
         return "callbacks (on zenoh threads)"
     if kind == "world":
         if dfile.startswith(PLANT_FILES):

@@ -141,7 +141,7 @@ def _env(domain: int) -> dict[str, str]:
 
 
 def _free_port() -> int:
-    from zfleet.middleware.session import free_port
+    from zfleet.middleware.dds.session import free_port
 
     return free_port()
 
@@ -251,7 +251,7 @@ def run_all(n_ping: int, warmup: int, n_msgs: int, subs: tuple[int, ...],
             cases: list[Case] | None = None) -> list[Result]:
     """Every case, in the same run, interleaved: latency first, then throughput, the same
     message counts for every backend. ``n_ping=0`` / ``n_msgs=0`` skip latency / throughput."""
-    from zfleet.middleware.session import open_router
+    from zfleet.middleware.dds.session import open_router
 
     if cases is None:
         cases = [parse_case(c) for c in ALL_CASES if c not in DDS_CASES or with_dds]

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import msgspec
 
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 from zfleet.middleware.ros2 import cdr, convert
 from zfleet.middleware.ros2 import types as ros_types
 

@@ -319,7 +319,7 @@ def closed_loop(model: str, law: str, reference: Callable[[int, list[float], lis
     velocity) through the agent's cascade, the 0.1 s delay line and the true plant (RK4 at 2 ms
     in 10 ms ticks): what an agent and the world do, without the network."""
     from zfleet.agents.control import Cascade, Reference
-    from zfleet.middleware.messages import VehicleState
+    from zfleet.middleware.fleet.messages import VehicleState
     from zfleet.world.actuators import DelayLine
     from zfleet.world.model import Environment, integrate
     plant, alloc, z = _vehicle(model)

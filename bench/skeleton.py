@@ -16,7 +16,7 @@ bench/ as the ceiling, as ``decode@p2p`` is for throughput"):
   ``Plant``, ``DelayLine`` and ``Disturbances`` (the same physics, overlapped with the agents'
   compute as the world server does), publishing ``ClockTick`` and each ``VehicleState`` and
   waiting for every command of the tick. Same router layout (an in-process router in the
-  parent), same session configuration (``zfleet.middleware.session.open_session``).
+  parent), same session configuration (``zfleet.middleware.dds.session.open_session``).
 - ``skeleton-zero``: the skeleton with no compute (agents answer a state with a zero command
   at once, the world does not integrate): the ceiling of the layout itself.
 
@@ -113,9 +113,9 @@ def run_agents(cfg: dict[str, Any]) -> int:
     from zfleet.agents.factory import build_controller
     from zfleet.agents.host import BatchedNode, Batcher, host_name
     from zfleet.launch.scenario import agent_spec
-    from zfleet.middleware.keys import FleetKeys
-    from zfleet.middleware.messages import Command, VehicleState
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
+    from zfleet.middleware.fleet.keys import FleetKeys
+    from zfleet.middleware.fleet.messages import Command, VehicleState
 
     sc = _scenario(cfg["scenario"], cfg["duration"])
     session = open_session(cfg.get("zmode", "client"), connect=cfg["connect"])
@@ -163,8 +163,9 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     import numpy as np
 
     from zfleet.launch.scenario import world_spec
-    from zfleet.middleware.keys import FleetKeys, host_groups
-    from zfleet.middleware.messages import (
+    from zfleet.middleware.dds.session import open_session
+    from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+    from zfleet.middleware.fleet.messages import (
         ClockTick,
         Command,
         Commands,
@@ -173,7 +174,6 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
         VehicleState,
         WorldStatus,
     )
-    from zfleet.middleware.session import open_session
     from zfleet.world.actuators import DelayLine
     from zfleet.world.environment import Disturbances
     from zfleet.world.plant import Plant
@@ -284,7 +284,7 @@ def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1,
     Batcher on a RawNode); ``p2p``: world and agents are peers, the world listening on its own
     loopback port (zfleet's ``--data-path p2p``)."""
     from zfleet.launch.scenario import world_spec
-    from zfleet.middleware.session import free_port, open_router, tcp_endpoint
+    from zfleet.middleware.dds.session import free_port, open_router, tcp_endpoint
     from zfleet.world.plant import Plant
 
     spec = world_spec(_scenario(scenario, duration))

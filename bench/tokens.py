@@ -3,7 +3,7 @@
 ``python -m bench.tokens [N]`` declares N tokens in one standalone session (no network), once
 with every key a sibling of the others (``flat/<i>``) and once spread over a tree of 50-way
 levels (``deep/<i % 50>/<i // 50 % 50>/<i>``), and prints the seconds and their ratio. The
-QoS discovery tokens put the key first for this reason (middleware/discovery.py).
+QoS discovery tokens put the key first for this reason (middleware/dds/discovery.py).
 """
 
 from __future__ import annotations

@@ -33,7 +33,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware.exitcodes import ExitCode
+from zfleet.middleware.fleet.exitcodes import ExitCode
 
 from .errors import UsageError, add_zenoh_flags, open_cli_session
 
@@ -130,7 +130,7 @@ class Recorder:
     def _write_odometry(self, key: str, payload: bytes, now: int) -> None:
         """The state as nav_msgs/Odometry (CDR) on its ROS 2 channel; an undecodable sample
         is counted in ``errors`` (its fleet channel already has the bytes)."""
-        from zfleet.middleware.messages import VehicleState
+        from zfleet.middleware.fleet.messages import VehicleState
 
         from .bridge import odom_topic
 
@@ -172,9 +172,9 @@ def _writer_qos(session: Any, keys: str, timeout: float = 0.5) -> dict[str, tupl
 
 def cmd_record(args: argparse.Namespace) -> int:
     """Record KEYS (default ``zfleet/<fleet>/**``) to an MCAP file until Ctrl-C / --duration."""
-    from zfleet.middleware.keys import FleetKeys
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.qos import QoSProfile, Reliability
+    from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.qos import QoSProfile, Reliability
+    from zfleet.middleware.fleet.keys import FleetKeys
 
     keys = list(args.keys) or [f"{FleetKeys(args.fleet).root}/**"]
     out = Path(args.output or time.strftime("zfleet-%Y%m%d-%H%M%S.mcap"))
@@ -239,8 +239,8 @@ def read_bag(path: Path) -> tuple[dict[int, Any], list[tuple[int, int, bytes]]]:
 
 def cmd_play(args: argparse.Namespace) -> int:
     """Republish an MCAP file with the recorded QoS and timing (``--rate`` scales it)."""
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.qos import QoSProfile
+    from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.qos import QoSProfile
 
     path = Path(args.file)
     if not path.is_file():

@@ -39,14 +39,15 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import (
+from zfleet.middleware.dds.qos import LATCHED, Ownership, QoSProfile
+from zfleet.middleware.dds.ratelimit import RateLimitedLog
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import (
     ScenarioSummary,
     VelocityCommand,
     WorldStatus,
 )
-from zfleet.middleware.qos import LATCHED, Ownership, QoSProfile, topic_profile
-from zfleet.middleware.ratelimit import RateLimitedLog
+from zfleet.middleware.fleet.topics import topic_profile
 from zfleet.middleware.ros2 import frames as rosframes
 
 from .bridge_msgs import cmd_vel_topic, dds_topic, markers, odom_topic, odometry, ros_token
@@ -97,7 +98,7 @@ class DdsBridge:
         from cyclonedds.core import Listener, Policy, Qos
         from cyclonedds.domain import DomainParticipant
 
-        from zfleet.middleware.pubsub import Node
+        from zfleet.middleware.dds.pubsub import Node
 
         from . import ros_types, ros_types_extra
 

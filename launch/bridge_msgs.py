@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from zfleet.middleware.messages import MetricsSample, SharedState, WorldStatus
+from zfleet.middleware.fleet.messages import MetricsSample, SharedState, WorldStatus
 from zfleet.middleware.ros2 import frames as rosframes
 from zfleet.middleware.ros2.convert import (
     clock,

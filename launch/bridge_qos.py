@@ -13,7 +13,7 @@
   tells the bridge of each fleet writer it discovers.
 - :class:`DdsReflection` announces the DDS readers of the topics the bridge writes (and the
   DDS writers of the topics it reads) in zfleet's discovery, as ``@zfqos`` tokens with their
-  QoS (middleware/discovery.py), so fleet writers check RxO against them and raise
+  QoS (middleware/dds/discovery.py), so fleet writers check RxO against them and raise
   ``incompatible_qos`` on the fleet side, and ``zfleet topic info -v`` lists them.
 """
 
@@ -23,9 +23,9 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from zfleet.middleware.discovery import token_key
-from zfleet.middleware.pubsub import Subscriber
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.discovery import token_key
+from zfleet.middleware.dds.pubsub import Subscriber
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,
@@ -33,7 +33,7 @@ from zfleet.middleware.qos import (
     QoSProfile,
     Reliability,
 )
-from zfleet.middleware.ratelimit import RateLimitedLog
+from zfleet.middleware.dds.ratelimit import RateLimitedLog
 
 INFINITE_NS = 0x7FFFFFFFFFFFFFFF  # DDS_INFINITY (dds_duration_t)
 # DDS endpoints announced at most (a bound against a domain full of other software).

@@ -7,8 +7,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import (
+from zfleet.middleware.dds.qos import LATCHED, QoSProfile
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import (
     ClockTick,
     MetricsSample,
     Obstacles,
@@ -17,7 +18,7 @@ from zfleet.middleware.messages import (
     VehicleState,
     WorldStatus,
 )
-from zfleet.middleware.qos import LATCHED, QoSProfile, topic_profile
+from zfleet.middleware.fleet.topics import topic_profile
 
 from . import bridge_msgs as bm
 

@@ -20,18 +20,18 @@ import time
 
 import msgspec
 
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.faults import Fault
-from zfleet.middleware.keys import FleetKeys, check_name
-from zfleet.middleware.messages import (
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL, SENSOR_DATA
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.faults import Fault
+from zfleet.middleware.fleet.keys import FleetKeys, check_name
+from zfleet.middleware.fleet.messages import (
     ChaosEnvelope,
     ChaosReply,
     ChaosRequest,
     ClockTick,
     gate_chaos,
 )
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, SENSOR_DATA
 
 from .errors import UsageError, open_cli_session
 

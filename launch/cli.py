@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from zfleet.agents.spec import LAW_NAMES as CONTROLLERS  # the laws: one list
-from zfleet.middleware.exitcodes import ExitCode
+from zfleet.middleware.fleet.exitcodes import ExitCode
 
 from .errors import (
     SessionError,
@@ -112,7 +112,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
-    from zfleet.middleware.pubsub import Node
+    from zfleet.middleware.dds.pubsub import Node
     from zfleet.world.server import WorldServer
 
     from .scenario import world_spec
@@ -144,9 +144,9 @@ def _world_ros2(node: Any, sc: Any, domain: int) -> Any:
     an external leader goes on the fleet's ``ext/<id>`` key, as the DDS bridge sends it."""
     import time
 
-    from zfleet.middleware.keys import FleetKeys
-    from zfleet.middleware.messages import VelocityCommand
-    from zfleet.middleware.qos import topic_profile
+    from zfleet.middleware.fleet.keys import FleetKeys
+    from zfleet.middleware.fleet.messages import VelocityCommand
+    from zfleet.middleware.fleet.topics import topic_profile
 
     try:
         from zfleet.middleware.ros2.publisher import RmwZenohPublisher
@@ -192,7 +192,7 @@ def _ros2_flags(p: argparse.ArgumentParser) -> None:
 def cmd_agent(args: argparse.Namespace) -> int:
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
-    from zfleet.middleware.pubsub import Node
+    from zfleet.middleware.dds.pubsub import Node
 
     from .scenario import ScenarioError, agent_spec
 
@@ -244,7 +244,7 @@ def cmd_agents(args: argparse.Namespace) -> int:
 def cmd_router(args: argparse.Namespace) -> int:
     import threading
 
-    from zfleet.middleware.session import open_router
+    from zfleet.middleware.dds.session import open_router
 
     from .endpoints import register
 

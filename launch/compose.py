@@ -33,8 +33,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.faults import SELF_CRASH_ENV
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.faults import SELF_CRASH_ENV
 
 from .scenario import Scenario, ScenarioError, builtin_names, load, to_toml
 

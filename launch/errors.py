@@ -46,7 +46,7 @@ def open_cli_session(  # noqa: ANN201 - zenoh.Session, imported lazily
     JSON5, unknown key) raises UsageError, a session that cannot open SessionError (one line
     naming the endpoint). A client with no ``connect`` finds a running fleet
     (:func:`resolve_connect`); it gives up on its router after ``connect_timeout_s``."""
-    from zfleet.middleware.session import env_overrides, open_session
+    from zfleet.middleware.dds.session import env_overrides, open_session
 
     endpoints = resolve_connect(mode, connect, kwargs.get("config_file"), fleet)
     overrides = dict(kwargs.pop("overrides", None) or {})
@@ -80,9 +80,9 @@ def session_from_args(args: argparse.Namespace,  # noqa: ANN201 - zenoh.Session
     scenario's ``clock.start_timeout``: hundreds of sessions opening at once on a loaded
     machine take longer than 10 s to be accepted. With no ``--connect``, a client dials the
     newest running fleet (launch/endpoints.py). ``fleet_name``: a fleet session (world, agent,
-    host), which takes the Zenoh id the launcher's router knows (middleware/isolation.py:
+    host), which takes the Zenoh id the launcher's router knows (middleware/fleet/isolation.py:
     readers outside the fleet get a DROP path)."""
-    from zfleet.middleware.isolation import session_overrides
+    from zfleet.middleware.fleet.isolation import session_overrides
 
     timeout = connect_timeout_s if connect_timeout_s else TOOL_CONNECT_TIMEOUT_S
     overrides = session_overrides(fleet_name) if fleet_name is not None else None

@@ -1,8 +1,8 @@
 """A snapshot of the fleet's graph for the tools: nodes, writers and readers with their QoS.
 
 Built from two kinds of liveliness tokens, fetched with one liveliness query each: the QoS
-discovery tokens of every publisher / subscriber (middleware/discovery.py) and the node tokens
-(middleware/nodeinfo.py) that map a Zenoh session id to a process's name, host and pid. What
+discovery tokens of every publisher / subscriber (middleware/dds/discovery.py) and the node tokens
+(middleware/dds/nodeinfo.py) that map a Zenoh session id to a process's name, host and pid. What
 ``zfleet topic list / info`` and ``zfleet node list`` print, and what ``topic echo`` adapts its
 reader QoS to.
 """
@@ -15,9 +15,9 @@ from typing import Any
 
 import zenoh
 
-from zfleet.middleware.discovery import DISCOVERY_ROOT, parse_token
-from zfleet.middleware.nodeinfo import WATCH_NODES, NodeInfo, name_of, parse_node_token
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.discovery import DISCOVERY_ROOT, parse_token
+from zfleet.middleware.dds.nodeinfo import WATCH_NODES, NodeInfo, name_of, parse_node_token
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,

@@ -34,14 +34,20 @@ from typing import IO, Any
 
 import msgspec
 
-from zfleet.middleware import isolation
-from zfleet.middleware.acl import OPERATOR_CN
-from zfleet.middleware.faults import MAX_TICK, PROCESS_FAULTS, SUPERVISED_ENV, Fault, fault_tick
-from zfleet.middleware.keys import FleetKeys, host_groups
-from zfleet.middleware.messages import ChaosRequest, ClockTick, FaultDone, FaultHold
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, SENSOR_DATA
-from zfleet.middleware.session import free_port, open_router, tcp_endpoint
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL, SENSOR_DATA
+from zfleet.middleware.dds.session import free_port, open_router, tcp_endpoint
+from zfleet.middleware.fleet import isolation
+from zfleet.middleware.fleet.acl import OPERATOR_CN
+from zfleet.middleware.fleet.faults import (
+    MAX_TICK,
+    PROCESS_FAULTS,
+    SUPERVISED_ENV,
+    Fault,
+    fault_tick,
+)
+from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+from zfleet.middleware.fleet.messages import ChaosRequest, ClockTick, FaultDone, FaultHold
 from zfleet.world.outputs import OutputError, mark_partial, output_error, write_json
 
 from .endpoints import register
@@ -214,7 +220,7 @@ class Launcher:
             scenario_file.write_text(to_toml(self.sc))
         except OSError as exc:
             raise output_error(scenario_file, exc) from None
-        # readers outside the fleet get a DROP path (middleware/isolation.py)
+        # readers outside the fleet get a DROP path (middleware/fleet/isolation.py)
         iso = isolation.router_overrides(self._seed, [v.id for v in self.sc.vehicles])
         if self.secure:
             from .secure import for_scenario

@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from zfleet.middleware.exitcodes import ExitCode
+from zfleet.middleware.fleet.exitcodes import ExitCode
 
 from .errors import UsageError
 from .launcher import LOG_DIR

@@ -1,6 +1,6 @@
 """``zfleet node list``: the fleet's processes, as ``ros2 node list`` shows nodes.
 
-One line per node token (middleware/nodeinfo.py): name, role, host, pid, and whether it is
+One line per node token (middleware/dds/nodeinfo.py): name, role, host, pid, and whether it is
 alive (a token is withdrawn when its process ends or its session's lease expires, so a listed
 node is live now; ``--watch`` prints the changes as they happen).
 """
@@ -13,7 +13,7 @@ import threading
 import time
 from typing import Any
 
-from zfleet.middleware.exitcodes import ExitCode
+from zfleet.middleware.fleet.exitcodes import ExitCode
 
 from .errors import add_zenoh_flags, open_cli_session
 
@@ -26,7 +26,7 @@ def format_node(info: Any, alive: bool = True) -> str:
 
 def cmd_node_list(args: argparse.Namespace) -> int:
     """Print the fleet's nodes (name, role, host:pid, liveliness)."""
-    from zfleet.middleware.nodeinfo import WATCH_NODES, parse_node_token
+    from zfleet.middleware.dds.nodeinfo import WATCH_NODES, parse_node_token
 
     from .introspect import snapshot
 

@@ -59,8 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.hull import hull_ring
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.models.hull import hull_ring
 
 from .webview import LOOPBACK, WebViewerError
 
@@ -284,8 +284,9 @@ class Observer:
 
     def __init__(self, node: Any, fleet: str, rec: Any, rate_hz: float = 20.0,
                  trail_s: float = 20.0, queue_len: int = 4096) -> None:
-        from zfleet.middleware.keys import FleetKeys
-        from zfleet.middleware.messages import (
+        from zfleet.middleware.dds.qos import CONTROL, LATCHED, SENSOR_DATA
+        from zfleet.middleware.fleet.keys import FleetKeys
+        from zfleet.middleware.fleet.messages import (
             AgentDiag,
             MetricsSample,
             Obstacles,
@@ -293,7 +294,6 @@ class Observer:
             VehicleState,
             WorldStatus,
         )
-        from zfleet.middleware.qos import CONTROL, LATCHED, SENSOR_DATA
 
         self.node = node
         self.keys = k = FleetKeys(fleet)
@@ -439,7 +439,7 @@ def _check_port(value: int | None, flag: str) -> str | None:
 def cmd_observe(args: argparse.Namespace) -> int:
     """Entry point of ``zfleet observe``."""
     from zfleet.launch.errors import open_cli_session
-    from zfleet.middleware.keys import check_name
+    from zfleet.middleware.fleet.keys import check_name
 
     logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
                         format="%(levelname)-7s %(name)s: %(message)s", stream=sys.stderr)
@@ -462,7 +462,7 @@ def cmd_observe(args: argparse.Namespace) -> int:
 
 def _observe(args: argparse.Namespace, session: Any) -> int:
     """Open the sink, attach, log until the world is done (--web: until stopped), clean up."""
-    from zfleet.middleware.pubsub import Node
+    from zfleet.middleware.dds.pubsub import Node
 
     node = Node(session, "observer")
     rec = viewer = None

@@ -17,7 +17,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch
 from matplotlib.ticker import MaxNLocator
 
-from zfleet.middleware.hull import hull_indices
+from zfleet.middleware.models.hull import hull_indices
 
 from .plots_style import (
     FAULT_COLOR,

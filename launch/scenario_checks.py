@@ -13,12 +13,13 @@ from collections.abc import Callable
 
 import msgspec
 
-from zfleet.middleware import gate
-from zfleet.middleware.faults import check_fault
-from zfleet.middleware.keys import check_name
-from zfleet.middleware.messages import MAX_PAYLOAD_BYTES, ScenarioSummary
-from zfleet.middleware.qos import PROFILES, TOPIC_DEFAULTS
-from zfleet.middleware.vehicles import MODEL_KINDS
+from zfleet.middleware.dds import gate
+from zfleet.middleware.dds.limits import MAX_PAYLOAD_BYTES
+from zfleet.middleware.fleet.faults import check_fault
+from zfleet.middleware.fleet.keys import check_name
+from zfleet.middleware.fleet.messages import ScenarioSummary
+from zfleet.middleware.fleet.topics import PROFILES, TOPIC_DEFAULTS
+from zfleet.middleware.models.vehicles import MODEL_KINDS
 
 from .scenario_errors import Bad
 from .scenario_schema import MAX_TICKS, Scenario, Vehicle, model_of, to_toml
@@ -140,7 +141,7 @@ def check_qos(sc: Scenario) -> None:
 
 
 def check_faults(sc: Scenario) -> None:
-    """Each fault passes :func:`~zfleet.middleware.faults.check_fault` and names known nodes;
+    """Each fault passes :func:`~zfleet.middleware.fleet.faults.check_fault` and names known nodes;
     a partition cuts agents off, not the world."""
     nodes = {v.id for v in sc.vehicles} | {"world"}
     for j, f in enumerate(sc.faults):

@@ -7,7 +7,7 @@ the path (:func:`source_of`), else the file.
 
 from __future__ import annotations
 
-from zfleet.middleware import gate
+from zfleet.middleware.dds import gate
 
 # (field path an override set, its label: "--set vehicles.auv1.tau=0.2" or "--duration 5")
 Overrides = list[tuple[gate.Path, str]] | tuple[()]

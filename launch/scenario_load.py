@@ -20,7 +20,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware import gate
+from zfleet.middleware.dds import gate
 
 from .scenario_checks import check
 from .scenario_errors import Bad, Overrides, ScenarioError, short, source_of

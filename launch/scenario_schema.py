@@ -1,6 +1,7 @@
 """The scenario schema: msgspec Structs a TOML scenario decodes into (docs/SCENARIOS.md).
 
-Each value is bounded by its type (``middleware/units.py``: finite, physically bounded numbers,
+Each value is bounded by its type (``middleware/fleet/units.py``: finite, physically bounded
+numbers,
 bounded lengths and counts), so a file, ``--set`` and the wire meet the same bounds in
 msgspec's decoder; the rules between fields are :mod:`zfleet.launch.scenario_checks`.
 """
@@ -12,9 +13,9 @@ from typing import Annotated, Any, Literal
 import msgspec
 
 from zfleet.agents.spec import ControllerSpec, FlockingGains, PathSpec
-from zfleet.middleware.faults import Fault
-from zfleet.middleware.messages import MAX_OBSTACLES, MAX_VEHICLES, Obstacle, VehicleKind
-from zfleet.middleware.units import (
+from zfleet.middleware.fleet.faults import Fault
+from zfleet.middleware.fleet.messages import MAX_OBSTACLES, MAX_VEHICLES, Obstacle, VehicleKind
+from zfleet.middleware.fleet.units import (
     DAY_S,
     HOUR_S,
     ControlPeriod,

@@ -12,7 +12,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware import gate
+from zfleet.middleware.dds import gate
 
 from .scenario_errors import Bad, Overrides, ScenarioError, source_of
 from .scenario_schema import Swarm

@@ -2,7 +2,7 @@
 
 :class:`SecureFleet` writes into ``<run>/secure/``: a throw-away CA, the router's certificate
 (SAN ``localhost``, ``127.0.0.1`` and any extra names), one client certificate per principal
-(CN ``world``, ``agent-<id>``, ``observer``; see :mod:`zfleet.middleware.acl`), the router's
+(CN ``world``, ``agent-<id>``, ``observer``; see :mod:`zfleet.middleware.fleet.acl`), the router's
 zenoh config (TLS listen + ``access_control``) and one client config per principal. Certificates
 are made with the ``openssl`` command line (the ``cryptography`` package is not a dependency).
 """
@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from zfleet.middleware.acl import (
+from zfleet.middleware.dds.session import DEFAULT_HOST, free_port
+from zfleet.middleware.fleet.acl import (
     OBSERVER_CN,
     WORLD_CN,
     Principal,
@@ -27,8 +28,7 @@ from zfleet.middleware.acl import (
     agent_cn,
     fleet_principals,
 )
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.session import DEFAULT_HOST, free_port
+from zfleet.middleware.fleet.keys import FleetKeys
 
 from .errors import UsageError
 

@@ -19,10 +19,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware import messages as m
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.qos import (
-    PROFILES,
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,
@@ -30,6 +27,9 @@ from zfleet.middleware.qos import (
     QoSProfile,
     Reliability,
 )
+from zfleet.middleware.fleet import messages as m
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.topics import PROFILES
 
 from .errors import add_zenoh_flags, session_from_args
 
@@ -115,7 +115,7 @@ def _qos_flags(p: argparse.ArgumentParser) -> None:
 
 
 def _node(args: argparse.Namespace, name: str):  # noqa: ANN202 - Node
-    from zfleet.middleware.pubsub import Node
+    from zfleet.middleware.dds.pubsub import Node
 
     return Node(session_from_args(args), name)
 

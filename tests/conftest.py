@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_router, open_session
 
 ZFLEET = [sys.executable, "-m", "zfleet.launch.cli"]
 

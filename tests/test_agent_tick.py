@@ -40,9 +40,9 @@ from zfleet.agents.tick import (
     TickState,
 )
 from zfleet.launch.scenario import agent_spec, load
-from zfleet.middleware.faults import Fault, FaultPlan, TickStore
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import (
+from zfleet.middleware.fleet.faults import Fault, FaultPlan
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import (
     Command,
     Obstacle,
     Obstacles,
@@ -50,8 +50,9 @@ from zfleet.middleware.messages import (
     VehicleState,
     VelocityCommand,
 )
-from zfleet.middleware.obstacles import obstacle_array
-from zfleet.middleware.qos import topic_profile
+from zfleet.middleware.fleet.tickstore import TickStore
+from zfleet.middleware.fleet.topics import topic_profile
+from zfleet.middleware.models.obstacles import obstacle_array
 
 from .conftest import wait_until
 
@@ -125,8 +126,8 @@ def test_tick_module_needs_no_transport_and_no_clock():
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             names.add(node.module or "")
-    banned = {"zenoh", "time", "threading", "queue", "zfleet.middleware.pubsub",
-              "zfleet.middleware.session", "logging"}
+    banned = {"zenoh", "time", "threading", "queue", "zfleet.middleware.dds.pubsub",
+              "zfleet.middleware.dds.session", "logging"}
     assert not names & banned, names & banned
 
 

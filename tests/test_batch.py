@@ -29,8 +29,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from zfleet.agents.host import Batcher, host_name
-from zfleet.middleware.keys import FleetKeys, host_groups
-from zfleet.middleware.messages import (
+from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+from zfleet.middleware.fleet.messages import (
     Command,
     Commands,
     SharedState,

@@ -152,7 +152,7 @@ def test_chaos_cli_errors_are_one_line_with_meaningful_exit_codes(tmp_path) -> N
     the file. Neither prints a traceback."""
     import os
 
-    from zfleet.middleware.session import free_port
+    from zfleet.middleware.dds.session import free_port
 
     env = dict(os.environ, ZFLEET_ZENOH_OVERRIDES='{"connect/timeout_ms": 1000}')
     ep = f"tcp/127.0.0.1:{free_port()}"

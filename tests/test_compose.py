@@ -259,7 +259,7 @@ def _local_config(certs: Path, name: str) -> Path:
 
 @pytest.mark.system
 def test_tls_snippets_work_with_zenoh(certs):
-    from zfleet.middleware.session import free_port, open_session
+    from zfleet.middleware.dds.session import free_port, open_session
 
     ep = f"tls/localhost:{free_port()}"
     router = open_session("router", listen=[ep],

@@ -8,13 +8,14 @@ import time
 
 import pytest
 
-from zfleet.middleware.discovery import WATCH_ALL, Discovery
-from zfleet.middleware.events import IncompatibleQos, QosEvent
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import SENSOR_DATA, TABLE6
-from zfleet.middleware.ratelimit import RateLimitedLog
-from zfleet.middleware.session import open_session
+from zfleet.middleware.dds.discovery import WATCH_ALL, Discovery
+from zfleet.middleware.dds.events import IncompatibleQos, QosEvent
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import SENSOR_DATA
+from zfleet.middleware.dds.ratelimit import RateLimitedLog
+from zfleet.middleware.dds.session import open_session
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.fleet.topics import TABLE6
 
 from .conftest import wait_until
 
@@ -96,8 +97,8 @@ def test_node_close_leaves_a_shared_discovery_running(fleet):
 
 @pytest.mark.unit
 def test_token_layout_round_trips_and_rejects_garbage():
-    from zfleet.middleware.discovery import parse_token, token_key
-    from zfleet.middleware.qos import LEADER
+    from zfleet.middleware.dds.discovery import parse_token, token_key
+    from zfleet.middleware.fleet.topics import LEADER
 
     tok = token_key("w", "0123abcd.7", LEADER, "zfleet/f/leader/*")
     assert tok.startswith("@zfqos/zfleet/f/leader/~/w/")  # the key first, the id last

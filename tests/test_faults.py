@@ -4,14 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware.faults import (
-    MAX_TICK,
-    Fault,
-    FaultPlan,
-    TickStore,
-    check_fault,
-    fault_tick,
-)
+from zfleet.middleware.fleet.faults import MAX_TICK, Fault, FaultPlan, check_fault, fault_tick
+from zfleet.middleware.fleet.tickstore import TickStore
 
 pytestmark = pytest.mark.unit
 

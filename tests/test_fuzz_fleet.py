@@ -41,8 +41,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import ZFLEET, assert_no_orphans
-from zfleet.middleware.messages import (
-    MAX_PAYLOAD_BYTES,
+from zfleet.middleware.dds.limits import MAX_PAYLOAD_BYTES
+from zfleet.middleware.fleet.messages import (
     TRACKING_MAX_S,
     AgentDiag,
     ClockTick,
@@ -254,7 +254,7 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
     import zenoh
 
     from zfleet.launch.scenario import agent_spec, load
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     sc = load("formation", ["duration=10"])
     ids = [v.id for v in sc.vehicles]

@@ -14,11 +14,11 @@ import pytest
 
 from zfleet.launch.chaos import ReplyWaiter, gate
 from zfleet.launch.errors import UsageError
-from zfleet.middleware.faults import Fault
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import ChaosEnvelope, ChaosRequest, gate_chaos
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_session
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_session
+from zfleet.middleware.fleet.faults import Fault
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import ChaosEnvelope, ChaosRequest, gate_chaos
 
 from .conftest import ZFLEET, assert_no_orphans
 

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 
 from zfleet.launch import cli
 from zfleet.launch import scenario as S
-from zfleet.middleware import gate
+from zfleet.middleware.dds import gate
 
 from .conftest import ZFLEET, assert_no_orphans
 

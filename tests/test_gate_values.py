@@ -14,7 +14,7 @@ import pytest
 
 from zfleet.launch import cli
 from zfleet.launch import scenario as S
-from zfleet.middleware.messages import MAX_OBSTACLES, Obstacles
+from zfleet.middleware.fleet.messages import MAX_OBSTACLES, Obstacles
 
 pytestmark = pytest.mark.unit
 

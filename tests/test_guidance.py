@@ -14,7 +14,7 @@ from hypothesis.extra.numpy import arrays
 from scipy.spatial import ConvexHull, QhullError
 
 from zfleet.agents.guidance import project_into_hull
-from zfleet.middleware.hull import hull_distance, hull_indices, hull_ring
+from zfleet.middleware.models.hull import hull_distance, hull_indices, hull_ring
 
 # decimetre grid: leader positions, without sub-ulp near-duplicates that Qhull merges
 coords = st.integers(-500, 500).map(lambda i: i / 10.0)
@@ -109,7 +109,7 @@ def test_a_leader_never_heard_is_not_reported_lost(caplog):
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
     from zfleet.launch.scenario import agent_spec, load
-    from zfleet.middleware.messages import SharedState
+    from zfleet.middleware.fleet.messages import SharedState
 
     spec = agent_spec(load("containment"), "auv1")
     agent = Agent(FakeNode(), spec, build_controller(spec))

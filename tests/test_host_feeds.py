@@ -9,9 +9,9 @@ from types import SimpleNamespace
 import pytest
 
 from zfleet.agents.host import HostFeeds
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import Obstacle, Obstacles, WorldStatus
-from zfleet.middleware.qos import topic_profile
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import Obstacle, Obstacles, WorldStatus
+from zfleet.middleware.fleet.topics import topic_profile
 
 from .conftest import wait_until
 

@@ -300,7 +300,7 @@ def test_odometry_of_a_state_and_the_external_leaders_of_a_summary() -> None:
     from zfleet.launch import ros_types
     from zfleet.launch.bridge import external_leaders, odometry
     from zfleet.launch.scenario import load, to_toml
-    from zfleet.middleware.messages import ScenarioSummary, VehicleState
+    from zfleet.middleware.fleet.messages import ScenarioSummary, VehicleState
 
     st = VehicleState(k=3, t=1.25, id="auv-2", kind="auv", position=(1.0, 2.0, 5.0),
                       velocity=(0.5, 0.0, 0.0), euler=(0.0, 0.0, 0.0), omega=(0.1, 0.2, 0.3))
@@ -338,7 +338,7 @@ def test_our_cdr_is_ros_2s_cdr(pos, euler, t, vid) -> None:
 
     from zfleet.launch import ros_types
     from zfleet.launch.bridge import markers, odometry
-    from zfleet.middleware.messages import Obstacle, Obstacles, VehicleState
+    from zfleet.middleware.fleet.messages import Obstacle, Obstacles, VehicleState
 
     o = odometry(VehicleState(k=1, t=t, id=vid, kind="uav", position=pos, velocity=pos[::-1],
                               euler=euler, omega=euler), ros_types)
@@ -430,7 +430,7 @@ def test_shared_states_metrics_and_status_are_ros_2s_cdr(pos, vel, t, state, err
         shared_odometry,
         status_diagnostics,
     )
-    from zfleet.middleware.messages import MetricsSample, SharedState, WorldStatus
+    from zfleet.middleware.fleet.messages import MetricsSample, SharedState, WorldStatus
 
     o = shared_odometry(SharedState(k=1, t=t, id="auv1", position=pos, velocity=vel), ros_types)
     r = deserialize_message(o.serialize(), RosOdometry)

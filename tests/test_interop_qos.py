@@ -21,11 +21,8 @@ from hypothesis import strategies as st
 
 from tests.conftest import ZFLEET
 from tests.test_interop import HERE, _dds_env, _stop, wait_bridge_ready
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import VehicleState
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import (
-    LEADER,
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,
@@ -33,7 +30,10 @@ from zfleet.middleware.qos import (
     QoSProfile,
     Reliability,
 )
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.dds.session import open_router, open_session
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import VehicleState
+from zfleet.middleware.fleet.topics import LEADER
 
 FLEET = "own"
 RATE_HZ = 50.0

@@ -1,4 +1,5 @@
-"""`zfleet bridge dds` under ``--secure`` (issue 21.1): the fleet's ACL (middleware/acl.py) lets
+"""`zfleet bridge dds` under ``--secure`` (issue 21.1): the fleet's ACL
+(middleware/fleet/acl.py) lets
 the bridge identity write ``ext/<id>`` only for leaders the scenario marks external. A bridge
 asked to drive a leader without that grant is refused at the router, and it counts and logs
 the refusal (it would otherwise drop every command silently).
@@ -19,11 +20,11 @@ import pytest
 
 from tests.conftest import ZFLEET
 from tests.test_interop import _dds_env, _stop, wait_bridge_ready
-from zfleet.middleware.acl import BRIDGE_CN, fleet_principals, may_declare_token, may_put
-from zfleet.middleware.discovery import token_key
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import ScenarioSummary
-from zfleet.middleware.qos import LATCHED, SENSOR_DATA
+from zfleet.middleware.dds.discovery import token_key
+from zfleet.middleware.dds.qos import LATCHED, SENSOR_DATA
+from zfleet.middleware.fleet.acl import BRIDGE_CN, fleet_principals, may_declare_token, may_put
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import ScenarioSummary
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed")
 FLEET = "secb"
@@ -65,8 +66,8 @@ def test_a_bridge_without_the_grant_is_refused_and_counts_it(
 
     from zfleet.launch import ros_types
     from zfleet.launch.secure import SecureFleet
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.session import open_session
 
     env = _dds_env(tmp_path)
     monkeypatch.setenv("CYCLONEDDS_URI", env["CYCLONEDDS_URI"])

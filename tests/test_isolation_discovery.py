@@ -22,10 +22,10 @@ from typing import Any
 import pytest
 
 from tests.conftest import ZFLEET, assert_no_orphans
-from zfleet.middleware.acl import agent_cn, fleet_principals, may_declare_token
-from zfleet.middleware.discovery import DISCOVERY_ROOT, parse_token, token_key
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.qos import QoSProfile, Reliability
+from zfleet.middleware.dds.discovery import DISCOVERY_ROOT, parse_token, token_key
+from zfleet.middleware.dds.qos import QoSProfile, Reliability
+from zfleet.middleware.fleet.acl import agent_cn, fleet_principals, may_declare_token
+from zfleet.middleware.fleet.keys import FleetKeys
 
 pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
               pytest.mark.xdist_group("secure-router")]  # its module-scoped router
@@ -62,7 +62,7 @@ def test_token_permissions_follow_write_permissions() -> None:
 @pytest.fixture(scope="module")
 def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     from zfleet.launch.secure import SecureFleet
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     sf = SecureFleet.create(tmp_path_factory.mktemp("secure"), FLEET, IDS)
     router = open_session("router", listen=sf.listen, config_file=sf.router_config)
@@ -74,7 +74,7 @@ def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 
 @pytest.mark.system
 def test_router_denies_forged_writer_tokens(secure: Any) -> None:
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     sessions = {cn: open_session("client", connect=secure.listen,
                                  config_file=secure.client_configs[cn])
@@ -124,7 +124,7 @@ def _spoof(session: Any, targets: list[str], held: list[Any]) -> None:
 
 @pytest.mark.system
 def test_observer_cannot_stall_a_secure_fleet_with_forged_discovery(tmp_path: Path) -> None:
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
     proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "6",

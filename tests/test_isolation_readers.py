@@ -1,4 +1,4 @@
-"""Slow and frozen readers cost the fleet nothing (issue 18, item 3; middleware/isolation.py).
+"""Slow and frozen readers cost the fleet nothing (issue 18, item 3; middleware/fleet/isolation.py).
 
 Lock-step traffic is sent with congestion BLOCK; without isolation the router forwarded it to a
 reader that stopped reading with BLOCK too, and waited for it (a 20 s SIGSTOP froze the tick
@@ -29,22 +29,22 @@ import pytest
 
 from tests.conftest import ZFLEET, assert_no_orphans
 from tests.live_run import LiveRun
-from zfleet.middleware.isolation import (
+from zfleet.middleware.dds.session import open_router, open_session
+from zfleet.middleware.fleet.isolation import (
     fleet_zid,
     new_seed,
     reader_isolation,
     router_overrides,
     session_names,
 )
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import ClockTick
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import ClockTick
 
 # a stall: STALL_S seconds in a row with fewer ticks than STALL_FRACTION of the median's
 STALL_S, STALL_FRACTION = 3, 0.15
 _READER = """
 import sys, time
-from zfleet.middleware.session import open_session
+from zfleet.middleware.dds.session import open_session
 s = open_session("client", connect=[sys.argv[1]])
 s.declare_subscriber(sys.argv[2], lambda sample: None)
 print("ready", flush=True)
@@ -93,7 +93,7 @@ def test_fleet_sessions_take_the_ids_the_router_knows(monkeypatch: pytest.Monkey
     import argparse
 
     from zfleet.launch.cli import _session
-    from zfleet.middleware.isolation import SEED_ENV
+    from zfleet.middleware.fleet.isolation import SEED_ENV
 
     seed = new_seed()
     router, eps = open_router()

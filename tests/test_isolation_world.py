@@ -15,8 +15,8 @@ import pytest
 
 from tests.conftest import assert_no_orphans
 from tests.live_run import LiveRun
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.session import open_session
+from zfleet.middleware.dds.session import open_session
+from zfleet.middleware.fleet.keys import FleetKeys
 
 pytestmark = pytest.mark.system
 

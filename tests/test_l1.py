@@ -28,7 +28,7 @@ from zfleet.agents.l1 import (
 )
 from zfleet.agents.l1_condition import g_system, l1_condition, l1_norm
 from zfleet.agents.pid import PIDLaw
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 from zfleet.world.model import DoubleIntegrator, Environment, integrate
 
 DT = 0.01

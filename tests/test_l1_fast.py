@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from zfleet.agents import l1
 from zfleet.agents.control import Reference
 from zfleet.agents.l1 import L1Law, L1Params, reduced_step, step_constants
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 try:
     import test_l1 as closed_loop  # the closed-loop harness of tests/test_l1.py
@@ -338,7 +338,7 @@ def test_numpy_path_without_numba():
         "import numpy as np\n"
         "from zfleet.agents.l1 import L1Law, kernel\n"
         "from zfleet.agents.control import Reference\n"
-        "from zfleet.middleware.messages import VehicleState\n"
+        "from zfleet.middleware.fleet.messages import VehicleState\n"
         "law = L1Law()\n"
         "s = VehicleState(k=0, t=0.0, id='a', kind='uav', position=(1.0, 2.0, 3.0),\n"
         "                 velocity=(0.1, 0.0, 0.0))\n"

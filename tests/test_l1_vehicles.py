@@ -9,7 +9,7 @@ import pytest
 from zfleet.agents.control import Cascade, PDLaw, Reference
 from zfleet.agents.l1 import L1Law, L1Params
 from zfleet.agents.outer_loops import AuvAllocator, QuadrotorAllocator
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 from zfleet.world.actuators import DelayLine
 from zfleet.world.environment import OrnsteinUhlenbeck
 from zfleet.world.mares import Mares, MaresParams

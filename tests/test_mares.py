@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from zfleet.middleware.vehicles import MaresParams, restoring, rotation_zyx
+from zfleet.middleware.models.vehicles import MaresParams, restoring, rotation_zyx
 from zfleet.world.mares import (
     Mares,
     coriolis_force,

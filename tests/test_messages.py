@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware.messages import (
+from zfleet.middleware.fleet.messages import (
     AgentDiag,
     ChaosRequest,
     Command,

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware.hull import hull_distance
+from zfleet.middleware.models.hull import hull_distance
 from zfleet.world import metrics as m
 
 pytestmark = pytest.mark.unit

@@ -63,11 +63,11 @@ LOSS_RULES = [["INPUT", "-m", "statistic", "--mode", "random", "--probability", 
 # change, with its CLOCK_MONOTONIC arrival time (the same clock as the test's time.monotonic()).
 PROBE = r"""
 import signal, sys, threading, time
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import ClockTick, Command, WorldStatus
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, LATCHED
-from zfleet.middleware.session import open_session
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import ClockTick, Command, WorldStatus
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL, LATCHED
+from zfleet.middleware.dds.session import open_session
 
 keys, lock, clock, stop = FleetKeys("default"), threading.Lock(), [-1], threading.Event()
 signal.signal(signal.SIGTERM, lambda *_: stop.set())

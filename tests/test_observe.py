@@ -22,11 +22,11 @@ from pathlib import Path
 
 import pytest
 
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import Message
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import SENSOR_DATA
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import SENSOR_DATA
+from zfleet.middleware.dds.session import open_router, open_session
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import Message
 
 from .conftest import ZFLEET, assert_no_orphans, pid_alive
 

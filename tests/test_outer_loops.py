@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from zfleet.agents.control import Cascade, PDLaw, Reference
 from zfleet.agents.outer_loops import AuvAllocator, QuadrotorAllocator
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 from zfleet.world.mares import Mares, MaresParams
 from zfleet.world.model import Environment, integrate
 from zfleet.world.quadrotor import Quadrotor, QuadrotorParams
@@ -127,7 +127,7 @@ def test_auv_step_perturbed_with_current():
 def test_agent_restoring_is_the_vehicle_librarys(phi, theta, kw):
     """The agent's float g(eta) and middleware.vehicles.restoring: one formula, two codings."""
     from zfleet.agents.outer_loops import AuvNominal
-    from zfleet.middleware.vehicles import restoring
+    from zfleet.middleware.models.vehicles import restoring
 
     nominal = AuvNominal(**kw)
     got = AuvAllocator(nominal).restoring(np.array([phi, theta, 0.3]))

@@ -7,7 +7,7 @@ import pytest
 
 from zfleet.agents.control import PDLaw, PointAllocator, Reference
 from zfleet.agents.pid import PIDLaw
-from zfleet.middleware.messages import VehicleState
+from zfleet.middleware.fleet.messages import VehicleState
 
 pytestmark = pytest.mark.unit
 
@@ -69,7 +69,7 @@ def test_pid_integral_clamped_and_reset():
 def test_velocity_integrator_removes_a_constant_force_under_a_velocity_field():
     """Agents' references are velocity fields (position = measured): integrate e_v there."""
     from zfleet.agents.control import Reference
-    from zfleet.middleware.messages import VehicleState
+    from zfleet.middleware.fleet.messages import VehicleState
 
     def run(law):
         p, v, dt = 0.0, 0.0, 0.01

@@ -6,8 +6,9 @@ import time
 import msgspec
 import pytest
 
-from zfleet.middleware.messages import Obstacle, Obstacles, SharedState
-from zfleet.middleware.qos import LATCHED, TABLE6, QoSProfile, profile
+from zfleet.middleware.dds.qos import LATCHED, QoSProfile
+from zfleet.middleware.fleet.messages import Obstacle, Obstacles, SharedState
+from zfleet.middleware.fleet.topics import TABLE6, profile
 
 from .conftest import wait_until
 

@@ -7,11 +7,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware import reader_policies as rp
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.node import _positional_params, _publisher_args
-from zfleet.middleware.qos import (
-    TABLE6,
+from zfleet.middleware.dds import reader_policies as rp
+from zfleet.middleware.dds.node import _positional_params, _publisher_args
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,
@@ -19,6 +17,8 @@ from zfleet.middleware.qos import (
     QoSProfile,
     Reliability,
 )
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.fleet.topics import TABLE6
 
 from .conftest import wait_until
 

@@ -9,21 +9,20 @@ import time
 
 import pytest
 
-from zfleet.middleware.events import LivelinessChanged, LivelinessLost, QosEvent, SampleLost
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.ownership import OwnershipArbiter
-from zfleet.middleware.pubsub import TIMER, SampleInfo, uses_advanced
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.events import LivelinessChanged, LivelinessLost, QosEvent, SampleLost
+from zfleet.middleware.dds.ownership import OwnershipArbiter
+from zfleet.middleware.dds.pubsub import TIMER, SampleInfo, uses_advanced
+from zfleet.middleware.dds.qos import (
     CONTROL,
     DEFAULT,
     LATCHED,
-    LEADER,
     SENSOR_DATA,
-    TABLE6,
     Durability,
     Liveliness,
     QoSProfile,
 )
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.fleet.topics import LEADER, TABLE6
 
 from .conftest import wait_until
 
@@ -273,8 +272,8 @@ def test_liveliness_query_finds_tokens_the_watcher_does_not_have(fleet):
 
 _MANY_TOKENS = """
 import sys, time
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_router, open_session
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_router, open_session
 router, eps = open_router()
 a = open_session("client", connect=eps)
 tokens = [a.liveliness().declare_token(f"zfleet/t/alive/agent/a{i}") for i in range(400)]
@@ -317,7 +316,7 @@ def test_liveliness_query_with_more_tokens_than_a_channel_holds(tmp_path):
 def test_discovery_watches_only_the_entitys_keys(fleet):
     """QoS discovery grows with edges: an exact key watches its own tokens and its
     last-chunk wildcard's; a wildcard key watches everything."""
-    from zfleet.middleware.discovery import DISCOVERY_ROOT, discovery_patterns
+    from zfleet.middleware.dds.discovery import DISCOVERY_ROOT, discovery_patterns
 
     assert discovery_patterns("zfleet/f/shared/auv1") == (
         f"{DISCOVERY_ROOT}/zfleet/f/shared/auv1/*/*/*", f"{DISCOVERY_ROOT}/zfleet/f/shared/~/*/*/*")

@@ -14,15 +14,12 @@ import time
 import msgspec
 import pytest
 
-from zfleet.middleware.events import IncompatibleQos, OwnershipChanged, QosEvent
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.ownership import OwnershipArbiter
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.events import IncompatibleQos, OwnershipChanged, QosEvent
+from zfleet.middleware.dds.ownership import OwnershipArbiter
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import (
     LATCHED,
-    PROFILES,
     SENSOR_DATA,
-    TABLE6,
     Durability,
     History,
     Ownership,
@@ -30,7 +27,9 @@ from zfleet.middleware.qos import (
     Reliability,
     incompatible_policies,
 )
-from zfleet.middleware.session import free_port, open_session, tcp_endpoint
+from zfleet.middleware.dds.session import free_port, open_session, tcp_endpoint
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.fleet.topics import PROFILES, TABLE6
 
 from .conftest import wait_until
 
@@ -273,9 +272,9 @@ class Blob(msgspec.Struct):
 
 _FROZEN_READER = """
 import sys, time
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_router
-from zfleet.middleware.qos import SENSOR_DATA
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_router
+from zfleet.middleware.dds.qos import SENSOR_DATA
 import msgspec
 
 s, eps = open_router([sys.argv[1]])
@@ -344,9 +343,9 @@ def test_best_effort_never_blocks_reliable_keep_all_blocks_at_most_max_blocking_
 _FROZEN_RELIABLE_READER = """
 import json, sys
 import msgspec
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_session
-from zfleet.middleware.qos import TABLE6
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_session
+from zfleet.middleware.fleet.topics import TABLE6
 
 class Blob(msgspec.Struct):
     k: int
@@ -473,10 +472,10 @@ def test_exclusive_failover_when_owner_process_is_killed(fleet):
 _STRONG_WRITER = """
 import sys, time
 import msgspec
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import QoSProfile, Ownership, lease_overrides
-from zfleet.middleware.session import open_session
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import QoSProfile, Ownership, lease_overrides
+from zfleet.middleware.dds.session import open_session
 lease = float(sys.argv[2])
 n = Node(open_session("client", connect=[sys.argv[1]], overrides=lease_overrides(lease)), "strong")
 pub = n.publisher("zfleet/t/stop/x", QoSProfile(ownership=Ownership.EXCLUSIVE,
@@ -766,10 +765,10 @@ def test_any_decode_exception_is_a_counted_decode_error(fleet):
 RSS_SCRIPT = r"""
 import os, sys, time
 import zenoh
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL
-from zfleet.middleware.session import open_session
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL
+from zfleet.middleware.dds.session import open_session
 
 def rss_mb():
     with open(f"/proc/{os.getpid()}/status") as f:
@@ -822,7 +821,7 @@ def test_decode_errors_on_60k_distinct_keys_keep_memory_flat(fleet):
 def test_rate_limited_log_remembers_a_bounded_number_of_keys(caplog):
     import logging
 
-    from zfleet.middleware.ratelimit import OVERFLOW_KEY, RateLimitedLog
+    from zfleet.middleware.dds.ratelimit import OVERFLOW_KEY, RateLimitedLog
 
     log = RateLimitedLog(logging.getLogger("zfleet.test.ratelimit"), period=60.0, max_keys=8)
     with caplog.at_level(logging.WARNING, logger="zfleet.test.ratelimit"):

@@ -1,5 +1,5 @@
 """Issue 19: a sample lost after the writer handed it to Zenoh (a link cut) is counted by the
-writer too, from its readers' loss reports (middleware/lossreport.py)."""
+writer too, from its readers' loss reports (middleware/dds/lossreport.py)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.middleware.lossreport import SpentSeqs, decode_report, encode_report, loss_key
-from zfleet.middleware.qos import TABLE6
+from zfleet.middleware.dds.lossreport import SpentSeqs, decode_report, encode_report, loss_key
+from zfleet.middleware.fleet.topics import TABLE6
 
 from .conftest import wait_until
 
@@ -82,9 +82,10 @@ def test_loss_reports_round_trip_and_bad_ones_name_the_problem():
 _CUT_READER = """
 import json, sys
 import msgspec
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.session import open_session
-from zfleet.middleware.qos import TABLE6, lease_overrides
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.session import open_session
+from zfleet.middleware.dds.qos import lease_overrides
+from zfleet.middleware.fleet.topics import TABLE6
 
 class Blob(msgspec.Struct):
     k: int

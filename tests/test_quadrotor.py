@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from zfleet.middleware.vehicles import QuadrotorParams, rotation_zyx
+from zfleet.middleware.models.vehicles import QuadrotorParams, rotation_zyx
 from zfleet.world.model import Environment, integrate
 from zfleet.world.quadrotor import Quadrotor
 

@@ -35,7 +35,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import assert_no_orphans
 from tests.live_run import LiveRun
-from zfleet.middleware.messages import Obstacle, Obstacles, VehicleState
+from zfleet.middleware.fleet.messages import Obstacle, Obstacles, VehicleState
 from zfleet.middleware.ros2 import cdr, convert, frames, rmw
 from zfleet.middleware.ros2 import types as ros_types
 from zfleet.middleware.ros2.typehash import type_description, type_hash
@@ -307,7 +307,7 @@ class _Capture:
     attachment, payload) and the @ros2_lv tokens, as they are on the wire."""
 
     def __init__(self, endpoint: str, key: str) -> None:
-        from zfleet.middleware.session import open_session
+        from zfleet.middleware.dds.session import open_session
 
         self.session = open_session("client", connect=[endpoint])
         self.samples: list[tuple[str, bytes, bytes]] = []

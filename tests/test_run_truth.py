@@ -186,7 +186,7 @@ def test_a_fake_world_token_never_yields_a_complete_lie(tmp_path):
     take it for their world and quit, the run says so (complete: false, failure, exit != 0);
     if they ignore it, the run completes (exit 0). It never reports complete: true over ticks
     that had no agents."""
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
     p, lines = _start(["run", "formation", "--duration", "12", "--out", str(out),

@@ -15,8 +15,8 @@ from zfleet.agents import flocking
 from zfleet.agents.safety import GAMMA, LAG_S, RADIUS, SafetyFilter, margin_for, project
 from zfleet.agents.spec import FlockingGains
 from zfleet.launch import scenario as S
-from zfleet.middleware.messages import Obstacle
-from zfleet.middleware.obstacles import (
+from zfleet.middleware.fleet.messages import Obstacle
+from zfleet.middleware.models.obstacles import (
     as_rows,
     clearance,
     obstacle_array,
@@ -238,7 +238,7 @@ def test_the_agent_filters_its_reference_and_counts_the_hold():
     from bench.agent_tick import FakeNode
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
-    from zfleet.middleware.messages import Obstacles, SharedState, VehicleState
+    from zfleet.middleware.fleet.messages import Obstacles, SharedState, VehicleState
 
     class Counting(FakeNode):
         def __init__(self) -> None:

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from zfleet.agents.safety import GAMMA, RADIUS, Peer, SafetyFilter, margin_for, peer
 from zfleet.launch import scenario as S
-from zfleet.middleware.vehicles import MODEL_KINDS
+from zfleet.middleware.models.vehicles import MODEL_KINDS
 
 pytestmark = pytest.mark.unit
 
@@ -143,7 +143,7 @@ def test_the_agent_filters_against_a_close_follower_and_counts_it():
     from bench.agent_tick import FakeNode
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
-    from zfleet.middleware.messages import SharedState, VehicleState
+    from zfleet.middleware.fleet.messages import SharedState, VehicleState
 
     class Counting(FakeNode):
         def __init__(self) -> None:

@@ -1,5 +1,5 @@
 """Every rule of launch/scenario_checks.py fires, on the field it names; the model names are
-one list (middleware/vehicles.py MODEL_KINDS) that the world's plants and the agents'
+one list (middleware/models/vehicles.py MODEL_KINDS) that the world's plants and the agents'
 allocators are keyed by."""
 
 from __future__ import annotations
@@ -154,10 +154,10 @@ def test_one_list_of_law_names() -> None:
 
 def test_one_list_of_model_names() -> None:
     """The scenario's models, the world's true plants and the agents' allocators and safety
-    radii are keyed by the same names (middleware/vehicles.py MODEL_KINDS)."""
+    radii are keyed by the same names (middleware/models/vehicles.py MODEL_KINDS)."""
     from zfleet.agents.factory import ALLOCATORS
     from zfleet.agents.safety import LAG_S, RADIUS
-    from zfleet.middleware.vehicles import MODEL_KINDS
+    from zfleet.middleware.models.vehicles import MODEL_KINDS
     from zfleet.world.plant import MODELS
 
     names = set(MODEL_KINDS)

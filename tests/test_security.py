@@ -20,10 +20,10 @@ import msgspec
 import pytest
 
 from tests.conftest import ZFLEET, assert_no_orphans
-from zfleet.middleware.acl import access_control, agent_cn, fleet_principals, may_put
-from zfleet.middleware.faults import Fault
-from zfleet.middleware.keys import FleetKeys
-from zfleet.middleware.messages import ChaosRequest, Command, WorldStatus
+from zfleet.middleware.fleet.acl import access_control, agent_cn, fleet_principals, may_put
+from zfleet.middleware.fleet.faults import Fault
+from zfleet.middleware.fleet.keys import FleetKeys
+from zfleet.middleware.fleet.messages import ChaosRequest, Command, WorldStatus
 
 pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
               pytest.mark.xdist_group("secure-fleet")]  # its module-scoped router
@@ -62,7 +62,7 @@ def test_acl_model() -> None:
 def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, Any]]:
     """Certificates + an in-process router with TLS and the fleet's ACL."""
     from zfleet.launch.secure import SecureFleet
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     sf = SecureFleet.create(tmp_path_factory.mktemp("secure"), FLEET, IDS)
     router = open_session("router", listen=sf.listen, config_file=sf.router_config)
@@ -73,7 +73,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, Any]]
 
 
 def _client(sf: Any, cn: str) -> Any:
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     return open_session("client", connect=sf.listen, config_file=sf.client_configs[cn])
 
@@ -118,9 +118,9 @@ def test_observer_put_on_cmd_is_denied(fleet: tuple[Any, Any]) -> None:
 
 @pytest.mark.system
 def test_any_reader_may_report_losses_to_a_writer(fleet: tuple[Any, Any]) -> None:
-    """Loss reports (middleware/lossreport.py) pass the router's ACL from a reader-only
+    """Loss reports (middleware/dds/lossreport.py) pass the router's ACL from a reader-only
     principal to the writer's session; a put beside them (the discovery root) does not."""
-    from zfleet.middleware.lossreport import loss_key
+    from zfleet.middleware.dds.lossreport import loss_key
 
     sf, _ = fleet
     world, obs = _client(sf, "world"), _client(sf, "observer")
@@ -194,7 +194,7 @@ def test_agent_cannot_publish_another_agents_command(fleet: tuple[Any, Any]) -> 
 
 
 def _refused(**kwargs: Any) -> bool:
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     try:
         s = open_session("client", **kwargs)
@@ -253,7 +253,7 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
     """A real ``zfleet run --secure``: hostile observer / agent puts never reach the world, and
     only ``zfleet chaos`` with the operator's identity injects a fault."""
     from zfleet.launch.secure import SecureFleet
-    from zfleet.middleware.session import open_session
+    from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
     proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "30",

@@ -182,7 +182,7 @@ def test_agents_host_rejects_bad_ids():
 @pytest.mark.system
 def test_agents_host_stops_on_sigterm(tmp_path):
     """No world: the host serves nothing; SIGTERM must still end every agent thread."""
-    from zfleet.middleware.session import free_port, open_router
+    from zfleet.middleware.dds.session import free_port, open_router
 
     port = free_port()
     router, endpoints = open_router([f"tcp/127.0.0.1:{port}"])
@@ -219,8 +219,8 @@ def _agent_until_up(endpoint: str) -> subprocess.Popen:
 def test_world_lost_says_whether_the_link_is_still_up(how):
     """Exit 3 either way; the log tells a world that left apart from a link this process lost
     (under overload every remote token vanishes at once: issue 9)."""
-    from zfleet.middleware.keys import FleetKeys
-    from zfleet.middleware.session import free_port, open_router, open_session
+    from zfleet.middleware.dds.session import free_port, open_router, open_session
+    from zfleet.middleware.fleet.keys import FleetKeys
 
     router, endpoints = open_router([f"tcp/127.0.0.1:{free_port()}"])
     world = open_session("client", connect=endpoints)

@@ -12,10 +12,11 @@ import threading
 
 import pytest
 
-from zfleet.middleware.messages import SharedState
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import LATCHED, TABLE6
-from zfleet.middleware.session import OVERRIDES_ENV, RUNTIME, make_config, open_session
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import LATCHED
+from zfleet.middleware.dds.session import OVERRIDES_ENV, RUNTIME, make_config, open_session
+from zfleet.middleware.fleet.messages import SharedState
+from zfleet.middleware.fleet.topics import TABLE6
 
 from .conftest import wait_until
 
@@ -54,10 +55,11 @@ def test_direct_callback_runs_on_a_zenoh_thread(fleet):
 
 _CLOSE_UNDER_LOAD = textwrap.dedent("""
     import sys, threading, time
-    from zfleet.middleware.messages import SharedState
-    from zfleet.middleware.pubsub import Node
-    from zfleet.middleware.qos import LATCHED, TABLE6
-    from zfleet.middleware.session import open_router, open_session
+    from zfleet.middleware.fleet.messages import SharedState
+    from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.qos import LATCHED
+    from zfleet.middleware.fleet.topics import TABLE6
+    from zfleet.middleware.dds.session import open_router, open_session
 
     router, eps = open_router()
     flood_session = open_session("client", connect=eps)
@@ -134,7 +136,7 @@ def test_thread_callbacks_are_the_default_and_bad_modes_are_refused(fleet):
 
 @pytest.mark.system
 def test_runtime_layout_is_applied_to_children_and_overridable():
-    code = ("import os; from zfleet.middleware.session import open_session; "
+    code = ("import os; from zfleet.middleware.dds.session import open_session; "
             "s = open_session('peer'); print(os.environ['ZENOH_RUNTIME']); s.close()")
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

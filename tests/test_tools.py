@@ -21,7 +21,7 @@ import pytest
 from zfleet.launch.cli import build_parser
 from zfleet.launch.endpoints import find_endpoint, live_entries, register
 from zfleet.launch.topic import field_of, period_stats
-from zfleet.middleware.session import free_port
+from zfleet.middleware.dds.session import free_port
 
 from .conftest import ZFLEET, assert_no_orphans
 
@@ -331,7 +331,7 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
         assert odom.header.stamp.sec + odom.header.stamp.nanosec * 1e-9 == pytest.approx(
             st["t"], abs=1e-9)
 
-    from zfleet.middleware.session import open_router
+    from zfleet.middleware.dds.session import open_router
 
     router, eps = open_router()
     try:

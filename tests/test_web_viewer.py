@@ -23,7 +23,7 @@ import pytest
 
 from zfleet.launch import webview
 from zfleet.launch.observe import AUV_COLOR, UAV_COLOR
-from zfleet.middleware.session import open_router
+from zfleet.middleware.dds.session import open_router
 
 from .conftest import ZFLEET, assert_no_orphans, pid_alive
 from .headless_browser import Browser, chromium_binary, save

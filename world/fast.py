@@ -4,7 +4,7 @@ The kernels are an optional fast path: every model keeps its numpy ``derivative_
 reference, and falls back to it when numba is not importable or when ``ZFLEET_NO_JIT=1``.
 numba is imported lazily, on the first compiled call, so processes that never integrate
 (agents, the CLI) do not pay for it. The switch and the on-disk cache of compiled code are
-:mod:`zfleet.middleware.jit`'s (shared with the agents' L1 step).
+:mod:`zfleet.middleware.models.jit`'s (shared with the agents' L1 step).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from zfleet.middleware.jit import ensure_cache_dir, jit_requested, numba_installed
+from zfleet.middleware.models.jit import ensure_cache_dir, jit_requested, numba_installed
 
 log = logging.getLogger("zfleet.world")
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zfleet.middleware.vehicles import (
+from zfleet.middleware.models.vehicles import (
     CROSS_I1,
     CROSS_I2,
     MaresParams,

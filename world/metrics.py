@@ -10,7 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from zfleet.middleware import obstacles as obstacles_geometry
+from zfleet.middleware.models import obstacles as obstacles_geometry
 
 CYLINDER, SPHERE = obstacles_geometry.CYLINDER, obstacles_geometry.SPHERE  # row shape codes
 

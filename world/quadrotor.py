@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from zfleet.middleware.vehicles import QuadrotorParams, cross
+from zfleet.middleware.models.vehicles import QuadrotorParams, cross
 from zfleet.world import fast
 from zfleet.world.model import Environment
 

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from zfleet.middleware.hull import hull_distance
-from zfleet.middleware.obstacles import as_rows
+from zfleet.middleware.models.hull import hull_distance
+from zfleet.middleware.models.obstacles import as_rows
 
 from . import metrics as m
 from . import rundir

@@ -24,18 +24,19 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 import numpy as np
 
-from zfleet.middleware.demand import Demand
-from zfleet.middleware.exitcodes import ExitCode
-from zfleet.middleware.faults import (
+from zfleet.middleware.dds.demand import Demand
+from zfleet.middleware.dds.pubsub import Node
+from zfleet.middleware.dds.qos import CONTROL, QoSProfile
+from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.middleware.fleet.faults import (
     PROCESS_FAULTS,
     SUPERVISED_ENV,
     Fault,
     FaultPlan,
-    TickStore,
     fault_tick,
 )
-from zfleet.middleware.keys import FleetKeys, host_groups
-from zfleet.middleware.messages import (
+from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+from zfleet.middleware.fleet.messages import (
     AgentDiag,
     ChaosEnvelope,
     ChaosReply,
@@ -54,9 +55,9 @@ from zfleet.middleware.messages import (
     WorldStatus,
     gate_chaos,
 )
-from zfleet.middleware.obstacles import obstacle_array
-from zfleet.middleware.pubsub import Node
-from zfleet.middleware.qos import CONTROL, QoSProfile, topic_profile
+from zfleet.middleware.fleet.tickstore import TickStore
+from zfleet.middleware.fleet.topics import topic_profile
+from zfleet.middleware.models.obstacles import obstacle_array
 
 from .actuators import DelayLine
 from .environment import Disturbances

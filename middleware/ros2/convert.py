@@ -10,12 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from zfleet.middleware.messages import Obstacles, VehicleState
+from zfleet.middleware.fleet.messages import Obstacles, VehicleState
 
 from . import frames as rosframes
 
 # How far an obstacle without a vertical limit is drawn above / below the surface (m): a marker
-# has a finite height. The fleet's geometry (middleware/obstacles.py) is unbounded there.
+# has a finite height. The fleet's geometry (middleware/models/obstacles.py) is unbounded there.
 UNBOUNDED_DRAW_M = 50.0
 OBSTACLE_RGBA = (0.85, 0.35, 0.1, 0.8)
 

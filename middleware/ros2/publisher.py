@@ -35,8 +35,8 @@ from typing import Any
 import zenoh
 import zenoh.ext
 
-from zfleet.middleware.messages import Obstacle, Obstacles, VehicleState
-from zfleet.middleware.ratelimit import RateLimitedLog
+from zfleet.middleware.dds.ratelimit import RateLimitedLog
+from zfleet.middleware.fleet.messages import Obstacle, Obstacles, VehicleState
 
 from . import cdr, convert, frames, rmw
 from . import types as ros_types

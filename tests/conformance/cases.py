@@ -19,7 +19,7 @@ import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.qos import (
     CONTROL,
     Durability,
     History,

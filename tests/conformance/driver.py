@@ -23,8 +23,8 @@ from typing import IO, Any
 
 import msgspec
 
-from zfleet.middleware.qos import QoSProfile
-from zfleet.middleware.session import free_port, tcp_endpoint
+from zfleet.middleware.dds.qos import QoSProfile
+from zfleet.middleware.dds.session import free_port, tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 DDS_XML = (

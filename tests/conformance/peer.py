@@ -24,7 +24,7 @@ from typing import Any
 
 import msgspec
 
-from zfleet.middleware.qos import (
+from zfleet.middleware.dds.qos import (
     Durability,
     History,
     Liveliness,
@@ -120,8 +120,8 @@ class Record:
 # ---- zfleet -----------------------------------------------------------------------------------
 class ZfleetPeer:
     def __init__(self, cfg: Config, rec: Record) -> None:
-        from zfleet.middleware.pubsub import Node
-        from zfleet.middleware.session import open_session
+        from zfleet.middleware.dds.pubsub import Node
+        from zfleet.middleware.dds.session import open_session
 
         self.cfg, self.rec = cfg, rec
         self.node = Node(open_session("client", connect=cfg.connect), f"conf-{cfg.role}",

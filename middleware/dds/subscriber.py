@@ -1,7 +1,7 @@
 """The reader: a :class:`Subscriber` decoding one msgspec type from a key expression.
 
-Per sample: the writer and its sequence number (middleware/reader_sequence.py), then the
-policy pipeline built once from the profile (middleware/reader_policies.py), then delivery.
+Per sample: the writer and its sequence number (middleware/dds/reader_sequence.py), then the
+policy pipeline built once from the profile (middleware/dds/reader_policies.py), then delivery.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import zenoh.ext as zext
 
 from .entity import Entity, EventCallback, SampleInfo, direct, entity_id, short, uses_advanced
 from .events import LivelinessChanged, OwnershipChanged, SampleLost
-from .messages import MAX_PAYLOAD_BYTES
+from .limits import MAX_PAYLOAD_BYTES
 from .ownership import Change, OwnershipArbiter
 from .qos import Durability, History, Ownership, QoSProfile, Reliability, incompatible_policies
 from .qos import Liveliness as LivelinessKind
@@ -210,7 +210,7 @@ class Subscriber(Entity, Generic[T]):
             self._report(info)
 
     def _report(self, info: WriterInfo) -> None:
-        """Send ``info``'s writer the latest gaps (middleware/lossreport.py)."""
+        """Send ``info``'s writer the latest gaps (middleware/dds/lossreport.py)."""
         assert info.recent is not None
         self._node._report_loss(info.writer, self.id, list(info.recent))
 

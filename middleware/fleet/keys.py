@@ -10,7 +10,7 @@ import re
 from dataclasses import dataclass
 
 # The characters of a name (fleet, vehicle id, observer): one key-expression chunk, safe in
-# file names and logs. Message ids (middleware/messages.py) use the same set, 1-64 long.
+# file names and logs. Message ids (middleware/fleet/messages.py) use the same set, 1-64 long.
 NAME_CHARS = r"A-Za-z0-9_\-"
 _NAME = re.compile(f"[{NAME_CHARS}]+").fullmatch  # fullmatch: "$" would allow a final "\n"
 

@@ -1,8 +1,8 @@
 """The writer: a :class:`Publisher` of one msgspec type on one key with a QoS profile.
 
-Its sequence numbers, heartbeats and attachment are middleware/wire.py's; a RELIABLE +
-KEEP_ALL writer's history and sender are middleware/writer_history.py's; the samples its
-readers report lost are middleware/lossreport.py's.
+Its sequence numbers, heartbeats and attachment are middleware/dds/wire.py's; a RELIABLE +
+KEEP_ALL writer's history and sender are middleware/dds/writer_history.py's; the samples its
+readers report lost are middleware/dds/lossreport.py's.
 """
 
 from __future__ import annotations
@@ -122,7 +122,7 @@ class Publisher(Entity, Generic[T]):
         self._hb_sent_seq = 0  # last sequence number a heartbeat announced
         self._hb_seen_seq = 0  # sequence number at the previous heartbeat check
         self._hb_idle = 0  # heartbeat checks in a row with no put
-        # Readers report their gaps to writers that refuse samples (middleware/lossreport.py):
+        # Readers report their gaps to writers that refuse samples (middleware/dds/lossreport.py):
         # the sequence numbers this writer spent itself are told apart from those lost on
         # the way.
         self.reports_loss = qos.blocks_when_congested

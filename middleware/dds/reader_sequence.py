@@ -2,7 +2,7 @@
 
 A RELIABLE reader of a writer that Zenoh's miss detection does not cover (a plain writer, or
 one that refuses samples) counts that writer's gaps from the sequence number in each sample's
-attachment (middleware/wire.py) and from its heartbeats (a lost tail). The state per writer
+attachment (middleware/dds/wire.py) and from its heartbeats (a lost tail). The state per writer
 outlives a new attachment (a strength change) and a token flap (a reconnect), so a gap across
 either is a loss like any other.
 """
@@ -38,7 +38,7 @@ class WriterInfo:
         self.strength = strength
         self.span = span  # min(reader, writer) lifespan
         self.check_seq = check_seq  # this reader detects gaps of this writer itself
-        self.report = report  # and reports them to the writer (middleware/lossreport.py)
+        self.report = report  # and reports them to the writer (middleware/dds/lossreport.py)
         self.seq = 0  # last sequence number seen (0: none yet)
         # the latest gaps reported to the writer (repeated: a report may be lost with a link)
         self.recent: deque[tuple[int, int]] | None = (deque(maxlen=RECENT_RANGES) if report

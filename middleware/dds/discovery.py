@@ -1,6 +1,6 @@
 """QoS discovery: who writes and who reads which key, with which profile.
 
-Every publisher / subscriber of :mod:`zfleet.middleware.pubsub` declares a liveliness token
+Every publisher / subscriber of :mod:`zfleet.middleware.dds.pubsub` declares a liveliness token
 ``@zfqos/<key>/<w|r>/<QoSProfile.to_token()>/<entity id>`` (:func:`token_key`). A
 :class:`Discovery` watches those tokens for the entities of one or more nodes, remembers the
 live ones, and hands each change to the local entities whose key it intersects (each then checks

@@ -14,7 +14,8 @@ from typing import Annotated, Literal
 
 import msgspec
 
-from . import gate
+from ..dds import gate
+from ..dds.limits import MAX_PAYLOAD_BYTES
 from .faults import Fault, check_fault
 from .keys import NAME_CHARS
 from .units import (
@@ -35,8 +36,6 @@ __all__ = ["Finite", "Id", "Tick", "Vec3"]  # re-exported from units (older impo
 
 SCHEMA_VERSION = 1
 SchemaVersion = Annotated[int, msgspec.Meta(ge=SCHEMA_VERSION, le=SCHEMA_VERSION)]
-# Subscribers drop (and count as decode errors) any payload larger than this, undecoded.
-MAX_PAYLOAD_BYTES = 1 << 20
 # Longest run (s) whose per-second tracking error an agent reports (AgentDiag.tracking_ms):
 # the longest scenario duration (units.DAY_S), so what validates fits the wire.
 TRACKING_MAX_S = int(DAY_S)
@@ -46,7 +45,7 @@ MAX_OBSTACLES = 1024
 MAX_VEHICLES = 10_004
 
 # The value types (finite and bounded: NaN and +-inf fail the bounds at decode time) are
-# middleware/units.py's; these names stay importable from here.
+# middleware/fleet/units.py's; these names stay importable from here.
 VehicleKind = Literal["uav", "auv"]
 # An id: 1-64 of a name's characters (keys.NAME_CHARS). msgspec bounds the length; the
 # characters are checked by the message's __post_init__, which remembers the ids that passed (a
@@ -186,7 +185,7 @@ class Obstacle(msgspec.Struct, frozen=True, kw_only=True):
     bottom); a missing limit is unbounded, so the default is a column through the air and the
     water (what every obstacle was before the extent: UAVs and AUVs both avoid it). A rock on
     the sea floor reaching 2 m below the surface is ``z_min = 2.0``; a mast standing 15 m out of
-    the water ``z_min = -15.0``. Spheres take no limits. Geometry: middleware/obstacles.py.
+    the water ``z_min = -15.0``. Spheres take no limits. Geometry: middleware/models/obstacles.py.
     """
 
     shape: Literal["cylinder", "sphere"] = "cylinder"
@@ -259,7 +258,7 @@ class ChaosRequest(Message, frozen=True, kw_only=True):
     ``fault.start`` (sim time), crash / freeze by the launcher at once.
 
     The gate is the decoder: the Fault's field types (finite, bounded) and
-    :func:`~zfleet.middleware.faults.check_fault` (run here), so every process of the fleet
+    :func:`~zfleet.middleware.fleet.faults.check_fault` (run here), so every process of the fleet
     refuses the same requests. The world also answers each one with a :class:`ChaosReply`.
     """
 

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
-from .messages import Obstacle
+from ..fleet.messages import Obstacle
 
 CYLINDER, SPHERE = 0, 1
 COLUMNS = 7

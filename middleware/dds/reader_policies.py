@@ -8,7 +8,7 @@ an empty pipeline, and its reader takes the fast path: decode and deliver. Order
 is the order of :func:`build`: incompatible writers, source time, VOLATILE, LIFESPAN, clock,
 LIVELINESS lease, OWNERSHIP, then (decoded) HISTORY and DEADLINE.
 
-Sequence numbers and gaps (RELIABILITY) are middleware/reader_sequence.py's: they run on every
+Sequence numbers and gaps (RELIABILITY) are middleware/dds/reader_sequence.py's: they run on every
 sample, heartbeats included, before any of these.
 """
 

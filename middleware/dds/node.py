@@ -1,10 +1,11 @@
 """The :class:`Node`: one Zenoh entity of the fleet and the only door to Zenoh.
 
-It owns (or shares) the session and hands out publishers (middleware/publisher.py),
-subscribers (middleware/subscriber.py) and liveliness watchers (middleware/liveliness.py); it
-routes their QoS events, ticks them on the process-wide QoS timer (middleware/qostimer.py),
-runs the sender thread of its RELIABLE + KEEP_ALL writers (middleware/writer_history.py) and
-carries its readers' loss reports to its writers (middleware/lossreport.py).
+It owns (or shares) the session and hands out publishers (middleware/dds/publisher.py),
+subscribers (middleware/dds/subscriber.py) and liveliness watchers
+(middleware/dds/liveliness.py); it
+routes their QoS events, ticks them on the process-wide QoS timer (middleware/dds/qostimer.py),
+runs the sender thread of its RELIABLE + KEEP_ALL writers (middleware/dds/writer_history.py) and
+carries its readers' loss reports to its writers (middleware/dds/lossreport.py).
 """
 
 from __future__ import annotations
@@ -88,7 +89,7 @@ class Node:
         self._tick_lock = threading.RLock()  # held while the timer ticks this node
         self._timer = TIMER
         self._send_thread: Sender | None = None  # started by the first RELIABLE+KEEP_ALL writer
-        # Loss reports to this node's RELIABLE + KEEP_ALL writers (middleware/lossreport.py):
+        # Loss reports to this node's RELIABLE + KEEP_ALL writers (middleware/dds/lossreport.py):
         # one subscription, declared with the first such writer; writer eid -> publisher.
         self._loss_sub: Any = None
         self._reporting: dict[str, Publisher[Any]] = {}
@@ -96,7 +97,7 @@ class Node:
         self._node_token = self._declare_node_token()
 
     def _declare_node_token(self) -> Any:
-        """The node's ``@zfnode`` token (middleware/nodeinfo.py): the tools' name for it. A
+        """The node's ``@zfnode`` token (middleware/dds/nodeinfo.py): the tools' name for it. A
         router that denies it (an ACL) costs the node nothing but its name in the tools."""
         try:
             return self.session.liveliness().declare_token(

@@ -5,16 +5,16 @@ owns the session and hands out :class:`Publisher` and :class:`Subscriber` object
 failures are counted per key and logged (rate-limited); nothing raises out of a Zenoh callback.
 docs/QOS.md has the policy table; docs/adr/0009-reader-qos-pipeline.md the layout:
 
-- middleware/node.py: :class:`Node` (events, timer registration, sender thread, loss reports);
-- middleware/publisher.py: :class:`Publisher` (sequence numbers, heartbeats, deadline, lease,
-  runtime QoS changes); middleware/writer_history.py: its RELIABLE + KEEP_ALL history and the
+- middleware/dds/node.py: :class:`Node` (events, timer registration, sender thread, loss reports);
+- middleware/dds/publisher.py: :class:`Publisher` (sequence numbers, heartbeats, deadline, lease,
+  runtime QoS changes); middleware/dds/writer_history.py: its RELIABLE + KEEP_ALL history and the
   node's sender thread;
-- middleware/subscriber.py: :class:`Subscriber`; middleware/reader_sequence.py: per-writer
-  sequence numbers and gaps; middleware/reader_policies.py: one object per reader policy
+- middleware/dds/subscriber.py: :class:`Subscriber`; middleware/dds/reader_sequence.py: per-writer
+  sequence numbers and gaps; middleware/dds/reader_policies.py: one object per reader policy
   (VOLATILE, LIFESPAN, lease, OWNERSHIP, HISTORY, DEADLINE), built once into a pipeline;
-- middleware/wire.py: the attachment and heartbeats; middleware/qostimer.py: the QoS timer;
-  middleware/lossreport.py: readers' loss reports to writers; middleware/entity.py: what
-  publishers and subscribers share; middleware/liveliness.py: liveliness watching.
+- middleware/dds/wire.py: the attachment and heartbeats; middleware/dds/qostimer.py: the QoS timer;
+  middleware/dds/lossreport.py: readers' loss reports to writers; middleware/dds/entity.py: what
+  publishers and subscribers share; middleware/dds/liveliness.py: liveliness watching.
 
 This module keeps the names other modules import.
 """

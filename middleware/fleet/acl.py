@@ -15,11 +15,11 @@ Model (default deny, explicit allow; see docs/SECURITY.md):
   the DDS bridge (``zfleet bridge dds``) owns ``ext/<id>`` of the leaders the scenario marks
   ``external = true``, and nothing else;
 * every principal may put readers' loss reports (``@zflost/<writer zid>/<eid>``,
-  middleware/lossreport.py) and receive those addressed to its writers: a RELIABLE reader
+  middleware/dds/lossreport.py) and receive those addressed to its writers: a RELIABLE reader
   (an observer included) tells a writer which sequence numbers a cut link lost. A forged
   report can only raise the writer's ``samples_lost_on_link_cut`` count, never drop data;
 * discovery is access-controlled like data: a principal may declare QoS discovery tokens
-  (``@zfqos/<key>/<w|r>/<qos>/<entity>``, middleware/discovery.py) as a *writer* (``w``) only
+  (``@zfqos/<key>/<w|r>/<qos>/<entity>``, middleware/dds/discovery.py) as a *writer* (``w``) only
   for the keys it may write, and as a *reader* (``r``) for the fleet's keys, which everyone may
   read. A forged writer token (an observer claiming that ``cmd/auv1``'s writer is BEST_EFFORT)
   made the world drop the real writer as incompatible; the router now denies it.
@@ -34,10 +34,10 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from .discovery import DISCOVERY_ROOT
+from ..dds.discovery import DISCOVERY_ROOT
+from ..dds.lossreport import LOSS_ROOT
+from ..dds.nodeinfo import NODE_ROOT
 from .keys import FleetKeys, check_name
-from .lossreport import LOSS_ROOT
-from .nodeinfo import NODE_ROOT
 
 READ_INGRESS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
                 "query")
@@ -74,7 +74,7 @@ class Principal:
     tokens: tuple[str, ...] = ()
     username: str | None = None
     role: str = field(default="", compare=False)
-    # names the principal's nodes go by in their @zfnode tokens (middleware/nodeinfo.py)
+    # names the principal's nodes go by in their @zfnode tokens (middleware/dds/nodeinfo.py)
     nodes: tuple[str, ...] = ()
 
 
@@ -133,7 +133,7 @@ def reader_tokens(keys: FleetKeys) -> list[str]:
     """The discovery-token key expressions of readers of the fleet's keys (everyone may read
     them; ``**`` also matches a wildcard reader's ``~~`` chunk, e.g. ``topic echo 'zfleet/f/**'``).
     A token is a reader's only if its third chunk from the end is ``r``, the chunk
-    :func:`~zfleet.middleware.discovery.parse_token` reads the role from."""
+    :func:`~zfleet.middleware.dds.discovery.parse_token` reads the role from."""
     return [f"{DISCOVERY_ROOT}/{keys.root}/**/r/*/*"]
 
 

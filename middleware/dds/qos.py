@@ -1,6 +1,6 @@
 """Quality of service in DDS / rclpy vocabulary, and its mapping onto Zenoh.
 
-A :class:`QoSProfile` reads like an ``rclpy.qos.QoSProfile``; :mod:`zfleet.middleware.pubsub`
+A :class:`QoSProfile` reads like an ``rclpy.qos.QoSProfile``; :mod:`zfleet.middleware.dds.pubsub`
 is the only place that turns it into Zenoh settings (see docs/QOS.md for the table).
 
 Times are in seconds; ``None`` means infinite (DDS ``DURATION_INFINITE``).
@@ -193,13 +193,6 @@ def lease_overrides(lease: float, keep_alive: int = 4) -> dict[str, object]:
             "transport/link/tx/keep_alive": keep_alive}
 
 
-# The paper's Table 6: what every agent uses for the shared states.
-TABLE6 = QoSProfile(
-    reliability=Reliability.RELIABLE,
-    durability=Durability.VOLATILE,
-    history=History.KEEP_ALL,
-    ownership=Ownership.SHARED,
-)
 # Latest value only, never blocks the writer: sensor-like streams and observers' feeds.
 SENSOR_DATA = QoSProfile(reliability=Reliability.BEST_EFFORT, history=History.KEEP_LAST, depth=1)
 # Late joiners get the last value at once (obstacles, scenario, status).
@@ -213,49 +206,3 @@ LATCHED = QoSProfile(
 CONTROL = QoSProfile(reliability=Reliability.RELIABLE, history=History.KEEP_ALL)
 # rclpy's default profile (RELIABLE, VOLATILE, KEEP_LAST 10).
 DEFAULT = QoSProfile(depth=10)
-# Leader redundancy: the leader reference, owned by the strongest alive leader (strength is
-# set per writer with ``LEADER.replace(ownership_strength=...)``); 0.5 s deadline.
-LEADER = QoSProfile(
-    reliability=Reliability.RELIABLE,
-    history=History.KEEP_LAST,
-    depth=1,
-    ownership=Ownership.EXCLUSIVE,
-    deadline=0.5,
-)
-
-PROFILES: dict[str, QoSProfile] = {
-    "table6": TABLE6,
-    "sensor_data": SENSOR_DATA,
-    "latched": LATCHED,
-    "control": CONTROL,
-    "default": DEFAULT,
-    "leader": LEADER,
-}
-
-
-def profile(name: str) -> QoSProfile:
-    """The named profile, or ValueError listing the known names."""
-    try:
-        return PROFILES[name]
-    except KeyError:
-        raise ValueError(f"unknown QoS profile {name!r}; known: {', '.join(PROFILES)}") from None
-
-
-# Which profile each fleet topic uses unless a scenario's [qos] table says otherwise.
-TOPIC_DEFAULTS: dict[str, str] = {
-    "state": "control",      # world -> agent, lock-step: nothing may be lost
-    "cmd": "control",        # agent -> world
-    "clock": "control",
-    "diag": "control",
-    "shared": "table6",      # agent <-> agent: the paper's Table 6
-    "obstacles": "latched",  # late joiners get them
-    "scenario": "latched",
-    "status": "latched",
-    "metrics": "sensor_data",
-    "external": "sensor_data",  # outside -> an external leader: the latest command wins
-}
-
-
-def topic_profile(overrides: dict[str, str], topic: str) -> QoSProfile:
-    """The profile of ``topic``: the scenario's choice, else TOPIC_DEFAULTS."""
-    return profile(overrides.get(topic, TOPIC_DEFAULTS[topic]))

@@ -11,7 +11,8 @@ post-check per field, no cost on the hot wire path beyond two comparisons).
 Bounds are physical, generous, and documented in docs/SCENARIOS.md ("Bounds"): durations up to
 a day, control periods 0.1 ms to 1 s, timeouts up to an hour, positions within 1,000 km.
 Cross-field rules (``physics_dt <= dt``, weights summing to 1, names that exist) are code: the
-scenario loader's checks (``launch/scenario.py``) and :func:`zfleet.middleware.faults.check_fault`.
+scenario loader's checks (``launch/scenario.py``) and
+:func:`zfleet.middleware.fleet.faults.check_fault`.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Node tokens: which process a Zenoh id belongs to, for the tools (``zfleet node list``).
 
-Every :class:`~zfleet.middleware.pubsub.Node` declares a liveliness token
+Every :class:`~zfleet.middleware.dds.pubsub.Node` declares a liveliness token
 ``@zfnode/<name>/<host>/<pid>/<zid>``: its name, the host and pid of its process, and the Zenoh
 id of its session, which starts every entity id in QoS events and discovery tokens. A tool that
 watches ``@zfnode/**`` can then name "auv1 on host h, pid 1234" where Zenoh would say

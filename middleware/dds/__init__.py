@@ -1,0 +1,1 @@
+"""zfleet.middleware.dds."""
