@@ -60,7 +60,7 @@ image: $(STAMP)
 # ones (marker `serial`) alone; both run even if the first fails.
 TEST_JOBS ?= 3
 test: $(STAMP) $(ROS_STAMP) sysdeps typecheck
-	$(BIN)/ruff check .
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 	@rc=0; \
 	  $(BIN)/python -m pytest -q -m "not serial" -n $(TEST_JOBS) --dist loadgroup || rc=$$?; \
 	  $(BIN)/python -m pytest -q -m serial || rc=$$?; \
@@ -71,7 +71,7 @@ test-unit: $(STAMP)
 	$(BIN)/python -m pytest -q -m unit
 
 lint: $(STAMP) typecheck
-	$(BIN)/ruff check .
+	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 
 # mypy sees the zfleet.<dir> packages through symlinks (pyproject [tool.mypy] says why)
 MYPY_TREE := build/mypy/zfleet

@@ -66,8 +66,9 @@ class Agent:
     """One vehicle's agent on one Zenoh node: the lock-step protocol around the pure tick
     (:func:`zfleet.agents.tick.tick`)."""
 
-    def __init__(self, node: Node, spec: AgentSpec, controller: Cascade,
-                 host_fed: bool = False) -> None:
+    def __init__(
+        self, node: Node, spec: AgentSpec, controller: Cascade, host_fed: bool = False
+    ) -> None:
         """``host_fed``: the host process feeds this agent the world-wide topics (obstacles,
         status, the world's liveliness) and its neighbours' liveliness through a
         :class:`~zfleet.agents.host.HostFeeds`, instead of the agent subscribing to them itself."""
@@ -89,9 +90,13 @@ class Agent:
         self._roster_k = -1
         self._roster_lock = threading.Lock()
         self.neighbours = TickStore(
-            spec.id, spec.neighbours, self.plan,
-            produced=lambda src, k: (not self.plan.dropped("world", src, k)
-                                     and not self._was_away(src, k)))
+            spec.id,
+            spec.neighbours,
+            self.plan,
+            produced=lambda src, k: (
+                not self.plan.dropped("world", src, k) and not self._was_away(src, k)
+            ),
+        )
         self.alive: set[str] = set(spec.neighbours)  # optimistic until liveliness says more
         self._obstacles: ObstacleTable = NO_OBSTACLES  # replaced whole by _on_obstacles
         self._states: queue.Queue[VehicleState] = queue.Queue()
@@ -104,6 +109,7 @@ class Agent:
         self._held_logged = False
         self.exit_code = ExitCode.OK
         k = self.keys
+
         def q(topic: str) -> QoSProfile:
             return topic_profile(spec.qos, topic)
 
@@ -112,8 +118,7 @@ class Agent:
         self.diag_pub = node.publisher(k.diag(spec.id), q("diag"))
         node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
         if self.params.external:
-            node.subscriber(k.external(spec.id), VelocityCommand, q("external"),
-                            self._on_external)
+            node.subscriber(k.external(spec.id), VelocityCommand, q("external"), self._on_external)
         for nid in spec.neighbours:
             node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
         if not host_fed:
@@ -132,8 +137,7 @@ class Agent:
 
     def _on_external(self, msg: VelocityCommand, _key: str) -> None:
         if msg.id == self.spec.id:
-            self._external = ExternalCommand(msg.velocity[0], msg.velocity[1],
-                                             time.monotonic())
+            self._external = ExternalCommand(msg.velocity[0], msg.velocity[1], time.monotonic())
             self.node.counters.add("external_commands")
 
     def _on_state(self, msg: VehicleState, _key: str) -> None:
@@ -141,7 +145,7 @@ class Agent:
         when nothing has to be waited for (lock-step: every live neighbour's tick k - 1 is in);
         otherwise queued for run()'s thread, which may wait. Inline saves two thread hand-offs
         per tick (docs/adr/0004-threads.md)."""
-        if (not self._stop.is_set() and self._serving.acquire(blocking=False)):
+        if not self._stop.is_set() and self._serving.acquire(blocking=False):
             try:
                 if self._states.empty() and self._ready(msg.k):
                     self._serve(msg)
@@ -169,8 +173,9 @@ class Agent:
     def _on_roster(self, msg: Roster, _key: str) -> None:
         # applied on a thread of its own: it may wait for liveliness, which arrives on the
         # Zenoh thread this callback runs on
-        threading.Thread(target=self._apply_roster, args=(msg,), daemon=True,
-                         name=f"roster-{self.spec.id}").start()
+        threading.Thread(
+            target=self._apply_roster, args=(msg,), daemon=True, name=f"roster-{self.spec.id}"
+        ).start()
 
     def _apply_roster(self, msg: Roster) -> None:
         spec = self.spec
@@ -230,12 +235,16 @@ class Agent:
         if msg.fault.kind in ("drop", "delay", "partition"):
             self.plan.add(msg.fault)
             log.warning("%s: runtime fault %s from %s", self.spec.id, msg.fault.kind, msg.origin)
-        elif (msg.fault.kind == "crash" and self.spec.id in msg.fault.agents
-              and os.environ.get(SELF_CRASH_ENV) == "1"):
+        elif (
+            msg.fault.kind == "crash"
+            and self.spec.id in msg.fault.agents
+            and os.environ.get(SELF_CRASH_ENV) == "1"
+        ):
             # No launcher holds this process's pid (a container): crash it here. os._exit,
             # as PID 1 of a container ignores a SIGKILL it sends itself.
-            log.warning("%s: chaos kill from %s: exiting with %d", self.spec.id, msg.origin,
-                        CRASH_EXIT)
+            log.warning(
+                "%s: chaos kill from %s: exiting with %d", self.spec.id, msg.origin, CRASH_EXIT
+            )
             logging.shutdown()
             os._exit(CRASH_EXIT)
 
@@ -267,8 +276,13 @@ class Agent:
     def _on_world_alive(self, key: str, up: bool) -> None:
         if key != self.keys.world_alive:  # not this scenario's world: never a reason to stop
             self.node.ratelog.warning(
-                "foreign-world", "%s: ignoring world token %s %s (following %s)", self.spec.id,
-                key, "declared" if up else "undeclared", self.keys.world_alive)
+                "foreign-world",
+                "%s: ignoring world token %s %s (following %s)",
+                self.spec.id,
+                key,
+                "declared" if up else "undeclared",
+                self.keys.world_alive,
+            )
             return
         if up:
             self._world_seen = True
@@ -303,8 +317,15 @@ class Agent:
     def run(self) -> int:
         """Serve ticks until the world is done, the world disappears, or stop() is called."""
         spec = self.spec
-        log.info("%s: %s %s, neighbours [%s], law %s, model %s", spec.id, spec.kind, spec.role,
-                 ", ".join(spec.neighbours), spec.controller.law, spec.model)
+        log.info(
+            "%s: %s %s, neighbours [%s], law %s, model %s",
+            spec.id,
+            spec.kind,
+            spec.role,
+            ", ".join(spec.neighbours),
+            spec.controller.law,
+            spec.model,
+        )
         while not self._stop.is_set():
             try:
                 state = self._states.get(timeout=0.2)
@@ -314,8 +335,12 @@ class Agent:
                 self._serve(state)
         with self._serving:  # a tick being served inline finishes first
             self._send_diag(None, final=True)
-        log.info("%s: stopped after tick %d (%s)", spec.id, self._last_k,
-                 ", ".join(f"{k}={v}" for k, v in self.node.counters.snapshot().items()) or "ok")
+        log.info(
+            "%s: stopped after tick %d (%s)",
+            spec.id,
+            self._last_k,
+            ", ".join(f"{k}={v}" for k, v in self.node.counters.snapshot().items()) or "ok",
+        )
         return self.exit_code
 
     def law_name(self) -> str:
@@ -344,11 +369,11 @@ class Agent:
         """One control tick: share, gather neighbours, the pure tick, command."""
         spec = self.spec
         self.shared_pub.put(
-            SharedState(k=state.k, t=state.t, id=spec.id, position=state.position,
-                        velocity=state.velocity)
+            SharedState(
+                k=state.k, t=state.t, id=spec.id, position=state.position, velocity=state.velocity
+            )
         )
-        u, diag = pure.tick(self.tick_state, self._inputs(state, self.gather(state.k)),
-                            self.params)
+        u, diag = pure.tick(self.tick_state, self._inputs(state, self.gather(state.k)), self.params)
         self._account(diag)
         self.cmd_pub.put(Command(k=state.k, t=state.t, id=spec.id, u=u))
 
@@ -389,8 +414,9 @@ class Agent:
         p_d, v_d = self._desired(t, nbrs)
         return np.array(p_d, float), np.array(v_d, float)
 
-    def _desired(self, t: float,
-                 nbrs: dict[str, SharedState]) -> tuple[Sequence[float], Sequence[float]]:
+    def _desired(
+        self, t: float, nbrs: dict[str, SharedState]
+    ) -> tuple[Sequence[float], Sequence[float]]:
         now = time.monotonic() if self.params.external else 0.0
         p_d, v_d, lost = pure.desired(self.tick_state, self.params, t, nbrs, now)
         self._log_lost(lost)
@@ -414,8 +440,9 @@ class Agent:
             self._account_safety(diag, res)
         if diag.nonfinite:
             self.node.counters.add("nonfinite_commands")
-            self.node.ratelog.warning("nonfinite", "%s: non-finite command %s", self.spec.id,
-                                      diag.raw)
+            self.node.ratelog.warning(
+                "nonfinite", "%s: non-finite command %s", self.spec.id, diag.raw
+            )
 
     def _log_lost(self, lost: Sequence[tuple[str, bool]]) -> None:
         for lid, heard in lost:
@@ -433,16 +460,24 @@ class Agent:
             counters.add("safety_pair_ticks")
         if res.infeasible:
             counters.add("safety_infeasible_ticks")
-            self.node.ratelog.warning("safety-infeasible", "%s: no velocity keeps every "
-                                      "obstacle's margin at %s: leaving along their normals",
-                                      self.spec.id, tuple(round(x, 2) for x in p))
+            self.node.ratelog.warning(
+                "safety-infeasible",
+                "%s: no velocity keeps every obstacle's margin at %s: leaving along their normals",
+                self.spec.id,
+                tuple(round(x, 2) for x in p),
+            )
         if res.held:
             counters.add("safety_held_ticks")
             if not self._held_logged:
                 self._held_logged = True
                 o = self._obstacles.rows[res.held_obstacle]
-                log.warning("%s: desired point %s is inside the safety margin of obstacle %d "
-                            "(centre %s, radius %g): holding off at the margin (counted in "
-                            "safety_held_ticks; logged once)", self.spec.id,
-                            tuple(round(x, 2) for x in diag.desired or p), res.held_obstacle,
-                            tuple(round(x, 2) for x in o[:3]), o[3])
+                log.warning(
+                    "%s: desired point %s is inside the safety margin of obstacle %d "
+                    "(centre %s, radius %g): holding off at the margin (counted in "
+                    "safety_held_ticks; logged once)",
+                    self.spec.id,
+                    tuple(round(x, 2) for x in diag.desired or p),
+                    res.held_obstacle,
+                    tuple(round(x, 2) for x in o[:3]),
+                    o[3],
+                )

@@ -93,8 +93,9 @@ class PDLaw:
     def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
         p = np.asarray(state.position)
         v = np.asarray(state.velocity)
-        a: np.ndarray = (ref.acceleration + self.kp * (ref.position - p)
-                         + self.kd * (ref.velocity - v))
+        a: np.ndarray = (
+            ref.acceleration + self.kp * (ref.position - p) + self.kd * (ref.velocity - v)
+        )
         return a
 
     def applied(self, accel: np.ndarray) -> None:
@@ -147,8 +148,12 @@ class Cascade:
         self._prev = None
 
     def command(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
-        if (self._observe is not None and self._realise is not None and self._prev is not None
-                and len(self._inputs) == self._inputs.maxlen):
+        if (
+            self._observe is not None
+            and self._realise is not None
+            and self._prev is not None
+            and len(self._inputs) == self._inputs.maxlen
+        ):
             applied = self._inputs[0]
             a_end = self._realise(state, applied)
             self._observe(0.5 * (self._realise(self._prev, applied) + a_end))

@@ -28,18 +28,32 @@ def _pid(spec: AgentSpec) -> PositionLaw:
 def _l1(spec: AgentSpec) -> PositionLaw:
     """The modified L1 law (Sec. 3.1); logs the L1 condition of eq. (38) at start."""
     c = spec.controller
-    params = L1Params(tau=spec.tau, control_period=spec.dt, kp=c.kp, kd=c.kd,
-                      adaptation=c.adaptation, predictor_input=c.predictor_input)
+    params = L1Params(
+        tau=spec.tau,
+        control_period=spec.dt,
+        kp=c.kp,
+        kd=c.kd,
+        adaptation=c.adaptation,
+        predictor_input=c.predictor_input,
+    )
     norm, holds = l1_condition(params, params.theta_bound)
     msg = "%s: L1 condition ||G||_L1 L = %.3g * %.3g = %.3g (%s)"
-    args = (spec.id, norm, params.theta_bound, norm * params.theta_bound,
-            "holds" if holds else "VIOLATED")
+    args = (
+        spec.id,
+        norm,
+        params.theta_bound,
+        norm * params.theta_bound,
+        "holds" if holds else "VIOLATED",
+    )
     (log.info if holds else log.warning)(msg, *args)
     return L1Law(params)
 
 
 LAWS: dict[str, Callable[[AgentSpec], PositionLaw]] = {
-    "baseline": _baseline, "pid": _pid, "l1": _l1}
+    "baseline": _baseline,
+    "pid": _pid,
+    "l1": _l1,
+}
 ALLOCATORS: dict[str, Callable[[AgentSpec], Allocator]] = {
     "point": lambda spec: PointAllocator(max_accel=spec.controller.max_accel),
     "quadrotor": lambda spec: QuadrotorAllocator(),

@@ -133,9 +133,7 @@ def _cohesion_rows(p_s: Vec, p_d: Vec, kcoh: float) -> tuple[float, ...]:
     return kcoh * (p_d[0] - p_s[0]), kcoh * (p_d[1] - p_s[1]), kcoh * (p_d[2] - p_s[2])
 
 
-def obstacle_avoidance(
-    p_s: np.ndarray, obstacles: np.ndarray, ko: float, r0: float
-) -> np.ndarray:
+def obstacle_avoidance(p_s: np.ndarray, obstacles: np.ndarray, ko: float, r0: float) -> np.ndarray:
     """Eqs. (48)-(49): S_obs = 1/n_o sum_o ko xi_o n_o, xi_o = r0 - dist.
 
     ``obstacles`` rows are [x, y, z, radius, shape(, z_min, z_max)] (middleware.obstacles);
@@ -203,8 +201,17 @@ def total(
     v_j = np.atleast_2d(v_j)
     obs = np.atleast_2d(np.asarray(obstacles, float))
     if len(p_j) <= ROWS_MAX and len(v_j) <= ROWS_MAX and len(obs) <= ROWS_MAX:
-        return np.array(total_rows(gains, _vec(p_s), _vec(v_s), _vec(p_d), p_j.tolist(),
-                                   v_j.tolist(), obs.tolist() if obs.size else []))
+        return np.array(
+            total_rows(
+                gains,
+                _vec(p_s),
+                _vec(v_s),
+                _vec(p_d),
+                p_j.tolist(),
+                v_j.tolist(),
+                obs.tolist() if obs.size else [],
+            )
+        )
     return (
         gains.S * _separation_np(p_s, p_j, gains.k, gains.d0)
         + gains.M * alignment(v_s, v_j)
@@ -213,24 +220,29 @@ def total(
     )
 
 
-def total_rows(gains: FlockingGains, p_s: Vec, v_s: Vec, p_d: Vec, p_j: Rows, v_j: Rows,
-               obstacles: Rows) -> tuple[float, float, float]:
+def total_rows(
+    gains: FlockingGains, p_s: Vec, v_s: Vec, p_d: Vec, p_j: Rows, v_j: Rows, obstacles: Rows
+) -> tuple[float, float, float]:
     """Eq. (49) on floats: :func:`total` with the vectors as 3-sequences and ``p_j``, ``v_j``,
     ``obstacles`` as sequences of rows (what an agent has from its messages)."""
     sep = _separation_rows(p_s, p_j, gains.k, gains.d0) if len(p_j) else _ZERO
     if sep is None:
-        sep = _separation_np(np.asarray(p_s, float), np.asarray(p_j, float), gains.k,
-                             gains.d0).tolist()
+        sep = _separation_np(
+            np.asarray(p_s, float), np.asarray(p_j, float), gains.k, gains.d0
+        ).tolist()
     ali = _alignment_rows(v_s, v_j)
     coh = _cohesion_rows(p_s, p_d, gains.kcoh)
     obs = _obstacle_rows(p_s, obstacles, gains.ko, gains.r0) if len(obstacles) else _ZERO
     if obs is None:
-        obs = _obstacle_np(np.asarray(p_s, float), np.asarray(obstacles, float), gains.ko,
-                           gains.r0).tolist()
+        obs = _obstacle_np(
+            np.asarray(p_s, float), np.asarray(obstacles, float), gains.ko, gains.r0
+        ).tolist()
     S, M, C, So = gains.S, gains.M, gains.C, gains.So
-    return (S * sep[0] + M * ali[0] + C * coh[0] + So * obs[0],
-            S * sep[1] + M * ali[1] + C * coh[1] + So * obs[1],
-            S * sep[2] + M * ali[2] + C * coh[2] + So * obs[2])
+    return (
+        S * sep[0] + M * ali[0] + C * coh[0] + So * obs[0],
+        S * sep[1] + M * ali[1] + C * coh[1] + So * obs[1],
+        S * sep[2] + M * ali[2] + C * coh[2] + So * obs[2],
+    )
 
 
 def velocity_reference(gains: FlockingGains, v_d: np.ndarray, u_r: np.ndarray) -> np.ndarray:

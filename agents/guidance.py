@@ -73,8 +73,9 @@ class ExternalReference:
         self._v = (vx * scale, vy * scale)
         self._received = received
 
-    def at_xy(self, t: float, here: Sequence[float], now: float) -> tuple[float, float,
-                                                                        float, float]:
+    def at_xy(
+        self, t: float, here: Sequence[float], now: float
+    ) -> tuple[float, float, float, float]:
         """(x, y, vx, vy) of the desired point at sim time ``t``; ``here`` is the vehicle's
         position, where the point starts; ``now`` is time.monotonic()."""
         if self._xy is None:
@@ -86,9 +87,7 @@ class ExternalReference:
         return self._xy[0], self._xy[1], vx, vy
 
 
-def convex_combination(
-    points: np.ndarray, weights: Sequence[float]
-) -> np.ndarray:
+def convex_combination(points: np.ndarray, weights: Sequence[float]) -> np.ndarray:
     """sum_j w_j p_j: a containment follower's desired point inside its leaders' hull."""
     w = np.asarray(weights, float)
     point: np.ndarray = (w[:, None] * np.asarray(points, float)).sum(axis=0)

@@ -56,8 +56,10 @@ def host_name(fleet_ids: Sequence[str], ids: Sequence[str], batch: int) -> str:
     for name, members in host_groups(list(fleet_ids), batch).items():
         if members == list(ids):
             return name
-    raise ValueError(f"--ids {','.join(ids)}: not one host of --batch {batch} (the launcher "
-                     f"hosts the scenario's vehicles {batch} per process, in scenario order)")
+    raise ValueError(
+        f"--ids {','.join(ids)}: not one host of --batch {batch} (the launcher "
+        f"hosts the scenario's vehicles {batch} per process, in scenario order)"
+    )
 
 
 class Batcher:
@@ -69,15 +71,22 @@ class Batcher:
     :class:`States`) has put its sample; a batch still incomplete when a later tick's sample
     comes in (an agent skipped a tick) goes out as it is, first."""
 
-    def __init__(self, node: Node, name: str, specs: Sequence[AgentSpec],
-                 fleet_ids: Sequence[str], batch: int) -> None:
+    def __init__(
+        self,
+        node: Node,
+        name: str,
+        specs: Sequence[AgentSpec],
+        fleet_ids: Sequence[str],
+        batch: int,
+    ) -> None:
         spec0 = specs[0]
         self.node = node
         self.name = name
         self.keys = k = FleetKeys(spec0.fleet)
         self.members = [s.id for s in specs]
-        self.host_of = {vid: h for h, ids in host_groups(list(fleet_ids), batch).items()
-                        for vid in ids}
+        self.host_of = {
+            vid: h for h, ids in host_groups(list(fleet_ids), batch).items() for vid in ids
+        }
 
         def q(topic: str) -> QoSProfile:
             return topic_profile(spec0.qos, topic)
@@ -94,8 +103,9 @@ class Batcher:
         self.shared_pub = node.publisher(k.host_shares(name), q("shared"))
         # the other hosts whose agents ours listen to: subscribed now, before any agent's
         # liveliness token, so nothing of tick 0 can be missed
-        remote = sorted({self.host_of[n] for s in specs for n in s.neighbours
-                         if n in self.host_of} - {name})
+        remote = sorted(
+            {self.host_of[n] for s in specs for n in s.neighbours if n in self.host_of} - {name}
+        )
         for h in remote:
             node.subscriber(k.host_shares(h), SharedStates, q("shared"), self._on_remote)
         node.subscriber(k.host_states(name), States, q("state"), self._on_states)
@@ -119,8 +129,7 @@ class Batcher:
         host = FleetKeys.last_chunk(key)
         if msg.host != host:
             self.node.counters.add("rejected")
-            self.node.ratelog.warning("shared", "SharedStates on %s claims host %r", key,
-                                      msg.host)
+            self.node.ratelog.warning("shared", "SharedStates on %s claims host %r", key, msg.host)
             return
         for s in msg.shared:
             if self.host_of.get(s.id) != host:  # not one of that host's vehicles
@@ -133,7 +142,8 @@ class Batcher:
         cbs = self.shared_cbs.get(s.id)
         if cbs:
             key = self._shared_key.get(s.id) or self._shared_key.setdefault(
-                s.id, self.keys.shared(s.id))
+                s.id, self.keys.shared(s.id)
+            )
             for cb in cbs:
                 cb(s, key)
 
@@ -145,8 +155,13 @@ class Batcher:
         self._deliver(msg)  # neighbours on this host: at once, in process
         self._add(self._shared, msg, self._put_shared, last=False)
 
-    def _add(self, buckets: dict[int, list[Any]], msg: Any,
-             put: Callable[[int, list[Any]], None], last: bool) -> None:
+    def _add(
+        self,
+        buckets: dict[int, list[Any]],
+        msg: Any,
+        put: Callable[[int, list[Any]], None],
+        last: bool,
+    ) -> None:
         """``last``: the command batch, the tick's last (an agent shares before it commands),
         whose flush ends the tick's expectation."""
         k = msg.k
@@ -212,15 +227,24 @@ class BatchedNode:
         self.slots.append(slot)
         return slot
 
-    def subscriber(self, key: str, msg_type: type, qos: QoSProfile,
-                   callback: Callable[[Any, str], None] | None = None, *args: Any,
-                   **kwargs: Any) -> Any:
+    def subscriber(
+        self,
+        key: str,
+        msg_type: type,
+        qos: QoSProfile,
+        callback: Callable[[Any, str], None] | None = None,
+        *args: Any,
+        **kwargs: Any,
+    ) -> Any:
         b = self._batcher
         if callback is not None and key == self._state:
             b.state_cbs[FleetKeys.last_chunk(key)] = callback
             return None
-        if (callback is not None and key.startswith(self._shared_prefix)
-                and FleetKeys.last_chunk(key) in b.host_of):
+        if (
+            callback is not None
+            and key.startswith(self._shared_prefix)
+            and FleetKeys.last_chunk(key) in b.host_of
+        ):
             b.shared_cbs.setdefault(FleetKeys.last_chunk(key), []).append(callback)
             return None
         return self._node.subscriber(key, msg_type, qos, callback, *args, **kwargs)
@@ -240,9 +264,14 @@ class Host:
     ``fleet_ids`` the scenario's vehicle ids in order (ValueError if ``built``'s ids are not
     one host of that grouping)."""
 
-    def __init__(self, built: Sequence[tuple[AgentSpec, Cascade]],
-                 open_session: Callable[[str], Any], share_session: bool = False,
-                 batch: int = 0, fleet_ids: Sequence[str] = ()) -> None:
+    def __init__(
+        self,
+        built: Sequence[tuple[AgentSpec, Cascade]],
+        open_session: Callable[[str], Any],
+        share_session: bool = False,
+        batch: int = 0,
+        fleet_ids: Sequence[str] = (),
+    ) -> None:
         self.built = list(built)
         self.ids = [s.id for s, _ in self.built]
         self._open = open_session
@@ -282,25 +311,35 @@ class Host:
         feeds: HostFeeds | None = None
         batcher: Batcher | None = None
         # one QoS discovery subscription for the whole host (middleware/dds/discovery.py)
-        hub = (Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")),
-                         watch_all=True) if shared is not None else None)
+        hub = (
+            Discovery(shared, RateLimitedLog(logging.getLogger("zfleet.discovery")), watch_all=True)
+            if shared is not None
+            else None
+        )
         try:
             host_session = shared if shared is not None else first
             if host_session is not None:
-                host = Node(host_session, f"host-{ids[0]}", owns_session=False,
-                            callbacks="direct", discovery=hub)
+                host = Node(
+                    host_session,
+                    f"host-{ids[0]}",
+                    owns_session=False,
+                    callbacks="direct",
+                    discovery=hub,
+                )
                 nodes.append(host)
                 if shared is not None:  # the world-wide topics once per host, not per agent
                     feeds = HostFeeds(host, built[0][0])
                 if self.batch:
-                    batcher = Batcher(host, self.name, [s for s, _ in built],
-                                      self.fleet_ids, self.batch)
+                    batcher = Batcher(
+                        host, self.name, [s for s, _ in built], self.fleet_ids, self.batch
+                    )
             for n, (spec, controller) in enumerate(built):
                 if self._stopping.is_set():
                     break
                 if shared is not None:
-                    node = Node(shared, spec.id, owns_session=False, callbacks="direct",
-                                discovery=hub)
+                    node = Node(
+                        shared, spec.id, owns_session=False, callbacks="direct", discovery=hub
+                    )
                 else:
                     session = first if n == 0 and first is not None else self._open(spec.id)
                     node = Node(session, spec.id, callbacks="direct")
@@ -309,15 +348,15 @@ class Host:
                 if batcher is not None:
                     agent_node = BatchedNode(node, batcher, spec.id)
                     proxies.append(agent_node)
-                agent = Agent(cast(Node, agent_node), spec, controller,
-                              host_fed=feeds is not None)
+                agent = Agent(cast(Node, agent_node), spec, controller, host_fed=feeds is not None)
                 if feeds is not None:
                     feeds.add(agent)
                 self.agents.append(agent)
                 if self._stopping.is_set():  # a signal between stop()'s loop and the append
                     agent.stop()
-                t = threading.Thread(target=self._serve, args=(agent,),
-                                     name=f"agent-{spec.id}", daemon=True)
+                t = threading.Thread(
+                    target=self._serve, args=(agent,), name=f"agent-{spec.id}", daemon=True
+                )
                 t.start()
                 threads.append(t)
             while any(t.is_alive() for t in threads):
@@ -336,8 +375,11 @@ class Host:
                 hub.close()
             if shared is not None:
                 shared.close()
-        failed = [self.codes.get(i, ExitCode.FAILED) for i in ids[: len(threads)]
-                  if self.codes.get(i, ExitCode.FAILED) != ExitCode.OK]
+        failed = [
+            self.codes.get(i, ExitCode.FAILED)
+            for i in ids[: len(threads)]
+            if self.codes.get(i, ExitCode.FAILED) != ExitCode.OK
+        ]
         return failed[0] if failed else ExitCode.OK
 
 
@@ -359,17 +401,29 @@ class HostFeeds:
         self._agents: list[Agent] = []
         # slot -> (the Agent method to call, its arguments): the latest value of each topic
         self._latest: dict[str, tuple[str, tuple[object, ...]]] = {}
-        node.subscriber(k.obstacles, Obstacles, topic_profile(spec.qos, "obstacles"),
-                        lambda m, key: self._fan("obstacles", "_on_obstacles", m, key))
-        node.subscriber(k.status, WorldStatus, topic_profile(spec.qos, "status"),
-                        lambda m, key: self._fan("status", "_on_status", m, key))
+        node.subscriber(
+            k.obstacles,
+            Obstacles,
+            topic_profile(spec.qos, "obstacles"),
+            lambda m, key: self._fan("obstacles", "_on_obstacles", m, key),
+        )
+        node.subscriber(
+            k.status,
+            WorldStatus,
+            topic_profile(spec.qos, "status"),
+            lambda m, key: self._fan("status", "_on_status", m, key),
+        )
         # only this scenario's world token is replayed to agents added later: a foreign one
         # is passed on (each agent logs and ignores it) but not kept
-        node.liveliness(k.alive("world", "*"),
-                        lambda key, up: self._fan(key if key == k.world_alive else None,
-                                                  "_on_world_alive", key, up))
-        node.liveliness(k.alive("agent", "*"),
-                        lambda key, up: self._fan(key, "_on_agent_alive", key, up))
+        node.liveliness(
+            k.alive("world", "*"),
+            lambda key, up: self._fan(
+                key if key == k.world_alive else None, "_on_world_alive", key, up
+            ),
+        )
+        node.liveliness(
+            k.alive("agent", "*"), lambda key, up: self._fan(key, "_on_agent_alive", key, up)
+        )
 
     def add(self, agent: Agent) -> None:
         """Feed ``agent`` from now on, starting with the latest value of each topic."""

@@ -123,8 +123,21 @@ class L1Params:
         lo, hi = self.omega_bounds
         if not 0.0 < lo <= self.omega0 <= hi:
             raise ValueError(f"omega_bounds/omega0: need 0 < {lo} <= {self.omega0} <= {hi}")
-        for name in ("gamma1", "gamma2", "gamma3", "k", "theta_bound", "sigma_bound", "epsilon",
-                     "control_period", "kp", "kd", "a_s", "u_ad_max", "max_accel"):
+        for name in (
+            "gamma1",
+            "gamma2",
+            "gamma3",
+            "k",
+            "theta_bound",
+            "sigma_bound",
+            "epsilon",
+            "control_period",
+            "kp",
+            "kd",
+            "a_s",
+            "u_ad_max",
+            "max_accel",
+        ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"L1Params.{name} must be > 0, got {getattr(self, name)}")
         if self.predictor_gain < 0.0 or (self.bandwidth is not None and self.bandwidth <= 0.0):
@@ -134,11 +147,14 @@ class L1Params:
         if min(self.q) <= 0.0:
             raise ValueError(f"L1Params.q must be positive, got {self.q}")
         if self.adaptation not in ("projection", "piecewise"):
-            raise ValueError(f"L1Params.adaptation: 'projection' or 'piecewise', "
-                             f"got {self.adaptation!r}")
+            raise ValueError(
+                f"L1Params.adaptation: 'projection' or 'piecewise', got {self.adaptation!r}"
+            )
         if self.predictor_input not in ("delayed", "undelayed", "realised"):
-            raise ValueError(f"L1Params.predictor_input: 'delayed', 'undelayed' or 'realised', "
-                             f"got {self.predictor_input!r}")
+            raise ValueError(
+                f"L1Params.predictor_input: 'delayed', 'undelayed' or 'realised', "
+                f"got {self.predictor_input!r}"
+            )
 
     @property
     def delay_steps(self) -> int:
@@ -170,7 +186,8 @@ def lyapunov_p(am: np.ndarray, q: np.ndarray) -> np.ndarray:
     eye = np.eye(n)
     lhs = np.kron(eye, am.T) + np.kron(am.T, eye)
     p = np.linalg.solve(lhs, -np.asarray(q, float).reshape(-1, order="F")).reshape(
-        (n, n), order="F")
+        (n, n), order="F"
+    )
     return 0.5 * (p + p.T)
 
 
@@ -247,9 +264,32 @@ def expm_batched(a: np.ndarray) -> np.ndarray:
 
 
 # layout of StepConstants.vector, the kernel's constants (zfleet.agents.l1_kernel)
-(C_AE00, C_AE01, C_AE10, C_AE11, C_PB0, C_PB1, C_G_W, C_G_TH, C_G_SG, C_AE, C_KG, C_KP, C_KD,
- C_W_MID, C_W_HALF, C_TH_B, C_SG_B, C_EPS, C_K, C_BW, C_UAD_MAX, C_MAX_ACC, C_STATE_REG,
- C_SIZE) = range(24)
+(
+    C_AE00,
+    C_AE01,
+    C_AE10,
+    C_AE11,
+    C_PB0,
+    C_PB1,
+    C_G_W,
+    C_G_TH,
+    C_G_SG,
+    C_AE,
+    C_KG,
+    C_KP,
+    C_KD,
+    C_W_MID,
+    C_W_HALF,
+    C_TH_B,
+    C_SG_B,
+    C_EPS,
+    C_K,
+    C_BW,
+    C_UAD_MAX,
+    C_MAX_ACC,
+    C_STATE_REG,
+    C_SIZE,
+) = range(24)
 
 
 @dataclass(frozen=True, eq=False)
@@ -288,15 +328,20 @@ def step_constants(params: L1Params) -> StepConstants:
     vec[[C_G_W, C_G_TH, C_G_SG]] = params.gamma3, params.gamma1, params.gamma2
     vec[[C_AE, C_KG, C_KP, C_KD]] = params.predictor_gain, kg, params.kp, params.kd
     vec[[C_W_MID, C_W_HALF]] = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    vec[[C_TH_B, C_SG_B, C_EPS, C_K]] = (params.theta_bound, params.sigma_bound,
-                                         params.epsilon, params.k)
+    vec[[C_TH_B, C_SG_B, C_EPS, C_K]] = (
+        params.theta_bound,
+        params.sigma_bound,
+        params.epsilon,
+        params.k,
+    )
     vec[C_BW] = -1.0 if params.bandwidth is None else params.bandwidth
     vec[[C_UAD_MAX, C_MAX_ACC]] = params.u_ad_max, params.max_accel
     vec[C_STATE_REG] = 1.0 if params.regressor == "state" else 0.0
     for a in (ae, p, pb, gammas, vec):
         a.flags.writeable = False  # shared between laws
-    return StepConstants(ae=ae, p=p, pb=pb, kg=kg, km=np.array([-params.kp, -params.kd]),
-                         gammas=gammas, vector=vec)
+    return StepConstants(
+        ae=ae, p=p, pb=pb, kg=kg, km=np.array([-params.kp, -params.kd]), gammas=gammas, vector=vec
+    )
 
 
 def _pow2(v: np.ndarray) -> np.ndarray:
@@ -412,8 +457,25 @@ def _warm(k: ModuleType) -> None:
     c = step_constants(L1Params())
     z3, z32 = np.zeros(3), np.zeros((3, 2))
     for first in (True, False):
-        k.projection_tick(c.vector, 0.01, first, z3, z3, z3, z3, z3, z3, z3, z32.copy(),
-                          np.ones(3), z32.copy(), z3.copy(), z3.copy(), z32.copy(), z3.copy())
+        k.projection_tick(
+            c.vector,
+            0.01,
+            first,
+            z3,
+            z3,
+            z3,
+            z3,
+            z3,
+            z3,
+            z3,
+            z32.copy(),
+            np.ones(3),
+            z32.copy(),
+            z3.copy(),
+            z3.copy(),
+            z32.copy(),
+            z3.copy(),
+        )
     _warmed.add(id(k))
 
 
@@ -468,8 +530,10 @@ class L1Law:
         self._ready = False
         k = kernel() if jit is None or jit else None
         if jit and k is None:
-            raise RuntimeError("compiled L1 step requested (jit=True) but not available "
-                               "(numba not installed, or ZFLEET_NO_JIT=1)")
+            raise RuntimeError(
+                "compiled L1 step requested (jit=True) but not available "
+                "(numba not installed, or ZFLEET_NO_JIT=1)"
+            )
         self._kernel = k if p.adaptation == "projection" else None
         if self._kernel is not None:
             _warm(self._kernel)
@@ -516,20 +580,42 @@ class L1Law:
             # the same tick as below, compiled (l1_kernel.projection_tick), state in place
             u = self._u
             self._kernel.projection_tick(
-                self.consts.vector, h, first, pos, vel, _f64(ref.acceleration),
-                _f64(ref.position), _f64(ref.velocity), _f64(u_d), self._p0, self.xhat,
-                self.omega_hat, self.theta_hat, self.sigma_hat, self.u_ad, self.pred_err, u)
+                self.consts.vector,
+                h,
+                first,
+                pos,
+                vel,
+                _f64(ref.acceleration),
+                _f64(ref.position),
+                _f64(ref.velocity),
+                _f64(u_d),
+                self._p0,
+                self.xhat,
+                self.omega_hat,
+                self.theta_hat,
+                self.sigma_hat,
+                self.u_ad,
+                self.pred_err,
+                u,
+            )
             self._buffer.push(u)
             return u.copy()
         x = np.stack([pos, vel], axis=1)  # (3, 2)
-        u_bl = (np.asarray(ref.acceleration, float) + self.kg * np.asarray(ref.position, float)
-                + prm.kd * np.asarray(ref.velocity, float) + x @ self.km)
+        u_bl = (
+            np.asarray(ref.acceleration, float)
+            + self.kg * np.asarray(ref.position, float)
+            + prm.kd * np.asarray(ref.velocity, float)
+            + x @ self.km
+        )
 
         if prm.adaptation == "projection":
             if not first:
                 self._adapt_projection(x, u_d, h)
-            eta = (np.sum(self.theta_hat * self._regressor_x(x), axis=1) + self.sigma_hat
-                   + (self.omega_hat - 1.0) * u_bl)
+            eta = (
+                np.sum(self.theta_hat * self._regressor_x(x), axis=1)
+                + self.sigma_hat
+                + (self.omega_hat - 1.0) * u_bl
+            )
             w_eff = self.omega_hat
         else:
             if not first and self._x_prev is not None:
@@ -601,12 +687,13 @@ class L1Law:
         self.xhat[:] = xhat_r + shift
         w_old = (self.omega_hat - self._w_mid)[:, None]
         w_new = (est[:, 0] - self._w_mid)[:, None]
-        self.omega_hat[:] = self._w_mid + _projected_update(w_old, w_new, self._w_half,
-                                                            p.epsilon)[:, 0]
-        self.theta_hat[:] = _projected_update(self.theta_hat, est[:, 1:3], p.theta_bound,
-                                              p.epsilon)
-        self.sigma_hat[:] = _projected_update(self.sigma_hat[:, None], est[:, 3:4],
-                                              p.sigma_bound, p.epsilon)[:, 0]
+        self.omega_hat[:] = (
+            self._w_mid + _projected_update(w_old, w_new, self._w_half, p.epsilon)[:, 0]
+        )
+        self.theta_hat[:] = _projected_update(self.theta_hat, est[:, 1:3], p.theta_bound, p.epsilon)
+        self.sigma_hat[:] = _projected_update(
+            self.sigma_hat[:, None], est[:, 3:4], p.sigma_bound, p.epsilon
+        )[:, 0]
         self.pred_err[:] = x - self.xhat
 
     def _adapt_piecewise(self, x: np.ndarray, h: float) -> None:
@@ -632,5 +719,7 @@ if __name__ == "__main__":
 
     t0 = time.monotonic()
     law = L1Law()  # compiles the kernel into its on-disk cache (or loads it)
-    print(f"zfleet: L1 kernel {'ready' if law._kernel is not None else 'not used (numpy path)'} "
-          f"in {time.monotonic() - t0:.1f} s")
+    print(
+        f"zfleet: L1 kernel {'ready' if law._kernel is not None else 'not used (numpy path)'} "
+        f"in {time.monotonic() - t0:.1f} s"
+    )

@@ -52,8 +52,9 @@ def g_system(am: np.ndarray, bandwidth: float, bm: np.ndarray = BM) -> StateSpac
     return StateSpace(a, b, c, d)
 
 
-def _sampled_output(a: np.ndarray, c: np.ndarray, x0: np.ndarray, t_end: float,
-                    points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _sampled_output(
+    a: np.ndarray, c: np.ndarray, x0: np.ndarray, t_end: float, points: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(t, y, x_end)``: the free response ``y = C e^{A t} x0`` on ``points`` uniform samples
     of ``[0, t_end]``, and the state at ``t_end``."""
     t = np.linspace(0.0, t_end, points)

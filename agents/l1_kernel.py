@@ -130,8 +130,9 @@ def _pow2(v: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _projected(old0: float, old1: float, new0: float, new1: float, bound: float,
-               eps: float, dim: int) -> tuple[float, float]:
+def _projected(
+    old0: float, old1: float, new0: float, new1: float, bound: float, eps: float, dim: int
+) -> tuple[float, float]:
     """``clamp(old + Proj(old, new - old))`` of a 1- or 2-vector (:func:`_projected_update`)."""
     y0 = new0 - old0
     y1 = new1 - old1 if dim == 2 else 0.0
@@ -154,8 +155,17 @@ def _projected(old0: float, old1: float, new0: float, new1: float, bound: float,
 
 
 @njit(cache=True, nogil=True)
-def exact_step_axis(c: np.ndarray, h: float, xh0: float, xh1: float, est: np.ndarray, x0: float,
-                    x1: float, phi: np.ndarray, known: float) -> tuple[float, float, float]:
+def exact_step_axis(
+    c: np.ndarray,
+    h: float,
+    xh0: float,
+    xh1: float,
+    est: np.ndarray,
+    x0: float,
+    x1: float,
+    phi: np.ndarray,
+    known: float,
+) -> tuple[float, float, float]:
     """One axis of :func:`~zfleet.agents.l1.reduced_step`: ``(xhat(h), r(h))`` with ``est(h) =
     est + gamma phi r(h)``; positions relative to p0. See that function for the derivation."""
     gw, gt, gs = c[C_G_W], c[C_G_TH], c[C_G_SG]
@@ -188,17 +198,33 @@ def exact_step_axis(c: np.ndarray, h: float, xh0: float, xh1: float, est: np.nda
     e = np.empty((4, 4))
     expm4(m, e)
     inv_b = 1.0 / beta
-    return (e[0, 0] * xh0 + e[0, 1] * xh1 + e[0, 3] * inv_b,
-            e[1, 0] * xh0 + e[1, 1] * xh1 + e[1, 3] * inv_b,
-            alpha * (e[2, 0] * xh0 + e[2, 1] * xh1 + e[2, 3] * inv_b))
+    return (
+        e[0, 0] * xh0 + e[0, 1] * xh1 + e[0, 3] * inv_b,
+        e[1, 0] * xh0 + e[1, 1] * xh1 + e[1, 3] * inv_b,
+        alpha * (e[2, 0] * xh0 + e[2, 1] * xh1 + e[2, 3] * inv_b),
+    )
 
 
 @njit(cache=True, nogil=True)
-def projection_tick(c: np.ndarray, h: float, first: bool, pos: np.ndarray, vel: np.ndarray,
-                    ref_a: np.ndarray, ref_p: np.ndarray, ref_v: np.ndarray, u_d: np.ndarray,
-                    p0: np.ndarray, xhat: np.ndarray, omega: np.ndarray, theta: np.ndarray,
-                    sigma: np.ndarray, u_ad: np.ndarray, pred_err: np.ndarray,
-                    u: np.ndarray) -> None:
+def projection_tick(
+    c: np.ndarray,
+    h: float,
+    first: bool,
+    pos: np.ndarray,
+    vel: np.ndarray,
+    ref_a: np.ndarray,
+    ref_p: np.ndarray,
+    ref_v: np.ndarray,
+    u_d: np.ndarray,
+    p0: np.ndarray,
+    xhat: np.ndarray,
+    omega: np.ndarray,
+    theta: np.ndarray,
+    sigma: np.ndarray,
+    u_ad: np.ndarray,
+    pred_err: np.ndarray,
+    u: np.ndarray,
+) -> None:
     """One tick of the projection law, state arrays updated in place, the command into ``u``:
     ``_adapt_projection`` (unless ``first``), then eqs. (34)-(37) as in ``L1Law.accel``."""
     kp, kd = c[C_KP], c[C_KD]
@@ -218,20 +244,34 @@ def projection_tick(c: np.ndarray, h: float, first: bool, pos: np.ndarray, vel: 
             phi[0], phi[1], phi[2], phi[3] = u_d[i], r0, vel[i], 1.0
             known = -(xm0 * -kp + vel[i] * -kd)
             est[0], est[1], est[2], est[3] = omega[i], theta[i, 0], theta[i, 1], sigma[i]
-            xh0, xh1, r = exact_step_axis(c, h, xhat[i, 0] - p0[i], xhat[i, 1], est, xm0,
-                                          vel[i], phi, known)
+            xh0, xh1, r = exact_step_axis(
+                c, h, xhat[i, 0] - p0[i], xhat[i, 1], est, xm0, vel[i], phi, known
+            )
             xhat[i, 0] = xh0 + p0[i]
             xhat[i, 1] = xh1 + 0.0
             w_mid = c[C_W_MID]
-            w, _ = _projected(omega[i] - w_mid, 0.0, (est[0] + gam[0] * phi[0] * r) - w_mid,
-                              0.0, c[C_W_HALF], eps, 1)
+            w, _ = _projected(
+                omega[i] - w_mid,
+                0.0,
+                (est[0] + gam[0] * phi[0] * r) - w_mid,
+                0.0,
+                c[C_W_HALF],
+                eps,
+                1,
+            )
             omega[i] = w_mid + w
-            theta[i, 0], theta[i, 1] = _projected(theta[i, 0], theta[i, 1],
-                                                  est[1] + gam[1] * phi[1] * r,
-                                                  est[2] + gam[2] * phi[2] * r,
-                                                  c[C_TH_B], eps, 2)
-            sigma[i], _ = _projected(sigma[i], 0.0, est[3] + gam[3] * phi[3] * r, 0.0,
-                                     c[C_SG_B], eps, 1)
+            theta[i, 0], theta[i, 1] = _projected(
+                theta[i, 0],
+                theta[i, 1],
+                est[1] + gam[1] * phi[1] * r,
+                est[2] + gam[2] * phi[2] * r,
+                c[C_TH_B],
+                eps,
+                2,
+            )
+            sigma[i], _ = _projected(
+                sigma[i], 0.0, est[3] + gam[3] * phi[3] * r, 0.0, c[C_SG_B], eps, 1
+            )
             pred_err[i, 0] = pos[i] - xhat[i, 0]
             pred_err[i, 1] = vel[i] - xhat[i, 1]
         eta[i] = (theta[i, 0] * r0 + theta[i, 1] * vel[i]) + sigma[i] + (omega[i] - 1.0) * u_bl[i]

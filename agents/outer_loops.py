@@ -62,8 +62,9 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array(_cross3(a[0], a[1], a[2], b[0], b[1], b[2]))
 
 
-def _cross3(a0: float, a1: float, a2: float,
-            b0: float, b1: float, b2: float) -> tuple[float, float, float]:
+def _cross3(
+    a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
+) -> tuple[float, float, float]:
     """a x b on floats."""
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
@@ -96,18 +97,22 @@ def _matvec3(m: Rows3, x: Sequence[float]) -> tuple[float, float, float]:
     """m x for a 3x3 ``m`` given as rows."""
     x0, x1, x2 = x
     r0, r1, r2 = m
-    return (r0[0] * x0 + r0[1] * x1 + r0[2] * x2,
-            r1[0] * x0 + r1[1] * x1 + r1[2] * x2,
-            r2[0] * x0 + r2[1] * x1 + r2[2] * x2)
+    return (
+        r0[0] * x0 + r0[1] * x1 + r0[2] * x2,
+        r1[0] * x0 + r1[1] * x1 + r1[2] * x2,
+        r2[0] * x0 + r2[1] * x1 + r2[2] * x2,
+    )
 
 
 def _tmatvec3(m: Rows3, x: Sequence[float]) -> tuple[float, float, float]:
     """m^T x for a 3x3 ``m`` given as rows."""
     x0, x1, x2 = x
     r0, r1, r2 = m
-    return (r0[0] * x0 + r1[0] * x1 + r2[0] * x2,
-            r0[1] * x0 + r1[1] * x1 + r2[1] * x2,
-            r0[2] * x0 + r1[2] * x1 + r2[2] * x2)
+    return (
+        r0[0] * x0 + r1[0] * x1 + r2[0] * x2,
+        r0[1] * x0 + r1[1] * x1 + r2[1] * x2,
+        r0[2] * x0 + r1[2] * x1 + r2[2] * x2,
+    )
 
 
 class _Sparse:
@@ -118,8 +123,9 @@ class _Sparse:
 
     def __init__(self, m: np.ndarray) -> None:
         self.array = m
-        self.rows = tuple(tuple((j, v) for j, v in enumerate(row) if v != 0.0)
-                          for row in m.tolist())
+        self.rows = tuple(
+            tuple((j, v) for j, v in enumerate(row) if v != 0.0) for row in m.tolist()
+        )
 
     def dot(self, x: Sequence[float]) -> list[float]:
         """m x. An inf/nan in x goes through the array product instead, so that it reaches
@@ -209,8 +215,7 @@ class QuadrotorAllocator:
         """The limited force F (N, NED) the rotors must produce for ``accel`` (eq. (1))."""
         return np.array(self._thrust_vector(_floats(accel), _floats(velocity)))
 
-    def _thrust_vector(self, a: Sequence[float],
-                       v: Sequence[float]) -> tuple[float, float, float]:
+    def _thrust_vector(self, a: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
         """:meth:`thrust_vector` on floats."""
         n, gn = self.nominal, self.gains
         fx, fy, fz = n.m * a[0], n.m * a[1], n.m * (a[2] - n.g)
@@ -235,8 +240,7 @@ class QuadrotorAllocator:
         wx, wy, wz = _floats(state.omega)
         fx, fy, fz = self._thrust_vector(_floats(accel), v)
         c = self._kt_m
-        achieved = np.array([fx / n.m - c * v[0], fy / n.m - c * v[1],
-                             fz / n.m + n.g - c * v[2]])
+        achieved = np.array([fx / n.m - c * v[0], fy / n.m - c * v[1], fz / n.m + n.g - c * v[2]])
         thrust = math.sqrt(fx * fx + fy * fy + fz * fz)
         # rotate into the yaw frame: f1 = -T s(theta) c(phi), f2 = T s(phi)
         cp, sp = math.cos(psi), math.sin(psi)
@@ -376,10 +380,14 @@ class AuvAllocator:
         with h = M nu, ``[nu2 x h1, nu1 x h1 + nu2 x h2]``."""
         h0, h1, h2, h3, h4, h5 = mass.dot(nu)
         u, v, w, p, q, r = nu
-        return [q * h2 - r * h1, r * h0 - p * h2, p * h1 - q * h0,
-                (v * h2 - w * h1) + (q * h5 - r * h4),
-                (w * h0 - u * h2) + (r * h3 - p * h5),
-                (u * h1 - v * h0) + (p * h4 - q * h3)]
+        return [
+            q * h2 - r * h1,
+            r * h0 - p * h2,
+            p * h1 - q * h0,
+            (v * h2 - w * h1) + (q * h5 - r * h4),
+            (w * h0 - u * h2) + (r * h3 - p * h5),
+            (u * h1 - v * h0) + (p * h4 - q * h3),
+        ]
 
     def restoring(self, euler: np.ndarray) -> np.ndarray:
         """Nominal g(eta) (W = m g, B = rho g V at r_g, r_b)."""
@@ -419,8 +427,14 @@ class AuvAllocator:
         """C nu + D nu + g(eta), without g's roll/pitch moments unless ``full_restoring``."""
         if full_restoring:
             return [c + gi for c, gi in zip(motion, g, strict=True)]
-        return [motion[0] + g[0], motion[1] + g[1], motion[2] + g[2],
-                motion[3] + 0.0, motion[4] + 0.0, motion[5] + g[5]]
+        return [
+            motion[0] + g[0],
+            motion[1] + g[1],
+            motion[2] + g[2],
+            motion[3] + 0.0,
+            motion[4] + 0.0,
+            motion[5] + g[5],
+        ]
 
     def allocate(
         self, state: VehicleState, accel: np.ndarray, yaw: float, dt: float
@@ -436,22 +450,36 @@ class AuvAllocator:
         wv = _cross3(w[0], w[1], w[2], v_b[0], v_b[1], v_b[2])
         err = (-phi, -theta, _wrap(yaw - psi))
         kp, kd = self._kp, self._kd
-        nu_dot = [a_b[0] - wv[0], a_b[1] - wv[1], a_b[2] - wv[2],
-                  kp[0] * err[0] - kd[0] * w[0], kp[1] * err[1] - kd[1] * w[1],
-                  kp[2] * err[2] - kd[2] * w[2]]
+        nu_dot = [
+            a_b[0] - wv[0],
+            a_b[1] - wv[1],
+            a_b[2] - wv[2],
+            kp[0] * err[0] - kd[0] * w[0],
+            kp[1] * err[1] - kd[1] * w[1],
+            kp[2] * err[2] - kd[2] * w[2],
+        ]
         tau = self._mass_sp.dot(nu_dot)
         motion = self._motion_terms(nu)
         g = self._restoring(phi, theta)
         if gn.compensate:
-            tau = [t + b for t, b in zip(tau, self._bias(motion, g, gn.cancel_righting),
-                                         strict=True)]
-        tau = [-lim if t < -lim else lim if t > lim else t
-               for t, lim in zip(tau, self._tau_lim, strict=True)]
+            tau = [
+                t + b for t, b in zip(tau, self._bias(motion, g, gn.cancel_righting), strict=True)
+            ]
+        tau = [
+            -lim if t < -lim else lim if t > lim else t
+            for t, lim in zip(tau, self._tau_lim, strict=True)
+        ]
         return np.array(tau), np.array(self._accel(rot, v_b, wv, motion, g, tau))
 
-    def _accel(self, rot: Rows3, v_b: Sequence[float], wv: Sequence[float],
-               motion: Sequence[float], g: Sequence[float],
-               tau: Sequence[float]) -> tuple[float, float, float]:
+    def _accel(
+        self,
+        rot: Rows3,
+        v_b: Sequence[float],
+        wv: Sequence[float],
+        motion: Sequence[float],
+        g: Sequence[float],
+        tau: Sequence[float],
+    ) -> tuple[float, float, float]:
         """NED acceleration ``R1 (nu1' + omega x nu1)`` with ``nu' = M^-1 (tau - C nu - D nu - g)``
         (eq. (9) on nominal parameters); ``wv`` = omega x nu1, ``motion`` = C nu + D nu."""
         bias = self._bias(motion, g, True)

@@ -35,8 +35,10 @@ class PIDLaw:
             raise ValueError(f"PIDLaw.integrate: 'position' or 'velocity', got {integrate!r}")
         self.integrate = integrate
         if min(kp, kd, ki, i_limit) <= 0.0 or k_aw < 0.0:
-            raise ValueError(f"PIDLaw: gains must be > 0 (k_aw >= 0), got kp={kp} kd={kd} "
-                             f"ki={ki} i_limit={i_limit} k_aw={k_aw}")
+            raise ValueError(
+                f"PIDLaw: gains must be > 0 (k_aw >= 0), got kp={kp} kd={kd} "
+                f"ki={ki} i_limit={i_limit} k_aw={k_aw}"
+            )
         self.kp = kp
         self.kd = kd
         self.ki = ki
@@ -60,8 +62,12 @@ class PIDLaw:
         lim = self.i_limit / self.ki
         self.integral = np.clip(self.integral, -lim, lim)
         self._dt = dt
-        self._desired = (np.asarray(ref.acceleration, float) + self.kp * e_p + self.kd * e_v
-                         + self.ki * self.integral)
+        self._desired = (
+            np.asarray(ref.acceleration, float)
+            + self.kp * e_p
+            + self.kd * e_v
+            + self.ki * self.integral
+        )
         return self._desired
 
     def applied(self, accel: np.ndarray) -> None:

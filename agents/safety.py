@@ -97,8 +97,12 @@ def peer(position: Vec, velocity: Vec, age: float, radius: float, yields: bool =
     velocity: lock-step shares tick k - 1, so a neighbour is always one tick behind)."""
     vx, vy, vz = float(velocity[0]), float(velocity[1]), float(velocity[2])
     a = age if age > 0.0 else 0.0
-    return Peer((float(position[0]) + a * vx, float(position[1]) + a * vy,
-                 float(position[2]) + a * vz), (vx, vy, vz), radius, yields)
+    return Peer(
+        (float(position[0]) + a * vx, float(position[1]) + a * vy, float(position[2]) + a * vz),
+        (vx, vy, vz),
+        radius,
+        yields,
+    )
 
 
 @dataclass
@@ -155,8 +159,9 @@ class SafetyFilter:
         margin = self.radius + other.radius + self.lag * (closing if closing > 0.0 else 0.0)
         return d - margin, nx, ny, nz
 
-    def may_bind(self, p: Vec, v: Vec, q: Vec, w: Vec, age: float, other_radius: float,
-                 max_speed: float) -> bool:
+    def may_bind(
+        self, p: Vec, v: Vec, q: Vec, w: Vec, age: float, other_radius: float, max_speed: float
+    ) -> bool:
         """Whether the pair barrier with a neighbour at ``q`` moving at ``w`` (shared ``age``
         s ago) can bind for a reference no faster than ``max_speed`` (a cheap bound, so far
         neighbours of a large fleet cost no :class:`Peer`): it binds only where
@@ -165,14 +170,26 @@ class SafetyFilter:
         dx, dy, dz = p[0] - q[0], p[1] - q[1], p[2] - q[2]
         sv = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         sw = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        reach = (self.radius + other_radius + self.lag * (sv + sw) + max(age, 0.0) * sw
-                 + (2.0 * max_speed + sw) / self.gamma)
+        reach = (
+            self.radius
+            + other_radius
+            + self.lag * (sv + sw)
+            + max(age, 0.0) * sw
+            + (2.0 * max_speed + sw) / self.gamma
+        )
         d2 = dx * dx + dy * dy + dz * dz
         return not d2 > reach * reach  # (a NaN state: let the filter skip it, counted there)
 
-    def filter(self, p: Vec, v: Vec, v_ref: Vec, p_d: Vec | None,
-               obstacles: Sequence[Sequence[float]], max_speed: float,
-               peers: Sequence[Peer] = ()) -> Filtered:
+    def filter(
+        self,
+        p: Vec,
+        v: Vec,
+        v_ref: Vec,
+        p_d: Vec | None,
+        obstacles: Sequence[Sequence[float]],
+        max_speed: float,
+        peers: Sequence[Peer] = (),
+    ) -> Filtered:
         """The safe velocity nearest ``v_ref`` for a vehicle at ``p`` moving at ``v`` towards
         the desired point ``p_d`` (None: none), among ``obstacles`` and the neighbours
         ``peers``, and what it took."""
@@ -237,13 +254,29 @@ class SafetyFilter:
         if not ok:  # inside several margins that pull apart: leave along their normals
             out = _escape(cons, max_speed)
         active = (abs(out[0] - vx) + abs(out[1] - vy) + abs(out[2] - vz)) > 1e-12
-        return Filtered(out, active=active, held=held and active, infeasible=not ok,
-                        held_obstacle=held_i if held and active else -1, min_h=min_h,
-                        pair_active=pair_active and active, min_pair_h=min_pair_h)
+        return Filtered(
+            out,
+            active=active,
+            held=held and active,
+            infeasible=not ok,
+            held_obstacle=held_i if held and active else -1,
+            min_h=min_h,
+            pair_active=pair_active and active,
+            min_pair_h=min_pair_h,
+        )
 
 
-def _tangent(tx: float, ty: float, nx: float, ny: float, deficit: float, vx: float, vy: float,
-             p: Vec, p_d: Vec | None) -> tuple[float, float]:
+def _tangent(
+    tx: float,
+    ty: float,
+    nx: float,
+    ny: float,
+    deficit: float,
+    vx: float,
+    vy: float,
+    p: Vec,
+    p_d: Vec | None,
+) -> tuple[float, float]:
     """(tx, ty) plus ``deficit`` along the horizontal tangent of normal n, on the side the
     reference (vx, vy), else the goal, leans to (else a fixed side): the blocked approach
     turned into going round. A horizontal face (a cap, a pole, a pair one above the other):
@@ -260,8 +293,9 @@ def _tangent(tx: float, ty: float, nx: float, ny: float, deficit: float, vx: flo
     return tx + s * deficit * hx, ty + s * deficit * hy
 
 
-def _escape(cons: Sequence[tuple[float, float, float, float]],
-            max_speed: float) -> tuple[float, float, float]:
+def _escape(
+    cons: Sequence[tuple[float, float, float, float]], max_speed: float
+) -> tuple[float, float, float]:
     """Where no velocity meets every constraint: the constraints' normals weighted by how
     fast each asks to leave, at most ``max_speed``."""
     x = y = z = 0.0
@@ -273,8 +307,9 @@ def _escape(cons: Sequence[tuple[float, float, float, float]],
     return x * f, y * f, z * f
 
 
-def project(v0: Vec, cons: Sequence[tuple[float, float, float, float]]
-            ) -> tuple[tuple[float, float, float], bool]:
+def project(
+    v0: Vec, cons: Sequence[tuple[float, float, float, float]]
+) -> tuple[tuple[float, float, float], bool]:
     """The QP  min |v - v0|^2  s.t.  n_i . v >= b_i  (rows (nx, ny, nz, b), unit n), and
     whether v meets every constraint (False: infeasible; the least-violating iterate).
 
@@ -314,8 +349,9 @@ def _feasible(v: tuple[float, float, float], cons: Sequence[tuple[float, ...]]) 
     return all(c[0] * v[0] + c[1] * v[1] + c[2] * v[2] >= c[3] - tol for c in cons)
 
 
-def _active_set(x: float, y: float, z: float, cons: Sequence[tuple[float, float, float, float]]
-                ) -> tuple[float, float, float] | None:
+def _active_set(
+    x: float, y: float, z: float, cons: Sequence[tuple[float, float, float, float]]
+) -> tuple[float, float, float] | None:
     """Exact QP by enumerating active sets of 1-3 constraints (3-D: at most 3 independent)."""
     for size in (1, 2, 3):
         for subset in combinations(cons, size):
@@ -325,9 +361,9 @@ def _active_set(x: float, y: float, z: float, cons: Sequence[tuple[float, float,
     return None
 
 
-def _equality_projection(x: float, y: float, z: float,
-                         subset: Sequence[tuple[float, float, float, float]]
-                         ) -> tuple[float, float, float] | None:
+def _equality_projection(
+    x: float, y: float, z: float, subset: Sequence[tuple[float, float, float, float]]
+) -> tuple[float, float, float] | None:
     """v = v0 + sum lam_j n_j with n_j . v = b_j on the subset, if every lam_j >= 0 (KKT)."""
     k = len(subset)
     g = [[a[0] * c[0] + a[1] * c[1] + a[2] * c[2] for c in subset] for a in subset]
@@ -351,9 +387,11 @@ def _solve(g: list[list[float]], r: list[float], k: int) -> list[float] | None:
         return [(r[0] * g[1][1] - g[0][1] * r[1]) / det, (g[0][0] * r[1] - r[0] * g[1][0]) / det]
 
     def det3(m: list[list[float]]) -> float:
-        return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-                + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+        return (
+            m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+        )
 
     det = det3(g)
     if abs(det) < 1e-9:
@@ -367,8 +405,13 @@ def _solve(g: list[list[float]], r: list[float], k: int) -> list[float] | None:
     return out
 
 
-def _hildreth(x: float, y: float, z: float, cons: Sequence[tuple[float, float, float, float]],
-              sweeps: int = 500) -> tuple[tuple[float, float, float], bool]:
+def _hildreth(
+    x: float,
+    y: float,
+    z: float,
+    cons: Sequence[tuple[float, float, float, float]],
+    sweeps: int = 500,
+) -> tuple[tuple[float, float, float], bool]:
     """Hildreth's dual coordinate ascent for the QP (unit normals)."""
     lam = [0.0] * len(cons)
     vx, vy, vz = x, y, z

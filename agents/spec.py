@@ -56,8 +56,9 @@ class FlockingGains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 class PathSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A polyline in the horizontal plane, flown at ``speed`` after ``start_time``."""
 
-    waypoints: Annotated[tuple[tuple[Meters, Meters], ...],
-                         msgspec.Meta(min_length=1, max_length=MAX_WAYPOINTS)]
+    waypoints: Annotated[
+        tuple[tuple[Meters, Meters], ...], msgspec.Meta(min_length=1, max_length=MAX_WAYPOINTS)
+    ]
     speed: PositiveSpeed = 0.5
     start_time: Seconds = 0.0
 

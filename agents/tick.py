@@ -107,24 +107,34 @@ class TickParams:
     @classmethod
     def from_spec(cls, spec: AgentSpec) -> TickParams:
         leaders = tuple(spec.leaders)
-        weights = tuple(float(x) for x in (
-            spec.weights or ((1.0 / len(leaders),) * len(leaders) if leaders else ())))
+        weights = tuple(
+            float(x)
+            for x in (spec.weights or ((1.0 / len(leaders),) * len(leaders) if leaders else ()))
+        )
         return cls(
-            id=spec.id, dt=spec.dt, cruise_z=spec.cruise_z,
+            id=spec.id,
+            dt=spec.dt,
+            cruise_z=spec.cruise_z,
             offset=(float(spec.offset[0]), float(spec.offset[1]), float(spec.offset[2])),
-            leaders=leaders, weights=weights, backup_leader=spec.backup_leader,
-            gains=spec.flocking, path=Path(spec.path) if spec.path is not None else None,
+            leaders=leaders,
+            weights=weights,
+            backup_leader=spec.backup_leader,
+            gains=spec.flocking,
+            path=Path(spec.path) if spec.path is not None else None,
             external=bool(spec.external and spec.role == "leader"),
-            safety=(SafetyFilter(*margin_for(spec.model)) if spec.flocking.safety == "cbf"
-                    else None),
-            peers=_peer_table(spec))
+            safety=(
+                SafetyFilter(*margin_for(spec.model)) if spec.flocking.safety == "cbf" else None
+            ),
+            peers=_peer_table(spec),
+        )
 
 
 def _peer_table(spec: AgentSpec) -> dict[str, tuple[float, bool]]:
     models = dict(zip(spec.neighbours, spec.neighbour_models, strict=False))
-    return {n: (margin_for(models.get(n, ""))[0],
-                not (spec.role == "follower" and n in spec.leaders))
-            for n in spec.neighbours}
+    return {
+        n: (margin_for(models.get(n, ""))[0], not (spec.role == "follower" and n in spec.leaders))
+        for n in spec.neighbours
+    }
 
 
 @dataclass(slots=True)
@@ -150,8 +160,7 @@ class TickState:
 
     def tracking_ms(self) -> tuple[float, ...]:
         """Mean squared distance to the own desired point per whole second of sim time."""
-        return tuple(s / n if n else 0.0 for s, n in zip(self.track_sq, self.track_n,
-                                                          strict=True))
+        return tuple(s / n if n else 0.0 for s, n in zip(self.track_sq, self.track_n, strict=True))
 
 
 @dataclass(slots=True)
@@ -167,8 +176,9 @@ class TickDiagnostics:
     leaders_lost: tuple[tuple[str, bool], ...] = ()
 
 
-def desired(st: TickState, params: TickParams, t: float, nbrs: Mapping[str, SharedState],
-            now: float = 0.0) -> tuple[Vec, Vec, tuple[tuple[str, bool], ...]]:
+def desired(
+    st: TickState, params: TickParams, t: float, nbrs: Mapping[str, SharedState], now: float = 0.0
+) -> tuple[Vec, Vec, tuple[tuple[str, bool], ...]]:
     """(p_d, v_d, leaders newly lost): the desired point and its velocity (NED) from the path,
     the external command or the leaders' shared states; p_d is NaN when there is nothing to
     follow (hold station).
@@ -203,8 +213,11 @@ def desired(st: TickState, params: TickParams, t: float, nbrs: Mapping[str, Shar
         if backup and backup in nbrs:
             m = nbrs[backup]
             p = m.position
-            return ((p[0] + off[0], p[1] + off[1], params.cruise_z + off[2]),
-                    (m.velocity[0], m.velocity[1], 0.0), events)
+            return (
+                (p[0] + off[0], p[1] + off[1], params.cruise_z + off[2]),
+                (m.velocity[0], m.velocity[1], 0.0),
+                events,
+            )
         return (math.nan,) * 3, _ZERO3, events  # hold station
     if len(live) == len(leaders):
         lp = [nbrs[lid].position for lid in leaders]
@@ -231,8 +244,9 @@ def desired(st: TickState, params: TickParams, t: float, nbrs: Mapping[str, Shar
     return p_da.tolist(), v_da.tolist(), events
 
 
-def reference(st: TickState, params: TickParams, inputs: TickInputs
-              ) -> tuple[Reference, TickDiagnostics]:
+def reference(
+    st: TickState, params: TickParams, inputs: TickInputs
+) -> tuple[Reference, TickDiagnostics]:
     """The flocking law (eq. 49) as a velocity reference around the desired point, through
     the safety filter: the cascade's :class:`Reference` and what it took."""
     state = inputs.state
@@ -256,10 +270,15 @@ def reference(st: TickState, params: TickParams, inputs: TickInputs
     if len(p_j) <= flocking.ROWS_MAX and len(rows) <= flocking.ROWS_MAX:
         u_r = flocking.total_rows(g, p, v, p_d, p_j, v_j, rows)
     else:  # many rows: the vectorised law
-        u_r = flocking.total(g, np.asarray(p, float), np.asarray(v, float),
-                             np.asarray(p_d, float), np.array(p_j, float).reshape(-1, 3),
-                             np.array(v_j, float).reshape(-1, 3),
-                             inputs.obstacles.array).tolist()
+        u_r = flocking.total(
+            g,
+            np.asarray(p, float),
+            np.asarray(v, float),
+            np.asarray(p_d, float),
+            np.array(p_j, float).reshape(-1, 3),
+            np.array(v_j, float).reshape(-1, 3),
+            inputs.obstacles.array,
+        ).tolist()
     v_ref: Vec = flocking.velocity_reference_rows(g, v_d, u_r)
     safe: Filtered | None = None
     if params.safety is not None and (rows or inputs.neighbours):
@@ -271,8 +290,14 @@ def reference(st: TickState, params: TickParams, inputs: TickInputs
     return ref, TickDiagnostics(reference=ref, desired=st.p_d, safety=safe, leaders_lost=lost)
 
 
-def _peers(params: TickParams, safety: SafetyFilter, t: float, p: Vec, v: Vec,
-           nbrs: Mapping[str, SharedState]) -> list[Peer]:
+def _peers(
+    params: TickParams,
+    safety: SafetyFilter,
+    t: float,
+    p: Vec,
+    v: Vec,
+    nbrs: Mapping[str, SharedState],
+) -> list[Peer]:
     """The neighbours near enough for the pair barrier to bind (agents/safety.py)."""
     max_speed = params.gains.max_speed
     out = []
@@ -300,8 +325,9 @@ def _track(st: TickState, t: float, p: Vec) -> None:
     st.track_n[sec] += 1
 
 
-def tick(st: TickState, inputs: TickInputs, params: TickParams
-         ) -> tuple[tuple[float, ...], TickDiagnostics]:
+def tick(
+    st: TickState, inputs: TickInputs, params: TickParams
+) -> tuple[tuple[float, ...], TickDiagnostics]:
     """One control tick: (the model's input u, what the tick did). ``st`` is updated."""
     state = inputs.state
     if not st.initialised:

@@ -84,7 +84,10 @@ def flocking_inputs(n: int, n_obs: int, seed: int = 0) -> tuple[Any, ...]:
 def vehicle_state(kind: str, seed: int = 0, k: int = 100) -> VehicleState:
     rng = np.random.default_rng(seed)
     return VehicleState(
-        k=k, t=k * DT, id="v", kind=kind,  # type: ignore[arg-type]
+        k=k,
+        t=k * DT,
+        id="v",
+        kind=kind,  # type: ignore[arg-type]
         position=tuple((rng.normal(size=3) * 3.0).tolist()),
         velocity=tuple((rng.normal(size=3) * 0.5).tolist()),
         euler=tuple((rng.normal(size=3) * 0.1).tolist()),
@@ -115,8 +118,10 @@ def l1_law_case() -> Callable[[], object]:
     law = L1Law(l1_params())
     rng = np.random.default_rng(2)
     states = [vehicle_state("uav", seed=i) for i in range(50)]
-    refs = [Reference(position=np.asarray(s.position) + rng.normal(size=3),
-                      velocity=rng.normal(size=3)) for s in states]
+    refs = [
+        Reference(position=np.asarray(s.position) + rng.normal(size=3), velocity=rng.normal(size=3))
+        for s in states
+    ]
     law.reset(states[0])
     i = 0
 
@@ -163,8 +168,9 @@ class FakeNode:
         return None
 
 
-def _containment_ticks(vid: str, ticks: int) -> tuple[Any, list[tuple[list[SharedState],
-                                                                          VehicleState]]]:
+def _containment_ticks(
+    vid: str, ticks: int
+) -> tuple[Any, list[tuple[list[SharedState], VehicleState]]]:
     """The containment spec of ``vid`` and ``ticks`` ticks of inputs: the neighbours' shared
     states of tick k - 1 and the own state of tick k, drifting along x as the run does."""
     sc = load("containment")
@@ -174,17 +180,28 @@ def _containment_ticks(vid: str, ticks: int) -> tuple[Any, list[tuple[list[Share
     me = starts[vid]
     out = []
     for k in range(ticks):
-        shared = [SharedState(k=k, t=k * DT, id=nid,
-                              position=tuple(map(float, starts[nid] + [0.005 * k, 0.0, 0.0]
-                                                 + 0.01 * rng.normal(size=3))),
-                              velocity=(0.5, 0.0, 0.0))
-                  for nid in spec.neighbours]
-        state = VehicleState(k=k + 1, t=(k + 1) * DT, id=vid, kind=spec.kind,
-                             position=tuple(map(float, me + [0.005 * k, 0.0, 0.0]
-                                                + 0.01 * rng.normal(size=3))),
-                             velocity=tuple(map(float, 0.1 * rng.normal(size=3))),
-                             euler=tuple(map(float, 0.05 * rng.normal(size=3))),
-                             omega=tuple(map(float, 0.05 * rng.normal(size=3))))
+        shared = [
+            SharedState(
+                k=k,
+                t=k * DT,
+                id=nid,
+                position=tuple(
+                    map(float, starts[nid] + [0.005 * k, 0.0, 0.0] + 0.01 * rng.normal(size=3))
+                ),
+                velocity=(0.5, 0.0, 0.0),
+            )
+            for nid in spec.neighbours
+        ]
+        state = VehicleState(
+            k=k + 1,
+            t=(k + 1) * DT,
+            id=vid,
+            kind=spec.kind,
+            position=tuple(map(float, me + [0.005 * k, 0.0, 0.0] + 0.01 * rng.normal(size=3))),
+            velocity=tuple(map(float, 0.1 * rng.normal(size=3))),
+            euler=tuple(map(float, 0.05 * rng.normal(size=3))),
+            omega=tuple(map(float, 0.05 * rng.normal(size=3))),
+        )
         out.append((shared, state))
     return spec, out
 
@@ -252,8 +269,7 @@ def _window(fn: Callable[[], object], min_time: float) -> float:
             return dt / n * 1e6
 
 
-def best(fns: list[Callable[[], object]], rounds: int = 5, min_time: float = 0.1
-         ) -> list[float]:
+def best(fns: list[Callable[[], object]], rounds: int = 5, min_time: float = 0.1) -> list[float]:
     """Microseconds per call of each of ``fns``: best of ``rounds`` alternating windows."""
     for fn in fns:
         fn()
@@ -272,19 +288,33 @@ def cases() -> list[tuple[str, list[Callable[[], object]]]]:
         pt, vt, dt = (tuple(x.tolist()) for x in (p_s, v_s, p_d))
         pj, vj = [tuple(r) for r in p_j.tolist()], [tuple(r) for r in v_j.tolist()]
         rows = obs.tolist()
-        out.append((f"flocking.total_rows n={n} obstacles={n_obs}",
-                    [lambda g=g, a=(pt, vt, dt, pj, vj, rows): flocking.total_rows(g, *a)]))
-    for law, model in (("pd", "quadrotor"), ("pd", "mares"), ("l1", "quadrotor"),
-                       ("l1", "mares"), ("pd", "point")):
+        out.append(
+            (
+                f"flocking.total_rows n={n} obstacles={n_obs}",
+                [lambda g=g, a=(pt, vt, dt, pj, vj, rows): flocking.total_rows(g, *a)],
+            )
+        )
+    for law, model in (
+        ("pd", "quadrotor"),
+        ("pd", "mares"),
+        ("l1", "quadrotor"),
+        ("l1", "mares"),
+        ("pd", "point"),
+    ):
         c, kind = cascade(law, model)
         st = vehicle_state(kind)
-        ref = Reference(position=np.asarray(st.position) + 1.0,
-                        velocity=np.array([0.3, -0.2, 0.1]), yaw=0.3)
+        ref = Reference(
+            position=np.asarray(st.position) + 1.0, velocity=np.array([0.3, -0.2, 0.1]), yaw=0.3
+        )
         c.reset(st)
         for _ in range(20):  # fill the delay line (L1: the realised-input path runs)
             c.command(st, ref, DT)
-        out.append((f"Cascade.command {law.upper()}+{model}",
-                    [lambda c=c, s=st, r=ref: c.command(s, r, DT)]))
+        out.append(
+            (
+                f"Cascade.command {law.upper()}+{model}",
+                [lambda c=c, s=st, r=ref: c.command(s, r, DT)],
+            )
+        )
     out.append(("L1Law.accel (projection, no allocator)", [l1_law_case()]))
     for vid, what in (("uav1", "leader, quadrotor"), ("auv2", "follower, mares")):
         fns: list[Callable[[], object]] = [agent_case(vid)]
@@ -299,8 +329,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rounds", type=int, default=5, help="alternating windows per case")
     ap.add_argument("--window", type=float, default=0.1, help="seconds per window")
     ap.add_argument("-k", default="", help="only cases whose name contains this")
-    ap.add_argument("--no-rtf", action="store_true",
-                    help="skip the L1 / baseline containment runs (bench.l1_rtf)")
+    ap.add_argument(
+        "--no-rtf",
+        action="store_true",
+        help="skip the L1 / baseline containment runs (bench.l1_rtf)",
+    )
     ap.add_argument("--rtf-duration", type=float, default=20.0, help="sim seconds per run")
     ap.add_argument("--rtf-rounds", type=int, default=3, help="runs per law")
     args = ap.parse_args(argv)
@@ -322,11 +355,16 @@ def main(argv: list[str] | None = None) -> None:
     if all(v is not None for v in l1_rows.values()):
         worst = max(v for v in l1_rows.values() if v is not None)
         pd = {m: after.get(f"Cascade.command PD+{m}") for m in ("quadrotor", "mares")}
-        detail = ", ".join(f"{m} {v:.1f} us (PD {pd[m]:.1f})" if pd[m] else f"{m} {v:.1f} us"
-                           for m, v in l1_rows.items())
+        detail = ", ".join(
+            f"{m} {v:.1f} us (PD {pd[m]:.1f})" if pd[m] else f"{m} {v:.1f} us"
+            for m, v in l1_rows.items()
+        )
         ok = "PASS" if worst <= L1_TARGET_US else "MISS"
-        print(f"{ok:<4}  L1 step: Cascade.command with L1 {worst:.1f} us "
-              f"(target <= {L1_TARGET_US:g} us): {detail}", flush=True)
+        print(
+            f"{ok:<4}  L1 step: Cascade.command with L1 {worst:.1f} us "
+            f"(target <= {L1_TARGET_US:g} us): {detail}",
+            flush=True,
+        )
     if not args.no_rtf and not args.k:
         rtfs = l1_rtf.measure(args.rtf_duration, args.rtf_rounds)
         print(l1_rtf.verdict_line(rtfs, args.rtf_duration), flush=True)

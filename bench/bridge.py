@@ -27,12 +27,12 @@ import time
 import numpy as np
 
 CYCLONE_LOOPBACK = (
-    "<CycloneDDS><Domain id=\"any\"><General><Interfaces>"
-    "<NetworkInterface address=\"127.0.0.1\"/></Interfaces>"
+    '<CycloneDDS><Domain id="any"><General><Interfaces>'
+    '<NetworkInterface address="127.0.0.1"/></Interfaces>'
     "<AllowMulticast>false</AllowMulticast></General>"
     "<Discovery><ParticipantIndex>auto</ParticipantIndex>"
     "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>"
-    "<Peers><Peer address=\"localhost\"/></Peers></Discovery></Domain></CycloneDDS>"
+    '<Peers><Peer address="localhost"/></Peers></Discovery></Domain></CycloneDDS>'
 )
 DIRECT_TOPIC = "rt/bench/direct/odom"
 BRIDGE_TOPIC = "rt/zfleet/bench/v1/odom"
@@ -109,8 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n", type=int, default=3000, help="samples per path at --rate")
     ap.add_argument("--rate", type=float, default=200.0, help="Hz of the latency runs")
     ap.add_argument("--burst", type=int, default=20000, help="samples of the throughput runs")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="latency rounds, direct and bridge alternating")
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="latency rounds, direct and bridge alternating"
+    )
     args = ap.parse_args(argv)
     domain = 230
     os.environ["CYCLONEDDS_URI"] = CYCLONE_LOOPBACK
@@ -133,16 +134,34 @@ def main(argv: list[str] | None = None) -> int:
     dp = DomainParticipant(domain)
     rq = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(1000))
     sinks = {"direct": Sink(), "bridge": Sink()}
-    readers = [DataReader(dp, Topic(dp, topic, Odometry), rq,
-                          listener=Listener(on_data_available=sink.take))
-               for topic, sink in ((DIRECT_TOPIC, sinks["direct"]),
-                                   (BRIDGE_TOPIC, sinks["bridge"]))]
+    readers = [
+        DataReader(
+            dp, Topic(dp, topic, Odometry), rq, listener=Listener(on_data_available=sink.take)
+        )
+        for topic, sink in ((DIRECT_TOPIC, sinks["direct"]), (BRIDGE_TOPIC, sinks["bridge"]))
+    ]
     router, eps = open_router()
     node = Node(open_session("client", connect=eps), "bench-bridge")
     pub = node.publisher(FleetKeys("bench").state("v1"), topic_profile({}, "state"))
-    bridge = subprocess.Popen([sys.executable, "-m", "zfleet.launch.cli", "bridge", "dds",
-                               "--fleet", "bench", "--domain", str(domain), "--connect", eps[0]],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    bridge = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "zfleet.launch.cli",
+            "bridge",
+            "dds",
+            "--fleet",
+            "bench",
+            "--domain",
+            str(domain),
+            "--connect",
+            eps[0],
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
     def zenoh_source(n: int, rate: float) -> None:
         period = 1.0 / rate if rate > 0 else 0.0
@@ -152,12 +171,33 @@ def main(argv: list[str] | None = None) -> int:
                 nxt += period
                 while time.monotonic() < nxt:
                     time.sleep(max(0.0, nxt - time.monotonic()))
-            pub.put(VehicleState(k=i, t=time.monotonic(), id="v1", kind="uav",
-                                 position=(float(i), 0.0, 0.0), velocity=(0.0, 0.0, 0.0)))
+            pub.put(
+                VehicleState(
+                    k=i,
+                    t=time.monotonic(),
+                    id="v1",
+                    kind="uav",
+                    position=(float(i), 0.0, 0.0),
+                    velocity=(0.0, 0.0, 0.0),
+                )
+            )
 
     def dds_source(n: int, rate: float) -> None:
-        subprocess.run([sys.executable, "-c", DIRECT_WRITER, str(domain), str(n), str(rate),
-                        DIRECT_TOPIC, "2.0"], env=env, check=True, timeout=600)
+        subprocess.run(
+            [
+                sys.executable,
+                "-c",
+                DIRECT_WRITER,
+                str(domain),
+                str(n),
+                str(rate),
+                DIRECT_TOPIC,
+                "2.0",
+            ],
+            env=env,
+            check=True,
+            timeout=600,
+        )
 
     try:
         # warm-up: the bridge declares its writer on the first state; wait for the match
@@ -191,31 +231,52 @@ def main(argv: list[str] | None = None) -> int:
                 got = len(lat_round)
                 span = (recv[-1] - recv[0]) if got > 1 else float("nan")
                 prev = results.get(name, {"received": 0, "sent": 0})
-                r = {"received": prev["received"] + got, "sent": prev["sent"] + n,
-                     "p50_us": float(np.percentile(lat, 50)),
-                     "p99_us": float(np.percentile(lat, 99)),
-                     "rate_per_s": got / span if span > 0 else float("nan"),
-                     "wall_s": time.monotonic() - t0}
+                r = {
+                    "received": prev["received"] + got,
+                    "sent": prev["sent"] + n,
+                    "p50_us": float(np.percentile(lat, 50)),
+                    "p99_us": float(np.percentile(lat, 99)),
+                    "rate_per_s": got / span if span > 0 else float("nan"),
+                    "wall_s": time.monotonic() - t0,
+                }
                 results[name] = r
-                print(f"{label:8} {path:7} received {got}/{n}  one-way p50 {r['p50_us']:8.1f} us"
-                      f"  p99 {r['p99_us']:8.1f} us  {r['rate_per_s']:9.0f} samples/s"
-                      + ("  (pooled so far)" if label == "latency" else ""), flush=True)
+                print(
+                    f"{label:8} {path:7} received {got}/{n}  one-way p50 {r['p50_us']:8.1f} us"
+                    f"  p99 {r['p99_us']:8.1f} us  {r['rate_per_s']:9.0f} samples/s"
+                    + ("  (pooled so far)" if label == "latency" else ""),
+                    flush=True,
+                )
         # the bridge's own work per sample, in this process: VehicleState -> Odometry -> write
         from zfleet.launch import ros_types
         from zfleet.launch.bridge import latched_qos, odometry
 
         w = DataWriter(dp, Topic(dp, "rt/bench/inproc/odom", Odometry), latched_qos())
-        st = VehicleState(k=0, t=1.0, id="v1", kind="uav", position=(1.0, 2.0, 3.0),
-                          velocity=(0.1, 0.2, 0.3), euler=(0.01, 0.02, 0.3))
-        for what, fn in (("convert", lambda: odometry(st, ros_types)),
-                         ("convert+write", lambda: w.write(odometry(st, ros_types)))):
+        st = VehicleState(
+            k=0,
+            t=1.0,
+            id="v1",
+            kind="uav",
+            position=(1.0, 2.0, 3.0),
+            velocity=(0.1, 0.2, 0.3),
+            euler=(0.01, 0.02, 0.3),
+        )
+        for what, fn in (
+            ("convert", lambda: odometry(st, ros_types)),
+            ("convert+write", lambda: w.write(odometry(st, ros_types))),
+        ):
             best = min(_per_call(fn, 5000) for _ in range(5))
-            print(f"in-process {what:14} {best * 1e6:7.1f} us/sample = {1 / best:8.0f} "
-                  "samples/s (best of 5 x 5000)", flush=True)
+            print(
+                f"in-process {what:14} {best * 1e6:7.1f} us/sample = {1 / best:8.0f} "
+                "samples/s (best of 5 x 5000)",
+                flush=True,
+            )
         d, b = results["latency/direct"], results["latency/bridge"]
-        print(f"bridge adds {b['p50_us'] - d['p50_us']:.1f} us at p50, "
-              f"{b['p99_us'] - d['p99_us']:.1f} us at p99 ({args.rate:g} Hz); burst throughput "
-              f"bridge / direct = {results['burst/bridge']['rate_per_s'] / results['burst/direct']['rate_per_s']:.2f}")  # noqa: E501
+        burst = results["burst/bridge"]["rate_per_s"] / results["burst/direct"]["rate_per_s"]
+        print(
+            f"bridge adds {b['p50_us'] - d['p50_us']:.1f} us at p50, "
+            f"{b['p99_us'] - d['p99_us']:.1f} us at p99 ({args.rate:g} Hz); burst throughput "
+            f"bridge / direct = {burst:.2f}"
+        )
     finally:
         bridge.terminate()
         try:

@@ -47,14 +47,19 @@ def run(number: int = 20_000, repeat: int = 5) -> list[CodecResult]:
     codecs: list[tuple[str, Callable[[VehicleState], bytes], Callable[[bytes], object]]] = [
         ("msgspec.msgpack (wire)", mp_enc.encode, mp_dec.decode),
         ("msgspec.json", js_enc.encode, js_dec.decode),
-        ("json (stdlib)", lambda m: json.dumps(msgspec.structs.asdict(m)).encode(),
-         _json_decode),
+        ("json (stdlib)", lambda m: json.dumps(msgspec.structs.asdict(m)).encode(), _json_decode),
         ("pickle (protocol 5)", lambda m: pickle.dumps(m, protocol=5), pickle.loads),
     ]
     out = []
     for name, enc, dec in codecs:
         data = enc(msg)
         assert dec(data) == msg, name  # every codec must round-trip exactly
-        out.append(CodecResult(name, _best(lambda e=enc: e(msg), number, repeat),
-                               _best(lambda d=dec, b=data: d(b), number, repeat), len(data)))
+        out.append(
+            CodecResult(
+                name,
+                _best(lambda e=enc: e(msg), number, repeat),
+                _best(lambda d=dec, b=data: d(b), number, repeat),
+                len(data),
+            )
+        )
     return out

@@ -24,8 +24,9 @@ def rate(isolated: bool, n: int, outsider: bool) -> float:
     """Messages per second from the fleet publisher to the fleet subscriber (``outsider``: with
     a subscriber outside the fleet, a Python callback that keeps up as well as it can)."""
     seed = new_seed()
-    router, eps = open_router(overrides=router_overrides(seed, ["pub", "sub"]) if isolated
-                              else None)
+    router, eps = open_router(
+        overrides=router_overrides(seed, ["pub", "sub"]) if isolated else None
+    )
     pub = open_session("client", connect=eps, overrides={"id": fleet_zid(seed, "pub")})
     sub = open_session("client", connect=eps, overrides={"id": fleet_zid(seed, "sub")})
     outside = open_session("client", connect=eps)
@@ -65,8 +66,10 @@ def main(argv: list[str] | None = None) -> int:
             plain.append(rate(False, n, outsider))
             iso.append(rate(True, n, outsider))
         what = "with a reader outside the fleet" if outsider else "fleet only (the rules' cost)"
-        print(f"{n} BLOCK puts of 200 B, {what}, best of 3: plain {max(plain):,.0f} msg/s, "
-              f"isolated {max(iso):,.0f} msg/s, isolated / plain {max(iso) / max(plain):.2f}x")
+        print(
+            f"{n} BLOCK puts of 200 B, {what}, best of 3: plain {max(plain):,.0f} msg/s, "
+            f"isolated {max(iso):,.0f} msg/s, isolated / plain {max(iso) / max(plain):.2f}x"
+        )
     return 0
 
 

@@ -32,14 +32,28 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def run_once(law: str, duration: float, out: Path, scenario: str = "containment"
-             ) -> tuple[float, float]:
+def run_once(
+    law: str, duration: float, out: Path, scenario: str = "containment"
+) -> tuple[float, float]:
     """(real-time factor, CPU seconds) of one lock-step run of ``scenario`` with ``law``."""
-    cmd = [*zfleet_bin(), "run", scenario, "--controller", law, "--mode", "lockstep",
-           "--duration", str(duration), "--out", str(out), "--no-report"]
+    cmd = [
+        *zfleet_bin(),
+        "run",
+        scenario,
+        "--controller",
+        law,
+        "--mode",
+        "lockstep",
+        "--duration",
+        str(duration),
+        "--out",
+        str(out),
+        "--no-report",
+    ]
     cpu0 = _children_cpu()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
-                          timeout=max(180.0, 30.0 * duration))
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, cwd=ROOT, timeout=max(180.0, 30.0 * duration)
+    )
     cpu = _children_cpu() - cpu0
     metrics = out / "metrics.json"
     if proc.returncode != 0 or not metrics.exists():
@@ -51,35 +65,41 @@ def run_once(law: str, duration: float, out: Path, scenario: str = "containment"
     return float(rtf), cpu
 
 
-def measure(duration: float = 20.0, rounds: int = 3, log: object = print,
-            scenario: str = "containment") -> dict[str, list[float]]:
+def measure(
+    duration: float = 20.0, rounds: int = 3, log: object = print, scenario: str = "containment"
+) -> dict[str, list[float]]:
     """{law: [rtf per round]}, the laws alternating so that both see the same machine load."""
     rtfs: dict[str, list[float]] = {law: [] for law in LAWS}
     with tempfile.TemporaryDirectory(prefix="zfleet-l1rtf-") as tmp:
         for r in range(rounds):
-            for law in (LAWS if r % 2 == 0 else LAWS[::-1]):
+            for law in LAWS if r % 2 == 0 else LAWS[::-1]:
                 rtf, cpu = run_once(law, duration, Path(tmp) / f"{law}-{r}", scenario)
                 rtfs[law].append(rtf)
                 if callable(log):
-                    log(f"  {scenario} --controller {law:<8} round {r + 1}: rtf {rtf:.2f}x, "
-                        f"CPU {cpu:.1f} s")
+                    log(
+                        f"  {scenario} --controller {law:<8} round {r + 1}: rtf {rtf:.2f}x, "
+                        f"CPU {cpu:.1f} s"
+                    )
     return rtfs
 
 
-def measure_paired(duration: float = 20.0, pairs: int = 3, log: object = print,
-                   scenario: str = "containment") -> list[tuple[float, float]]:
+def measure_paired(
+    duration: float = 20.0, pairs: int = 3, log: object = print, scenario: str = "containment"
+) -> list[tuple[float, float]]:
     """[(baseline rtf, l1 rtf)] of ``pairs`` runs of the two laws side by side."""
     out: list[tuple[float, float]] = []
-    with tempfile.TemporaryDirectory(prefix="zfleet-l1rtf-") as tmp, \
-            ThreadPoolExecutor(2) as pool:
+    with tempfile.TemporaryDirectory(prefix="zfleet-l1rtf-") as tmp, ThreadPoolExecutor(2) as pool:
         for r in range(pairs):
-            futs = {law: pool.submit(run_once, law, duration, Path(tmp) / f"{law}-{r}", scenario)
-                    for law in LAWS}
+            futs = {
+                law: pool.submit(run_once, law, duration, Path(tmp) / f"{law}-{r}", scenario)
+                for law in LAWS
+            }
             (base, _), (l1, _) = futs["baseline"].result(), futs["l1"].result()
             out.append((base, l1))
             if callable(log):
-                log(f"  pair {r + 1}: rtf baseline {base:.2f}x, l1 {l1:.2f}x, "
-                    f"ratio {l1 / base:.2f}")
+                log(
+                    f"  pair {r + 1}: rtf baseline {base:.2f}x, l1 {l1:.2f}x, ratio {l1 / base:.2f}"
+                )
     return out
 
 
@@ -93,9 +113,11 @@ def summary(rtfs: dict[str, list[float]]) -> tuple[float, float, float]:
 def verdict_line(rtfs: dict[str, list[float]], duration: float) -> str:
     base, l1, ratio = summary(rtfs)
     ok = "PASS" if ratio >= TARGET else "MISS"
-    return (f"{ok:<4}  L1 / baseline containment real-time factor {ratio:.2f}x "
-            f"(target >= {TARGET}x): median rtf l1 {l1:.2f}x, baseline {base:.2f}x "
-            f"({len(rtfs['l1'])} lock-step runs of {duration:g} s each)")
+    return (
+        f"{ok:<4}  L1 / baseline containment real-time factor {ratio:.2f}x "
+        f"(target >= {TARGET}x): median rtf l1 {l1:.2f}x, baseline {base:.2f}x "
+        f"({len(rtfs['l1'])} lock-step runs of {duration:g} s each)"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -109,9 +131,11 @@ def main(argv: list[str] | None = None) -> None:
         pairs = measure_paired(args.duration, args.rounds, scenario=args.scenario)
         ratio = statistics.median(l1 / base for base, l1 in pairs)
         ok = "PASS" if ratio >= TARGET else "MISS"
-        print(f"{ok:<4}  L1 / baseline containment real-time factor {ratio:.2f}x "
-              f"(target >= {TARGET}x): median of {len(pairs)} side-by-side pairs, "
-              f"{args.duration:g} s each")
+        print(
+            f"{ok:<4}  L1 / baseline containment real-time factor {ratio:.2f}x "
+            f"(target >= {TARGET}x): median of {len(pairs)} side-by-side pairs, "
+            f"{args.duration:g} s each"
+        )
         return
     rtfs = measure(args.duration, args.rounds, scenario=args.scenario)
     print(verdict_line(rtfs, args.duration))

@@ -58,8 +58,9 @@ class MemoryRun:
         if not done:
             return []
         last = max(done)
-        return [s for s, t in zip(self.samples, self.sim_at, strict=True)
-                if t is not None and t < last]
+        return [
+            s for s, t in zip(self.samples, self.sim_at, strict=True) if t is not None and t < last
+        ]
 
     def growth_kb(self, name: str, skip: float = 0.25) -> tuple[int, int, float] | None:
         """(RSS KB after ``skip`` of the running samples, RSS KB at the last running sample,
@@ -73,8 +74,14 @@ class MemoryRun:
         return first, rows[-1][1], (t1 - ta) / max(t1 - t0, 1e-9)
 
 
-def measure(ticks: int, dt: float = 0.01, every: float = 1.0, out: Path | None = None,
-            timeout: float = 3600.0, extra: list[str] | None = None) -> MemoryRun:
+def measure(
+    ticks: int,
+    dt: float = 0.01,
+    every: float = 1.0,
+    out: Path | None = None,
+    timeout: float = 3600.0,
+    extra: list[str] | None = None,
+) -> MemoryRun:
     """Run the formation scenario for ``ticks`` lock-step ticks and sample the children's RSS.
     The processes are named as in pids.json (world, uav1, auv1, ...)."""
     own = out is None
@@ -82,9 +89,24 @@ def measure(ticks: int, dt: float = 0.01, every: float = 1.0, out: Path | None =
     out = Path(tmp.name) / "run" if tmp is not None else out
     assert out is not None
     run = MemoryRun(ticks)
-    cmd = [*ZFLEET, "run", "formation", "--mode", "lockstep", "--duration", f"{ticks * dt!r}",
-           "--set", f"clock.dt={dt!r}", "--set", f"clock.physics_dt={dt!r}", "--out", str(out),
-           "--no-report", *POINT, *(extra or [])]
+    cmd = [
+        *ZFLEET,
+        "run",
+        "formation",
+        "--mode",
+        "lockstep",
+        "--duration",
+        f"{ticks * dt!r}",
+        "--set",
+        f"clock.dt={dt!r}",
+        "--set",
+        f"clock.physics_dt={dt!r}",
+        "--out",
+        str(out),
+        "--no-report",
+        *POINT,
+        *(extra or []),
+    ]
     t0 = time.monotonic()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     sim: list[float] = []
@@ -125,22 +147,28 @@ def measure(ticks: int, dt: float = 0.01, every: float = 1.0, out: Path | None =
 
 def report(run: MemoryRun, rows: int = 12) -> str:
     names = sorted({n for _, r in run.samples for n in r}, key=lambda n: (n != "world", n))
-    lines = [f"lock-step formation (point models), {run.ticks} ticks, exit {run.code}, "
-             f"{run.wall_s:.0f} s wall, {run.metrics.get('ticks')} ticks recorded",
-             "RSS (MB) over time:",
-             "  wall s  " + "".join(f"{n:>9}" for n in names)]
+    lines = [
+        f"lock-step formation (point models), {run.ticks} ticks, exit {run.code}, "
+        f"{run.wall_s:.0f} s wall, {run.metrics.get('ticks')} ticks recorded",
+        "RSS (MB) over time:",
+        "  wall s  " + "".join(f"{n:>9}" for n in names),
+    ]
     step = max(1, len(run.samples) // rows)
     for t, r in run.samples[::step] + run.samples[-1:]:
         lines.append(f"  {t:6.0f}  " + "".join(f"{r.get(n, 0) / 1024:9.1f}" for n in names))
-    lines.append("growth in the tick loop, from a quarter of it to its last sample "
-                 "(B/tick: over the ticks in between, at a constant tick rate):")
+    lines.append(
+        "growth in the tick loop, from a quarter of it to its last sample "
+        "(B/tick: over the ticks in between, at a constant tick rate):"
+    )
     for n in names:
         g = run.growth_kb(n)
         if g is not None:
             a, b, share = g
             per_tick = (b - a) * 1024 / max(1.0, share * run.ticks)
-            lines.append(f"  {n:<8} {a / 1024:7.1f} -> {b / 1024:7.1f} MB  ({b - a:+d} KB, "
-                         f"{per_tick:+.1f} B/tick)")
+            lines.append(
+                f"  {n:<8} {a / 1024:7.1f} -> {b / 1024:7.1f} MB  ({b - a:+d} KB, "
+                f"{per_tick:+.1f} B/tick)"
+            )
     peak = max((r.get("world", 0) for _, r in run.samples), default=0)
     lines.append(f"world peak (writing the run at the end included): {peak / 1024:.1f} MB")
     return "\n".join(lines)

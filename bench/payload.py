@@ -42,5 +42,15 @@ def dds_type(octets: bool = False) -> Any:
 def dds_sample(cls: Any, k: int = 0) -> Any:
     """A DDS sample with the same values as :func:`sample_state`."""
     s = sample_state(k)
-    return cls(v=s.v, k=k, t=s.t, id=s.id, kind=s.kind, position=list(s.position),
-               velocity=list(s.velocity), euler=list(s.euler), omega=list(s.omega), x=list(s.x))
+    return cls(
+        v=s.v,
+        k=k,
+        t=s.t,
+        id=s.id,
+        kind=s.kind,
+        position=list(s.position),
+        velocity=list(s.velocity),
+        euler=list(s.euler),
+        omega=list(s.omega),
+        x=list(s.x),
+    )

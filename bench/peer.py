@@ -53,8 +53,7 @@ class Stdin:
 
     def wait(self, word: str, timeout: float | None = None) -> bool:
         with self._cond:
-            return self._cond.wait_for(lambda: word in self._seen or "quit" in self._seen,
-                                       timeout)
+            return self._cond.wait_for(lambda: word in self._seen or "quit" in self._seen, timeout)
 
     def has(self, word: str) -> bool:
         with self._cond:
@@ -83,15 +82,17 @@ class ZenohBackend:
         if cfg["topology"] == "router":
             self.session = open_session("client", connect=cfg["connect"])
         else:
-            self.session = open_session("peer", connect=cfg.get("connect", ()),
-                                        listen=cfg.get("listen", ()))
+            self.session = open_session(
+                "peer", connect=cfg.get("connect", ()), listen=cfg.get("listen", ())
+            )
         self.node = Node(self.session, "bench")
         self._raw: list[Any] = []
 
     def _raw_pub(self, key: str) -> Any:
         z = self.zenoh
-        pub = self.session.declare_publisher(key, congestion_control=z.CongestionControl.BLOCK,
-                                             reliability=z.Reliability.RELIABLE)
+        pub = self.session.declare_publisher(
+            key, congestion_control=z.CongestionControl.BLOCK, reliability=z.Reliability.RELIABLE
+        )
         self._raw.append(pub)
         return pub
 
@@ -125,11 +126,14 @@ class ZenohBackend:
             def on_typed(sample: Any) -> None:
                 dec(sample.payload.to_bytes())
                 cb()
+
             self._raw.append(self.session.declare_subscriber(key, on_typed))
         else:
+
             def on_sample(sample: Any) -> None:
                 sample.payload.to_bytes()
                 cb()
+
             self._raw.append(self.session.declare_subscriber(key, on_sample))
 
     def echoer(self, in_key: str, out_key: str) -> None:
@@ -144,12 +148,16 @@ class ZenohBackend:
 
             dec, enc = msgspec.msgpack.Decoder(VehicleState).decode, msgspec.msgpack.encode
             raw = self._raw_pub(out_key)
-            self._raw.append(self.session.declare_subscriber(
-                in_key, lambda s: raw.put(enc(dec(s.payload.to_bytes())))))
+            self._raw.append(
+                self.session.declare_subscriber(
+                    in_key, lambda s: raw.put(enc(dec(s.payload.to_bytes())))
+                )
+            )
         else:
             raw = self._raw_pub(out_key)
-            self._raw.append(self.session.declare_subscriber(
-                in_key, lambda s: raw.put(s.payload.to_bytes())))
+            self._raw.append(
+                self.session.declare_subscriber(in_key, lambda s: raw.put(s.payload.to_bytes()))
+            )
 
     def wait_matched(self, n: int, timeout: float) -> None:
         return None  # the parent waits a settle time instead
@@ -177,8 +185,11 @@ class DdsBackend:
 
         self.octets = octets
         self.cls = dds_type(octets)
-        self.qos = Qos(Policy.Reliability.Reliable(duration(seconds=10)),
-                       Policy.History.KeepAll, Policy.Durability.Volatile)
+        self.qos = Qos(
+            Policy.Reliability.Reliable(duration(seconds=10)),
+            Policy.History.KeepAll,
+            Policy.Durability.Volatile,
+        )
         self.dp = DomainParticipant(cfg["domain"])
         self._topics: dict[str, Any] = {}
         self.writers: list[Any] = []
@@ -218,6 +229,7 @@ class DdsBackend:
                 ws.wait(duration(milliseconds=100))
                 while batch := r.take(N=256):
                     on_batch(batch)
+
         t = threading.Thread(target=loop, daemon=True)
         t.start()
         self._threads.append(t)
@@ -233,10 +245,13 @@ class DdsBackend:
             def send(i: int) -> None:
                 b = enc(replace(base, k=i))
                 w.write(cls(n=len(b), data=b.ljust(OCTETS, b"\0")))
+
             return send
         base = dds_sample(cls)
-        fields = {f: getattr(base, f) for f in
-                  ("v", "t", "id", "kind", "position", "velocity", "euler", "omega", "x")}
+        fields = {
+            f: getattr(base, f)
+            for f in ("v", "t", "id", "kind", "position", "velocity", "euler", "omega", "x")
+        }
         return lambda i: w.write(cls(k=i, **fields))
 
     def subscribe(self, key: str, cb: Callable[[], None]) -> None:
@@ -247,12 +262,14 @@ class DdsBackend:
 
             def on_batch(batch: list[Any]) -> None:
                 for s in batch:
-                    dec(s.data[:s.n])
+                    dec(s.data[: s.n])
                     cb()
         else:
+
             def on_batch(batch: list[Any]) -> None:
                 for _ in batch:
                     cb()
+
         self._reader(key, on_batch)
 
     def echoer(self, in_key: str, out_key: str) -> None:
@@ -264,19 +281,22 @@ class DdsBackend:
 
             def on_batch(batch: list[Any]) -> None:
                 for s in batch:
-                    b = enc(dec(s.data[:s.n]))
+                    b = enc(dec(s.data[: s.n]))
                     w.write(cls(n=len(b), data=b.ljust(len(s.data), b"\0")))
         else:
+
             def on_batch(batch: list[Any]) -> None:
                 for s in batch:
                     w.write(s)
+
         self._reader(in_key, on_batch)
 
     def wait_matched(self, n: int, timeout: float) -> None:
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             if all(len(w.get_matched_subscriptions()) >= n for w in self.writers) and all(
-                    len(r.get_matched_publications()) >= 1 for r in self.readers):
+                len(r.get_matched_publications()) >= 1 for r in self.readers
+            ):
                 return
             time.sleep(0.01)
 

@@ -73,16 +73,29 @@ def physics_rows(sizes: tuple[int, ...] = (1, 10, 100, 1000)) -> list[list[str]]
             xs, us = x[:1], u[:1]
             k = min(n, 100)  # time k single-vehicle calls, scale to n
 
-            def single(m: VehicleModel = model, xs: np.ndarray = xs, us: np.ndarray = us,
-                       k: int = k, one_env: Environment = one_env) -> None:
+            def single(
+                m: VehicleModel = model,
+                xs: np.ndarray = xs,
+                us: np.ndarray = us,
+                k: int = k,
+                one_env: Environment = one_env,
+            ) -> None:
                 for _ in range(k):
                     integrate(m, xs, us, one_env, DT, H)
+
             one = _rate(single) * k * SUB
             jitted = _tick_rate(fast_model, x, u, env) if fast_model is not None else None
-            rows.append([model.kind, str(n), f"{one:,.0f}", f"{batched:,.0f}",
-                         f"{batched / one:.1f}x",
-                         f"{jitted:,.0f}" if jitted else "n/a",
-                         f"{jitted / batched:.1f}x" if jitted else "n/a"])
+            rows.append(
+                [
+                    model.kind,
+                    str(n),
+                    f"{one:,.0f}",
+                    f"{batched:,.0f}",
+                    f"{batched / one:.1f}x",
+                    f"{jitted:,.0f}" if jitted else "n/a",
+                    f"{jitted / batched:.1f}x" if jitted else "n/a",
+                ]
+            )
     return rows
 
 
@@ -106,6 +119,7 @@ def _plant_tick_us(no_jit: bool) -> tuple[float, bool]:
     def tick() -> None:
         plant.step(u, w, c, spec.dt, k[0])
         k[0] += 1
+
     return 1e6 / _rate(tick, 1.0), used
 
 
@@ -115,8 +129,9 @@ def world_tick_rows() -> list[list[str]]:
     if fast.jit_available():
         jit_us, used = _plant_tick_us(no_jit=False)
         name = "numba kernels" if used else "numba requested, numpy used"
-        rows.append([name, f"{jit_us:,.0f}", f"{DT * 1e6 / jit_us:.2f}x",
-                     f"{numpy_us / jit_us:.1f}x"])
+        rows.append(
+            [name, f"{jit_us:,.0f}", f"{DT * 1e6 / jit_us:.2f}x", f"{numpy_us / jit_us:.1f}x"]
+        )
     return rows
 
 
@@ -141,8 +156,14 @@ def startup_rows() -> list[list[str]]:
         env = {**os.environ, "ZFLEET_NO_JIT": no_jit}
         best = (float("inf"), float("inf"))
         for _ in range(2):
-            r = subprocess.run([sys.executable, "-c", STARTUP], capture_output=True, text=True,
-                               env=env, check=True, timeout=300)
+            r = subprocess.run(
+                [sys.executable, "-c", STARTUP],
+                capture_output=True,
+                text=True,
+                env=env,
+                check=True,
+                timeout=300,
+            )
             imp, plant = (float(v) for v in r.stdout.split())
             best = min(best, (imp, plant), key=sum)
         rows.append([name, f"{best[0] * 1e3:,.0f}", f"{best[1] * 1e3:,.0f}"])
@@ -151,29 +172,44 @@ def startup_rows() -> list[list[str]]:
 
 def _state(kind: str, k: int) -> VehicleState:
     z = -10.0 if kind == "uav" else 5.0
-    return VehicleState(k=k, t=k * 0.01, id="v", kind=kind, position=(0.1, 0.2, z),
-                        velocity=(0.3, 0.0, 0.0), euler=(0.01, 0.02, 0.0),
-                        omega=(0.0, 0.0, 0.0), x=tuple([0.0] * 12))
+    return VehicleState(
+        k=k,
+        t=k * 0.01,
+        id="v",
+        kind=kind,
+        position=(0.1, 0.2, z),
+        velocity=(0.3, 0.0, 0.0),
+        euler=(0.01, 0.02, 0.0),
+        omega=(0.0, 0.0, 0.0),
+        x=tuple([0.0] * 12),
+    )
 
 
 def controller_rows() -> list[list[str]]:
     rows = []
-    laws = {"baseline": lambda: PDLaw(1.0, 3.0), "pid": lambda: PIDLaw(1.0, 3.0),
-            "l1 (projection)": lambda: L1Law(L1Params(kp=1.0, kd=3.0)),
-            "l1 (piecewise)": lambda: L1Law(L1Params(kp=1.0, kd=3.0, adaptation="piecewise"))}
+    laws = {
+        "baseline": lambda: PDLaw(1.0, 3.0),
+        "pid": lambda: PIDLaw(1.0, 3.0),
+        "l1 (projection)": lambda: L1Law(L1Params(kp=1.0, kd=3.0)),
+        "l1 (piecewise)": lambda: L1Law(L1Params(kp=1.0, kd=3.0, adaptation="piecewise")),
+    }
     allocs = {"uav": QuadrotorAllocator, "auv": AuvAllocator}
     for kind, alloc in allocs.items():
         base = None
         for name, make in laws.items():
             ctrl = Cascade(make(), alloc())
-            ref = Reference(position=np.array([1.0, 0.0, -10.0 if kind == "uav" else 5.0]),
-                            velocity=np.array([0.5, 0.0, 0.0]))
+            ref = Reference(
+                position=np.array([1.0, 0.0, -10.0 if kind == "uav" else 5.0]),
+                velocity=np.array([0.5, 0.0, 0.0]),
+            )
             tick = [0]
 
-            def step(ctrl: Cascade = ctrl, ref: Reference = ref, kind: str = kind,
-                     tick: list[int] = tick) -> None:
+            def step(
+                ctrl: Cascade = ctrl, ref: Reference = ref, kind: str = kind, tick: list[int] = tick
+            ) -> None:
                 ctrl.command(_state(kind, tick[0]), ref, 0.01)
                 tick[0] += 1
+
             us = 1e6 / _rate(step)
             base = base or us
             rows.append([kind, name, f"{us:,.0f}", f"{us / base:.1f}x"])
@@ -181,19 +217,40 @@ def controller_rows() -> list[list[str]]:
 
 
 def table(head: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(head) + " |", "|" + "|".join(["---"] + ["---:"] * (len(head) - 1))
-            + "|", *("| " + " | ".join(r) + " |" for r in rows), ""]
+    return [
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(["---"] + ["---:"] * (len(head) - 1)) + "|",
+        *("| " + " | ".join(r) + " |" for r in rows),
+        "",
+    ]
 
 
 def main() -> list[str]:
-    out = ["## Physics (issues 3, 9): vehicle-steps per second over one 10 ms tick "
-           f"({SUB} RK4 sub-steps of {H * 1e3:g} ms)", ""]
-    out += table(["kind", "vehicles", "numpy one by one", "numpy batched", "batched / one",
-                  "numba batched", "numba / numpy"], physics_rows())
-    out += ["## One world tick of the paper's containment fleet (Plant.step, 9 vehicles: "
-            "4 quadrotors + 5 MARES, 10 ms / 2 ms)", ""]
-    out += table(["physics", "us per tick", "physics-only real-time factor", "speed-up"],
-                 world_tick_rows())
+    out = [
+        "## Physics (issues 3, 9): vehicle-steps per second over one 10 ms tick "
+        f"({SUB} RK4 sub-steps of {H * 1e3:g} ms)",
+        "",
+    ]
+    out += table(
+        [
+            "kind",
+            "vehicles",
+            "numpy one by one",
+            "numpy batched",
+            "batched / one",
+            "numba batched",
+            "numba / numpy",
+        ],
+        physics_rows(),
+    )
+    out += [
+        "## One world tick of the paper's containment fleet (Plant.step, 9 vehicles: "
+        "4 quadrotors + 5 MARES, 10 ms / 2 ms)",
+        "",
+    ]
+    out += table(
+        ["physics", "us per tick", "physics-only real-time factor", "speed-up"], world_tick_rows()
+    )
     out += ["## World start-up (fresh process, warm numba cache)", ""]
     out += table(["physics", "imports ms", "Plant() incl. kernel load ms"], startup_rows())
     out += ["## Controller cost per agent per tick (position law + outer loop)", ""]
@@ -205,6 +262,8 @@ if __name__ == "__main__":
     lines = main()
     print("\n".join(lines))
     path = ROOT / "docs" / "BENCH_PHYSICS.md"
-    path.write_text("# Physics and controller benchmarks\n\nCommand: `.venv/bin/python -m "
-                    "bench.physics` (also part of `make bench`).\n\n" + "\n".join(lines))
+    path.write_text(
+        "# Physics and controller benchmarks\n\nCommand: `.venv/bin/python -m "
+        "bench.physics` (also part of `make bench`).\n\n" + "\n".join(lines)
+    )
     print(f"wrote {path}")

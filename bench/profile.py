@@ -32,13 +32,36 @@ from zfleet.launch.scenario import load
 from .scenarios import ROOT, zfleet_bin
 
 FRAME = re.compile(r"^(?P<func>.+?) \((?P<file>[^:()]+)(?::(?P<line>\d+))?\)$")
-WAIT_FUNCS = {"wait", "wait_for", "get", "sleep", "select", "poll", "_wait_for_tstate_lock",
-              "acquire", "join", "readline", "_recv"}
+WAIT_FUNCS = {
+    "wait",
+    "wait_for",
+    "get",
+    "sleep",
+    "select",
+    "poll",
+    "_wait_for_tstate_lock",
+    "acquire",
+    "join",
+    "readline",
+    "_recv",
+}
 WAIT_FILES = ("threading.py", "queue.py", "selectors.py", "subprocess.py")
-PLANT_FILES = ("world/plant.py", "world/model.py", "world/quadrotor.py", "world/mares.py",
-               "world/actuators.py", "world/environment.py", "world/outputs.py")
-CONTROL_FILES = ("agents/control.py", "agents/l1.py", "agents/pid.py", "agents/outer_loops.py",
-                 "agents/l1_condition.py")
+PLANT_FILES = (
+    "world/plant.py",
+    "world/model.py",
+    "world/quadrotor.py",
+    "world/mares.py",
+    "world/actuators.py",
+    "world/environment.py",
+    "world/outputs.py",
+)
+CONTROL_FILES = (
+    "agents/control.py",
+    "agents/l1.py",
+    "agents/pid.py",
+    "agents/outer_loops.py",
+    "agents/l1_condition.py",
+)
 
 
 @dataclass
@@ -71,8 +94,9 @@ def _frames(stack: str) -> list[tuple[str, str]]:
 
 
 def _is_wait(func: str, file: str) -> bool:
-    return func in WAIT_FUNCS and (file.endswith(WAIT_FILES) or file.startswith("<")
-                                   or "zenoh" in file)
+    return func in WAIT_FUNCS and (
+        file.endswith(WAIT_FILES) or file.startswith("<") or "zenoh" in file
+    )
 
 
 def classify(kind: str, thread: str, frames: list[tuple[str, str]]) -> str:
@@ -85,25 +109,34 @@ def classify(kind: str, thread: str, frames: list[tuple[str, str]]) -> str:
     func, file = frames[-1]
     if thread != "MainThread" and func == "run" and file == "threading.py":
         return "idle: zenoh thread"
-    ours = [(fn, f) for fn, f in frames
-            if f.startswith(("world/", "agents/", "middleware/", "launch/"))]
+    ours = [
+        (fn, f) for fn, f in frames if f.startswith(("world/", "agents/", "middleware/", "launch/"))
+    ]
     deepest = ours[-1] if ours else ("", "")
     if _is_wait(func, file):
-        where = {"_wait_commands": "waiting: for agents' commands",
-                 "at_tick": "waiting: for neighbours' shared states",
-                 "run": "waiting: for the world's state" if kind == "agent" else "waiting",
-                 "_gather_final_diags": "waiting: end of run",
-                 "wait_for": "waiting: start-up / liveliness"}
+        where = {
+            "_wait_commands": "waiting: for agents' commands",
+            "at_tick": "waiting: for neighbours' shared states",
+            "run": "waiting: for the world's state" if kind == "agent" else "waiting",
+            "_gather_final_diags": "waiting: end of run",
+            "wait_for": "waiting: start-up / liveliness",
+        }
         for fn, _ in reversed(ours):
             if fn in where:
                 return where[fn]
         return "waiting: other" if thread == "MainThread" else "idle: background thread"
     dfunc, dfile = deepest
-    if dfile in ("middleware/dds/session.py", "launch/cli.py", "launch/scenario.py") or \
-            dfunc in ("__init__", "_declare_discovery", "close", "undeclare"):
+    if dfile in ("middleware/dds/session.py", "launch/cli.py", "launch/scenario.py") or dfunc in (
+        "__init__",
+        "_declare_discovery",
+        "close",
+        "undeclare",
+    ):
         return "start-up (sessions, declarations, scenario) / shutdown"
-    if dfile in ("middleware/dds/publisher.py", "middleware/dds/writer_history.py") and \
-            dfunc in ("put", "_send"):
+    if dfile in ("middleware/dds/publisher.py", "middleware/dds/writer_history.py") and dfunc in (
+        "put",
+        "_send",
+    ):
         return "publishing (msgspec encode + zenoh put)"
     if dfile == "middleware/dds/subscriber.py" and dfunc in ("_on_sample", "_decode_sample"):
         return "receiving (msgspec decode + zenoh sample)"
@@ -178,9 +211,13 @@ def pyspy() -> str | None:
     return str(exe) if exe.exists() else shutil.which("py-spy")
 
 
-def record(scenario: str, duration: float, rate: int, out: Path,
-           targets: tuple[str, ...] = ("world", "auv1", "uav1")
-           ) -> tuple[dict[str, Path], float | None]:
+def record(
+    scenario: str,
+    duration: float,
+    rate: int,
+    out: Path,
+    targets: tuple[str, ...] = ("world", "auv1", "uav1"),
+) -> tuple[dict[str, Path], float | None]:
     """Run ``zfleet run`` and attach one py-spy to each of ``targets`` (world, agent ids).
 
     Attaching to a few processes instead of ``--subprocesses`` on all eleven keeps the
@@ -190,8 +227,16 @@ def record(scenario: str, duration: float, rate: int, out: Path,
     if spy is None:
         raise RuntimeError("py-spy not installed (pip install py-spy, or .[bench])")
     run_dir = out / "run"
-    cmd = [*zfleet_bin(), "run", scenario, "--duration", str(duration), "--out", str(run_dir),
-           "--no-report"]
+    cmd = [
+        *zfleet_bin(),
+        "run",
+        scenario,
+        "--duration",
+        str(duration),
+        "--out",
+        str(run_dir),
+        "--no-report",
+    ]
     run = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     spies: list[subprocess.Popen[bytes]] = []
     raws: dict[str, Path] = {}
@@ -206,10 +251,27 @@ def record(scenario: str, duration: float, rate: int, out: Path,
             if name not in pids:
                 continue
             raws[name] = out / f"pyspy-{name}.txt"
-            spies.append(subprocess.Popen(
-                [spy, "record", "--pid", str(pids[name]), "--idle", "--threads", "--nonblocking",
-                 "--format", "raw", "--rate", str(rate), "-o", str(raws[name])],
-                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            spies.append(
+                subprocess.Popen(
+                    [
+                        spy,
+                        "record",
+                        "--pid",
+                        str(pids[name]),
+                        "--idle",
+                        "--threads",
+                        "--nonblocking",
+                        "--format",
+                        "raw",
+                        "--rate",
+                        str(rate),
+                        "-o",
+                        str(raws[name]),
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         run.wait(timeout=120 + 30 * duration)
     finally:
         if run.poll() is None:
@@ -229,8 +291,9 @@ def record(scenario: str, duration: float, rate: int, out: Path,
     return raws, rtf
 
 
-def profile(scenario: str = "containment", duration: float = 10.0, rate: int = 50,
-            keep: Path | None = None) -> tuple[Profile, float | None]:
+def profile(
+    scenario: str = "containment", duration: float = 10.0, rate: int = 50, keep: Path | None = None
+) -> tuple[Profile, float | None]:
     """Profile the world and two agents (a follower and a leader) of one lock-step run."""
     prof = Profile()
     with tempfile.TemporaryDirectory(prefix="zfleet-prof-") as tmp:
@@ -282,9 +345,13 @@ def _skeleton_pids(parent: int, targets: tuple[str, ...]) -> dict[str, int]:
     return out
 
 
-def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...],
-                        skeleton: bool = False, skip: float = 1.0
-                        ) -> dict[str, dict[str, float]]:
+def thread_cpu_per_tick(
+    scenario: str,
+    duration: float,
+    targets: tuple[str, ...],
+    skeleton: bool = False,
+    skip: float = 1.0,
+) -> dict[str, dict[str, float]]:
     """CPU milliseconds per tick, per thread kind, of ``targets`` (world, agent ids,
     ``launcher``: zfleet's router process) of one lock-step run (``zfleet run``, or with
     ``skeleton`` the raw-zenoh skeleton of ``bench.skeleton``): the growth of each thread's
@@ -294,12 +361,35 @@ def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...]
     count time a thread waits for a core."""
     tmp = Path(tempfile.mkdtemp(prefix="zfleet-threads-"))
     run_dir = tmp / "run"
-    cmd = ([sys.executable, "-m", "bench.skeleton", "--case", "skeleton", "--repeat", "1",
-            "--scenario", scenario, "--duration", str(duration)] if skeleton else
-           [*zfleet_bin(), "run", scenario, "--duration", str(duration), "--out", str(run_dir),
-            "--no-report"])
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    cmd = (
+        [
+            sys.executable,
+            "-m",
+            "bench.skeleton",
+            "--case",
+            "skeleton",
+            "--repeat",
+            "1",
+            "--scenario",
+            scenario,
+            "--duration",
+            str(duration),
+        ]
+        if skeleton
+        else [
+            *zfleet_bin(),
+            "run",
+            scenario,
+            "--duration",
+            str(duration),
+            "--out",
+            str(run_dir),
+            "--no-report",
+        ]
+    )
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     sim = [0.0]
     progress = re.compile(r"\.world: t=([\d.]+)/")
 
@@ -309,6 +399,7 @@ def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...]
             m = progress.search(line)
             if m:
                 sim[0] = float(m[1])
+
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
     snaps: list[tuple[float, dict[str, dict[str, float]]]] = []
@@ -322,8 +413,7 @@ def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...]
             elif (run_dir / "pids.json").exists():
                 time.sleep(0.1)
                 # the launcher hosts the router, as the skeleton's world process does
-                pids = {**json.loads((run_dir / "pids.json").read_text()),
-                        "launcher": proc.pid}
+                pids = {**json.loads((run_dir / "pids.json").read_text()), "launcher": proc.pid}
         while proc.poll() is None:
             t = sim[0]
             if skip <= t < duration - 0.2:
@@ -341,8 +431,7 @@ def thread_cpu_per_tick(scenario: str, duration: float, targets: tuple[str, ...]
         raise RuntimeError("the run ended before two snapshots of its running loop")
     (t0, a), (t1, b) = snaps[0], snaps[-1]
     ticks = (t1 - t0) / load(scenario).clock.dt
-    return {n: {k: (v - a[n].get(k, 0.0)) / ticks * 1e3 for k, v in b[n].items()}
-            for n in targets}
+    return {n: {k: (v - a[n].get(k, 0.0)) / ticks * 1e3 for k, v in b[n].items()} for n in targets}
 
 
 def render(prof: Profile, top: int = 8) -> list[str]:
@@ -351,10 +440,12 @@ def render(prof: Profile, top: int = 8) -> list[str]:
         if kind not in prof.samples:
             continue
         n = prof.processes.get(kind, 0)
-        lines.append(f"{kind} ({n} process{'es' if n != 1 else ''}), share of all samples"
-                     " / of busy samples (no waiting, no start-up):")
+        lines.append(
+            f"{kind} ({n} process{'es' if n != 1 else ''}), share of all samples"
+            " / of busy samples (no waiting, no start-up):"
+        )
         busy = dict(prof.share(kind, busy_only=True))
-        for cat, pct in prof.share(kind)[:top + 4]:
+        for cat, pct in prof.share(kind)[: top + 4]:
             b = busy.get(cat)
             lines.append(f"  {pct:5.1f}%  {'' if b is None else f'{b:5.1f}%'}  {cat}")
     return lines
@@ -367,14 +458,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=int, default=50)
     ap.add_argument("--keep", type=Path, help="also write py-spy's raw stacks to this folder")
     ap.add_argument("--parse", type=Path, help="only aggregate an existing raw file")
-    ap.add_argument("--threads", metavar="NAMES", help="instead: CPU ms per tick per thread "
-                    "kind of these processes (comma-separated: world,auv2,...), from /proc")
-    ap.add_argument("--skeleton", action="store_true",
-                    help="with --threads: of bench.skeleton's raw-zenoh run instead")
+    ap.add_argument(
+        "--threads",
+        metavar="NAMES",
+        help="instead: CPU ms per tick per thread "
+        "kind of these processes (comma-separated: world,auv2,...), from /proc",
+    )
+    ap.add_argument(
+        "--skeleton",
+        action="store_true",
+        help="with --threads: of bench.skeleton's raw-zenoh run instead",
+    )
     a = ap.parse_args(argv)
     if a.threads:
-        res = thread_cpu_per_tick(a.scenario, a.duration, tuple(a.threads.split(",")),
-                                  skeleton=a.skeleton)
+        res = thread_cpu_per_tick(
+            a.scenario, a.duration, tuple(a.threads.split(",")), skeleton=a.skeleton
+        )
         for name, kinds in res.items():
             print(f"{name}: {sum(kinds.values()):.3f} ms CPU per tick")
             for kind, ms in sorted(kinds.items(), key=lambda kv: -kv[1]):

@@ -27,12 +27,12 @@ ROOT = Path(__file__).resolve().parent.parent
 SETTLE_S = 1.0  # after every process is ready, for subscriptions to reach the publisher
 
 DDS_XML = (
-    "<CycloneDDS><Domain id=\"any\"><General><Interfaces>"
-    "<NetworkInterface address=\"127.0.0.1\"/></Interfaces>"
+    '<CycloneDDS><Domain id="any"><General><Interfaces>'
+    '<NetworkInterface address="127.0.0.1"/></Interfaces>'
     "<AllowMulticast>false</AllowMulticast></General>"
     "<Discovery><ParticipantIndex>auto</ParticipantIndex>"
     "<MaxAutoParticipantIndex>16</MaxAutoParticipantIndex>"
-    "<Peers><Peer address=\"localhost\"/></Peers></Discovery></Domain></CycloneDDS>"
+    '<Peers><Peer address="localhost"/></Peers></Discovery></Domain></CycloneDDS>'
 )
 
 
@@ -78,8 +78,14 @@ class Child:
         self.role = role
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "bench.peer", role, backend, json.dumps(cfg)],
-            cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE, text=True, bufsize=1)
+            cwd=ROOT,
+            env=env,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            bufsize=1,
+        )
         self.lines: list[dict[str, Any]] = []
         self.stderr: list[str] = []
         self._cond = threading.Condition()
@@ -108,7 +114,8 @@ class Child:
         """The first line holding ``key`` (or raises with the child's stderr tail)."""
         with self._cond:
             ok = self._cond.wait_for(
-                lambda: any(key in o or "eof" in o or "error" in o for o in self.lines), timeout)
+                lambda: any(key in o or "eof" in o or "error" in o for o in self.lines), timeout
+            )
             hit = next((o for o in self.lines if key in o), None)
             if hit is not None:
                 return hit
@@ -146,8 +153,9 @@ def _free_port() -> int:
     return free_port()
 
 
-def _configs(case: Case, router_ep: str | None, nlisten: int,
-             domain: int) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def _configs(
+    case: Case, router_ep: str | None, nlisten: int, domain: int
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Configs for the ``nlisten`` passive processes and the one active process."""
     if case.topology == "router":
         c = {"topology": "router", "connect": [router_ep], "domain": domain}
@@ -156,13 +164,22 @@ def _configs(case: Case, router_ep: str | None, nlisten: int,
         eps = [f"tcp/127.0.0.1:{_free_port()}" for _ in range(nlisten)]
         passive = [{"topology": "p2p", "listen": [ep], "domain": domain} for ep in eps]
         return passive, {"topology": "p2p", "connect": eps, "domain": domain}
-    return ([{"topology": "dds", "domain": domain} for _ in range(nlisten)],
-            {"topology": "dds", "domain": domain})
+    return (
+        [{"topology": "dds", "domain": domain} for _ in range(nlisten)],
+        {"topology": "dds", "domain": domain},
+    )
 
 
-def _run(case: Case, router_ep: str | None, passive_role: str, active_role: str, nlisten: int,
-         extra: dict[str, Any], domain: int, timeout: float
-         ) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+def _run(
+    case: Case,
+    router_ep: str | None,
+    passive_role: str,
+    active_role: str,
+    nlisten: int,
+    extra: dict[str, Any],
+    domain: int,
+    timeout: float,
+) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     env = _env(domain)
     passive_cfg, active_cfg = _configs(case, router_ep, nlisten, domain)
     kids: list[Child] = []
@@ -189,8 +206,9 @@ def latency(case: Case, router_ep: str | None, n: int, warmup: int, domain: int)
     """Ping-pong round trips; one-way latency is reported as RTT / 2."""
     res = Result(case.label)
     try:
-        _, out = _run(case, router_ep, "echo", "ping", 1, {"n": n, "warmup": warmup},
-                      domain, timeout=120)
+        _, out = _run(
+            case, router_ep, "echo", "ping", 1, {"n": n, "warmup": warmup}, domain, timeout=120
+        )
     except RuntimeError as exc:
         res.error = str(exc)
         return res
@@ -204,8 +222,9 @@ def latency(case: Case, router_ep: str | None, n: int, warmup: int, domain: int)
     return res
 
 
-def throughput(case: Case, router_ep: str | None, n: int, nsubs: int, domain: int,
-               res: Result, rounds: int = 2) -> None:
+def throughput(
+    case: Case, router_ep: str | None, n: int, nsubs: int, domain: int, res: Result, rounds: int = 2
+) -> None:
     """``n`` messages back to back to ``nsubs`` subscriber processes; msgs/s per subscriber
     from the first send to the last delivery (RELIABLE, KEEP_ALL: nothing may be lost).
 
@@ -215,8 +234,16 @@ def throughput(case: Case, router_ep: str | None, n: int, nsubs: int, domain: in
     """
     for _ in range(rounds):
         try:
-            sinks, out = _run(case, router_ep, "sink", "source", nsubs,
-                              {"n": n, "nsubs": nsubs}, domain, timeout=120)
+            sinks, out = _run(
+                case,
+                router_ep,
+                "sink",
+                "source",
+                nsubs,
+                {"n": n, "nsubs": nsubs},
+                domain,
+                timeout=120,
+            )
         except RuntimeError as exc:
             res.error = str(exc)
             return
@@ -232,8 +259,15 @@ def throughput(case: Case, router_ep: str | None, n: int, nsubs: int, domain: in
 
 
 DDS_CASES = ("dds", "dds-octets")
-ALL_CASES = ("zfleet@router", "raw@router", "decode@router", "zfleet@p2p", "raw@p2p",
-             "decode@p2p", *DDS_CASES)
+ALL_CASES = (
+    "zfleet@router",
+    "raw@router",
+    "decode@router",
+    "zfleet@p2p",
+    "raw@p2p",
+    "decode@p2p",
+    *DDS_CASES,
+)
 
 
 def parse_case(label: str) -> Case:
@@ -246,9 +280,15 @@ def parse_case(label: str) -> Case:
     return Case(backend, topology)
 
 
-def run_all(n_ping: int, warmup: int, n_msgs: int, subs: tuple[int, ...],
-            with_dds: bool, log: Any = print,
-            cases: list[Case] | None = None) -> list[Result]:
+def run_all(
+    n_ping: int,
+    warmup: int,
+    n_msgs: int,
+    subs: tuple[int, ...],
+    with_dds: bool,
+    log: Any = print,
+    cases: list[Case] | None = None,
+) -> list[Result]:
     """Every case, in the same run, interleaved: latency first, then throughput, the same
     message counts for every backend. ``n_ping=0`` / ``n_msgs=0`` skip latency / throughput."""
     from zfleet.middleware.dds.session import open_router
@@ -268,17 +308,21 @@ def run_all(n_ping: int, warmup: int, n_msgs: int, subs: tuple[int, ...],
             t0 = time.monotonic()
             results[case.label] = latency(case, endpoints[0], n_ping, warmup, domain)
             r = results[case.label]
-            log(f"  latency    {case.label:<14} p50 {_fmt(r.p50_us)} us  "
-                f"p99 {_fmt(r.p99_us)} us  ({time.monotonic() - t0:.1f} s){_err(r)}")
+            log(
+                f"  latency    {case.label:<14} p50 {_fmt(r.p50_us)} us  "
+                f"p99 {_fmt(r.p99_us)} us  ({time.monotonic() - t0:.1f} s){_err(r)}"
+            )
         for nsubs in subs if n_msgs else ():
             for case in cases:
                 t0 = time.monotonic()
                 r = results[case.label]
                 throughput(case, endpoints[0], n_msgs, nsubs, domain, r)
-                log(f"  throughput {case.label:<14} {nsubs} sub(s) "
+                log(
+                    f"  throughput {case.label:<14} {nsubs} sub(s) "
                     f"{_fmt(r.throughput.get(nsubs), 0)} msg/s "
                     f"(writer alone {_fmt(r.send_rate.get(nsubs), 0)}) "
-                    f"lost {r.lost.get(nsubs, '-')} ({time.monotonic() - t0:.1f} s){_err(r)}")
+                    f"lost {r.lost.get(nsubs, '-')} ({time.monotonic() - t0:.1f} s){_err(r)}"
+                )
         return list(results.values())
     finally:
         router.close()
@@ -337,18 +381,26 @@ def ratios(res: dict[str, Result]) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.pubsub",
-                                 description="Part 1a alone: two-process pub/sub latency and "
-                                             "throughput, zfleet vs raw zenoh vs CycloneDDS.")
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.pubsub",
+        description="Part 1a alone: two-process pub/sub latency and "
+        "throughput, zfleet vs raw zenoh vs CycloneDDS.",
+    )
     ap.add_argument("--pings", type=int, default=2000, help="round trips per case (0: none)")
-    ap.add_argument("--msgs", type=int, default=20000,
-                    help="messages per throughput case (0: none)")
+    ap.add_argument(
+        "--msgs", type=int, default=20000, help="messages per throughput case (0: none)"
+    )
     ap.add_argument("--subs", default="1", help="subscriber counts, e.g. 1,3")
-    ap.add_argument("--cases", default=",".join(ALL_CASES),
-                    help=f"comma-separated, from {','.join(ALL_CASES)}")
+    ap.add_argument(
+        "--cases", default=",".join(ALL_CASES), help=f"comma-separated, from {','.join(ALL_CASES)}"
+    )
     ap.add_argument("--no-dds", action="store_true")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="rounds (every case once per round); medians of the ratios")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="rounds (every case once per round); medians of the ratios",
+    )
     a = ap.parse_args(argv)
     try:
         cases = [parse_case(c.strip()) for c in a.cases.split(",") if c.strip()]
@@ -361,8 +413,10 @@ def main(argv: list[str] | None = None) -> int:
     subs = tuple(int(x) for x in a.subs.split(",") if x)
     rounds: list[dict[str, float]] = []
     for i in range(a.repeat):
-        print(f"round {i + 1}/{a.repeat}, loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
-              flush=True)
+        print(
+            f"round {i + 1}/{a.repeat}, loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+            flush=True,
+        )
         res = run_all(a.pings, max(10, a.pings // 10), a.msgs, subs, with_dds, cases=cases)
         rounds.append(ratios({r.label: r for r in res}))
         for name, value in rounds[-1].items():
@@ -372,8 +426,10 @@ def main(argv: list[str] | None = None) -> int:
         for name, *_ in RATIOS:
             values = [r[name] for r in rounds if name in r]
             if values:
-                print(f"  {name:<30} {statistics.median(values):.2f}x  "
-                      f"(min {min(values):.2f}, max {max(values):.2f})")
+                print(
+                    f"  {name:<30} {statistics.median(values):.2f}x  "
+                    f"(min {min(values):.2f}, max {max(values):.2f})"
+                )
     return 0
 
 

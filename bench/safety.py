@@ -61,12 +61,14 @@ def to_toml(sc: dict[str, Any]) -> str:
     head, tables, arrays = [], [], []
     for key, value in sc.items():
         if isinstance(value, dict):
-            tables.append(f"[{key}]\n" + "".join(f"{k} = {_toml_value(x)}\n"
-                                                   for k, x in value.items()))
+            tables.append(
+                f"[{key}]\n" + "".join(f"{k} = {_toml_value(x)}\n" for k, x in value.items())
+            )
         elif isinstance(value, list) and value and isinstance(value[0], dict):
             for item in value:
-                arrays.append(f"[[{key}]]\n" + "".join(f"{k} = {_toml_value(x)}\n"
-                                                          for k, x in item.items()))
+                arrays.append(
+                    f"[[{key}]]\n" + "".join(f"{k} = {_toml_value(x)}\n" for k, x in item.items())
+                )
         else:
             head.append(f"{key} = {_toml_value(value)}\n")
     return "".join(head) + "\n" + "\n".join(tables + arrays)
@@ -99,8 +101,10 @@ def build_case(u: Uniform, i: Integer, duration: float = DURATION) -> dict[str, 
     if i(0, 1):  # a turn half way
         turn = heading + u(-1.2, 1.2)
         mid = (0.5 * length * math.cos(heading), 0.5 * length * math.sin(heading))
-        waypoints += [[mid[0], mid[1]], [mid[0] + length * math.cos(turn),
-                                         mid[1] + length * math.sin(turn)]]
+        waypoints += [
+            [mid[0], mid[1]],
+            [mid[0] + length * math.cos(turn), mid[1] + length * math.sin(turn)],
+        ]
     else:
         waypoints.append([1.5 * length * math.cos(heading), 1.5 * length * math.sin(heading)])
     start_time = 1.0
@@ -117,8 +121,15 @@ def build_case(u: Uniform, i: Integer, duration: float = DURATION) -> dict[str, 
 
     vehicles: list[dict[str, Any]] = []
     for j, (x, y) in enumerate(verts):
-        vehicles.append({"id": f"uav{j + 1}", "kind": "uav", "role": "leader",
-                         "offset": [x, y, 0.0], "start": [x, y, UAV_Z]})
+        vehicles.append(
+            {
+                "id": f"uav{j + 1}",
+                "kind": "uav",
+                "role": "leader",
+                "offset": [x, y, 0.0],
+                "start": [x, y, UAV_Z],
+            }
+        )
     n_fol = i(3, 12)
     followers: list[tuple[list[float], tuple[float, float]]] = []
     for _ in range(n_fol * 8):
@@ -126,8 +137,10 @@ def build_case(u: Uniform, i: Integer, duration: float = DURATION) -> dict[str, 
             break
         raw = [u(0.05, 1.0) ** 2 for _ in range(n_lead)]
         w = [x / sum(raw) for x in raw]
-        p = (sum(wj * v[0] for wj, v in zip(w, verts, strict=True)),
-             sum(wj * v[1] for wj, v in zip(w, verts, strict=True)))
+        p = (
+            sum(wj * v[0] for wj, v in zip(w, verts, strict=True)),
+            sum(wj * v[1] for wj, v in zip(w, verts, strict=True)),
+        )
         if all(math.dist(p, q) >= MIN_FOLLOWER_GAP for _, q in followers):
             followers.append((w, p))
     for j in range(n_lead * 2):  # too few drawn apart: fill from the spokes of the star
@@ -135,14 +148,22 @@ def build_case(u: Uniform, i: Integer, duration: float = DURATION) -> dict[str, 
             break
         lean = 0.55 if j < n_lead else 0.3
         w = [lean if k == j % n_lead else (1.0 - lean) / (n_lead - 1) for k in range(n_lead)]
-        p = (sum(wj * v[0] for wj, v in zip(w, verts, strict=True)),
-             sum(wj * v[1] for wj, v in zip(w, verts, strict=True)))
+        p = (
+            sum(wj * v[0] for wj, v in zip(w, verts, strict=True)),
+            sum(wj * v[1] for wj, v in zip(w, verts, strict=True)),
+        )
         if all(math.dist(p, q) >= MIN_FOLLOWER_GAP for _, q in followers):
             followers.append((w, p))
     for j, (w, p) in enumerate(followers):
-        vehicles.append({"id": f"auv{j + 1}", "kind": "auv", "role": "follower",
-                         "start": [p[0], p[1], AUV_Z],
-                         "weights": {f"uav{k + 1}": round(wk, 6) for k, wk in enumerate(w)}})
+        vehicles.append(
+            {
+                "id": f"auv{j + 1}",
+                "kind": "auv",
+                "role": "follower",
+                "start": [p[0], p[1], AUV_Z],
+                "weights": {f"uav{k + 1}": round(wk, 6) for k, wk in enumerate(w)},
+            }
+        )
     # rounding the weights: renormalise on the last leader so they sum to 1 exactly
     for v in vehicles[n_lead:]:
         ws = v["weights"]
@@ -197,8 +218,12 @@ def build_case(u: Uniform, i: Integer, duration: float = DURATION) -> dict[str, 
     cur = u(0.0, 0.3)
     ang = u(0.0, 2 * math.pi)
     return {
-        "name": "safety-case", "task": "containment", "duration": duration, "seed": i(0, 99),
-        "uav_altitude": -UAV_Z, "auv_depth": AUV_Z,
+        "name": "safety-case",
+        "task": "containment",
+        "duration": duration,
+        "seed": i(0, 99),
+        "uav_altitude": -UAV_Z,
+        "auv_depth": AUV_Z,
         "clock": {"mode": "lockstep", "dt": 0.01, "physics_dt": 0.002},
         "path": path,
         "environment": {"current": [cur * math.cos(ang), cur * math.sin(ang), 0.0]},
@@ -213,15 +238,18 @@ def cases(duration: float = DURATION) -> Any:
 
     @st.composite
     def case(draw: Any) -> dict[str, Any]:
-        return build_case(lambda a, b: draw(st.floats(a, b)),
-                          lambda a, b: draw(st.integers(a, b)), duration)
+        return build_case(
+            lambda a, b: draw(st.floats(a, b)), lambda a, b: draw(st.integers(a, b)), duration
+        )
+
     return case()
 
 
 def random_case(rng: np.random.Generator, duration: float = DURATION) -> dict[str, Any]:
     """:func:`build_case` drawn from a numpy generator (the bench's cases)."""
-    return build_case(lambda a, b: float(rng.uniform(a, b)),
-                      lambda a, b: int(rng.integers(a, b + 1)), duration)
+    return build_case(
+        lambda a, b: float(rng.uniform(a, b)), lambda a, b: int(rng.integers(a, b + 1)), duration
+    )
 
 
 def sweep_case(seed: int, c: int, duration: float = DURATION) -> dict[str, Any]:
@@ -233,8 +261,9 @@ def sweep_case(seed: int, c: int, duration: float = DURATION) -> dict[str, Any]:
     return random_case(rng, duration)
 
 
-def run_case(sc: dict[str, Any], out: Path, extra: tuple[str, ...] = (),
-             timeout: float = 300.0) -> dict[str, Any]:
+def run_case(
+    sc: dict[str, Any], out: Path, extra: tuple[str, ...] = (), timeout: float = 300.0
+) -> dict[str, Any]:
     """Write ``sc`` as TOML, ``zfleet run`` it into ``out`` and return metrics.json;
     RuntimeError with the output on failure. Lock-step, real processes over real Zenoh (the
     router, the world, one process hosting every agent on one shared session: the cheapest
@@ -242,9 +271,20 @@ def run_case(sc: dict[str, Any], out: Path, extra: tuple[str, ...] = (),
     out.mkdir(parents=True, exist_ok=True)
     toml = out / "case.toml"
     toml.write_text(to_toml(sc))
-    cmd = [sys.executable, "-m", "zfleet.launch.cli", "run", str(toml), "--out", str(out / "run"),
-           "--no-report", "--agents-per-process", str(len(sc["vehicles"])), "--share-session",
-           *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "zfleet.launch.cli",
+        "run",
+        str(toml),
+        "--out",
+        str(out / "run"),
+        "--no-report",
+        "--agents-per-process",
+        str(len(sc["vehicles"])),
+        "--share-session",
+        *extra,
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         stdout, stderr = proc.communicate(timeout=timeout)
@@ -253,8 +293,9 @@ def run_case(sc: dict[str, Any], out: Path, extra: tuple[str, ...] = (),
         raise
     metrics = out / "run" / "metrics.json"
     if proc.returncode != 0 or not metrics.exists():
-        raise RuntimeError(f"{' '.join(cmd)} exited {proc.returncode}:\n{stdout[-3000:]}\n"
-                           f"{stderr[-3000:]}")
+        raise RuntimeError(
+            f"{' '.join(cmd)} exited {proc.returncode}:\n{stdout[-3000:]}\n{stderr[-3000:]}"
+        )
     return json.loads(metrics.read_text())
 
 
@@ -296,6 +337,7 @@ def _vehicle(model: str) -> tuple[Any, Any, float]:
     from zfleet.world.mares import Mares
     from zfleet.world.model import DoubleIntegrator
     from zfleet.world.quadrotor import Quadrotor
+
     if model == "mares":
         return Mares(), AuvAllocator(), AUV_Z
     if model == "quadrotor":
@@ -306,15 +348,19 @@ def _vehicle(model: str) -> tuple[Any, Any, float]:
 def _law(law: str) -> Any:
     from zfleet.agents.control import PDLaw
     from zfleet.agents.l1 import L1Law, L1Params
+
     if law == "l1":
         return L1Law(L1Params(tau=0.1, control_period=0.01, kp=1.0, kd=3.0))
     return PDLaw(kp=1.0, kd=3.0)
 
 
-def closed_loop(model: str, law: str, reference: Callable[[int, list[float], list[float]],
-                                                       tuple[float, ...]],
-                seconds: float, start: tuple[float, float] = (0.0, 0.0)
-                ) -> tuple[np.ndarray, np.ndarray]:
+def closed_loop(
+    model: str,
+    law: str,
+    reference: Callable[[int, list[float], list[float]], tuple[float, ...]],
+    seconds: float,
+    start: tuple[float, float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """Positions and velocities (T, 3) of one vehicle tracking ``reference(k, p, v)`` (a
     velocity) through the agent's cascade, the 0.1 s delay line and the true plant (RK4 at 2 ms
     in 10 ms ticks): what an agent and the world do, without the network."""
@@ -322,6 +368,7 @@ def closed_loop(model: str, law: str, reference: Callable[[int, list[float], lis
     from zfleet.middleware.fleet.messages import VehicleState
     from zfleet.world.actuators import DelayLine
     from zfleet.world.model import Environment, integrate
+
     plant, alloc, z = _vehicle(model)
     dt = 0.01
     x = plant.initial_state(np.array([[start[0], start[1], z]]), np.zeros((1, 3)))
@@ -331,9 +378,17 @@ def closed_loop(model: str, law: str, reference: Callable[[int, list[float], lis
     ps, vs = [], []
     for k in range(int(round(seconds / dt))):
         p, v = plant.position(x)[0].tolist(), plant.velocity(x)[0].tolist()
-        st = VehicleState(k=k, t=k * dt, id="v", kind=plant.kind, position=tuple(p),
-                          velocity=tuple(v), euler=tuple(plant.euler(x)[0]),
-                          omega=tuple(plant.omega(x)[0]), x=tuple(x[0]))
+        st = VehicleState(
+            k=k,
+            t=k * dt,
+            id="v",
+            kind=plant.kind,
+            position=tuple(p),
+            velocity=tuple(v),
+            euler=tuple(plant.euler(x)[0]),
+            omega=tuple(plant.omega(x)[0]),
+            x=tuple(x[0]),
+        )
         v_ref = reference(k, p, v)
         u = ctrl.command(st, Reference(position=np.array(p), velocity=np.array(v_ref)), dt)
         x = integrate(plant, x, plant.saturate(delay.push([u])[0][None]), env, dt, 0.002)
@@ -342,23 +397,32 @@ def closed_loop(model: str, law: str, reference: Callable[[int, list[float], lis
     return np.array(ps), np.array(vs)
 
 
-def tracking_lag(model: str, law: str = "baseline", step: float = 1.5, axis: int = 1,
-                 seconds: float = 10.0) -> float:
+def tracking_lag(
+    model: str, law: str = "baseline", step: float = 1.5, axis: int = 1, seconds: float = 10.0
+) -> float:
     """The velocity-tracking lag (s) of agents/safety.py's LAG_S: after a step of ``step``
     m/s along ``axis`` (1 = sideways: MARES sways slower than it surges), the integral of the
     velocity error divided by the step = how far the vehicle falls behind, per m/s."""
     z = _vehicle(model)[2]
     d = [0.0, 0.0, 0.0]
     d[axis] = step
+
     def ref(k: int, p: list[float], v: list[float]) -> tuple[float, ...]:
         return (d[0], d[1], 1.0 * (z - p[2]))  # hold depth / altitude
+
     _, vs = closed_loop(model, law, ref, seconds)
     return float(np.sum(step - vs[:, axis]) * 0.01 / step)
 
 
-def approach(model: str, law: str = "baseline", offset: float = 0.0, safety: bool = True,
-             seconds: float = 40.0, speed: float = 0.5,
-             gamma: float | None = None) -> tuple[float, int, float]:
+def approach(
+    model: str,
+    law: str = "baseline",
+    offset: float = 0.0,
+    safety: bool = True,
+    seconds: float = 40.0,
+    speed: float = 0.5,
+    gamma: float | None = None,
+) -> tuple[float, int, float]:
     """A desired point moving at ``speed`` straight through a 1 m cylinder at x = 10 (its axis
     ``offset`` m beside the lane), the agent's reference (eq. 49 field, then the filter when
     ``safety``, with ``gamma`` if given). Returns (min clearance to the surface, held ticks,
@@ -369,11 +433,15 @@ def approach(model: str, law: str = "baseline", offset: float = 0.0, safety: boo
     from zfleet.agents import flocking
     from zfleet.agents.safety import SafetyFilter, margin_for
     from zfleet.agents.spec import FlockingGains
+
     g = FlockingGains()
     z = _vehicle(model)[2]
     row = [10.0, offset, 0.0, 1.0, 0.0, -math.inf, math.inf]
-    filt = SafetyFilter(*margin_for(model)) if gamma is None else SafetyFilter(
-        *margin_for(model), gamma=gamma)
+    filt = (
+        SafetyFilter(*margin_for(model))
+        if gamma is None
+        else SafetyFilter(*margin_for(model), gamma=gamma)
+    )
     held = 0
     goal: list[tuple[float, float, float]] = []
 
@@ -389,6 +457,7 @@ def approach(model: str, law: str = "baseline", offset: float = 0.0, safety: boo
         res = filt.filter(p, v, v_ref, p_d, [row], g.max_speed)
         held += res.held
         return res.velocity
+
     ps, _ = closed_loop(model, law, ref, seconds)
     clearance = np.hypot(ps[:, 0] - 10.0, ps[:, 1] - offset) - 1.0
     return float(clearance.min()), held, float(np.linalg.norm(ps[-1] - np.array(goal[-1])))
@@ -398,18 +467,29 @@ def _q(values: list[float], q: float) -> float:
     return float(np.quantile(values, q)) if values else math.nan
 
 
-COST_KEYS = (("formation_rms_window_m", "formation RMS"),
-             ("containment_error_max_window_m", "containment error max"))
-ROW_KEYS = ("collisions", "min_clearance_m", "min_separation_m", "safety",
-            *(k for k, _ in COST_KEYS))
+COST_KEYS = (
+    ("formation_rms_window_m", "formation RMS"),
+    ("containment_error_max_window_m", "containment error max"),
+)
+ROW_KEYS = (
+    "collisions",
+    "min_clearance_m",
+    "min_separation_m",
+    "safety",
+    *(k for k, _ in COST_KEYS),
+)
 
 
 def _row(m: dict[str, Any] | None) -> dict[str, Any] | None:
     """What the table needs of one run's metrics.json (kept per case in results.jsonl)."""
     if m is None:
         return None
-    return {**{k: m.get(k) for k in ROW_KEYS}, "law": m["per_agent"]["uav1"].get("law"),
-            "window_start_s": m.get("window_start_s"), "safety_counts": safety_counts(m)}
+    return {
+        **{k: m.get(k) for k in ROW_KEYS},
+        "law": m["per_agent"]["uav1"].get("law"),
+        "window_start_s": m.get("window_start_s"),
+        "safety_counts": safety_counts(m),
+    }
 
 
 def table(rows: list[dict[str, Any]], wall: float | None = None) -> list[str]:
@@ -421,39 +501,44 @@ def table(rows: list[dict[str, Any]], wall: float | None = None) -> list[str]:
     on_coll = sum(r["on"]["collisions"] for r in done)
     clear = [r["on"]["min_clearance_m"] for r in done]
     head = f"{len(done)} cases" + (f", {wall:.0f} s wall" if wall is not None else "")
-    out = [f"{head}, law {done[0]['on']['law']}, cost scored over t >= "
-           f"{done[0]['on']['window_start_s']} s",
-           f"runs that failed to complete: {len(failed)}" + (f" (cases {failed})" if failed
-                                                            else ""),
-           f"collisions with the filter: {on_coll} in "
-           f"{sum(r['on']['collisions'] > 0 for r in done)} case(s) (must be 0; obstacle "
-           f"entries and vehicle pairs closer than collision_distance_m)",
-           f"cases with an obstacle entry (min clearance < 0) with the filter: "
-           f"{sum(c < 0 for c in clear)}",
-           f"min clearance (m) with the filter: min {min(clear):.3f}  p5 {_q(clear, 0.05):.3f}"
-           f"  p50 {_q(clear, 0.5):.3f}  p95 {_q(clear, 0.95):.3f}",
-           *_separation_lines("with the filter", [r["on"] for r in done]),
-           f"cases where a vehicle held off at a margin (goal inside it): "
-           f"{sum(r['on']['safety_counts'].get('safety_held_ticks', 0) > 0 for r in done)}",
-           f"cases with infeasible ticks: "
-           f"{sum(r['on']['safety_counts'].get('safety_infeasible_ticks', 0) > 0 for r in done)}"]
+    out = [
+        f"{head}, law {done[0]['on']['law']}, cost scored over t >= "
+        f"{done[0]['on']['window_start_s']} s",
+        f"runs that failed to complete: {len(failed)}" + (f" (cases {failed})" if failed else ""),
+        f"collisions with the filter: {on_coll} in "
+        f"{sum(r['on']['collisions'] > 0 for r in done)} case(s) (must be 0; obstacle "
+        f"entries and vehicle pairs closer than collision_distance_m)",
+        f"cases with an obstacle entry (min clearance < 0) with the filter: "
+        f"{sum(c < 0 for c in clear)}",
+        f"min clearance (m) with the filter: min {min(clear):.3f}  p5 {_q(clear, 0.05):.3f}"
+        f"  p50 {_q(clear, 0.5):.3f}  p95 {_q(clear, 0.95):.3f}",
+        *_separation_lines("with the filter", [r["on"] for r in done]),
+        f"cases where a vehicle held off at a margin (goal inside it): "
+        f"{sum(r['on']['safety_counts'].get('safety_held_ticks', 0) > 0 for r in done)}",
+        f"cases with infeasible ticks: "
+        f"{sum(r['on']['safety_counts'].get('safety_infeasible_ticks', 0) > 0 for r in done)}",
+    ]
     pairs = [r for r in done if r["off"] is not None]
     if pairs:
         off_clear = [r["off"]["min_clearance_m"] for r in pairs]
-        out.append(f"field alone ({len(pairs)} cases): collisions "
-                   f"{sum(r['off']['collisions'] for r in pairs)} in "
-                   f"{sum(r['off']['collisions'] > 0 for r in pairs)} case(s), an obstacle "
-                   f"entry in {sum(c < 0 for c in off_clear)}; min clearance "
-                   f"min {min(off_clear):.3f}  p5 {_q(off_clear, 0.05):.3f}  p50 "
-                   f"{_q(off_clear, 0.5):.3f}")
+        out.append(
+            f"field alone ({len(pairs)} cases): collisions "
+            f"{sum(r['off']['collisions'] for r in pairs)} in "
+            f"{sum(r['off']['collisions'] > 0 for r in pairs)} case(s), an obstacle "
+            f"entry in {sum(c < 0 for c in off_clear)}; min clearance "
+            f"min {min(off_clear):.3f}  p5 {_q(off_clear, 0.05):.3f}  p50 "
+            f"{_q(off_clear, 0.5):.3f}"
+        )
         out += _separation_lines("field alone", [r["off"] for r in pairs])
         for key, name in COST_KEYS:
             a = [float(r["on"][key] or 0.0) for r in pairs]
             b = [float(r["off"][key] or 0.0) for r in pairs]
             d = [x - y for x, y in zip(a, b, strict=True)]
-            out.append(f"{name} (m): filter p50 {_q(a, 0.5):.3f} p95 {_q(a, 0.95):.3f} | field "
-                       f"alone p50 {_q(b, 0.5):.3f} p95 {_q(b, 0.95):.3f} | cost (filter - "
-                       f"field) p50 {_q(d, 0.5):+.3f} p95 {_q(d, 0.95):+.3f} max {max(d):+.3f}")
+            out.append(
+                f"{name} (m): filter p50 {_q(a, 0.5):.3f} p95 {_q(a, 0.95):.3f} | field "
+                f"alone p50 {_q(b, 0.5):.3f} p95 {_q(b, 0.95):.3f} | cost (filter - "
+                f"field) p50 {_q(d, 0.5):+.3f} p95 {_q(d, 0.95):+.3f} max {max(d):+.3f}"
+            )
     return out
 
 
@@ -463,9 +548,11 @@ def _separation_lines(arm: str, runs: list[dict[str, Any]]) -> list[str]:
     sep = [float(r["min_separation_m"]) for r in runs if r.get("min_separation_m") is not None]
     if not sep:
         return []
-    return [f"min vehicle-pair separation (m) {arm} ({len(sep)} of {len(runs)} cases): min "
-            f"{min(sep):.3f}  p5 {_q(sep, 0.05):.3f}  p50 {_q(sep, 0.5):.3f}  p95 "
-            f"{_q(sep, 0.95):.3f}"]
+    return [
+        f"min vehicle-pair separation (m) {arm} ({len(sep)} of {len(runs)} cases): min "
+        f"{min(sep):.3f}  p5 {_q(sep, 0.05):.3f}  p50 {_q(sep, 0.5):.3f}  p95 "
+        f"{_q(sep, 0.95):.3f}"
+    ]
 
 
 def reused_off(prev: Path, c: int, sc: dict[str, Any]) -> dict[str, Any] | None:
@@ -485,23 +572,37 @@ def reused_off(prev: Path, c: int, sc: dict[str, Any]) -> dict[str, Any] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bench.safety",
-                                 description=__doc__.splitlines()[0] if __doc__ else None)
+    ap = argparse.ArgumentParser(
+        prog="python -m bench.safety", description=__doc__.splitlines()[0] if __doc__ else None
+    )
     ap.add_argument("--cases", type=int, default=200)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--duration", type=float, default=DURATION)
     ap.add_argument("--controller", default=None, help="--controller of every run")
     ap.add_argument("--no-off", action="store_true", help="skip the field-alone runs (cost)")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run folders here")
-    ap.add_argument("--resume", action="store_true",
-                    help="with --keep: run only the cases DIR/results.jsonl does not hold yet "
-                         "(the same draws: a stopped sweep goes on where it stopped)")
-    ap.add_argument("--reuse-off", type=Path, default=None, metavar="DIR",
-                    help="take each case's field-alone run from an earlier --keep DIR where it "
-                         "holds the same draw (run it otherwise): only the filter arm reruns")
-    ap.add_argument("--summarise", type=Path, default=None, metavar="DIR",
-                    help="run nothing: print the table of DIR/results.jsonl (an earlier --keep "
-                         "DIR, complete or interrupted)")
+    ap.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --keep: run only the cases DIR/results.jsonl does not hold yet "
+        "(the same draws: a stopped sweep goes on where it stopped)",
+    )
+    ap.add_argument(
+        "--reuse-off",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="take each case's field-alone run from an earlier --keep DIR where it "
+        "holds the same draw (run it otherwise): only the filter arm reruns",
+    )
+    ap.add_argument(
+        "--summarise",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run nothing: print the table of DIR/results.jsonl (an earlier --keep "
+        "DIR, complete or interrupted)",
+    )
     args = ap.parse_args(argv)
     if args.summarise:
         lines = (args.summarise / "results.jsonl").read_text().splitlines()
@@ -524,16 +625,24 @@ def main(argv: list[str] | None = None) -> int:
         sc = random_case(rng, args.duration)
         if c in done:
             continue
-        row: dict[str, Any] = {"case": c, "vehicles": len(sc["vehicles"]),
-                               "obstacles": len(sc["obstacles"]), "on": None, "off": None}
+        row: dict[str, Any] = {
+            "case": c,
+            "vehicles": len(sc["vehicles"]),
+            "obstacles": len(sc["obstacles"]),
+            "on": None,
+            "off": None,
+        }
         try:  # a run that fails is counted and shown, the sweep goes on
             row["on"] = _row(run_case(sc, root / f"case{c:03d}" / "cbf", extra))
             if not args.no_off:
                 reused = reused_off(args.reuse_off, c, sc) if args.reuse_off else None
                 if reused is not None:
                     row["off_from"] = str(args.reuse_off / f"case{c:03d}" / "off")
-                row["off"] = reused or _row(run_case(sc, root / f"case{c:03d}" / "off",
-                                                     (*extra, "--set", "flocking.safety=off")))
+                row["off"] = reused or _row(
+                    run_case(
+                        sc, root / f"case{c:03d}" / "off", (*extra, "--set", "flocking.safety=off")
+                    )
+                )
         except (RuntimeError, subprocess.TimeoutExpired) as exc:
             row["error"] = str(exc)[-2000:]
             print(f"case {c:3d}: run failed: {str(exc)[-600:]}", flush=True)
@@ -543,12 +652,15 @@ def main(argv: list[str] | None = None) -> int:
         on, off = row["on"], row["off"]
         if on is None:
             continue
-        print(f"case {c:3d} [{time.monotonic() - t0:5.0f} s]: {row['vehicles']} vehicles, "
-              f"{row['obstacles']} obstacles: collisions {on['collisions']}"
-              + (f" (field alone {off['collisions']})" if off else "")
-              + f", min clearance {on['min_clearance_m']:.3f} m"
-              + (f" ({off['min_clearance_m']:.3f})" if off else "")
-              + f", held ticks {on['safety_counts'].get('safety_held_ticks', 0)}", flush=True)
+        print(
+            f"case {c:3d} [{time.monotonic() - t0:5.0f} s]: {row['vehicles']} vehicles, "
+            f"{row['obstacles']} obstacles: collisions {on['collisions']}"
+            + (f" (field alone {off['collisions']})" if off else "")
+            + f", min clearance {on['min_clearance_m']:.3f} m"
+            + (f" ({off['min_clearance_m']:.3f})" if off else "")
+            + f", held ticks {on['safety_counts'].get('safety_held_ticks', 0)}",
+            flush=True,
+        )
     print()
     print("\n".join(table(rows, time.monotonic() - t0)))
     print(f"run folders and results.jsonl: {root}")

@@ -84,22 +84,48 @@ def _cpu_s(pids: list[int]) -> float:
     return total / CLK_TCK
 
 
-def run_one(n: int, k: int, mode: str, duration: float, root: Path,
-            timeout: float = 180.0, extra: tuple[str, ...] = ()) -> ScaleResult:
+def run_one(
+    n: int,
+    k: int,
+    mode: str,
+    duration: float,
+    root: Path,
+    timeout: float = 180.0,
+    extra: tuple[str, ...] = (),
+) -> ScaleResult:
     """One swarm run of ``n`` vehicles, ``k`` per agent process (hosts batch when k > 1:
     agents/host.py; ``extra``: more ``zfleet run`` flags, e.g. ``--no-batch``)."""
     res = ScaleResult(n, k, mode, processes=math.ceil(n / k))
     res.msgs_per_tick = messages_per_tick(n)
     res.msgs_per_tick_all = messages_per_tick(n, "all")
     out = root / f"n{n}-{mode}{''.join(extra).replace('-', '_')}"
-    cmd = [*zfleet_bin(), "run", "swarm", "--set", f"swarm.followers={n - 4}",
-           "--set", f"clock.dt={DT}", "--set", "clock.physics_dt=0.01", "--mode", mode,
-           "--duration", str(duration), "--agents-per-process", str(k), "--out", str(out),
-           "--no-report", *(["--share-session"] if n >= SHARE_FROM and k > 1 else []), *extra]
+    cmd = [
+        *zfleet_bin(),
+        "run",
+        "swarm",
+        "--set",
+        f"swarm.followers={n - 4}",
+        "--set",
+        f"clock.dt={DT}",
+        "--set",
+        "clock.physics_dt=0.01",
+        "--mode",
+        mode,
+        "--duration",
+        str(duration),
+        "--agents-per-process",
+        str(k),
+        "--out",
+        str(out),
+        "--no-report",
+        *(["--share-session"] if n >= SHARE_FROM and k > 1 else []),
+        *extra,
+    ]
     before = os.times()
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     marks: dict[str, float] = {}
     tail: list[str] = []
 
@@ -140,18 +166,29 @@ def run_one(n: int, k: int, mode: str, duration: float, root: Path,
         res.startup_s = marks["start"] - t0
     if res.ticks:
         agent_ticks = n * res.ticks
-        whole = (after.children_user - before.children_user
-                 + after.children_system - before.children_system)
+        whole = (
+            after.children_user
+            - before.children_user
+            + after.children_system
+            - before.children_system
+        )
         res.cpu_whole_us_per_agent_tick = 1e6 * whole / agent_ticks
         if "start" in marks:  # everything after the first tick (the short shutdown included)
             res.cpu_us_per_agent_tick = 1e6 * (whole - marks["start_cpu"]) / agent_ticks
     return res
 
 
-def run(ns: tuple[int, ...] = NS, duration: float = 4.0, processes: int = PROCESSES,
-        budget: float = 60.0, realtime_max: int = 100, log: object = print,
-        target_n: int = TARGET_N, target_duration: float = TARGET_DURATION,
-        target_timeout: float = TARGET_TIMEOUT) -> list[ScaleResult]:
+def run(
+    ns: tuple[int, ...] = NS,
+    duration: float = 4.0,
+    processes: int = PROCESSES,
+    budget: float = 60.0,
+    realtime_max: int = 100,
+    log: object = print,
+    target_n: int = TARGET_N,
+    target_duration: float = TARGET_DURATION,
+    target_timeout: float = TARGET_TIMEOUT,
+) -> list[ScaleResult]:
     """Lock-step for every N (realtime too up to ``realtime_max``), skipping what won't fit.
 
     N = ``target_n`` in lock-step is the issue's target: a whole ``target_duration`` s scenario,
@@ -166,10 +203,15 @@ def run(ns: tuple[int, ...] = NS, duration: float = 4.0, processes: int = PROCES
                 k = max(1, math.ceil(n / processes))
                 target = n == target_n and mode == "lockstep"
                 if mode in over and not target:
-                    r = ScaleResult(n, k, mode, processes=math.ceil(n / k),
-                                    msgs_per_tick=messages_per_tick(n),
-                                    msgs_per_tick_all=messages_per_tick(n, "all"),
-                                    skipped=over[mode])
+                    r = ScaleResult(
+                        n,
+                        k,
+                        mode,
+                        processes=math.ceil(n / k),
+                        msgs_per_tick=messages_per_tick(n),
+                        msgs_per_tick_all=messages_per_tick(n, "all"),
+                        skipped=over[mode],
+                    )
                 elif target:
                     r = run_one(n, k, mode, target_duration, Path(tmp), timeout=target_timeout)
                 else:
@@ -193,15 +235,30 @@ def line(r: ScaleResult) -> str:
     head = f"N={r.n:<4} K={r.k:<3} {r.mode:<8}"
     if r.skipped:
         return f"{head} skipped: {r.skipped}"
-    s = (f"{head} rtf {_f(r.realtime_factor, 2)}x  cpu {_f(r.cpu_us_per_agent_tick, 0)} us/"
-         f"agent-tick  msgs/tick {r.msgs_per_tick}  late {r.late}  overruns {r.overruns}  "
-         f"wall {_f(r.wall_s)} s")
+    s = (
+        f"{head} rtf {_f(r.realtime_factor, 2)}x  cpu {_f(r.cpu_us_per_agent_tick, 0)} us/"
+        f"agent-tick  msgs/tick {r.msgs_per_tick}  late {r.late}  overruns {r.overruns}  "
+        f"wall {_f(r.wall_s)} s"
+    )
     return s + (f"  ERROR {r.error}" if r.error else "")
 
 
-HEAD = ["N", "K", "processes", "mode", "ticks", "real-time factor", "CPU us / agent-tick",
-        "CPU us / agent-tick (whole run)", "msgs / tick", "msgs / tick (all-to-all)",
-        "late cmds", "overrun ticks", "start-up s", "wall s"]
+HEAD = [
+    "N",
+    "K",
+    "processes",
+    "mode",
+    "ticks",
+    "real-time factor",
+    "CPU us / agent-tick",
+    "CPU us / agent-tick (whole run)",
+    "msgs / tick",
+    "msgs / tick (all-to-all)",
+    "late cmds",
+    "overrun ticks",
+    "start-up s",
+    "wall s",
+]
 
 
 def rows(results: list[ScaleResult]) -> list[list[str]]:
@@ -209,49 +266,79 @@ def rows(results: list[ScaleResult]) -> list[list[str]]:
     out = []
     for r in results:
         if r.skipped:
-            out.append([str(r.n), str(r.k), str(r.processes + 1), r.mode,
-                        f"skipped: {r.skipped}", *["-"] * 3, str(r.msgs_per_tick),
-                        str(r.msgs_per_tick_all), "-", "-", "-", "-"])
+            out.append(
+                [
+                    str(r.n),
+                    str(r.k),
+                    str(r.processes + 1),
+                    r.mode,
+                    f"skipped: {r.skipped}",
+                    *["-"] * 3,
+                    str(r.msgs_per_tick),
+                    str(r.msgs_per_tick_all),
+                    "-",
+                    "-",
+                    "-",
+                    "-",
+                ]
+            )
             continue
         name = r.mode + (f" (error: {r.error[:50]})" if r.error else "")
-        out.append([str(r.n), str(r.k), str(r.processes + 1), name, _f(r.ticks, 0),
-                    _f(r.realtime_factor, 2) + "x", _f(r.cpu_us_per_agent_tick, 0),
-                    _f(r.cpu_whole_us_per_agent_tick, 0), str(r.msgs_per_tick),
-                    str(r.msgs_per_tick_all), _f(r.late, 0), _f(r.overruns, 0),
-                    _f(r.startup_s), _f(r.wall_s)])
+        out.append(
+            [
+                str(r.n),
+                str(r.k),
+                str(r.processes + 1),
+                name,
+                _f(r.ticks, 0),
+                _f(r.realtime_factor, 2) + "x",
+                _f(r.cpu_us_per_agent_tick, 0),
+                _f(r.cpu_whole_us_per_agent_tick, 0),
+                str(r.msgs_per_tick),
+                str(r.msgs_per_tick_all),
+                _f(r.late, 0),
+                _f(r.overruns, 0),
+                _f(r.startup_s),
+                _f(r.wall_s),
+            ]
+        )
     return out
 
 
 def verdicts(results: list[ScaleResult]) -> list[str]:
     """The issue's scale targets, PASS / MISS / N/A, one line each."""
-    rt = next((r for r in results if r.n == 100 and r.mode == "realtime" and not r.skipped),
-              None)
+    rt = next((r for r in results if r.n == 100 and r.mode == "realtime" and not r.skipped), None)
     if rt is None or rt.ticks is None:
         a = "N/A   100 agents at 50 Hz realtime, no late ticks: not run"
     else:
         ok = rt.late == 0 and not rt.overruns and (rt.realtime_factor or 0) >= 0.99
         # what the fleet asks of the machine at the CPU per agent-tick it measured
-        need = (rt.n / DT * rt.cpu_us_per_agent_tick * 1e-6
-                if rt.cpu_us_per_agent_tick else None)
+        need = rt.n / DT * rt.cpu_us_per_agent_tick * 1e-6 if rt.cpu_us_per_agent_tick else None
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-        a = (f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
-             f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
-             f" {rt.overruns} overrun ticks, rtf {_f(rt.realtime_factor, 2)}x; at "
-             f"{_f(rt.cpu_us_per_agent_tick, 0)} us of CPU per agent-tick the fleet needs "
-             f"{_f(need, 1)} cores in real time, the machine has {cores}")
+        a = (
+            f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
+            f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
+            f" {rt.overruns} overrun ticks, rtf {_f(rt.realtime_factor, 2)}x; at "
+            f"{_f(rt.cpu_us_per_agent_tick, 0)} us of CPU per agent-tick the fleet needs "
+            f"{_f(need, 1)} cores in real time, the machine has {cores}"
+        )
     big = next((r for r in results if r.n == TARGET_N and r.mode == "lockstep"), None)
     want = int(round(TARGET_DURATION / DT))
     if big is None or big.skipped:
         b = f"N/A   {TARGET_N} agents lock-step, a {TARGET_DURATION:.0f} s scenario: not run"
     elif big.ticks is None or big.error:
-        b = (f"MISS  {TARGET_N} agents lock-step, a {TARGET_DURATION:.0f} s scenario: "
-             f"{big.error or 'no metrics'}")
+        b = (
+            f"MISS  {TARGET_N} agents lock-step, a {TARGET_DURATION:.0f} s scenario: "
+            f"{big.error or 'no metrics'}"
+        )
     else:
         ok = big.ticks >= want
-        b = (f"{'PASS' if ok else 'MISS'}  {TARGET_N} agents lock-step, a "
-             f"{TARGET_DURATION:.0f} s scenario: {big.ticks} of {want} ticks at rtf "
-             f"{_f(big.realtime_factor, 2)}x, start-up {_f(big.startup_s)} s, wall "
-             f"{_f(big.wall_s)} s")
+        b = (
+            f"{'PASS' if ok else 'MISS'}  {TARGET_N} agents lock-step, a "
+            f"{TARGET_DURATION:.0f} s scenario: {big.ticks} of {want} ticks at rtf "
+            f"{_f(big.realtime_factor, 2)}x, start-up {_f(big.startup_s)} s, wall "
+            f"{_f(big.wall_s)} s"
+        )
     return [f"- {a}", f"- {b}"]
 
 
@@ -260,21 +347,32 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ns", default=",".join(map(str, NS)), help="fleet sizes, e.g. 10,50,100")
     ap.add_argument("--duration", type=float, default=4.0, help="sim seconds per run")
     ap.add_argument("--processes", type=int, default=PROCESSES, help="agent processes per run")
-    ap.add_argument("--budget", type=float, default=60.0,
-                    help="skip larger N once a run takes longer than this many wall seconds")
+    ap.add_argument(
+        "--budget",
+        type=float,
+        default=60.0,
+        help="skip larger N once a run takes longer than this many wall seconds",
+    )
     ap.add_argument("--realtime-max", type=int, default=100, help="largest N run in realtime")
-    ap.add_argument("--startup", type=int, metavar="N",
-                    help="only N agents' lock-step start-up (launch to tick 0), batched hosts "
-                         "and --no-batch, 1 s of sim each")
+    ap.add_argument(
+        "--startup",
+        type=int,
+        metavar="N",
+        help="only N agents' lock-step start-up (launch to tick 0), batched hosts "
+        "and --no-batch, 1 s of sim each",
+    )
     a = ap.parse_args(argv)
     if a.startup:
         k = max(1, math.ceil(a.startup / a.processes))
         with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
             for extra in ((), ("--no-batch",)):
-                r = run_one(a.startup, k, "lockstep", 1.0, Path(tmp), timeout=TARGET_TIMEOUT,
-                            extra=extra)
-                print(f"  {' '.join(extra) or 'batched':<10} {line(r)}  start-up "
-                      f"{_f(r.startup_s)} s", flush=True)
+                r = run_one(
+                    a.startup, k, "lockstep", 1.0, Path(tmp), timeout=TARGET_TIMEOUT, extra=extra
+                )
+                print(
+                    f"  {' '.join(extra) or 'batched':<10} {line(r)}  start-up {_f(r.startup_s)} s",
+                    flush=True,
+                )
         return 0
     ns = tuple(int(x) for x in a.ns.split(",") if x)
     res = run(ns, a.duration, a.processes, a.budget, a.realtime_max)

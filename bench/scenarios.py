@@ -34,8 +34,9 @@ def zfleet_bin() -> list[str]:
 
 def builtin() -> list[tuple[str, int]]:
     """(name, vehicle count) of every built-in scenario, from ``zfleet scenarios``."""
-    out = subprocess.run([*zfleet_bin(), "scenarios"], capture_output=True, text=True,
-                         check=True, cwd=ROOT).stdout
+    out = subprocess.run(
+        [*zfleet_bin(), "scenarios"], capture_output=True, text=True, check=True, cwd=ROOT
+    ).stdout
     rows = []
     for line in out.splitlines():
         parts = line.split()
@@ -47,11 +48,20 @@ def builtin() -> list[tuple[str, int]]:
 def run_one(name: str, vehicles: int, duration: float, root: Path) -> ScenarioResult:
     res = ScenarioResult(name, vehicles)
     out = root / name
-    cmd = [*zfleet_bin(), "run", name, "--duration", str(duration), "--out", str(out),
-           "--no-report"]
+    cmd = [
+        *zfleet_bin(),
+        "run",
+        name,
+        "--duration",
+        str(duration),
+        "--out",
+        str(out),
+        "--no-report",
+    ]
     t0 = time.monotonic()
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
-                          timeout=max(120.0, 30 * duration))
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, cwd=ROOT, timeout=max(120.0, 30 * duration)
+    )
     res.launch_s = time.monotonic() - t0
     metrics = out / "metrics.json"
     if proc.returncode != 0 or not metrics.exists():
@@ -65,8 +75,9 @@ def run_one(name: str, vehicles: int, duration: float, root: Path) -> ScenarioRe
     return res
 
 
-def run(duration: float, only: list[str] | None = None, log: object = print
-        ) -> list[ScenarioResult]:
+def run(
+    duration: float, only: list[str] | None = None, log: object = print
+) -> list[ScenarioResult]:
     """Every built-in scenario (or ``only``) for ``duration`` sim seconds, one after another."""
     results = []
     with tempfile.TemporaryDirectory(prefix="zfleet-bench-") as tmp:
@@ -77,6 +88,8 @@ def run(duration: float, only: list[str] | None = None, log: object = print
             results.append(r)
             if callable(log):
                 rtf = "-" if r.realtime_factor is None else f"{r.realtime_factor:.2f}x"
-                log(f"  {name:<24} {n} vehicles  rtf {rtf}  ({r.launch_s:.1f} s)"
-                    + (f"  ERROR {r.error}" if r.error else ""))
+                log(
+                    f"  {name:<24} {n} vehicles  rtf {rtf}  ({r.launch_s:.1f} s)"
+                    + (f"  ERROR {r.error}" if r.error else "")
+                )
     return results

@@ -61,8 +61,10 @@ class RawPublisher:
         import zenoh
 
         self._pub = session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK,
-            reliability=zenoh.Reliability.RELIABLE)
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            reliability=zenoh.Reliability.RELIABLE,
+        )
         self._enc = msgspec.msgpack.Encoder().encode
 
     def put(self, msg: Any) -> bool:
@@ -85,12 +87,14 @@ class RawNode:
     def publisher(self, key: str, _qos: object = None) -> RawPublisher:
         return RawPublisher(self.session, key)
 
-    def subscriber(self, key: str, typ: type, _qos: object,
-                   callback: Callable[[Any, str], None]) -> None:
+    def subscriber(
+        self, key: str, typ: type, _qos: object, callback: Callable[[Any, str], None]
+    ) -> None:
         dec = msgspec.msgpack.Decoder(typ).decode
 
         def on_sample(sample: Any) -> None:
             callback(dec(sample.payload.to_bytes()), str(sample.key_expr))
+
         self._subs.append(self.session.declare_subscriber(key, on_sample))
 
     def liveliness(self, *_a: object, **_k: object) -> None:
@@ -123,9 +127,13 @@ def run_agents(cfg: dict[str, Any]) -> int:
     batcher: Batcher | None = None
     if cfg.get("batch"):  # zfleet's own batcher (agents/host.py) on a RawNode
         fleet_ids = [v.id for v in sc.vehicles]
-        batcher = Batcher(RawNode(session, f"host-{cfg['ids'][0]}"),  # type: ignore[arg-type]
-                          host_name(fleet_ids, cfg["ids"], cfg["batch"]),
-                          [agent_spec(sc, v) for v in cfg["ids"]], fleet_ids, cfg["batch"])
+        batcher = Batcher(
+            RawNode(session, f"host-{cfg['ids'][0]}"),  # type: ignore[arg-type]
+            host_name(fleet_ids, cfg["ids"], cfg["batch"]),
+            [agent_spec(sc, v) for v in cfg["ids"]],
+            fleet_ids,
+            cfg["batch"],
+        )
     for vid in cfg["ids"]:
         spec = agent_spec(sc, vid)
         node: Any = RawNode(session, vid)
@@ -135,9 +143,15 @@ def run_agents(cfg: dict[str, Any]) -> int:
             keys = FleetKeys(spec.fleet)
             pub, dims = RawPublisher(session, keys.cmd(vid)), cfg["dims"][vid]
 
-            def answer(msg: VehicleState, _key: str, pub: RawPublisher = pub,
-                       vid: str = vid, dims: int = dims) -> None:
+            def answer(
+                msg: VehicleState,
+                _key: str,
+                pub: RawPublisher = pub,
+                vid: str = vid,
+                dims: int = dims,
+            ) -> None:
                 pub.put(Command(k=msg.k, t=msg.t, id=vid, u=(0.0,) * dims))
+
             node.subscriber(keys.state(vid), VehicleState, None, answer)
             node.declare_token(vid)
             continue
@@ -180,8 +194,9 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
 
     spec = world_spec(_scenario(cfg["scenario"], cfg["duration"]))
     keys = FleetKeys(spec.fleet)
-    session = open_session(cfg.get("zmode", "client"), connect=cfg["connect"],
-                           listen=cfg.get("listen", ()))
+    session = open_session(
+        cfg.get("zmode", "client"), connect=cfg["connect"], listen=cfg.get("listen", ())
+    )
     plant = Plant(spec)
     ids = plant.ids
     hover = plant.hover_inputs()
@@ -210,6 +225,7 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
         c = dec(sample.payload.to_bytes())
         with lock:
             take(c)
+
     batch = int(cfg.get("batch") or 0)
     dec_batch = msgspec.msgpack.Decoder(Commands).decode
 
@@ -218,9 +234,13 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
         with lock:
             for c in b.commands:
                 take(c)
-    subs = [session.declare_subscriber(READY, on_ready),
-            session.declare_subscriber(keys.host_cmds("*") if batch else keys.cmd("*"),
-                                       on_cmds if batch else on_cmd)]
+
+    subs = [
+        session.declare_subscriber(READY, on_ready),
+        session.declare_subscriber(
+            keys.host_cmds("*") if batch else keys.cmd("*"), on_cmds if batch else on_cmd
+        ),
+    ]
     hosts = host_groups(ids, batch) if batch else {}
     host_of = {v: h for h, m in hosts.items() for v in m}
     host_pubs = {h: RawPublisher(session, keys.host_states(h)) for h in hosts}
@@ -250,8 +270,16 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
         batches: dict[str, list[VehicleState]] = {h: [] for h in hosts}
         for i, v in enumerate(spec.vehicles):
             msg = VehicleState(
-                k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
-                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i]))
+                k=k,
+                t=t,
+                id=v.id,
+                kind=v.kind,
+                position=tuple(pos[i]),
+                velocity=tuple(vel[i]),
+                euler=tuple(eul[i]),
+                omega=tuple(om[i]),
+                x=tuple(xs[i]),
+            )
             if batch:
                 batches[host_of[v.id]].append(msg)
             else:
@@ -273,12 +301,22 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     for s in subs:
         s.undeclare()
     session.close()
-    return {"ticks": ticks, "wall_s": wall, "realtime_factor": ticks * spec.dt / wall,
-            "late_commands": late}
+    return {
+        "ticks": ticks,
+        "wall_s": wall,
+        "realtime_factor": ticks * spec.dt / wall,
+        "late_commands": late,
+    }
 
 
-def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1,
-             batch: bool = False, p2p: bool = False) -> dict[str, Any]:
+def skeleton(
+    scenario: str,
+    duration: float,
+    zero: bool,
+    per_process: int = 1,
+    batch: bool = False,
+    p2p: bool = False,
+) -> dict[str, Any]:
     """One skeleton run: router here, agents as child processes, the world loop here.
     ``per_process`` agents per child; ``batch``: the per-host batches of agents/host.py (its
     Batcher on a RawNode); ``p2p``: world and agents are peers, the world listening on its own
@@ -296,23 +334,44 @@ def skeleton(scenario: str, duration: float, zero: bool, per_process: int = 1,
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     ids = list(plant.ids)
-    groups = [ids[i:i + per_process] for i in range(0, len(ids), per_process)]
+    groups = [ids[i : i + per_process] for i in range(0, len(ids), per_process)]
     kids: list[subprocess.Popen[str]] = []
     world_ep = tcp_endpoint(free_port())
-    net: dict[str, Any] = ({"zmode": "peer", "connect": [*eps, world_ep]} if p2p
-                           else {"connect": eps})
+    net: dict[str, Any] = (
+        {"zmode": "peer", "connect": [*eps, world_ep]} if p2p else {"connect": eps}
+    )
     k_batch = per_process if batch else 0
 
     def spawn() -> None:
         for g in groups:
-            cfg = {"scenario": scenario, "duration": duration, "ids": g,
-                   "zero": zero, "dims": dims, "batch": k_batch, **net}
-            kids.append(subprocess.Popen(
-                [sys.executable, "-m", "bench.skeleton", "--agents", json.dumps(cfg)],
-                cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
+            cfg = {
+                "scenario": scenario,
+                "duration": duration,
+                "ids": g,
+                "zero": zero,
+                "dims": dims,
+                "batch": k_batch,
+                **net,
+            }
+            kids.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "bench.skeleton", "--agents", json.dumps(cfg)],
+                    cwd=ROOT,
+                    env=env,
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+            )
+
     try:
-        world: dict[str, Any] = {"scenario": scenario, "duration": duration, "connect": eps,
-                                 "zero": zero, "batch": k_batch}
+        world: dict[str, Any] = {
+            "scenario": scenario,
+            "duration": duration,
+            "connect": eps,
+            "zero": zero,
+            "batch": k_batch,
+        }
         if p2p:
             world |= {"zmode": "peer", "listen": [world_ep]}
         return run_world(world, spawn)
@@ -334,15 +393,28 @@ def zfleet_run(scenario: str, duration: float, extra: list[str]) -> dict[str, An
 
     with tempfile.TemporaryDirectory(prefix="zfleet-skel-") as tmp:
         out = Path(tmp) / "run"
-        proc = subprocess.run([*zfleet_bin(), "run", scenario, "--duration", str(duration),
-                               "--out", str(out), "--no-report", *extra],
-                              capture_output=True, text=True, cwd=ROOT, timeout=600)
+        proc = subprocess.run(
+            [
+                *zfleet_bin(),
+                "run",
+                scenario,
+                "--duration",
+                str(duration),
+                "--out",
+                str(out),
+                "--no-report",
+                *extra,
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=600,
+        )
         m = out / "metrics.json"
         if proc.returncode != 0 or not m.exists():
             return {"error": f"exit {proc.returncode}: {proc.stderr.strip()[-300:]}"}
         d = json.loads(m.read_text())
-        return {k: d.get(k) for k in ("ticks", "wall_time_s", "realtime_factor",
-                                      "late_commands")}
+        return {k: d.get(k) for k in ("ticks", "wall_time_s", "realtime_factor", "late_commands")}
 
 
 # 1e: one process per agent (the paper scenarios' default) against its skeleton; zfleet-p2p is
@@ -367,49 +439,100 @@ def run_case_cpu(case: str, scenario: str, duration: float) -> tuple[float, floa
 
             out = Path(tmp) / "run"
             cpu0 = _children_cpu()
-            subprocess.run([*zfleet_bin(), "run", scenario, "--duration", str(duration),
-                            "--out", str(out), "--no-report"], cwd=ROOT,
-                           capture_output=True, timeout=600, check=True)
+            subprocess.run(
+                [
+                    *zfleet_bin(),
+                    "run",
+                    scenario,
+                    "--duration",
+                    str(duration),
+                    "--out",
+                    str(out),
+                    "--no-report",
+                ],
+                cwd=ROOT,
+                capture_output=True,
+                timeout=600,
+                check=True,
+            )
             cpu = _children_cpu() - cpu0
             rtf = json.loads((out / "metrics.json").read_text())["realtime_factor"]
         return cpu, float(rtf)
     cpu0 = _children_cpu()
-    proc = subprocess.run([sys.executable, "-m", "bench.skeleton", "--case", case,
-                           "--scenario", scenario, "--duration", str(duration), "--repeat",
-                           "1"], cwd=ROOT, capture_output=True, text=True, timeout=600,
-                          check=True)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bench.skeleton",
+            "--case",
+            case,
+            "--scenario",
+            scenario,
+            "--duration",
+            str(duration),
+            "--repeat",
+            "1",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
     cpu = _children_cpu() - cpu0
     rtf = float(proc.stdout.split(f"median {case}")[1].split("x")[0])
     return cpu, rtf
 
 
-def cpu_per_tick(scenario: str, short: float, long: float, dt: float,
-                 cases: tuple[str, ...] = ("zfleet", "skeleton"),
-                 log: Callable[[str], None] = print) -> dict[str, float]:
+def cpu_per_tick(
+    scenario: str,
+    short: float,
+    long: float,
+    dt: float,
+    cases: tuple[str, ...] = ("zfleet", "skeleton"),
+    log: Callable[[str], None] = print,
+) -> dict[str, float]:
     """Milliseconds of CPU per tick of each case, all processes together: the CPU of a
     ``long`` run less that of a ``short`` one, over the ticks between (start-up and shutdown
     cancel out). Unlike the real-time factor it hardly moves with a shared machine's load."""
     out = {}
     for case in cases:
-        (c1, r1), (c2, r2) = (run_case_cpu(case, scenario, short),
-                              run_case_cpu(case, scenario, long))
+        (c1, r1), (c2, r2) = (
+            run_case_cpu(case, scenario, short),
+            run_case_cpu(case, scenario, long),
+        )
         out[case] = (c2 - c1) / ((long - short) / dt) * 1e3
-        log(f"  {case:<14} CPU {c1:.1f} s ({short:g} s sim, rtf {r1:.2f}x), {c2:.1f} s "
-            f"({long:g} s, rtf {r2:.2f}x): {out[case]:.2f} ms per tick")
+        log(
+            f"  {case:<14} CPU {c1:.1f} s ({short:g} s sim, rtf {r1:.2f}x), {c2:.1f} s "
+            f"({long:g} s, rtf {r2:.2f}x): {out[case]:.2f} ms per tick"
+        )
     return out
+
+
 def run_case(case: str, scenario: str, duration: float) -> dict[str, Any]:
     """One run of ``case`` (:data:`CASES`, :data:`HOST_CASES`)."""
     p2p = case.endswith("-p2p")
     host = "-host" in case
     if case.startswith("zfleet"):
-        extra = (["--agents-per-process", str(ONE_HOST), "--share-session"] if host else [])
+        extra = ["--agents-per-process", str(ONE_HOST), "--share-session"] if host else []
         return zfleet_run(scenario, duration, [*extra, *(["--data-path", "p2p"] if p2p else [])])
-    return skeleton(scenario, duration, zero=case == "skeleton-zero",
-                    per_process=ONE_HOST if host else 1, batch=host, p2p=p2p)
+    return skeleton(
+        scenario,
+        duration,
+        zero=case == "skeleton-zero",
+        per_process=ONE_HOST if host else 1,
+        batch=host,
+        p2p=p2p,
+    )
 
 
-def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] = print,
-        cases: tuple[str, ...] = CASES) -> dict[str, list[float]]:
+def run(
+    scenario: str,
+    duration: float,
+    repeat: int,
+    log: Callable[[str], None] = print,
+    cases: tuple[str, ...] = CASES,
+) -> dict[str, list[float]]:
     """``repeat`` interleaved rounds of every case; real-time factors per case."""
     rtf: dict[str, list[float]] = {c: [] for c in cases}
     for r in range(repeat):
@@ -419,8 +542,10 @@ def run(scenario: str, duration: float, repeat: int, log: Callable[[str], None] 
                 log(f"  round {r + 1} {case:<18} ERROR {res['error']}")
                 continue
             rtf[case].append(float(res["realtime_factor"]))
-            log(f"  round {r + 1} {case:<18} rtf {res['realtime_factor']:.2f}x  "
-                f"late {res.get('late_commands')}")
+            log(
+                f"  round {r + 1} {case:<18} rtf {res['realtime_factor']:.2f}x  "
+                f"late {res.get('late_commands')}"
+            )
     return rtf
 
 
@@ -428,41 +553,58 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m bench.skeleton",
         description="zfleet lock-step against a raw-zenoh skeleton of the same protocol and "
-                    "compute (and the skeleton with no compute): real-time factors, ratios.")
+        "compute (and the skeleton with no compute): real-time factors, ratios.",
+    )
     ap.add_argument("--scenario", default="containment")
     ap.add_argument("--duration", type=float, default=8.0, help="sim seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds")
-    ap.add_argument("--case", choices=CASES, action="append",
-                    help="only this case (repeatable; default: all)")
-    ap.add_argument("--cpu", metavar="SHORT,LONG",
-                    help="instead: CPU ms per tick of zfleet and the skeleton, all processes, "
-                         "from runs of SHORT and LONG sim seconds")
-    ap.add_argument("--hosts", action="store_true",
-                    help="also the one-host batched cases (1f: " + ", ".join(HOST_CASES) + ")")
+    ap.add_argument(
+        "--case", choices=CASES, action="append", help="only this case (repeatable; default: all)"
+    )
+    ap.add_argument(
+        "--cpu",
+        metavar="SHORT,LONG",
+        help="instead: CPU ms per tick of zfleet and the skeleton, all processes, "
+        "from runs of SHORT and LONG sim seconds",
+    )
+    ap.add_argument(
+        "--hosts",
+        action="store_true",
+        help="also the one-host batched cases (1f: " + ", ".join(HOST_CASES) + ")",
+    )
     ap.add_argument("--only-hosts", action="store_true", help="only the one-host cases")
     ap.add_argument("--agents", help=argparse.SUPPRESS)  # child process mode
     a = ap.parse_args(argv)
     if a.agents:
         return run_agents(json.loads(a.agents))
-    cases = (HOST_CASES if a.only_hosts else CASES + HOST_CASES if a.hosts else CASES)
-    print(f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
-          f"loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}", flush=True)
+    cases = HOST_CASES if a.only_hosts else CASES + HOST_CASES if a.hosts else CASES
+    print(
+        f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
+        f"loadavg {' '.join(f'{x:.2f}' for x in os.getloadavg())}",
+        flush=True,
+    )
     if a.cpu:
         short, long = (float(x) for x in a.cpu.split(","))
         dt = _scenario(a.scenario, short).clock.dt
-        ms = cpu_per_tick(a.scenario, short, long, dt,
-                          tuple(a.case or ("zfleet", "skeleton")))
+        ms = cpu_per_tick(a.scenario, short, long, dt, tuple(a.case or ("zfleet", "skeleton")))
         if "zfleet" in ms and "skeleton" in ms:
-            print(f"  zfleet - skeleton           {ms['zfleet'] - ms['skeleton']:.2f} ms per "
-                  f"tick ({ms['zfleet'] / ms['skeleton']:.2f}x the CPU)")
+            print(
+                f"  zfleet - skeleton           {ms['zfleet'] - ms['skeleton']:.2f} ms per "
+                f"tick ({ms['zfleet'] / ms['skeleton']:.2f}x the CPU)"
+            )
         return 0
     rtf = run(a.scenario, a.duration, a.repeat, cases=tuple(a.case) if a.case else cases)
     med = {c: statistics.median(v) for c, v in rtf.items() if v}
     for c, v in med.items():
         print(f"  median {c:<18} {v:.2f}x real time ({len(rtf[c])} runs)")
-    for a_, b_ in (("zfleet", "skeleton"), ("zfleet-p2p", "zfleet"),
-                   ("skeleton", "skeleton-zero"), ("zfleet-host", "skeleton-host"),
-                   ("zfleet-host-p2p", "skeleton-host-p2p"), ("zfleet-host-p2p", "zfleet-host")):
+    for a_, b_ in (
+        ("zfleet", "skeleton"),
+        ("zfleet-p2p", "zfleet"),
+        ("skeleton", "skeleton-zero"),
+        ("zfleet-host", "skeleton-host"),
+        ("zfleet-host-p2p", "skeleton-host-p2p"),
+        ("zfleet-host-p2p", "zfleet-host"),
+    ):
         if a_ in med and b_ in med:
             print(f"  {a_ + ' / ' + b_:<38} {med[a_] / med[b_]:.2f}x")
     return 0

@@ -34,8 +34,11 @@ def main(argv: list[str] | None = None) -> int:
                 out = slow_reader(drv, args.n)
             finally:
                 drv.close()
-            print(f"{drv.name:10} run {run}: {out.verdict}: {out.detail}; "
-                  f"{time.monotonic() - t0:.0f} s", flush=True)
+            print(
+                f"{drv.name:10} run {run}: {out.verdict}: {out.detail}; "
+                f"{time.monotonic() - t0:.0f} s",
+                flush=True,
+            )
     return 0
 
 

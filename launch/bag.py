@@ -52,9 +52,14 @@ def _schema_of(key: str) -> tuple[str, bytes]:
 class Recorder:
     """Writes samples to an MCAP file, a channel per key (thread-safe)."""
 
-    def __init__(self, path: Path, encoding: str, qos_of: dict[str, tuple[str, str]],
-                 refresh: Callable[[], dict[str, tuple[str, str]]] | None = None,
-                 ros2: bool = False) -> None:
+    def __init__(
+        self,
+        path: Path,
+        encoding: str,
+        qos_of: dict[str, tuple[str, str]],
+        refresh: Callable[[], dict[str, tuple[str, str]]] | None = None,
+        ros2: bool = False,
+    ) -> None:
         """``qos_of``: key -> writer QoS known at the start; ``refresh`` re-reads discovery
         for a key first seen later (a writer declared after the recorder started), at most
         once a second. ``ros2``: also an Odometry channel per vehicle state (module doc)."""
@@ -85,8 +90,10 @@ class Recorder:
 
             self._ros = ros_types
             self._ros_schema = self._writer.register_schema(
-                name="nav_msgs/msg/Odometry", encoding="ros2msg",
-                data=ros2msg("nav_msgs/msg/Odometry").encode())
+                name="nav_msgs/msg/Odometry",
+                encoding="ros2msg",
+                data=ros2msg("nav_msgs/msg/Odometry").encode(),
+            )
 
     def _channel(self, key: str) -> int:
         cid = self._channels.get(key)
@@ -98,15 +105,20 @@ class Recorder:
             sid = self._schemas.get(name, 0)
             if not sid:
                 sid = self._schemas[name] = self._writer.register_schema(
-                    name=name, encoding="jsonschema", data=schema)
-        if key not in self._qos_of and self._refresh is not None \
-                and time.monotonic() - self._refreshed > 1.0:
+                    name=name, encoding="jsonschema", data=schema
+                )
+        if (
+            key not in self._qos_of
+            and self._refresh is not None
+            and time.monotonic() - self._refreshed > 1.0
+        ):
             self._refreshed = time.monotonic()
             self._qos_of.update(self._refresh())
         token, words = self._qos_of.get(key, ("", ""))
         meta = {"type": name or "unknown", "qos": token, "qos_words": words}
         cid = self._channels[key] = self._writer.register_channel(
-            topic=key, message_encoding=self.encoding, schema_id=sid, metadata=meta)
+            topic=key, message_encoding=self.encoding, schema_id=sid, metadata=meta
+        )
         return cid
 
     def write(self, key: str, payload: bytes) -> None:
@@ -121,8 +133,9 @@ class Recorder:
         with self._lock:
             cid = self._channel(key)
             seq = self._seq[key] = self._seq.get(key, 0) + 1
-            self._writer.add_message(channel_id=cid, log_time=now, data=data,
-                                     publish_time=now, sequence=seq)
+            self._writer.add_message(
+                channel_id=cid, log_time=now, data=data, publish_time=now, sequence=seq
+            )
             self.count += 1
             if self._ros is not None and "/state/" in key:
                 self._write_odometry(key, payload, now)
@@ -144,13 +157,17 @@ class Recorder:
         cid = self._ros_channels.get(topic)
         if cid is None:
             cid = self._ros_channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="cdr", schema_id=self._ros_schema,
-                metadata={"zfleet_key": key, "frame": "map ENU, child FLU (docs/INTEROP.md)"})
+                topic=topic,
+                message_encoding="cdr",
+                schema_id=self._ros_schema,
+                metadata={"zfleet_key": key, "frame": "map ENU, child FLU (docs/INTEROP.md)"},
+            )
         from .bridge import odometry
 
         data = odometry(state, self._ros).serialize()
-        self._writer.add_message(channel_id=cid, log_time=now, data=data, publish_time=now,
-                                 sequence=self._seq[key])
+        self._writer.add_message(
+            channel_id=cid, log_time=now, data=data, publish_time=now, sequence=self._seq[key]
+        )
         self.ros_count += 1
 
     def close(self) -> None:
@@ -180,23 +197,30 @@ def cmd_record(args: argparse.Namespace) -> int:
     out = Path(args.output or time.strftime("zfleet-%Y%m%d-%H%M%S.mcap"))
     if out.is_dir() or not out.parent.is_dir():
         raise UsageError(f"zfleet record: -o {str(out)!r}: not a file in an existing folder")
-    session = open_cli_session(args.zmode, connect=args.connect or (),
-                               config_file=args.zenoh_config, fleet=args.fleet)
+    session = open_cli_session(
+        args.zmode, connect=args.connect or (), config_file=args.zenoh_config, fleet=args.fleet
+    )
     node = Node(session, "record")
     try:
         qos_of: dict[str, tuple[str, str]] = {}
         for k in keys:
             qos_of.update(_writer_qos(session, k))
         try:
-            rec = Recorder(out, args.encoding, qos_of, refresh=lambda: {
-                k2: v for k in keys for k2, v in _writer_qos(session, k, 0.3).items()},
-                ros2=args.ros2)
+            rec = Recorder(
+                out,
+                args.encoding,
+                qos_of,
+                refresh=lambda: {
+                    k2: v for k in keys for k2, v in _writer_qos(session, k, 0.3).items()
+                },
+                ros2=args.ros2,
+            )
         except OSError as exc:
-            raise UsageError(f"zfleet record: cannot write {str(out)!r}: {exc.strerror}"
-                             ) from None
+            raise UsageError(f"zfleet record: cannot write {str(out)!r}: {exc.strerror}") from None
         except ImportError as exc:
-            raise UsageError(f"zfleet record --ros2 needs cyclonedds (pip install "
-                             f"'zfleet[ros]'): {exc}") from None
+            raise UsageError(
+                f"zfleet record --ros2 needs cyclonedds (pip install 'zfleet[ros]'): {exc}"
+            ) from None
         stop = threading.Event()
 
         def on_sample(raw: msgspec.Raw, info: Any) -> None:
@@ -216,11 +240,17 @@ def cmd_record(args: argparse.Namespace) -> int:
         node.close()
     rec.close()
     lost = node.counters.get("sample_lost")
-    ros = (f", {rec.ros_count} as nav_msgs/Odometry on {len(rec._ros_channels)} ROS 2 channels"
-           if rec.ros_count else "")
-    print(f"zfleet record: {rec.count} samples on {len(rec._channels)} keys{ros} in {out}"
-          + (f" ({rec.errors} not encodable)" if rec.errors else "")
-          + (f" ({lost} lost)" if lost else ""), file=sys.stderr)
+    ros = (
+        f", {rec.ros_count} as nav_msgs/Odometry on {len(rec._ros_channels)} ROS 2 channels"
+        if rec.ros_count
+        else ""
+    )
+    print(
+        f"zfleet record: {rec.count} samples on {len(rec._channels)} keys{ros} in {out}"
+        + (f" ({rec.errors} not encodable)" if rec.errors else "")
+        + (f" ({lost} lost)" if lost else ""),
+        file=sys.stderr,
+    )
     return ExitCode.OK if rec.count else ExitCode.FAILED
 
 
@@ -232,8 +262,9 @@ def read_bag(path: Path) -> tuple[dict[int, Any], list[tuple[int, int, bytes]]]:
         reader = make_reader(f)
         summary = reader.get_summary()
         channels = dict(summary.channels) if summary is not None else {}
-        msgs = [(c.id, m.log_time, m.data)
-                for _s, c, m in reader.iter_messages(log_time_order=True)]
+        msgs = [
+            (c.id, m.log_time, m.data) for _s, c, m in reader.iter_messages(log_time_order=True)
+        ]
     return channels, msgs
 
 
@@ -254,8 +285,9 @@ def cmd_play(args: argparse.Namespace) -> int:
     msgs = [m for m in msgs if m[0] not in ros]
     if args.rate < 0:
         raise UsageError(f"zfleet play: --rate {args.rate}: must be >= 0")
-    session = open_cli_session(args.zmode, connect=args.connect or (),
-                               config_file=args.zenoh_config)
+    session = open_cli_session(
+        args.zmode, connect=args.connect or (), config_file=args.zenoh_config
+    )
     node = Node(session, "play")
     sent = 0
     try:
@@ -277,8 +309,9 @@ def cmd_play(args: argparse.Namespace) -> int:
                 if delay > 0:
                     time.sleep(delay)
             pub, enc = pubs[cid]
-            payload = data if enc == "msgpack" else msgspec.msgpack.encode(
-                msgspec.json.decode(data))
+            payload = (
+                data if enc == "msgpack" else msgspec.msgpack.encode(msgspec.json.decode(data))
+            )
             pub.put(msgspec.Raw(payload))  # the recorded bytes, verbatim
             sent += 1
         time.sleep(0.2)  # let the last samples leave before closing
@@ -286,38 +319,71 @@ def cmd_play(args: argparse.Namespace) -> int:
         pass
     finally:
         node.close()
-    print(f"zfleet play: {sent} of {len(msgs)} samples on {len(channels)} keys",
-          file=sys.stderr)
+    print(f"zfleet play: {sent} of {len(msgs)} samples on {len(channels)} keys", file=sys.stderr)
     return ExitCode.OK
 
 
 def add_parser(subparsers: Any) -> None:
     """Add ``zfleet record`` and ``zfleet play``."""
-    p = subparsers.add_parser("record", help="record the bus to an MCAP file",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("keys", nargs="*", metavar="KEY",
-                   help="key expressions to record (default: zfleet/<fleet>/**)")
-    p.add_argument("-o", "--output", metavar="FILE.mcap",
-                   help="output file (default: zfleet-<timestamp>.mcap)")
+    p = subparsers.add_parser(
+        "record",
+        help="record the bus to an MCAP file",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "keys",
+        nargs="*",
+        metavar="KEY",
+        help="key expressions to record (default: zfleet/<fleet>/**)",
+    )
+    p.add_argument(
+        "-o", "--output", metavar="FILE.mcap", help="output file (default: zfleet-<timestamp>.mcap)"
+    )
     p.add_argument("--fleet", default="default", help="fleet whose keys are recorded")
-    p.add_argument("--encoding", choices=["msgpack", "json"], default="msgpack",
-                   help="msgpack: the bytes as sent (exact replay); json: readable by Foxglove")
-    p.add_argument("--duration", type=float, default=0.0, metavar="S",
-                   help="stop after S seconds (0: until Ctrl-C)")
-    p.add_argument("--ros2", action="store_true",
-                   help="also each vehicle's state as nav_msgs/Odometry (CDR) on "
-                        "/zfleet/<fleet>/<id>/odom, for ros2 bag / Foxglove (needs cyclonedds)")
-    p.add_argument("--count", type=int, default=0, metavar="N",
-                   help="stop after N samples (0: no limit)")
+    p.add_argument(
+        "--encoding",
+        choices=["msgpack", "json"],
+        default="msgpack",
+        help="msgpack: the bytes as sent (exact replay); json: readable by Foxglove",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stop after S seconds (0: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--ros2",
+        action="store_true",
+        help="also each vehicle's state as nav_msgs/Odometry (CDR) on "
+        "/zfleet/<fleet>/<id>/odom, for ros2 bag / Foxglove (needs cyclonedds)",
+    )
+    p.add_argument(
+        "--count", type=int, default=0, metavar="N", help="stop after N samples (0: no limit)"
+    )
     add_zenoh_flags(p)
     p.set_defaults(func=cmd_record)
 
-    q = subparsers.add_parser("play", help="republish an MCAP recording",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    q = subparsers.add_parser(
+        "play",
+        help="republish an MCAP recording",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     q.add_argument("file", metavar="FILE.mcap", help="a file written by zfleet record")
-    q.add_argument("--rate", type=float, default=1.0, metavar="R",
-                   help="speed factor of the recorded timing (0: as fast as possible)")
-    q.add_argument("--wait", type=float, default=0.5, metavar="S",
-                   help="wait before the first sample (discovery)")
+    q.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        metavar="R",
+        help="speed factor of the recorded timing (0: as fast as possible)",
+    )
+    q.add_argument(
+        "--wait",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="wait before the first sample (discovery)",
+    )
     add_zenoh_flags(q)
     q.set_defaults(func=cmd_play)

@@ -54,8 +54,18 @@ from .bridge_msgs import cmd_vel_topic, dds_topic, markers, odom_topic, odometry
 from .bridge_qos import DdsReflection, RelaySubscriber, latched_qos, to_dds
 from .bridge_routes import Mirror, Route, Undiscovered, external_leaders, routes
 
-__all__ = ["DdsBridge", "cmd_vel_topic", "cyclone_uri", "dds_topic", "external_leaders",
-           "latched_qos", "markers", "odom_topic", "odometry", "ros_token"]
+__all__ = [
+    "DdsBridge",
+    "cmd_vel_topic",
+    "cyclone_uri",
+    "dds_topic",
+    "external_leaders",
+    "latched_qos",
+    "markers",
+    "odom_topic",
+    "odometry",
+    "ros_token",
+]
 
 log = logging.getLogger("zfleet.bridge")
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -65,9 +75,11 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 # name, which is how ROS 2 types have always matched (measured: no sample either way without
 # it, every sample with it; Cyclone's //Compatibility/IgnoreTypeInformation).
 FASTDDS_VENDOR = "1.15"
-CYCLONE_DEFAULTS = ("<CycloneDDS><Domain id=\"any\"><Compatibility><IgnoreTypeInformation>"
-                    f"{FASTDDS_VENDOR}</IgnoreTypeInformation></Compatibility></Domain>"
-                    "</CycloneDDS>")
+CYCLONE_DEFAULTS = (
+    '<CycloneDDS><Domain id="any"><Compatibility><IgnoreTypeInformation>'
+    f"{FASTDDS_VENDOR}</IgnoreTypeInformation></Compatibility></Domain>"
+    "</CycloneDDS>"
+)
 DEFAULT_DEPTH = 10
 # DDS writers the bridge keeps at most (one per fleet writer and key): a bound against a
 # Zenoh side full of writers; a sample of a writer over it is dropped (counted, logged).
@@ -92,8 +104,15 @@ class DdsBridge:
     per vehicle for late joiners; a KEEP_ALL fleet writer is mirrored as KEEP_LAST ``depth``).
     """
 
-    def __init__(self, session: Any, fleet: str, domain: int, depth: int = DEFAULT_DEPTH,
-                 on_done: Any = None, probe_session: Callable[[], Any] | None = None) -> None:
+    def __init__(
+        self,
+        session: Any,
+        fleet: str,
+        domain: int,
+        depth: int = DEFAULT_DEPTH,
+        on_done: Any = None,
+        probe_session: Callable[[], Any] | None = None,
+    ) -> None:
         os.environ["CYCLONEDDS_URI"] = cyclone_uri(os.environ.get("CYCLONEDDS_URI"))
         from cyclonedds.core import Listener, Policy, Qos
         from cyclonedds.domain import DomainParticipant
@@ -116,8 +135,15 @@ class DdsBridge:
         self._dds_topics: dict[str, Any] = {}  # DDS topic name -> Topic
         self._key_of_reader: dict[str, str] = {}  # DDS topic the bridge writes -> fleet key
         self._key_of_writer: dict[str, str] = {}  # DDS topic the bridge reads -> fleet key
-        self.bridged: dict[str, int] = {"odom": 0, "shared": 0, "clock": 0, "obstacles": 0,
-                                        "metrics": 0, "status": 0, "cmd_vel": 0}
+        self.bridged: dict[str, int] = {
+            "odom": 0,
+            "shared": 0,
+            "clock": 0,
+            "obstacles": 0,
+            "metrics": 0,
+            "status": 0,
+            "cmd_vel": 0,
+        }
         self._yaw: dict[str, float] = {}  # vehicle id -> psi of its latest state (cmd_vel)
         self._cmd_readers: dict[str, Any] = {}  # external leader id -> its Twist DataReader
         self._cmd_pubs: dict[str, Any] = {}
@@ -134,21 +160,32 @@ class DdsBridge:
         self.participant = DomainParticipant(domain)
         # cmd_vel: the latest command wins; BEST_EFFORT is compatible with every writer (a
         # teleop on sensor-data QoS as well as rclpy's RELIABLE default)
-        self.command_qos = Qos(Policy.Reliability.BestEffort, Policy.Durability.Volatile,
-                               Policy.History.KeepLast(1), Policy.IgnoreLocal.Participant)
+        self.command_qos = Qos(
+            Policy.Reliability.BestEffort,
+            Policy.Durability.Volatile,
+            Policy.History.KeepLast(1),
+            Policy.IgnoreLocal.Participant,
+        )
         self.node = Node(session, "bridge-dds")
-        self.reflection = DdsReflection(self.participant, self.node, self._fleet_key_of,
-                                        str(session.info.zid()), self._ratelog)
+        self.reflection = DdsReflection(
+            self.participant, self.node, self._fleet_key_of, str(session.info.zid()), self._ratelog
+        )
         self.routes = routes(fleet, self.keys, ros_types, ros_types_extra)
         for r in self.routes:
             if "*" not in r.pattern:  # one key: its DDS topic is known before any writer
                 self._map_topic(r, r.pattern)
         self._adopt_writers(session)
         self._relays = [
-            RelaySubscriber(self.node, r.pattern, r.msg_type, r.profile,
-                            on_writer=functools.partial(self._on_fleet_writer, r),
-                            info_callback=functools.partial(self._relay, r))
-            for r in self.routes]
+            RelaySubscriber(
+                self.node,
+                r.pattern,
+                r.msg_type,
+                r.profile,
+                on_writer=functools.partial(self._on_fleet_writer, r),
+                info_callback=functools.partial(self._relay, r),
+            )
+            for r in self.routes
+        ]
         self.node.subscriber(self.keys.status, WorldStatus, LATCHED, self._on_status)
         self.node.subscriber(self.keys.scenario, ScenarioSummary, LATCHED, self._on_scenario)
 
@@ -167,16 +204,20 @@ class DdsBridge:
         name = dds_topic(ros_name)
         # the name is bound here: during DataWriter() the entity is not registered yet, and
         # the listener may already run (a reader that was there first)
-        listener = self._Listener(on_offered_incompatible_qos=lambda _w, status, n=name:
-                                  self._on_incompatible(n, status))
+        listener = self._Listener(
+            on_offered_incompatible_qos=lambda _w, status, n=name: self._on_incompatible(n, status)
+        )
         return DataWriter(self.participant, self._topic(name, tp), qos, listener=listener)
 
     def _on_incompatible(self, topic: str, status: Any) -> None:
         with self._lock:
             self.incompatible += 1
-        self._ratelog.warning("incompatible", "a DDS reader of %s requests QoS this writer "
-                              "cannot offer (policy id %s)", topic,
-                              getattr(status, "last_policy_id", "?"))
+        self._ratelog.warning(
+            "incompatible",
+            "a DDS reader of %s requests QoS this writer cannot offer (policy id %s)",
+            topic,
+            getattr(status, "last_policy_id", "?"),
+        )
 
     def _drop(self, what: str, exc: BaseException) -> None:
         with self._lock:
@@ -227,8 +268,9 @@ class DdsBridge:
             old, fresh = m, Mirror(route, w, q, provisional=profile is None)
             with self._lock:
                 self._mirrors[(key, writer)] = fresh
-            log.info("bridging %s (writer %s, %s) -> %s", key, writer or "anonymous",
-                     q.to_token(), name)
+            log.info(
+                "bridging %s (writer %s, %s) -> %s", key, writer or "anonymous", q.to_token(), name
+            )
         del old  # the DDS writer it replaces goes with its last reference
         return fresh
 
@@ -246,8 +288,9 @@ class DdsBridge:
             for w in graph.writers(r.pattern):
                 self._on_fleet_writer(r, w.entity, w.key, w.qos, True)
 
-    def _on_fleet_writer(self, route: Route, writer: str, key: str, profile: QoSProfile,
-                         up: bool) -> None:
+    def _on_fleet_writer(
+        self, route: Route, writer: str, key: str, profile: QoSProfile, up: bool
+    ) -> None:
         """A fleet writer's discovery token came (make its DDS writer now, so DDS readers see
         the topic before the first sample) or went. An EXCLUSIVE writer's DDS writer goes with
         it (DDS readers hand ownership over); a SHARED one stays, keeping its latched history
@@ -271,7 +314,7 @@ class DdsBridge:
             self._yaw[msg.id] = msg.euler[2]
         try:
             m = self._mirror(route, info.key, info.writer, None)
-            if (m.profile.ownership is Ownership.EXCLUSIVE and info.strength != m.strength):
+            if m.profile.ownership is Ownership.EXCLUSIVE and info.strength != m.strength:
                 self._set_strength(m, info.strength)
             m.writer.write(route.convert(msg))
         except Undiscovered as exc:
@@ -302,13 +345,18 @@ class DdsBridge:
                 if vid in self._cmd_readers:
                     continue
                 name = cmd_vel_topic(self.fleet, vid)
-                self._cmd_pubs[vid] = self.node.publisher(self.keys.external(vid),
-                                                          topic_profile({}, "external"))
+                self._cmd_pubs[vid] = self.node.publisher(
+                    self.keys.external(vid), topic_profile({}, "external")
+                )
                 topic = self._topic(dds_topic(name), self.types.Twist)
                 self._cmd_readers[vid] = DataReader(
-                    self.participant, topic, self.command_qos,
-                    listener=self._Listener(on_data_available=lambda r, v=vid:
-                                            self._on_twist(v, r)))
+                    self.participant,
+                    topic,
+                    self.command_qos,
+                    listener=self._Listener(
+                        on_data_available=lambda r, v=vid: self._on_twist(v, r)
+                    ),
+                )
                 with self._lock:
                     self._key_of_writer[dds_topic(name)] = self.keys.external(vid)
             self.reflection.refresh()
@@ -345,10 +393,13 @@ class DdsBridge:
         finally:
             probe.close()
         for vid in sorted(missing - self.refused):
-            log.warning("the router refuses the bridge's writer on %s: its identity has no grant "
-                        "for leader %s (mark it external = true in the scenario; "
-                        "docs/SECURITY.md); its cmd_vel is counted in dropped.refused",
-                        self.keys.external(vid), vid)
+            log.warning(
+                "the router refuses the bridge's writer on %s: its identity has no grant "
+                "for leader %s (mark it external = true in the scenario; "
+                "docs/SECURITY.md); its cmd_vel is counted in dropped.refused",
+                self.keys.external(vid),
+                vid,
+            )
         with self._lock:
             self.refused |= missing
         return missing
@@ -363,8 +414,9 @@ class DdsBridge:
         for tw in samples[-1:]:  # the latest command wins (older ones in this batch: dropped)
             try:
                 lin = tw.linear
-                v = rosframes.heading_velocity_to_ned(self._yaw.get(vid, 0.0),
-                                                      (lin.x, lin.y, lin.z))
+                v = rosframes.heading_velocity_to_ned(
+                    self._yaw.get(vid, 0.0), (lin.x, lin.y, lin.z)
+                )
                 self._cmd_pubs[vid].put(VelocityCommand(t=time.time(), id=vid, velocity=v))
             except Exception as exc:  # a NaN from outside fails the message's bounds
                 self._drop("cmd_vel", exc)
@@ -376,8 +428,9 @@ class DdsBridge:
                     self.bridged["cmd_vel"] += 1
         if len(samples) > 1:
             with self._lock:
-                self.dropped["cmd_vel_superseded"] = (self.dropped.get("cmd_vel_superseded", 0)
-                                                      + len(samples) - 1)
+                self.dropped["cmd_vel_superseded"] = (
+                    self.dropped.get("cmd_vel_superseded", 0) + len(samples) - 1
+                )
 
     def _on_status(self, status: WorldStatus, _key: str) -> None:
         if status.state in ("done", "failed") and self._on_done is not None:
@@ -390,13 +443,21 @@ class DdsBridge:
         bridge's readers, DDS writers, the DDS endpoints shown in zfleet's discovery."""
         with self._lock:
             dropped = dict(self.dropped)
-            vehicles = sorted({FleetKeys.last_chunk(k) for k, _w in self._mirrors
-                               if self._mirrors[(k, _w)].route.what == "odom"})
-            out: dict[str, Any] = {"bridged": dict(self.bridged), "incompatible":
-                                   self.incompatible, "vehicles": vehicles,
-                                   "dds_writers": len(self._mirrors),
-                                   "strength_changes": self.strength_changes,
-                                   "refused": sorted(self.refused)}
+            vehicles = sorted(
+                {
+                    FleetKeys.last_chunk(k)
+                    for k, _w in self._mirrors
+                    if self._mirrors[(k, _w)].route.what == "odom"
+                }
+            )
+            out: dict[str, Any] = {
+                "bridged": dict(self.bridged),
+                "incompatible": self.incompatible,
+                "vehicles": vehicles,
+                "dds_writers": len(self._mirrors),
+                "strength_changes": self.strength_changes,
+                "refused": sorted(self.refused),
+            }
         for r, sub in zip(self.routes, self._relays, strict=True):
             if sub.samples_lost:
                 dropped[f"zenoh_lost_{r.what}"] = sub.samples_lost
@@ -434,11 +495,14 @@ def cmd_bridge_dds(args: argparse.Namespace) -> int:
     stop, done = threading.Event(), threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda *_: stop.set())
-    domain = args.domain if args.domain is not None else int(os.environ.get("ROS_DOMAIN_ID",
-                                                                            "0") or 0)
+    domain = (
+        args.domain if args.domain is not None else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+    )
     if not 0 <= domain <= 232:
-        print(f"zfleet bridge dds: --domain {domain}: expected 0..232 (RTPS port mapping)",
-              file=sys.stderr)
+        print(
+            f"zfleet bridge dds: --domain {domain}: expected 0..232 (RTPS port mapping)",
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     if not 1 <= args.depth <= 100_000:
         print(f"zfleet bridge dds: --depth {args.depth}: expected 1..100000", file=sys.stderr)
@@ -446,15 +510,25 @@ def cmd_bridge_dds(args: argparse.Namespace) -> int:
     try:
         import cyclonedds.domain  # noqa: F401
     except ImportError as exc:
-        print(f"zfleet bridge dds: needs cyclonedds ({exc}): pip install 'zfleet[ros]'",
-              file=sys.stderr)
+        print(
+            f"zfleet bridge dds: needs cyclonedds ({exc}): pip install 'zfleet[ros]'",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
     session = _session(args)
-    bridge = DdsBridge(session, args.fleet, domain, args.depth,
-                       on_done=done.set if args.exit_on_done else None,
-                       probe_session=lambda: _session(args))
-    print(f"zfleet bridge dds: fleet {args.fleet!r} on DDS domain {domain}", file=sys.stderr,
-          flush=True)
+    bridge = DdsBridge(
+        session,
+        args.fleet,
+        domain,
+        args.depth,
+        on_done=done.set if args.exit_on_done else None,
+        probe_session=lambda: _session(args),
+    )
+    print(
+        f"zfleet bridge dds: fleet {args.fleet!r} on DDS domain {domain}",
+        file=sys.stderr,
+        flush=True,
+    )
     try:
         while not stop.wait(0.2) and not done.is_set():
             pass
@@ -473,16 +547,32 @@ def add_parser(subparsers: Any) -> None:
 
     p = subparsers.add_parser("bridge", help="the fleet on other middleware (bridge dds)")
     sub = p.add_subparsers(dest="bridge_verb", required=True)
-    d = sub.add_parser("dds", help="the fleet's states and clock as ROS 2 messages on DDS "
-                       "(docs/INTEROP.md)", formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    d = sub.add_parser(
+        "dds",
+        help="the fleet's states and clock as ROS 2 messages on DDS (docs/INTEROP.md)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     d.add_argument("--fleet", default="default", help="fleet name")
-    d.add_argument("--domain", type=int, default=None,
-                   help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)")
-    d.add_argument("--depth", type=int, default=DEFAULT_DEPTH,
-                   help="KEEP_LAST depth of the DDS writers (latched odometry per vehicle)")
-    d.add_argument("--exit-on-done", action="store_true",
-                   help="stop when the world reports done / failed (after --linger)")
-    d.add_argument("--linger", type=float, default=1.0, metavar="S",
-                   help="with --exit-on-done: seconds to stay for late DDS readers")
+    d.add_argument(
+        "--domain", type=int, default=None, help="DDS domain id (default: $ROS_DOMAIN_ID, else 0)"
+    )
+    d.add_argument(
+        "--depth",
+        type=int,
+        default=DEFAULT_DEPTH,
+        help="KEEP_LAST depth of the DDS writers (latched odometry per vehicle)",
+    )
+    d.add_argument(
+        "--exit-on-done",
+        action="store_true",
+        help="stop when the world reports done / failed (after --linger)",
+    )
+    d.add_argument(
+        "--linger",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="with --exit-on-done: seconds to stay for late DDS readers",
+    )
     _zenoh_flags(d)
     d.set_defaults(func=cmd_bridge_dds)

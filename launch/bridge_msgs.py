@@ -22,9 +22,20 @@ from zfleet.middleware.ros2.convert import (
 )
 
 # the shared conversions, re-exported: the bridge's modules import the ROS names from here
-__all__ = ["clock", "cmd_vel_topic", "dds_topic", "fleet_topic", "markers", "metrics_diagnostics",
-           "odom_topic", "odometry", "ros_token", "shared_odometry", "status_diagnostics",
-           "vehicle_topic"]
+__all__ = [
+    "clock",
+    "cmd_vel_topic",
+    "dds_topic",
+    "fleet_topic",
+    "markers",
+    "metrics_diagnostics",
+    "odom_topic",
+    "odometry",
+    "ros_token",
+    "shared_odometry",
+    "status_diagnostics",
+    "vehicle_topic",
+]
 
 
 def vehicle_topic(fleet: str, vid: str, leaf: str) -> str:
@@ -61,9 +72,9 @@ def shared_odometry(shared: SharedState, types: Any) -> Any:
     return t.Odometry(
         header=t.Header(stamp=t.Time(sec=sec, nanosec=nsec), frame_id="map"),
         child_frame_id="map",
-        pose=t.PoseWithCovariance(pose=t.Pose(position=t.Point(x=px, y=py, z=pz)),
-                                  covariance=cov),
-        twist=t.TwistWithCovariance(twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz))))
+        pose=t.PoseWithCovariance(pose=t.Pose(position=t.Point(x=px, y=py, z=pz)), covariance=cov),
+        twist=t.TwistWithCovariance(twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz))),
+    )
 
 
 def metrics_diagnostics(fleet: str, m: MetricsSample, extra: Any, types: Any) -> Any:
@@ -72,13 +83,20 @@ def metrics_diagnostics(fleet: str, m: MetricsSample, extra: Any, types: Any) ->
     exact, and ``nan`` / ``inf`` survive)."""
     sec, nsec = rosframes.stamp(m.t)
     values = [extra.KeyValue(key="k", value=str(m.k))]
-    for name in ("formation_error_m", "containment_error_m", "min_separation_m",
-                 "min_clearance_m"):
+    for name in ("formation_error_m", "containment_error_m", "min_separation_m", "min_clearance_m"):
         values.append(extra.KeyValue(key=name, value=repr(float(getattr(m, name)))))
     return extra.DiagnosticArray(
         header=types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id="map"),
-        status=[extra.DiagnosticStatus(level=extra.OK, name=f"zfleet/{fleet}/metrics",
-                                       message="metrics", hardware_id="world", values=values)])
+        status=[
+            extra.DiagnosticStatus(
+                level=extra.OK,
+                name=f"zfleet/{fleet}/metrics",
+                message="metrics",
+                hardware_id="world",
+                values=values,
+            )
+        ],
+    )
 
 
 def status_diagnostics(fleet: str, s: WorldStatus, extra: Any, types: Any) -> Any:
@@ -86,10 +104,21 @@ def status_diagnostics(fleet: str, s: WorldStatus, extra: Any, types: Any) -> An
     ERROR when failed, else OK; message the state, values k, t and the detail."""
     sec, nsec = rosframes.stamp(s.t)
     level = extra.ERROR if s.state == "failed" else extra.OK
-    values = [extra.KeyValue(key="state", value=s.state), extra.KeyValue(key="k", value=str(s.k)),
-              extra.KeyValue(key="t", value=repr(float(s.t))),
-              extra.KeyValue(key="detail", value=s.detail)]
+    values = [
+        extra.KeyValue(key="state", value=s.state),
+        extra.KeyValue(key="k", value=str(s.k)),
+        extra.KeyValue(key="t", value=repr(float(s.t))),
+        extra.KeyValue(key="detail", value=s.detail),
+    ]
     return extra.DiagnosticArray(
         header=types.Header(stamp=types.Time(sec=sec, nanosec=nsec), frame_id="map"),
-        status=[extra.DiagnosticStatus(level=level, name=f"zfleet/{fleet}/world",
-                                       message=s.state, hardware_id="world", values=values)])
+        status=[
+            extra.DiagnosticStatus(
+                level=level,
+                name=f"zfleet/{fleet}/world",
+                message=s.state,
+                hardware_id="world",
+                values=values,
+            )
+        ],
+    )

@@ -55,19 +55,36 @@ def to_dds(q: QoSProfile, depth: int, latched: bool = False) -> Any:
     history = Policy.History.KeepLast(q.depth if q.history is History.KEEP_LAST else depth)
     if latched:
         history = Policy.History.KeepLast(depth)
-    reliability = (Policy.Reliability.Reliable(_ns(q.max_blocking_time))
-                   if q.reliability is Reliability.RELIABLE else Policy.Reliability.BestEffort)
+    reliability = (
+        Policy.Reliability.Reliable(_ns(q.max_blocking_time))
+        if q.reliability is Reliability.RELIABLE
+        else Policy.Reliability.BestEffort
+    )
     lease = _ns(q.lease)
-    liveliness = (Policy.Liveliness.ManualByTopic(lease)
-                  if q.liveliness is Liveliness.MANUAL_BY_TOPIC
-                  else Policy.Liveliness.Automatic(lease))
-    policies = [reliability, history, liveliness, Policy.Deadline(_ns(q.deadline)),
-                Policy.Lifespan(_ns(q.lifespan)),
-                Policy.DataRepresentation(use_cdrv0_representation=True)]
+    liveliness = (
+        Policy.Liveliness.ManualByTopic(lease)
+        if q.liveliness is Liveliness.MANUAL_BY_TOPIC
+        else Policy.Liveliness.Automatic(lease)
+    )
+    policies = [
+        reliability,
+        history,
+        liveliness,
+        Policy.Deadline(_ns(q.deadline)),
+        Policy.Lifespan(_ns(q.lifespan)),
+        Policy.DataRepresentation(use_cdrv0_representation=True),
+    ]
     if latched or q.durability is Durability.TRANSIENT_LOCAL:
-        policies += [Policy.Durability.TransientLocal,
-                     Policy.DurabilityService(cleanup_delay=0, history=history, max_samples=-1,
-                                              max_instances=-1, max_samples_per_instance=-1)]
+        policies += [
+            Policy.Durability.TransientLocal,
+            Policy.DurabilityService(
+                cleanup_delay=0,
+                history=history,
+                max_samples=-1,
+                max_instances=-1,
+                max_samples_per_instance=-1,
+            ),
+        ]
     else:
         policies.append(Policy.Durability.Volatile)
     if q.ownership is Ownership.EXCLUSIVE:
@@ -108,22 +125,26 @@ def from_dds(qos: Any, role: str) -> QoSProfile:
     depth = getattr(hist, "depth", 1) if not keep_all else 1
     liv = get(Policy.Liveliness)
     manual = isinstance(liv, Policy.Liveliness.ManualByTopic) or (
-        role == "r" and isinstance(liv, Policy.Liveliness.ManualByParticipant))
+        role == "r" and isinstance(liv, Policy.Liveliness.ManualByParticipant)
+    )
     own = get(Policy.Ownership)
     strength = get(Policy.OwnershipStrength)
     dl, ls = get(Policy.Deadline), get(Policy.Lifespan)
     return QoSProfile(
         reliability=Reliability.RELIABLE if reliable else Reliability.BEST_EFFORT,
         durability=Durability.TRANSIENT_LOCAL if latched else Durability.VOLATILE,
-        history=History.KEEP_ALL if keep_all else History.KEEP_LAST, depth=max(1, int(depth)),
+        history=History.KEEP_ALL if keep_all else History.KEEP_LAST,
+        depth=max(1, int(depth)),
         max_blocking_time=(_secs(getattr(rel, "max_blocking_time", None)) or 0.1)
-        if reliable else 0.1,
+        if reliable
+        else 0.1,
         ownership=Ownership.EXCLUSIVE if own == Policy.Ownership.Exclusive else Ownership.SHARED,
         ownership_strength=int(getattr(strength, "strength", 0) or 0),
         deadline=_secs(getattr(dl, "deadline", None)),
         lifespan=_secs(getattr(ls, "lifespan", None)),
         liveliness=Liveliness.MANUAL_BY_TOPIC if manual else Liveliness.AUTOMATIC,
-        lease=_secs(getattr(liv, "lease_duration", None)))
+        lease=_secs(getattr(liv, "lease_duration", None)),
+    )
 
 
 WriterHook = Callable[[str, str, QoSProfile, bool], None]
@@ -135,8 +156,15 @@ class RelaySubscriber(Subscriber):
     DDS readers arbitrate by strength). ``on_writer(writer id, key, profile, up)`` is told of
     each fleet writer of the key, with the profile its token announced."""
 
-    def __init__(self, node: Any, key: str, msg_type: type, qos: QoSProfile,
-                 on_writer: WriterHook, info_callback: Callable[[Any, Any], None]) -> None:
+    def __init__(
+        self,
+        node: Any,
+        key: str,
+        msg_type: type,
+        qos: QoSProfile,
+        on_writer: WriterHook,
+        info_callback: Callable[[Any, Any], None],
+    ) -> None:
         self._on_writer = on_writer  # before super().__init__: known tokens arrive in it
         super().__init__(node, key, msg_type, qos, None, info_callback=info_callback)
 
@@ -164,8 +192,14 @@ class DdsReflection:
     fleet key yet are kept (at most :data:`MAX_REFLECTED`) and announced by :meth:`refresh`.
     """
 
-    def __init__(self, participant: Any, node: Any, fleet_key_of: FleetKeyOf, zid: str,
-                 ratelog: RateLimitedLog) -> None:
+    def __init__(
+        self,
+        participant: Any,
+        node: Any,
+        fleet_key_of: FleetKeyOf,
+        zid: str,
+        ratelog: RateLimitedLog,
+    ) -> None:
         from cyclonedds.builtin import (
             BuiltinDataReader,
             BuiltinTopicDcpsPublication,
@@ -184,10 +218,16 @@ class DdsReflection:
         self.announced: dict[str, tuple[str, str, QoSProfile]] = {}  # entity -> role, key, qos
         self.refused = 0  # endpoints over MAX_REFLECTED
         self._readers = [
-            BuiltinDataReader(participant, topic, listener=Listener(
-                on_data_available=lambda r, role=role: self._on_data(role, r)))
-            for role, topic in (("r", BuiltinTopicDcpsSubscription),
-                                ("w", BuiltinTopicDcpsPublication))]
+            BuiltinDataReader(
+                participant,
+                topic,
+                listener=Listener(on_data_available=lambda r, role=role: self._on_data(role, r)),
+            )
+            for role, topic in (
+                ("r", BuiltinTopicDcpsSubscription),
+                ("w", BuiltinTopicDcpsPublication),
+            )
+        ]
 
         for role, reader in zip(("r", "w"), self._readers, strict=True):
             self._on_data(role, reader)  # what came while the readers were being made
@@ -228,8 +268,13 @@ class DdsReflection:
                 self._seen[guid] = (role, topic, qos)
                 full = False
         if full:
-            self._ratelog.warning("dds-discovery-full", "more than %d DDS endpoints: %s on %s "
-                                  "not shown in zfleet's discovery", MAX_REFLECTED, guid, topic)
+            self._ratelog.warning(
+                "dds-discovery-full",
+                "more than %d DDS endpoints: %s on %s not shown in zfleet's discovery",
+                MAX_REFLECTED,
+                guid,
+                topic,
+            )
             return
         self._announce(guid)
 
@@ -251,8 +296,13 @@ class DdsReflection:
             with self._lock:
                 self._tokens.pop(guid, None)
                 self.announced.pop(entity, None)
-            self._ratelog.warning("dds-token", "DDS %s on %s not announced: %r",
-                                  "reader" if role == "r" else "writer", topic, exc)
+            self._ratelog.warning(
+                "dds-token",
+                "DDS %s on %s not announced: %r",
+                "reader" if role == "r" else "writer",
+                topic,
+                exc,
+            )
             return
         with self._lock:
             if guid in self._tokens:

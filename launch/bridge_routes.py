@@ -32,8 +32,14 @@ def external_leaders(summary: ScenarioSummary) -> list[str]:
         vehicles = tomllib.loads(summary.toml).get("vehicles", [])
     except tomllib.TOMLDecodeError:
         return []
-    return [str(v["id"]) for v in vehicles if isinstance(v, dict) and v.get("external") is True
-            and v.get("role") == "leader" and "id" in v]
+    return [
+        str(v["id"])
+        for v in vehicles
+        if isinstance(v, dict)
+        and v.get("external") is True
+        and v.get("role") == "leader"
+        and "id" in v
+    ]
 
 
 @dataclass(frozen=True)
@@ -59,23 +65,65 @@ def routes(fleet: str, keys: FleetKeys, types: Any, extra: Any) -> list[Route]:
     last = FleetKeys.last_chunk
     q = topic_profile
     return [
-        Route("odom", keys.state("*"), VehicleState, q({}, "state"),
-              lambda k: bm.odom_topic(fleet, last(k)), types.Odometry,
-              lambda m: bm.odometry(m, types), latched=True),
-        Route("shared", keys.shared("*"), SharedState, q({}, "shared"),
-              lambda k: bm.vehicle_topic(fleet, last(k), "shared"), types.Odometry,
-              lambda m: bm.shared_odometry(m, types)),
-        Route("clock", keys.clock, ClockTick, q({}, "clock"), lambda _k: "/clock", types.Clock,
-              lambda m: bm.clock(m.t, types)),
-        Route("obstacles", keys.obstacles, Obstacles, LATCHED,
-              lambda _k: bm.fleet_topic(fleet, "obstacles"), types.MarkerArray,
-              lambda m: bm.markers(m, types), latched=True, depth=1),
-        Route("metrics", keys.metrics, MetricsSample, q({}, "metrics"),
-              lambda _k: bm.fleet_topic(fleet, "metrics"), extra.DiagnosticArray,
-              lambda m: bm.metrics_diagnostics(fleet, m, extra, types)),
-        Route("status", keys.status, WorldStatus, LATCHED,
-              lambda _k: bm.fleet_topic(fleet, "status"), extra.DiagnosticArray,
-              lambda m: bm.status_diagnostics(fleet, m, extra, types), latched=True, depth=1),
+        Route(
+            "odom",
+            keys.state("*"),
+            VehicleState,
+            q({}, "state"),
+            lambda k: bm.odom_topic(fleet, last(k)),
+            types.Odometry,
+            lambda m: bm.odometry(m, types),
+            latched=True,
+        ),
+        Route(
+            "shared",
+            keys.shared("*"),
+            SharedState,
+            q({}, "shared"),
+            lambda k: bm.vehicle_topic(fleet, last(k), "shared"),
+            types.Odometry,
+            lambda m: bm.shared_odometry(m, types),
+        ),
+        Route(
+            "clock",
+            keys.clock,
+            ClockTick,
+            q({}, "clock"),
+            lambda _k: "/clock",
+            types.Clock,
+            lambda m: bm.clock(m.t, types),
+        ),
+        Route(
+            "obstacles",
+            keys.obstacles,
+            Obstacles,
+            LATCHED,
+            lambda _k: bm.fleet_topic(fleet, "obstacles"),
+            types.MarkerArray,
+            lambda m: bm.markers(m, types),
+            latched=True,
+            depth=1,
+        ),
+        Route(
+            "metrics",
+            keys.metrics,
+            MetricsSample,
+            q({}, "metrics"),
+            lambda _k: bm.fleet_topic(fleet, "metrics"),
+            extra.DiagnosticArray,
+            lambda m: bm.metrics_diagnostics(fleet, m, extra, types),
+        ),
+        Route(
+            "status",
+            keys.status,
+            WorldStatus,
+            LATCHED,
+            lambda _k: bm.fleet_topic(fleet, "status"),
+            extra.DiagnosticArray,
+            lambda m: bm.status_diagnostics(fleet, m, extra, types),
+            latched=True,
+            depth=1,
+        ),
     ]
 
 

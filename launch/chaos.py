@@ -43,8 +43,9 @@ def gate(fault: Fault, origin: str = "chaos", request_id: str = "0") -> ChaosReq
     """The request for ``fault`` if it passes the gate the world and every agent apply (a
     Fault built in Python skips its decoder's bounds: encode it and decode it as they do),
     else UsageError with the problem (field and value)."""
-    env = ChaosEnvelope(fault=msgspec.Raw(msgspec.msgpack.encode(fault)), origin=origin,
-                        request_id=request_id)
+    env = ChaosEnvelope(
+        fault=msgspec.Raw(msgspec.msgpack.encode(fault)), origin=origin, request_id=request_id
+    )
     req, problem = gate_chaos(env)
     if req is None:
         raise UsageError(problem)
@@ -73,17 +74,28 @@ class ReplyWaiter:
 def _fault(args: argparse.Namespace, start: float) -> Fault:
     span = float("inf") if args.for_ is None else args.for_
     if args.action == "drop":
-        return Fault(kind="drop", links=tuple(args.targets), rate=args.rate, start=start,
-                     duration=span)
+        return Fault(
+            kind="drop", links=tuple(args.targets), rate=args.rate, start=start, duration=span
+        )
     if args.action == "delay":
-        return Fault(kind="delay", links=tuple(args.targets), delay=args.delay,
-                     jitter=args.jitter, start=start, duration=span)
+        return Fault(
+            kind="delay",
+            links=tuple(args.targets),
+            delay=args.delay,
+            jitter=args.jitter,
+            start=start,
+            duration=span,
+        )
     if args.action == "partition":
         return Fault(kind="partition", agents=tuple(args.targets), start=start, duration=span)
     if args.action == "kill":
         return Fault(kind="crash", agents=tuple(args.targets), start=start)
-    return Fault(kind="freeze", agents=tuple(args.targets), start=start,
-                 duration=5.0 if args.for_ is None else args.for_)
+    return Fault(
+        kind="freeze",
+        agents=tuple(args.targets),
+        start=start,
+        duration=5.0 if args.for_ is None else args.for_,
+    )
 
 
 def cmd_chaos(args: argparse.Namespace) -> int:
@@ -94,8 +106,9 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         raise UsageError(f"chaos {args.action}: {exc}") from None
     keys = FleetKeys(args.fleet)
     request_id = secrets.token_hex(8)
-    session = open_cli_session("client", connect=args.connect or (),
-                               config_file=args.zenoh_config, fleet=args.fleet)
+    session = open_cli_session(
+        "client", connect=args.connect or (), config_file=args.zenoh_config, fleet=args.fleet
+    )
     node = Node(session, "chaos")
     try:
         seen = threading.Event()
@@ -109,8 +122,10 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         replies = ReplyWaiter(node, keys, request_id)
         pub = node.publisher(keys.chaos, CONTROL)
         if not seen.wait(args.wait):
-            print(f"zfleet chaos: no clock on {keys.clock} within {args.wait:g} s: "
-                  "is a fleet running there?")
+            print(
+                f"zfleet chaos: no clock on {keys.clock} within {args.wait:g} s: "
+                "is a fleet running there?"
+            )
             return ExitCode.FAILED
         time.sleep(0.2)  # let the publisher's declaration reach every subscriber
         try:
@@ -121,14 +136,18 @@ def cmd_chaos(args: argparse.Namespace) -> int:
         fault = req.fault
         reply = replies.wait(args.reply_wait)
         if reply is None:
-            print(f"zfleet chaos: sent, but no reply from the world on {keys.chaos_reply} "
-                  f"within {args.reply_wait:g} s")
+            print(
+                f"zfleet chaos: sent, but no reply from the world on {keys.chaos_reply} "
+                f"within {args.reply_wait:g} s"
+            )
             return ExitCode.FAILED
         if not reply.accepted:
             raise UsageError(f"chaos {args.action}: refused by the world: {reply.problem}")
         span = "" if fault.duration == float("inf") else f" for {fault.duration:g} s"
-        print(f"zfleet chaos: {fault.kind} {', '.join(fault.links or fault.agents)} from "
-              f"t={fault.start:.2f} s{span}: accepted by the world")
+        print(
+            f"zfleet chaos: {fault.kind} {', '.join(fault.links or fault.agents)} from "
+            f"t={fault.start:.2f} s{span}: accepted by the world"
+        )
         return ExitCode.OK
     finally:
         node.close()
@@ -136,32 +155,64 @@ def cmd_chaos(args: argparse.Namespace) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "chaos", help="inject a fault into a running fleet (drop, delay, partition, kill, freeze)",
+        "chaos",
+        help="inject a fault into a running fleet (drop, delay, partition, kill, freeze)",
         description="Examples: zfleet chaos drop 'auv1->auv2' --rate 0.5 --for 5 ; "
-                    "zfleet chaos partition uav1 --for 3 ; zfleet chaos kill auv3 ; "
-                    "zfleet chaos freeze auv2 --for 4",
+        "zfleet chaos partition uav1 --for 3 ; zfleet chaos kill auv3 ; "
+        "zfleet chaos freeze auv2 --for 4",
     )
-    p.add_argument("action", choices=["drop", "delay", "partition", "kill", "freeze"],
-                   help="the fault to inject")
-    p.add_argument("targets", nargs="+", metavar="TARGET",
-                   help="'src->dst' link patterns (drop, delay) or node names")
+    p.add_argument(
+        "action",
+        choices=["drop", "delay", "partition", "kill", "freeze"],
+        help="the fault to inject",
+    )
+    p.add_argument(
+        "targets",
+        nargs="+",
+        metavar="TARGET",
+        help="'src->dst' link patterns (drop, delay) or node names",
+    )
     p.add_argument("--rate", type=float, default=1.0, help="drop probability")
     p.add_argument("--delay", type=float, default=0.1, help="delay in s")
     p.add_argument("--jitter", type=float, default=0.0, help="extra uniform delay in s")
-    p.add_argument("--for", dest="for_", type=float, metavar="S",
-                   help="sim seconds the fault lasts (freeze: wall seconds; default: forever, "
-                        "freeze 5)")
-    p.add_argument("--connect", action="append", metavar="EP",
-                   help="the fleet's router endpoint (printed by zfleet run; default: the "
-                        "newest running zfleet run)")
-    p.add_argument("--zenoh-config", metavar="FILE",
-                   help="zenoh JSON5 config to start from; against `zfleet run --secure`: "
-                        "<run>/secure/zenoh-operator.json5 (the only identity allowed to put "
-                        "on control/chaos)")
-    p.add_argument("--fleet", default="default",
-                   help="fleet name (the scenario's `fleet`, the key-expression prefix)")
-    p.add_argument("--wait", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for the fleet's clock before giving up (exit 1)")
-    p.add_argument("--reply-wait", type=float, default=REPLY_WAIT_S, metavar="S",
-                   help="seconds to wait for the world's answer")
+    p.add_argument(
+        "--for",
+        dest="for_",
+        type=float,
+        metavar="S",
+        help="sim seconds the fault lasts (freeze: wall seconds; default: forever, freeze 5)",
+    )
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="EP",
+        help="the fleet's router endpoint (printed by zfleet run; default: the "
+        "newest running zfleet run)",
+    )
+    p.add_argument(
+        "--zenoh-config",
+        metavar="FILE",
+        help="zenoh JSON5 config to start from; against `zfleet run --secure`: "
+        "<run>/secure/zenoh-operator.json5 (the only identity allowed to put "
+        "on control/chaos)",
+    )
+    p.add_argument(
+        "--fleet",
+        default="default",
+        help="fleet name (the scenario's `fleet`, the key-expression prefix)",
+    )
+    p.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the fleet's clock before giving up (exit 1)",
+    )
+    p.add_argument(
+        "--reply-wait",
+        type=float,
+        default=REPLY_WAIT_S,
+        metavar="S",
+        help="seconds to wait for the world's answer",
+    )
     p.set_defaults(func=cmd_chaos)

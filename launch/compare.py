@@ -39,8 +39,9 @@ from .rundata import RunData, load_run
 
 __all__ = ["compare", "default_labels", "ratio_order"]
 
-NO_RATIO = frozenset({Metric.seed, Metric.complete, Metric.dt, Metric.window_start_s,
-                      Metric.settle_threshold_m})
+NO_RATIO = frozenset(
+    {Metric.seed, Metric.complete, Metric.dt, Metric.window_start_s, Metric.settle_threshold_m}
+)
 
 
 def default_labels(a: RunData, b: RunData) -> tuple[str, str]:
@@ -76,8 +77,12 @@ def _ratio(num: Any, den: Any) -> str:
 
 def _draw_compare_errors(runs: list[RunData], labels: list[str], path: Path) -> Path:
     rows = error_rows(runs)
-    key_rows = [rows[0], ("tracking", "tracking error [m]\n(RMS over agents, per second)"),
-                ("vertical", "altitude / depth error [m]\n(RMS of z − z_ref)"), *rows[1:]]
+    key_rows = [
+        rows[0],
+        ("tracking", "tracking error [m]\n(RMS over agents, per second)"),
+        ("vertical", "altitude / depth error [m]\n(RMS of z − z_ref)"),
+        *rows[1:],
+    ]
     fig = Figure(figsize=(9.5, 2.2 * len(key_rows) + 0.8))
     axs = list(np.atleast_1d(fig.subplots(len(key_rows), 1, sharex=True)))
     draw_errors([axs[0], *axs[3:]], runs, labels)
@@ -89,8 +94,14 @@ def _draw_compare_errors(runs: list[RunData], labels: list[str], path: Path) -> 
         assert run.t is not None
         dec = decimate(len(run.t))
         for kind, series in depth_rms_series(run).items():
-            axs[2].plot(run.t[dec], series[dec], color=c, lw=1.4 if kind == "auv" else 1.0,
-                        ls=ls if kind == "auv" else ":", label=f"{lab}: {kind.upper()}")
+            axs[2].plot(
+                run.t[dec],
+                series[dec],
+                color=c,
+                lw=1.4 if kind == "auv" else 1.0,
+                ls=ls if kind == "auv" else ":",
+                label=f"{lab}: {kind.upper()}",
+            )
     for ax, (_k, yl) in zip(axs[1:3], key_rows[1:3], strict=True):
         shade_runs_faults(ax, runs)
         ax.set_ylabel(yl, fontsize=9)
@@ -99,12 +110,25 @@ def _draw_compare_errors(runs: list[RunData], labels: list[str], path: Path) -> 
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7, loc="upper right")
         else:
-            ax.text(0.5, 0.5, "not recorded (no diagnostics.npz / cruise_z)",
-                    transform=ax.transAxes, ha="center", va="center", color="0.4")
+            ax.text(
+                0.5,
+                0.5,
+                "not recorded (no diagnostics.npz / cruise_z)",
+                transform=ax.transAxes,
+                ha="center",
+                va="center",
+                color="0.4",
+            )
     same = all(r.fault_events() == runs[0].fault_events() for r in runs)
-    fig.suptitle(f"{labels[0]}\nvs {labels[1]}: errors and safety margins"
-                 + ("" if same else f"\n(faults: {labels[0]} shaded, {labels[1]} "
-                                    "dashed lines where its times differ)"), fontsize=10)
+    fig.suptitle(
+        f"{labels[0]}\nvs {labels[1]}: errors and safety margins"
+        + (
+            ""
+            if same
+            else f"\n(faults: {labels[0]} shaded, {labels[1]} dashed lines where its times differ)"
+        ),
+        fontsize=10,
+    )
     fig.align_ylabels(axs)
     return save_figure(fig, path)
 
@@ -137,35 +161,51 @@ def _draw_compare_traj3d(runs: list[RunData], labels: list[str], path: Path) -> 
         dec = decimate(len(run.t))
         for i, st in enumerate(vehicle_style(run)):
             p = run.position[dec, i]
-            ax.plot(p[:, east_i], p[:, north_i], -p[:, vert_i], color=st["color"],
-                    lw=st["lw"], ls=RUN_STYLES[j], alpha=0.9)
+            ax.plot(
+                p[:, east_i],
+                p[:, north_i],
+                -p[:, vert_i],
+                color=st["color"],
+                lw=st["lw"],
+                ls=RUN_STYLES[j],
+                alpha=0.9,
+            )
         # widen the scene of run A to hold this run too
         fin = run.position[np.all(np.isfinite(run.position), axis=-1)]
         if len(fin):
             lims = [ax.get_xlim(), ax.get_ylim(), ax.get_zlim()]
             cols = [fin[:, east_i], fin[:, north_i], -fin[:, vert_i]]
-            new = [(min(lo, float(c.min())), max(hi, float(c.max())))
-                   for (lo, hi), c in zip(lims, cols, strict=True)]
+            new = [
+                (min(lo, float(c.min())), max(hi, float(c.max())))
+                for (lo, hi), c in zip(lims, cols, strict=True)
+            ]
             ax.set_xlim(*new[0])
             ax.set_ylim(*new[1])
             ax.set_zlim(*new[2])
             span = max(new[0][1] - new[0][0], new[1][1] - new[1][0])
-            ax.set_box_aspect((new[0][1] - new[0][0], new[1][1] - new[1][0],
-                               max(new[2][1] - new[2][0], 0.3 * span)))
+            ax.set_box_aspect(
+                (
+                    new[0][1] - new[0][0],
+                    new[1][1] - new[1][0],
+                    max(new[2][1] - new[2][0], 0.3 * span),
+                )
+            )
     for j, lab in enumerate(labels):
         handles.append(Line2D([], [], color="0.2", ls=RUN_STYLES[j], label=lab))
-    vehicles = [Line2D([], [], color=st["color"], label=st["label"])
-                for st in vehicle_style(runs[0])]
-    fig.legend(handles=handles + vehicles, loc="center left", bbox_to_anchor=(0.8, 0.5),
-               fontsize=8)
+    vehicles = [
+        Line2D([], [], color=st["color"], label=st["label"]) for st in vehicle_style(runs[0])
+    ]
+    fig.legend(handles=handles + vehicles, loc="center left", bbox_to_anchor=(0.8, 0.5), fontsize=8)
     fig.subplots_adjust(left=0.0, right=0.84, bottom=0.02, top=0.95)
-    ax.set_title(f"{labels[0]} (solid)\nvs {labels[1]} (dashed)\n3D trajectories "
-                 "(vertical axis not to scale)", fontsize=9)
+    ax.set_title(
+        f"{labels[0]} (solid)\nvs {labels[1]} (dashed)\n3D trajectories "
+        "(vertical axis not to scale)",
+        fontsize=9,
+    )
     return save_figure(fig, path)
 
 
-def compare(run_a: Path, run_b: Path, out_dir: Path,
-            labels: Any = None) -> Path:
+def compare(run_a: Path, run_b: Path, out_dir: Path, labels: Any = None) -> Path:
     """Compare two runs; write ``compare.md`` and the figures into ``out_dir``.
 
     ``labels`` names the runs (default :func:`default_labels`). The table lists every metric
@@ -193,25 +233,47 @@ def compare(run_a: Path, run_b: Path, out_dir: Path,
     ln, ld = "AB"[num], "AB"[den]
     laws = f"{runs[num].law} ÷ {runs[den].law}" if runs[num].law != runs[den].law else ""
     rows_a, rows_b = dict(metrics_rows(a.metrics)), dict(metrics_rows(b.metrics))
-    keys = [k for k in list(rows_a) + [k for k in rows_b if k not in rows_a]
-            if k not in (f"{Metric.faults}.{FaultStat.injected}",
-                          f"{Metric.faults}.{FaultStat.process_faults}")]  # in words above
+    keys = [
+        k
+        for k in list(rows_a) + [k for k in rows_b if k not in rows_a]
+        if k
+        not in (
+            f"{Metric.faults}.{FaultStat.injected}",
+            f"{Metric.faults}.{FaultStat.process_faults}",
+        )
+    ]  # in words above
     md = [f"# zfleet comparison: {la} vs {lb}", ""]
     for tag, lab, run in (("A", la, a), ("B", lb, b)):
-        md += [f"## {tag}: {lab}", "", f"Run folder: `{run.run_dir}`", "",
-               *header_table(run, out_dir), "", *settling_lines(run), ""]
+        md += [
+            f"## {tag}: {lab}",
+            "",
+            f"Run folder: `{run.run_dir}`",
+            "",
+            *header_table(run, out_dir),
+            "",
+            *settling_lines(run),
+            "",
+        ]
         faults = fault_lines(run)
         md += ["Faults:", "", *faults, ""] if faults else []
         md += [line for line in banner(run) if line] + [""] if banner(run) else []
-    md += ["## Metrics", "",
-           f"Ratio = **{ln} ÷ {ld}**" + (f" ({laws})" if laws else "") + " for every metric "
-           f"(below 1: {ln} has the smaller value"
-           + ("; L1 over the other law, as docs/EXPERIMENTS.md" if runs[num].is_l1
-              and not runs[den].is_l1 else "") + "). Window metrics (`*_window_*`) score "
-           "both runs over the same fixed window; the after-settling ones start at each run's "
-           "own settling time.", "",
-           f"| metric | A | B | ratio {ln} ÷ {ld} | unit |",
-           "|---|---:|---:|---:|---|"]
+    md += [
+        "## Metrics",
+        "",
+        f"Ratio = **{ln} ÷ {ld}**" + (f" ({laws})" if laws else "") + " for every metric "
+        f"(below 1: {ln} has the smaller value"
+        + (
+            "; L1 over the other law, as docs/EXPERIMENTS.md"
+            if runs[num].is_l1 and not runs[den].is_l1
+            else ""
+        )
+        + "). Window metrics (`*_window_*`) score "
+        "both runs over the same fixed window; the after-settling ones start at each run's "
+        "own settling time.",
+        "",
+        f"| metric | A | B | ratio {ln} ÷ {ld} | unit |",
+        "|---|---:|---:|---:|---|",
+    ]
     rows = (rows_a, rows_b)
     for k in keys:
         va, vb = rows_a.get(k), rows_b.get(k)

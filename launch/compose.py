@@ -50,11 +50,11 @@ CLIENT_TLS_CONFIG = "zenoh-client-tls.json5"
 FILE_FORMAT = "2.4"  # the newest format compose v1 reads; compose v2 accepts it too
 
 # Healthchecks run inside the image, which has Python but no curl/nc.
-ROUTER_HEALTH = (f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 2)"
-                 ".close()")
+ROUTER_HEALTH = f"import socket; socket.create_connection(('127.0.0.1', {ROUTER_PORT}), 2).close()"
 # PID 1 is the zfleet process (exec-form ENTRYPOINT): unhealthy when zombie or stopped.
-ALIVE_HEALTH = ("import sys; s = open('/proc/1/stat').read().rsplit(')', 1)[1].split()[0]; "
-                "sys.exit(s in 'ZTt')")
+ALIVE_HEALTH = (
+    "import sys; s = open('/proc/1/stat').read().rsplit(')', 1)[1].split()[0]; sys.exit(s in 'ZTt')"
+)
 
 
 def _project_name(name: str) -> str:
@@ -69,9 +69,13 @@ def _is_builtin(source: str) -> bool:
 def variables(sc: Scenario, tls: bool = False) -> dict[str, str]:
     """The compose variables the file uses, with their defaults (also the ``.env`` content)."""
     scheme = "tls" if tls else "tcp"
-    return {"DURATION": f"{sc.duration:g}", "FLEET": sc.fleet,
-            "ROUTER_PUBLISH": str(ROUTER_PORT), "SEED": str(sc.seed),
-            "ZFLEET_ROUTER": f"{scheme}/router:{ROUTER_PORT}"}
+    return {
+        "DURATION": f"{sc.duration:g}",
+        "FLEET": sc.fleet,
+        "ROUTER_PUBLISH": str(ROUTER_PORT),
+        "SEED": str(sc.seed),
+        "ZFLEET_ROUTER": f"{scheme}/router:{ROUTER_PORT}",
+    }
 
 
 class Paths:
@@ -116,13 +120,16 @@ def default_paths(out_dir: Path | None = None, context: Path | None = None) -> P
         return Paths(context, out_dir, absolute=True)
     found = find_context()
     if found is None:
-        raise ScenarioError("no docker/Dockerfile in the working directory or above: run from "
-                            "the zfleet repository or pass --context REPO")
+        raise ScenarioError(
+            "no docker/Dockerfile in the working directory or above: run from "
+            "the zfleet repository or pass --context REPO"
+        )
     return Paths(found, out_dir, absolute=False)
 
 
-def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
-                  scenario_file: Path | None = None) -> dict[str, Any]:
+def build_compose(
+    source: str, tls: bool = False, paths: Paths | None = None, scenario_file: Path | None = None
+) -> dict[str, Any]:
     """The compose document (a plain dict) for a built-in scenario name or a TOML file.
 
     A built-in is referred to by name (the image ships the built-ins); a file is mounted
@@ -134,8 +141,10 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
     sc = load(source)
     clash = sorted({v.id for v in sc.vehicles} & set(RESERVED))
     if clash:
-        raise ScenarioError(f"{source}: vehicle id(s) {', '.join(clash)} clash with compose "
-                            f"service names ({', '.join(RESERVED)})")
+        raise ScenarioError(
+            f"{source}: vehicle id(s) {', '.join(clash)} clash with compose "
+            f"service names ({', '.join(RESERVED)})"
+        )
     defaults = variables(sc, tls)
     var = {k: f"${{{k}:-{v}}}" for k, v in defaults.items()}
     connect = var["ZFLEET_ROUTER"]
@@ -162,8 +171,13 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
     tls_volumes = [f"{paths(paths.docker / 'certs')}:{CERTS_DIR}:ro"] if tls else []
 
     def healthcheck(code: str, interval: str, retries: int, start: str) -> dict[str, Any]:
-        return {"test": ["CMD", "python", "-c", code], "interval": interval, "timeout": "3s",
-                "retries": retries, "start_period": start}
+        return {
+            "test": ["CMD", "python", "-c", code],
+            "interval": interval,
+            "timeout": "3s",
+            "retries": retries,
+            "start_period": start,
+        }
 
     def router_healthy() -> dict[str, Any]:
         return {"router": {"condition": "service_healthy"}}
@@ -176,8 +190,12 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
         **base,
         # only the router is built: the other services use the image it tags
         "build": {"context": paths(paths.context), "dockerfile": "docker/Dockerfile"},
-        "command": ["router", "--listen", f"{'tls' if tls else 'tcp'}/0.0.0.0:{ROUTER_PORT}",
-                    *zenoh_args],
+        "command": [
+            "router",
+            "--listen",
+            f"{'tls' if tls else 'tcp'}/0.0.0.0:{ROUTER_PORT}",
+            *zenoh_args,
+        ],
         # ROUTER_PUBLISH=127.0.0.1: publishes on a free loopback port instead
         "ports": [f"{var['ROUTER_PUBLISH']}:{ROUTER_PORT}"],
         "healthcheck": healthcheck(ROUTER_HEALTH, "2s", 15, "2s"),
@@ -185,9 +203,17 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
     }
     services["world"] = {
         **base,
-        "command": ["world", *scenario_args, "--duration", var["DURATION"],
-                    "--out", f"{DATA_DIR}/{sc.name}",
-                    "--connect", connect, *zenoh_args],
+        "command": [
+            "world",
+            *scenario_args,
+            "--duration",
+            var["DURATION"],
+            "--out",
+            f"{DATA_DIR}/{sc.name}",
+            "--connect",
+            connect,
+            *zenoh_args,
+        ],
         "depends_on": router_healthy(),
         "healthcheck": healthcheck(ALIVE_HEALTH, "5s", 3, "5s"),
         "restart": "on-failure:3",
@@ -197,8 +223,7 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
     for v in sc.vehicles:
         services[v.id] = {
             **base,
-            "command": ["agent", "--id", v.id, *scenario_args, "--connect", connect,
-                        *zenoh_args],
+            "command": ["agent", "--id", v.id, *scenario_args, "--connect", connect, *zenoh_args],
             "depends_on": after_world(),
             # `zfleet chaos kill` exits the agent itself (no launcher here holds its pid)
             "environment": {SELF_CRASH_ENV: "1"},
@@ -207,8 +232,16 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
         }
     services["observer"] = {
         **base,
-        "command": ["observe", "--fleet", var["FLEET"], "--connect", connect,
-                    "--save", f"{DATA_DIR}/{sc.name}.rrd", *zenoh_args],
+        "command": [
+            "observe",
+            "--fleet",
+            var["FLEET"],
+            "--connect",
+            connect,
+            "--save",
+            f"{DATA_DIR}/{sc.name}.rrd",
+            *zenoh_args,
+        ],
         "depends_on": after_world(),
         "healthcheck": healthcheck(ALIVE_HEALTH, "5s", 3, "5s"),
         "restart": "on-failure:3",
@@ -231,8 +264,12 @@ def build_compose(source: str, tls: bool = False, paths: Paths | None = None,
     doc["services"] = services
     doc["networks"] = {"fleet": {"driver": "bridge"}}
     doc["volumes"] = {"runs": {}}
-    doc["x-zfleet"] = {"scenario": sc.name, "project": _project_name(sc.name),
-                       "variables": defaults, "generated-by": _command(source, tls)}
+    doc["x-zfleet"] = {
+        "scenario": sc.name,
+        "project": _project_name(sc.name),
+        "variables": defaults,
+        "generated-by": _command(source, tls),
+    }
     return doc
 
 
@@ -260,8 +297,7 @@ def lint(doc: dict[str, Any]) -> list[str]:
         for dep, cond in sorted(svc.get("depends_on", {}).items()):
             if dep not in services:
                 problems.append(f"{name}: depends_on unknown service {dep!r}")
-            elif (cond.get("condition") == "service_healthy"
-                  and "healthcheck" not in services[dep]):
+            elif cond.get("condition") == "service_healthy" and "healthcheck" not in services[dep]:
                 problems.append(f"{name}: waits for {dep} to be healthy, it has no healthcheck")
         for net in svc.get("networks", []):
             if net not in doc.get("networks", {}):
@@ -280,10 +316,12 @@ def lint(doc: dict[str, Any]) -> list[str]:
 def render(doc: dict[str, Any]) -> str:
     """Deterministic text of a compose document: a comment header, then sorted JSON."""
     x = doc["x-zfleet"]
-    header = (f"# Generated by `{x['generated-by']}`: do not edit by hand.\n"
-              "# JSON is valid YAML; compose file format 2.4 runs with compose v1 and v2:\n"
-              f"#   docker-compose -p {x['project']} -f <this file> up    "
-              f"(v2: docker compose ...)\n")
+    header = (
+        f"# Generated by `{x['generated-by']}`: do not edit by hand.\n"
+        "# JSON is valid YAML; compose file format 2.4 runs with compose v1 and v2:\n"
+        f"#   docker-compose -p {x['project']} -f <this file> up    "
+        f"(v2: docker compose ...)\n"
+    )
     return header + json.dumps(doc, indent=2, sort_keys=True, ensure_ascii=True) + "\n"
 
 
@@ -327,8 +365,10 @@ def cmd_compose(args: argparse.Namespace) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
         if sidecar is not None:
             sidecar.write_text(resolved)
-            print(f"zfleet: wrote {sidecar} (the resolved scenario, mounted read-only)",
-                  file=sys.stderr)
+            print(
+                f"zfleet: wrote {sidecar} (the resolved scenario, mounted read-only)",
+                file=sys.stderr,
+            )
         out.write_text(text)
         print(f"zfleet: wrote {out} ({len(doc['services'])} services)", file=sys.stderr)
     else:
@@ -344,18 +384,28 @@ def cmd_compose(args: argparse.Namespace) -> int:
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the ``compose`` verb."""
     p = subparsers.add_parser(
-        "compose", help="write a docker compose file for a scenario",
+        "compose",
+        help="write a docker compose file for a scenario",
         description="Generate a docker compose file (JSON, valid YAML) with a Zenoh router, the "
-                    "world, one service per agent and an observer saving an .rrd file.")
+        "world, one service per agent and an observer saving an .rrd file.",
+    )
     p.add_argument("scenario", metavar="NAME|FILE", help="built-in name or TOML file")
     p.add_argument("-o", "--output", metavar="FILE", help="output file (default stdout)")
-    p.add_argument("--env-file", metavar="FILE",
-                   help="also write a .env file with FLEET, SEED and ZFLEET_ROUTER")
-    p.add_argument("--tls", action="store_true",
-                   help="mutual TLS between router and clients (certs from make-certs.sh; "
-                        "default off)")
-    p.add_argument("--context", metavar="REPO",
-                   help="repository root to build from, written as absolute paths (default: "
-                        "found from the working directory up, written relative to the "
-                        "output file's folder, or to the working directory for stdout)")
+    p.add_argument(
+        "--env-file",
+        metavar="FILE",
+        help="also write a .env file with FLEET, SEED and ZFLEET_ROUTER",
+    )
+    p.add_argument(
+        "--tls",
+        action="store_true",
+        help="mutual TLS between router and clients (certs from make-certs.sh; default off)",
+    )
+    p.add_argument(
+        "--context",
+        metavar="REPO",
+        help="repository root to build from, written as absolute paths (default: "
+        "found from the working directory up, written relative to the "
+        "output file's folder, or to the working directory for stdout)",
+    )
     p.set_defaults(func=cmd_compose)

@@ -57,13 +57,20 @@ def _alive(pid: int) -> bool:
         return True
 
 
-def register(kind: str, endpoints: Sequence[str], fleet: str | None = None,
-             run_dir: str | Path | None = None) -> Callable[[], None]:
+def register(
+    kind: str, endpoints: Sequence[str], fleet: str | None = None, run_dir: str | Path | None = None
+) -> Callable[[], None]:
     """Register this process's router; returns the function that unregisters it. A folder
     that cannot be written is not an error: tools are then told to pass --connect."""
     folder = registry_dir()
-    entry = Entry(pid=os.getpid(), kind=kind, endpoints=tuple(endpoints), fleet=fleet,
-                  run_dir=str(run_dir) if run_dir is not None else None, started=time.time())
+    entry = Entry(
+        pid=os.getpid(),
+        kind=kind,
+        endpoints=tuple(endpoints),
+        fleet=fleet,
+        run_dir=str(run_dir) if run_dir is not None else None,
+        started=time.time(),
+    )
     path = folder / f"{os.getpid()}.json"
     try:
         folder.mkdir(parents=True, exist_ok=True, mode=0o700)

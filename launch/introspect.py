@@ -57,8 +57,11 @@ class Graph:
     def keys(self) -> list[str]:
         """The concrete keys written, and the readers' expressions no writer matches."""
         written = {e.key for e in self.endpoints if e.role == "w"}
-        unmatched = {e.key for e in self.endpoints
-                     if e.role == "r" and not any(_meets(e.key, k) for k in written)}
+        unmatched = {
+            e.key
+            for e in self.endpoints
+            if e.role == "r" and not any(_meets(e.key, k) for k in written)
+        }
         return sorted(written | unmatched)
 
     def name(self, entity_id: str) -> str:
@@ -81,8 +84,7 @@ def _token_keys(session: Any, expr: str, timeout: float) -> list[str]:
     return out
 
 
-def snapshot(session: Any, key: str = "**", timeout: float = 1.0,
-             attempts: int = 2) -> Graph:
+def snapshot(session: Any, key: str = "**", timeout: float = 1.0, attempts: int = 2) -> Graph:
     """The graph as the tokens tell it now (``key`` filters endpoints by key expression).
 
     One Zenoh liveliness get can come back partial (docs/ARCHITECTURE.md), so the query is
@@ -119,17 +121,21 @@ def _secs(v: float | None) -> str:
 
 def qos_words(q: QoSProfile) -> list[tuple[str, str]]:
     """A profile in DDS / ``ros2 topic info -v`` words: (policy, value) pairs."""
-    hist = ("KEEP_ALL" if q.history is History.KEEP_ALL else f"KEEP_LAST ({q.depth})")
+    hist = "KEEP_ALL" if q.history is History.KEEP_ALL else f"KEEP_LAST ({q.depth})"
     own = q.ownership.value if isinstance(q.ownership, Ownership) else str(q.ownership)
     if q.ownership is Ownership.EXCLUSIVE:
         own += f" (strength {q.ownership_strength})"
     liv = q.liveliness.value if isinstance(q.liveliness, Liveliness) else str(q.liveliness)
     return [
-        ("Reliability", q.reliability.value if isinstance(q.reliability, Reliability)
-         else str(q.reliability)),
+        (
+            "Reliability",
+            q.reliability.value if isinstance(q.reliability, Reliability) else str(q.reliability),
+        ),
         ("History (Depth)", hist),
-        ("Durability", q.durability.value if isinstance(q.durability, Durability)
-         else str(q.durability)),
+        (
+            "Durability",
+            q.durability.value if isinstance(q.durability, Durability) else str(q.durability),
+        ),
         ("Lifespan", _secs(q.lifespan)),
         ("Deadline", _secs(q.deadline)),
         ("Liveliness", liv),
@@ -160,8 +166,9 @@ def adapted_reader_qos(writers: list[Endpoint], base: QoSProfile) -> QoSProfile:
     q = base
     if all(w.qos.durability is Durability.TRANSIENT_LOCAL for w in writers):
         depth = max(w.qos.depth for w in writers)
-        q = q.replace(durability=Durability.TRANSIENT_LOCAL, history=History.KEEP_LAST,
-                      depth=max(depth, 1))
+        q = q.replace(
+            durability=Durability.TRANSIENT_LOCAL, history=History.KEEP_LAST, depth=max(depth, 1)
+        )
     if all(w.qos.reliability is Reliability.RELIABLE for w in writers):
         q = q.replace(reliability=Reliability.RELIABLE)
     if all(w.qos.ownership is Ownership.EXCLUSIVE for w in writers):

@@ -81,8 +81,11 @@ class RunResult:
 
     @property
     def ok(self) -> bool:
-        return (not self.interrupted and not self.output_error
-                and all(c == 0 for c in self.codes.values()))
+        return (
+            not self.interrupted
+            and not self.output_error
+            and all(c == 0 for c in self.codes.values())
+        )
 
 
 def _pump(name: str, stream: IO[bytes], width: int, log_file: Path | None = None) -> None:
@@ -139,11 +142,20 @@ def _signal(c: Child, sig: int) -> None:
 class Launcher:
     """Starts and supervises the processes of one run."""
 
-    def __init__(self, sc: Scenario, out_dir: Path, listen: Sequence[str] = (),
-                 grace: float = 20.0, observers: Sequence[tuple[str, list[str]]] = (),
-                 secure: bool = False, agents_per_process: int = 1,
-                 share_session: bool = False, ros2_domain: int | None = None,
-                 batch: bool = True, data_path: str = "router") -> None:
+    def __init__(
+        self,
+        sc: Scenario,
+        out_dir: Path,
+        listen: Sequence[str] = (),
+        grace: float = 20.0,
+        observers: Sequence[tuple[str, list[str]]] = (),
+        secure: bool = False,
+        agents_per_process: int = 1,
+        share_session: bool = False,
+        ros2_domain: int | None = None,
+        batch: bool = True,
+        data_path: str = "router",
+    ) -> None:
         self.sc = sc
         self.ros2_domain = ros2_domain  # --ros2: the world also speaks rmw_zenoh on this domain
         if data_path not in DATA_PATHS:
@@ -174,8 +186,11 @@ class Launcher:
         self.lockstep = sc.clock.mode == "lockstep"
         # realtime: process faults run on the clock's sim time; lock-step: at the world's holds
         # (a fault on the world itself is never held for: it runs on the clock in both modes)
-        self._process_faults: list[Fault] = [f for f in sc.faults if f.kind in PROCESS_FAULTS
-                                             and (not self.lockstep or "world" in f.agents)]
+        self._process_faults: list[Fault] = [
+            f
+            for f in sc.faults
+            if f.kind in PROCESS_FAULTS and (not self.lockstep or "world" in f.agents)
+        ]
         self._thaw: list[tuple[float, Child]] = []
         self._hold_q: list[FaultHold] = []
         self._at_tick: dict[int, list[tuple[str, str]]] = {}  # tick -> (restart|thaw, child)
@@ -185,20 +200,33 @@ class Launcher:
         self._seed = isolation.new_seed()  # the fleet sessions' Zenoh ids
 
     def _spawn(self, name: str, args: list[str], width: int, fleet: bool = True) -> Child:
-        cmd = [sys.executable, "-m", "zfleet.launch.cli", *args,
-               *(self._secure.child_args(name) if self._secure is not None else ())]
+        cmd = [
+            sys.executable,
+            "-m",
+            "zfleet.launch.cli",
+            *args,
+            *(self._secure.child_args(name) if self._secure is not None else ()),
+        ]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env.pop(isolation.SEED_ENV, None)
         env[SUPERVISED_ENV] = "1"  # this launcher answers the world's fault holds
         if fleet:  # the world and the agents take the Zenoh ids the router knows
             env[isolation.SEED_ENV] = self._seed
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
+            start_new_session=True,
+        )
         child = Child(name, proc, args=list(args))
         assert proc.stdout is not None
         child.pump = threading.Thread(
-            target=_pump, args=(name, proc.stdout, width, self.out_dir / LOG_DIR / f"{name}.log"),
-            daemon=True)
+            target=_pump,
+            args=(name, proc.stdout, width, self.out_dir / LOG_DIR / f"{name}.log"),
+            daemon=True,
+        )
         child.pump.start()
         self.children.append(child)
         return child
@@ -208,8 +236,9 @@ class Launcher:
             log.warning("second %s: killing the fleet now", signal.Signals(signum).name)
             self._force.set()
             return
-        log.warning("received %s: stopping the fleet (again to kill at once)",
-                    signal.Signals(signum).name)
+        log.warning(
+            "received %s: stopping the fleet (again to kill at once)", signal.Signals(signum).name
+        )
         self._interrupted.set()
 
     def run(self) -> RunResult:
@@ -226,8 +255,9 @@ class Launcher:
             from .secure import for_scenario
 
             self._secure = for_scenario(self.sc, self.out_dir, self.listen)
-            router, endpoints = open_router(self._secure.listen, overrides=iso,
-                                            config_file=self._secure.router_config)
+            router, endpoints = open_router(
+                self._secure.listen, overrides=iso, config_file=self._secure.router_config
+            )
         else:
             router, endpoints = open_router(self.listen, overrides=iso)
         node = Node(router, "launcher")  # owns the router session; closed last
@@ -236,16 +266,22 @@ class Launcher:
         errors: list[OutputError] = []
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            print(f"zfleet: router listening on {', '.join(endpoints)} (fleet {self.sc.fleet!r})",
-                  flush=True)
+            print(
+                f"zfleet: router listening on {', '.join(endpoints)} (fleet {self.sc.fleet!r})",
+                flush=True,
+            )
             print(f"zfleet: run folder {self.out_dir}", flush=True)
             if self._secure is not None:
-                print(f"zfleet: faults at runtime: zfleet chaos ... --connect {endpoints[0]} "
-                      f"--zenoh-config {self._secure.client_configs[OPERATOR_CN]}", flush=True)
+                print(
+                    f"zfleet: faults at runtime: zfleet chaos ... --connect {endpoints[0]} "
+                    f"--zenoh-config {self._secure.client_configs[OPERATOR_CN]}",
+                    flush=True,
+                )
             connect = ["--connect", endpoints[0]]
             groups = self.agent_groups()
-            width = self._width = max([5] + [len(n) for n in groups]
-                                      + [len(n) for n, _ in self.observers])
+            width = self._width = max(
+                [5] + [len(n) for n in groups] + [len(n) for n, _ in self.observers]
+            )
             keys = FleetKeys(self.sc.fleet)
             node.subscriber(keys.clock, ClockTick, SENSOR_DATA, self._on_clock)
             node.subscriber(keys.chaos, ChaosRequest, CONTROL, self._on_chaos)
@@ -254,19 +290,37 @@ class Launcher:
             for name, args in self.observers:  # first, so they see the run from its start
                 # readers outside the fleet: no fleet id, so the router drops for them
                 self._spawn(name, [*args, *connect], width, fleet=False).optional = True
-            ros2 = ([] if self.ros2_domain is None
-                    else ["--ros2", "--ros-domain", str(self.ros2_domain)])
-            batch = (["--batch", str(self.agents_per_process)]
-                     if self.batch and self.agents_per_process > 1 else [])
+            ros2 = (
+                []
+                if self.ros2_domain is None
+                else ["--ros2", "--ros-domain", str(self.ros2_domain)]
+            )
+            batch = (
+                ["--batch", str(self.agents_per_process)]
+                if self.batch and self.agents_per_process > 1
+                else []
+            )
             world_p2p: list[str] = []
             agent_p2p: list[str] = []
             if self.data_path == "p2p":
                 world_ep = tcp_endpoint(free_port())
                 world_p2p = ["--zmode", "peer", "--listen", world_ep]
                 agent_p2p = ["--zmode", "peer", "--connect", world_ep]
-            world = self._spawn("world", ["world", "--scenario", str(scenario_file),
-                                          "--out", str(self.out_dir), *ros2, *batch,
-                                          *world_p2p, *connect], width)
+            world = self._spawn(
+                "world",
+                [
+                    "world",
+                    "--scenario",
+                    str(scenario_file),
+                    "--out",
+                    str(self.out_dir),
+                    *ros2,
+                    *batch,
+                    *world_p2p,
+                    *connect,
+                ],
+                width,
+            )
             for name, ids in groups.items():
                 if self.agents_per_process == 1:
                     args = ["agent", "--id", ids[0]]
@@ -274,8 +328,9 @@ class Launcher:
                     args = ["agents", "--ids", ",".join(ids), *batch]
                     if self.share_session:
                         args.append("--share-session")
-                self._spawn(name, [*args, "--scenario", str(scenario_file), *agent_p2p,
-                                   *connect], width)
+                self._spawn(
+                    name, [*args, "--scenario", str(scenario_file), *agent_p2p, *connect], width
+                )
             self._write_pids()
             self._supervise(world)
         except OutputError as exc:
@@ -306,8 +361,7 @@ class Launcher:
         if errors:
             result.output_error = str(errors[0])
             mark_partial(self.out_dir, f"zfleet run: {errors[0]}")
-        result.codes = {c.name: c.code for c in self.children if not c.optional
-                        and not c.replaced}
+        result.codes = {c.name: c.code for c in self.children if not c.optional and not c.replaced}
         result.optional_codes = {c.name: c.code for c in self.children if c.optional}
         result.interrupted = self._interrupted.is_set()
         return result
@@ -351,8 +405,14 @@ class Launcher:
                 n = self.restarts.get(c.name, 0)
                 if restart and n < sup.max_restarts and c.name not in pending:
                     delay = sup.backoff * 2**n
-                    log.warning("%s exited with code %s: restart %d/%d in %.1f s", c.name, code,
-                                n + 1, sup.max_restarts, delay)
+                    log.warning(
+                        "%s exited with code %s: restart %d/%d in %.1f s",
+                        c.name,
+                        code,
+                        n + 1,
+                        sup.max_restarts,
+                        delay,
+                    )
                     pending[c.name] = now + delay
                     self.down_since.setdefault(c.name, now)
                 elif c.name not in reported and c.name not in pending and failed:
@@ -394,12 +454,12 @@ class Launcher:
                     if host == "world":
                         continue  # on the clock, _apply_process_faults
                     if c is None:
-                        log.warning("fault %s at tick %d: no running agent process %r", f.kind,
-                                    h.k, name)
+                        log.warning(
+                            "fault %s at tick %d: no running agent process %r", f.kind, h.k, name
+                        )
                         continue
                     if host != name:
-                        log.warning("fault %s on %s hits its whole process %s", f.kind, name,
-                                    host)
+                        log.warning("fault %s on %s hits its whole process %s", f.kind, name, host)
                     members = set(self.agent_groups().get(host, [host]))
                     log.warning("fault: %s %s at tick %d (t=%.2f s)", f.kind, name, h.k, h.t)
                     self.executed.append({"kind": f.kind, "target": name, "t": h.t, "tick": h.k})
@@ -410,12 +470,16 @@ class Launcher:
                         gone |= members
                         n = self.restarts.get(host, 0)
                         if sup.restart != "never" and n < sup.max_restarts:
-                            when = min(MAX_TICK,
-                                       h.k + max(1, fault_tick(sup.backoff * 2**n, dt)))
+                            when = min(MAX_TICK, h.k + max(1, fault_tick(sup.backoff * 2**n, dt)))
                             self._at_tick.setdefault(when, []).append(("restart", host))
                             later.append(when)
-                            log.warning("%s killed: restart %d/%d at tick %d", host, n + 1,
-                                        sup.max_restarts, when)
+                            log.warning(
+                                "%s killed: restart %d/%d at tick %d",
+                                host,
+                                n + 1,
+                                sup.max_restarts,
+                                when,
+                            )
                     else:
                         _signal(c, signal.SIGSTOP)
                         self._thaw.append((math.inf, c))
@@ -424,8 +488,7 @@ class Launcher:
                         self._at_tick.setdefault(when, []).append(("thaw", host))
                         later.append(when)
             for action, host in self._at_tick.pop(h.k, []):
-                old = next((c for c in self.children if c.name == host and not c.replaced),
-                           None)
+                old = next((c for c in self.children if c.name == host and not c.replaced), None)
                 if old is None:
                     continue
                 members = set(self.agent_groups().get(host, [host]))
@@ -441,9 +504,15 @@ class Launcher:
                     old.held = False
                     log.warning("fault: thawed %s at tick %d", host, h.k)
                     up |= members
-            self._done_pub.put(FaultDone(k=h.k, gone=tuple(sorted(gone)),
-                                         frozen=tuple(sorted(frozen)), up=tuple(sorted(up)),
-                                         holds=tuple(sorted(set(later)))))
+            self._done_pub.put(
+                FaultDone(
+                    k=h.k,
+                    gone=tuple(sorted(gone)),
+                    frozen=tuple(sorted(frozen)),
+                    up=tuple(sorted(up)),
+                    holds=tuple(sorted(set(later))),
+                )
+            )
 
     def _on_chaos(self, msg: ChaosRequest, _key: str) -> None:
         if self.lockstep and "world" not in msg.fault.agents:
@@ -451,13 +520,24 @@ class Launcher:
         if msg.fault.kind in ("crash", "freeze"):
             with self._lock:
                 self._process_faults.append(
-                    msgspec.structs.replace(msg.fault, start=min(msg.fault.start, self.sim_time)))
-            log.warning("chaos request from %s: %s %s", msg.origin, msg.fault.kind,
-                        ", ".join(msg.fault.agents))
+                    msgspec.structs.replace(msg.fault, start=min(msg.fault.start, self.sim_time))
+                )
+            log.warning(
+                "chaos request from %s: %s %s",
+                msg.origin,
+                msg.fault.kind,
+                ", ".join(msg.fault.agents),
+            )
 
     def _live_child(self, name: str) -> Child | None:
-        return next((c for c in self.children if c.name == name and not c.replaced
-                     and c.proc.poll() is None), None)
+        return next(
+            (
+                c
+                for c in self.children
+                if c.name == name and not c.replaced and c.proc.poll() is None
+            ),
+            None,
+        )
 
     def _apply_process_faults(self) -> None:
         now = time.monotonic()
@@ -533,8 +613,11 @@ class Launcher:
                 except ProcessLookupError:
                     pass
             end = time.monotonic() + wait
-            while (time.monotonic() < end and not (self._force.is_set() and sig != signal.SIGKILL)
-                   and any(c.proc.poll() is None for c in alive)):
+            while (
+                time.monotonic() < end
+                and not (self._force.is_set() and sig != signal.SIGKILL)
+                and any(c.proc.poll() is None for c in alive)
+            ):
                 time.sleep(0.05)
         for c in self.children:
             c.code = c.proc.wait()

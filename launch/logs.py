@@ -26,8 +26,10 @@ def log_files(run_dir: Path) -> dict[str, Path]:
     if not run_dir.is_dir():
         raise UsageError(f"zfleet logs: {str(run_dir)!r} is not a run folder")
     if not folder.is_dir():
-        raise UsageError(f"zfleet logs: {str(run_dir)!r} has no {LOG_DIR}/ folder "
-                         f"(runs before logs were kept, or not a zfleet run)")
+        raise UsageError(
+            f"zfleet logs: {str(run_dir)!r} has no {LOG_DIR}/ folder "
+            f"(runs before logs were kept, or not a zfleet run)"
+        )
     return {p.stem: p for p in sorted(folder.glob("*.log"))}
 
 
@@ -68,12 +70,24 @@ def cmd_logs(args: argparse.Namespace) -> int:
 
 def add_parser(subparsers: Any) -> None:
     """Add ``zfleet logs``."""
-    p = subparsers.add_parser("logs", help="list or print the per-process logs of a run",
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = subparsers.add_parser(
+        "logs",
+        help="list or print the per-process logs of a run",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     p.add_argument("run", metavar="RUN", help="run folder (runs/<name>-<timestamp>)")
-    p.add_argument("name", nargs="?", metavar="NAME",
-                   help="process name (world, auv1, agents-0, ...); none: list the logs")
+    p.add_argument(
+        "name",
+        nargs="?",
+        metavar="NAME",
+        help="process name (world, auv1, agents-0, ...); none: list the logs",
+    )
     p.add_argument("-f", "--follow", action="store_true", help="keep printing as it grows")
-    p.add_argument("--idle", type=float, default=0.0, metavar="S",
-                   help="with -f: stop after S seconds without new lines (0: never)")
+    p.add_argument(
+        "--idle",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="with -f: stop after S seconds without new lines (0: never)",
+    )
     p.set_defaults(func=cmd_logs)

@@ -30,12 +30,14 @@ def cmd_node_list(args: argparse.Namespace) -> int:
 
     from .introspect import snapshot
 
-    session = open_cli_session(args.zmode, connect=args.connect or (),
-                               config_file=args.zenoh_config)
+    session = open_cli_session(
+        args.zmode, connect=args.connect or (), config_file=args.zenoh_config
+    )
     try:
         graph = snapshot(session, timeout=args.duration)
-        infos = sorted((i for group in graph.nodes.values() for i in group),
-                       key=lambda i: (i.role, i.name))
+        infos = sorted(
+            (i for group in graph.nodes.values() for i in group), key=lambda i: (i.role, i.name)
+        )
         infos = [i for i in infos if args.all or i.role not in ("tool",)]
         print(f"{'NAME':<16} {'ROLE':<11} {'HOST:PID':<24} STATE")
         for info in infos:
@@ -71,12 +73,21 @@ def add_parser(subparsers: Any) -> None:
     """Add ``zfleet node list``."""
     p = subparsers.add_parser("node", help="the fleet's processes (node list)")
     sub = p.add_subparsers(dest="node_verb", required=True)
-    ls = sub.add_parser("list", help="name, role, host:pid and liveliness of every node",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ls.add_argument("--duration", type=float, default=1.0, metavar="S",
-                    help="how long to wait for the replies")
+    ls = sub.add_parser(
+        "list",
+        help="name, role, host:pid and liveliness of every node",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ls.add_argument(
+        "--duration", type=float, default=1.0, metavar="S", help="how long to wait for the replies"
+    )
     ls.add_argument("--all", action="store_true", help="include tools (topic echo, chaos, ...)")
-    ls.add_argument("--watch", type=float, default=0.0, metavar="S",
-                    help="then print nodes coming and going for S seconds")
+    ls.add_argument(
+        "--watch",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="then print nodes coming and going for S seconds",
+    )
     add_zenoh_flags(ls)
     ls.set_defaults(func=cmd_node_list)

@@ -72,8 +72,7 @@ LEADER_LINK_COLOR = (200, 200, 200)
 HULL_COLOR = (0, 200, 90)
 OBSTACLE_COLOR = (200, 40, 40, 160)
 SURFACE_COLOR = (40, 140, 220, 50)
-METRIC_FIELDS = ("formation_error_m", "containment_error_m", "min_separation_m",
-                 "min_clearance_m")
+METRIC_FIELDS = ("formation_error_m", "containment_error_m", "min_separation_m", "min_clearance_m")
 
 
 def euler_to_quat_xyzw(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -81,10 +80,12 @@ def euler_to_quat_xyzw(roll: float, pitch: float, yaw: float) -> tuple[float, fl
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy)
+    return (
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    )
 
 
 class SampleQueue:
@@ -157,8 +158,9 @@ class RerunLogger:
                 parsed = tomllib.loads(msg.toml)
             except tomllib.TOMLDecodeError:
                 parsed = {}
-        named = {v.get("id"): v.get("leader") for v in parsed.get("vehicles", [])
-                 if isinstance(v, dict)}
+        named = {
+            v.get("id"): v.get("leader") for v in parsed.get("vehicles", []) if isinstance(v, dict)
+        }
         for f in followers:
             lead = named.get(f)
             self.leader_of[f] = [lead] if isinstance(lead, str) and lead in leaders else leaders
@@ -173,11 +175,21 @@ class RerunLogger:
         pts = np.array(xy)
         lo, hi = pts.min(axis=0) - 15.0, pts.max(axis=0) + 15.0
         centre, half = (lo + hi) / 2, (hi - lo) / 2
-        self.rec.log("world/surface", rr.Boxes3D(
-            centers=[(centre[0], centre[1], 0.0)], half_sizes=[(half[0], half[1], 0.01)],
-            colors=[SURFACE_COLOR], fill_mode="solid"), static=True)
-        self.rec.log("status", rr.TextLog(f"scenario {msg.name} ({msg.task}), "
-                                          f"{len(msg.vehicles)} vehicles"), static=True)
+        self.rec.log(
+            "world/surface",
+            rr.Boxes3D(
+                centers=[(centre[0], centre[1], 0.0)],
+                half_sizes=[(half[0], half[1], 0.01)],
+                colors=[SURFACE_COLOR],
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+        self.rec.log(
+            "status",
+            rr.TextLog(f"scenario {msg.name} ({msg.task}), {len(msg.vehicles)} vehicles"),
+            static=True,
+        )
 
     def obstacles(self, msg: Any) -> None:
         """Obstacles: vertical cylinders and spheres (static)."""
@@ -186,13 +198,27 @@ class RerunLogger:
         cyl = [o for o in msg.obstacles if o.shape == "cylinder"]
         sph = [o for o in msg.obstacles if o.shape == "sphere"]
         z0, z1 = self.z_range
-        self.rec.log("world/obstacles/cylinders", rr.Cylinders3D(
-            centers=[(o.center[0], o.center[1], (z0 + z1) / 2) for o in cyl],
-            radii=[o.radius for o in cyl], lengths=[z1 - z0] * len(cyl),
-            colors=[OBSTACLE_COLOR] * len(cyl), fill_mode="solid"), static=True)
-        self.rec.log("world/obstacles/spheres", rr.Ellipsoids3D(
-            centers=[o.center for o in sph], half_sizes=[(o.radius,) * 3 for o in sph],
-            colors=[OBSTACLE_COLOR] * len(sph), fill_mode="solid"), static=True)
+        self.rec.log(
+            "world/obstacles/cylinders",
+            rr.Cylinders3D(
+                centers=[(o.center[0], o.center[1], (z0 + z1) / 2) for o in cyl],
+                radii=[o.radius for o in cyl],
+                lengths=[z1 - z0] * len(cyl),
+                colors=[OBSTACLE_COLOR] * len(cyl),
+                fill_mode="solid",
+            ),
+            static=True,
+        )
+        self.rec.log(
+            "world/obstacles/spheres",
+            rr.Ellipsoids3D(
+                centers=[o.center for o in sph],
+                half_sizes=[(o.radius,) * 3 for o in sph],
+                colors=[OBSTACLE_COLOR] * len(sph),
+                fill_mode="solid",
+            ),
+            static=True,
+        )
 
     def status(self, msg: Any) -> None:
         self._count("status")
@@ -221,20 +247,31 @@ class RerunLogger:
         self._time(msg.t)
         quat = rr.Quaternion(xyzw=euler_to_quat_xyzw(*msg.euler))
         if msg.kind == "uav":
-            shape: Any = rr.Boxes3D(centers=[pos], half_sizes=[(0.6, 0.6, 0.12)],
-                                    quaternions=[quat], colors=[UAV_COLOR], labels=[vid],
-                                    fill_mode="solid")
+            shape: Any = rr.Boxes3D(
+                centers=[pos],
+                half_sizes=[(0.6, 0.6, 0.12)],
+                quaternions=[quat],
+                colors=[UAV_COLOR],
+                labels=[vid],
+                fill_mode="solid",
+            )
         else:
-            shape = rr.Ellipsoids3D(centers=[pos], half_sizes=[(0.9, 0.2, 0.2)],
-                                    quaternions=[quat], colors=[AUV_COLOR], labels=[vid],
-                                    fill_mode="solid")
+            shape = rr.Ellipsoids3D(
+                centers=[pos],
+                half_sizes=[(0.9, 0.2, 0.2)],
+                quaternions=[quat],
+                colors=[AUV_COLOR],
+                labels=[vid],
+                fill_mode="solid",
+            )
         self.rec.log(f"world/vehicles/{vid}", shape)
         trail = self.trails.setdefault(vid, deque(maxlen=self.trail_len))
         trail.append(pos)
         if len(trail) >= 2:
             color = UAV_COLOR if msg.kind == "uav" else AUV_COLOR
-            self.rec.log(f"world/trails/{vid}",
-                         rr.LineStrips3D([list(trail)], colors=[color], radii=[0.04]))
+            self.rec.log(
+                f"world/trails/{vid}", rr.LineStrips3D([list(trail)], colors=[color], radii=[0.04])
+            )
         if msg.t >= self.last_frame_t + self.period - 1e-9:
             self.last_frame_t = msg.t
             self._frame()
@@ -242,22 +279,30 @@ class RerunLogger:
     def _frame(self) -> None:
         """Leader-follower links and the leaders' hull from the latest positions."""
         rr = self.rr
-        segs = [[self.positions[f].tolist(), self.positions[lead].tolist()]
-                for f, leads in self.leader_of.items() if f in self.positions
-                for lead in leads if lead in self.positions]
+        segs = [
+            [self.positions[f].tolist(), self.positions[lead].tolist()]
+            for f, leads in self.leader_of.items()
+            if f in self.positions
+            for lead in leads
+            if lead in self.positions
+        ]
         if segs:
-            self.rec.log("world/links", rr.LineStrips3D(
-                segs, colors=[LEADER_LINK_COLOR] * len(segs), radii=[0.02]))
+            self.rec.log(
+                "world/links",
+                rr.LineStrips3D(segs, colors=[LEADER_LINK_COLOR] * len(segs), radii=[0.02]),
+            )
         leaders = [v for v, r in self.roles.items() if r == "leader" and v in self.positions]
         if len(leaders) >= 3:
             hull = hull_ring(np.array([self.positions[v][:2] for v in leaders]))
-            fol = [self.positions[v][2] for v, r in self.roles.items()
-                   if r != "leader" and v in self.positions]
+            fol = [
+                self.positions[v][2]
+                for v, r in self.roles.items()
+                if r != "leader" and v in self.positions
+            ]
             z = float(np.mean(fol)) if fol else 0.0
             ring = [(float(x), float(y), z) for x, y in hull]
             ring.append(ring[0])
-            self.rec.log("world/hull", rr.LineStrips3D([ring], colors=[HULL_COLOR],
-                                                       radii=[0.05]))
+            self.rec.log("world/hull", rr.LineStrips3D([ring], colors=[HULL_COLOR], radii=[0.05]))
 
     def metrics(self, msg: Any) -> None:
         self._count("metrics")
@@ -282,8 +327,15 @@ class RerunLogger:
 class Observer:
     """Subscribes read-only to one fleet and logs it to a rerun recording from a worker."""
 
-    def __init__(self, node: Any, fleet: str, rec: Any, rate_hz: float = 20.0,
-                 trail_s: float = 20.0, queue_len: int = 4096) -> None:
+    def __init__(
+        self,
+        node: Any,
+        fleet: str,
+        rec: Any,
+        rate_hz: float = 20.0,
+        trail_s: float = 20.0,
+        queue_len: int = 4096,
+    ) -> None:
         from zfleet.middleware.dds.qos import CONTROL, LATCHED, SENSOR_DATA
         from zfleet.middleware.fleet.keys import FleetKeys
         from zfleet.middleware.fleet.messages import (
@@ -333,8 +385,12 @@ class Observer:
     def _work(self) -> None:
         lg = self.logger
         handlers: dict[str, Callable[[Any], None]] = {
-            "scenario": lg.scenario, "obstacles": lg.obstacles, "status": lg.status,
-            "state": lg.state, "metrics": lg.metrics, "diag": lg.diag,
+            "scenario": lg.scenario,
+            "obstacles": lg.obstacles,
+            "status": lg.status,
+            "state": lg.state,
+            "metrics": lg.metrics,
+            "diag": lg.diag,
         }
         reported = 0
         last_t = 0.0
@@ -354,8 +410,12 @@ class Observer:
                     return
                 time.sleep(0.02)
 
-    def run(self, duration: float | None = None, linger: float = 0.5,
-            alive: Callable[[], bool] | None = None) -> int:
+    def run(
+        self,
+        duration: float | None = None,
+        linger: float = 0.5,
+        alive: Callable[[], bool] | None = None,
+    ) -> int:
         """Log until stopped, the world is done/gone, or ``duration`` wall seconds pass.
 
         ``alive``: the sink's health (the web viewer's server); when it says False the observer
@@ -395,12 +455,17 @@ def web_blueprint() -> Any:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(origin="/world", name="fleet"),
-            rrb.Vertical(rrb.TimeSeriesView(origin="/metrics", name="metrics"),
-                         rrb.TextLogView(origin="/status", name="status"),
-                         row_shares=[3, 1]),
-            column_shares=[3, 1]),
-        rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed"))
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/metrics", name="metrics"),
+                rrb.TextLogView(origin="/status", name="status"),
+                row_shares=[3, 1],
+            ),
+            column_shares=[3, 1],
+        ),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
+    )
 
 
 def _open_sink(args: argparse.Namespace) -> tuple[Any, Any]:
@@ -441,8 +506,11 @@ def cmd_observe(args: argparse.Namespace) -> int:
     from zfleet.launch.errors import open_cli_session
     from zfleet.middleware.fleet.keys import check_name
 
-    logging.basicConfig(level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
-                        format="%(levelname)-7s %(name)s: %(message)s", stream=sys.stderr)
+    logging.basicConfig(
+        level=logging.DEBUG if getattr(args, "verbose", False) else logging.INFO,
+        format="%(levelname)-7s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
     try:
         check_name(args.fleet, "fleet")
     except ValueError as exc:
@@ -455,8 +523,9 @@ def cmd_observe(args: argparse.Namespace) -> int:
         if problem := _check_port(value, flag):
             print(f"zfleet: {problem}", file=sys.stderr)
             return ExitCode.USAGE
-    session = open_cli_session(args.zmode, connect=args.connect or (),
-                               config_file=args.zenoh_config, fleet=args.fleet)
+    session = open_cli_session(
+        args.zmode, connect=args.connect or (), config_file=args.zenoh_config, fleet=args.fleet
+    )
     return _observe(args, session)
 
 
@@ -505,15 +574,15 @@ def _observe(args: argparse.Namespace, session: Any) -> int:
             viewer.close()
 
 
-def _keep_serving(viewer: Any, interrupted: threading.Event, started: float,
-                  duration: float | None) -> int:
+def _keep_serving(
+    viewer: Any, interrupted: threading.Event, started: float, duration: float | None
+) -> int:
     """After the world is done, a browser may still want the run: serve until told to stop."""
     end = started + duration if duration is not None else math.inf
     if time.monotonic() >= end:
         return ExitCode.OK
     until = "Ctrl-C" if duration is None else f"Ctrl-C or {duration:g} s after the start"
-    print(f"zfleet observe: the world is done; the web viewer stays up until {until}",
-          flush=True)
+    print(f"zfleet observe: the world is done; the web viewer stays up until {until}", flush=True)
     while not interrupted.is_set() and time.monotonic() < end:
         if not viewer.alive():
             return _viewer_died(viewer)
@@ -522,8 +591,11 @@ def _keep_serving(viewer: Any, interrupted: threading.Event, started: float,
 
 
 def _viewer_died(viewer: Any) -> int:
-    print(f"zfleet observe: the web viewer server (pid {viewer.proc.pid}) exited with "
-          f"{viewer.proc.returncode}: {viewer.log_tail(300).strip()}", file=sys.stderr)
+    print(
+        f"zfleet observe: the web viewer server (pid {viewer.proc.pid}) exited with "
+        f"{viewer.proc.returncode}: {viewer.log_tail(300).strip()}",
+        file=sys.stderr,
+    )
     return ExitCode.FAILED
 
 
@@ -538,39 +610,81 @@ def observer_args(fleet: str, connect: Sequence[str], sink: Sequence[str]) -> li
 def add_parser(subparsers: Any) -> None:
     """Register ``zfleet observe``."""
     p = subparsers.add_parser(
-        "observe", help="attach read-only to a running fleet and feed rerun",
+        "observe",
+        help="attach read-only to a running fleet and feed rerun",
         description="Subscribe read-only to a fleet's keys (late joiners get obstacles and the "
-                    "scenario at once) and log poses, trails, links, hull, obstacles and "
-                    "metrics to rerun on the sim_time timeline.")
+        "scenario at once) and log poses, trails, links, hull, obstacles and "
+        "metrics to rerun on the sim_time timeline.",
+    )
     p.add_argument("--fleet", default="default", metavar="NAME", help="fleet name")
     sink = p.add_mutually_exclusive_group()
     sink.add_argument("--spawn", action="store_true", help="spawn a local viewer (default)")
-    sink.add_argument("--connect-viewer", metavar="URL",
-                      help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
-    sink.add_argument("--web", action="store_true",
-                      help="serve rerun's web viewer fed live from the fleet and print its URL "
-                           "(a remote observer needs only a browser; docs/TOOLS.md)")
+    sink.add_argument(
+        "--connect-viewer",
+        metavar="URL",
+        help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy",
+    )
+    sink.add_argument(
+        "--web",
+        action="store_true",
+        help="serve rerun's web viewer fed live from the fleet and print its URL "
+        "(a remote observer needs only a browser; docs/TOOLS.md)",
+    )
     sink.add_argument("--serve-web", dest="web", action="store_true", help=argparse.SUPPRESS)
     sink.add_argument("--save", metavar="FILE.rrd", help="write an .rrd file")
     w = p.add_argument_group("web viewer (--web)")
-    w.add_argument("--web-host", default=LOOPBACK, metavar="ADDR",
-                   help="address both web servers bind to: 127.0.0.1 is this machine only, "
-                        "0.0.0.0 every interface (browsers on other machines)")
-    w.add_argument("--web-port", type=int, metavar="PORT",
-                   help="HTTP port of the viewer page (default: a free port)")
-    w.add_argument("--grpc-port", type=int, metavar="PORT",
-                   help="gRPC port the page reads the recording from (default: a free port)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="stop after S wall seconds (default: when the world is done; with --web "
-                        "on Ctrl-C, so a browser can still look at the finished run)")
-    p.add_argument("--rate", type=float, default=20.0, metavar="HZ",
-                   help="pose logging rate in sim time (default 20)")
-    p.add_argument("--trail", type=float, default=20.0, metavar="S",
-                   help="trail length in sim seconds (default 20)")
+    w.add_argument(
+        "--web-host",
+        default=LOOPBACK,
+        metavar="ADDR",
+        help="address both web servers bind to: 127.0.0.1 is this machine only, "
+        "0.0.0.0 every interface (browsers on other machines)",
+    )
+    w.add_argument(
+        "--web-port",
+        type=int,
+        metavar="PORT",
+        help="HTTP port of the viewer page (default: a free port)",
+    )
+    w.add_argument(
+        "--grpc-port",
+        type=int,
+        metavar="PORT",
+        help="gRPC port the page reads the recording from (default: a free port)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="stop after S wall seconds (default: when the world is done; with --web "
+        "on Ctrl-C, so a browser can still look at the finished run)",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=20.0,
+        metavar="HZ",
+        help="pose logging rate in sim time (default 20)",
+    )
+    p.add_argument(
+        "--trail",
+        type=float,
+        default=20.0,
+        metavar="S",
+        help="trail length in sim seconds (default 20)",
+    )
     g = p.add_argument_group("zenoh")
-    g.add_argument("--connect", action="append", metavar="EP",
-                   help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
-    g.add_argument("--zmode", choices=["client", "peer"], default="client",
-                   help="zenoh session mode (default client)")
+    g.add_argument(
+        "--connect",
+        action="append",
+        metavar="EP",
+        help="router endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    g.add_argument(
+        "--zmode",
+        choices=["client", "peer"],
+        default="client",
+        help="zenoh session mode (default client)",
+    )
     g.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")
     p.set_defaults(func=cmd_observe)

@@ -28,9 +28,20 @@ from .plots_series import (
 )
 from .rundata import RunData
 
-__all__ = ["FIGURES", "depth_rms_series", "error_rows", "input_groups", "l1_estimates",
-           "plot_agents", "plot_errors", "plot_inputs", "plot_l1", "plot_traj2d", "plot_traj3d",
-           "tracking_series"]
+__all__ = [
+    "FIGURES",
+    "depth_rms_series",
+    "error_rows",
+    "input_groups",
+    "l1_estimates",
+    "plot_agents",
+    "plot_errors",
+    "plot_inputs",
+    "plot_l1",
+    "plot_traj2d",
+    "plot_traj3d",
+    "tracking_series",
+]
 
 # (file name, caption, maker): a maker returns None when its figure does not apply to the run
 FIGURES: tuple[tuple[str, str, Callable[[RunData, Path], Path | None]], ...] = (

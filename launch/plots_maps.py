@@ -60,8 +60,14 @@ def draw_traj2d(ax: Axes, run: RunData, legend: bool = True, title: str | None =
     ax.grid(True, alpha=0.3)
     ax.set_title(title or f"{run_title(run)}\nhorizontal trajectories", fontsize=10)
     if legend:
-        ax.legend(handles=_legend_handles(ax, run), loc="upper left", bbox_to_anchor=(1.02, 1.0),
-                  fontsize=8, frameon=True, borderaxespad=0.0)
+        ax.legend(
+            handles=_legend_handles(ax, run),
+            loc="upper left",
+            bbox_to_anchor=(1.02, 1.0),
+            fontsize=8,
+            frameon=True,
+            borderaxespad=0.0,
+        )
 
 
 def _obstacles_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
@@ -72,13 +78,29 @@ def _obstacles_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
         centre = (o[east_i], o[north_i])
         if int(shape) == 1:
             ax.add_patch(
-                Circle(centre, r, facecolor=SPHERE_COLOR, alpha=0.35, edgecolor="0.15",
-                       ls="--", lw=1.2, zorder=1)
+                Circle(
+                    centre,
+                    r,
+                    facecolor=SPHERE_COLOR,
+                    alpha=0.35,
+                    edgecolor="0.15",
+                    ls="--",
+                    lw=1.2,
+                    zorder=1,
+                )
             )
         else:
             ax.add_patch(
-                Circle(centre, r, facecolor=OBSTACLE_COLOR, alpha=0.35, edgecolor="0.2",
-                       lw=1.2, hatch="//", zorder=1)
+                Circle(
+                    centre,
+                    r,
+                    facecolor=OBSTACLE_COLOR,
+                    alpha=0.35,
+                    edgecolor="0.2",
+                    lw=1.2,
+                    hatch="//",
+                    zorder=1,
+                )
             )
 
 
@@ -87,7 +109,7 @@ def _shapes_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
     assert run.position is not None
     east_i, north_i = cols
     snaps = snapshot_indices(run)
-    alphas = SNAPSHOT_ALPHAS[-len(snaps):] if snaps else ()
+    alphas = SNAPSHOT_ALPHAS[-len(snaps) :] if snaps else ()
     for k, alpha in zip(snaps, alphas, strict=True):
         h = run.position[k][:, [east_i, north_i]]
         if run.task == "containment" and len(run.leaders) >= 2:
@@ -95,10 +117,23 @@ def _shapes_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
         elif run.leaders and run.followers:
             _formation_2d(ax, run, h, alpha)
         cx, cy = np.nanmean(h[:, 0]), np.nanmean(h[:, 1])
-        ax.annotate(snapshot_time(run, k), (cx, cy), fontsize=7, color="0.1", ha="center",
-                    va="bottom", xytext=(0, 6), textcoords="offset points", zorder=6,
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
-                          "alpha": 0.55 + 0.4 * alpha})
+        ax.annotate(
+            snapshot_time(run, k),
+            (cx, cy),
+            fontsize=7,
+            color="0.1",
+            ha="center",
+            va="bottom",
+            xytext=(0, 6),
+            textcoords="offset points",
+            zorder=6,
+            bbox={
+                "boxstyle": "round,pad=0.15",
+                "fc": "white",
+                "ec": "none",
+                "alpha": 0.55 + 0.4 * alpha,
+            },
+        )
 
 
 def _containment_2d(ax: Axes, run: RunData, h: np.ndarray, alpha: float) -> None:
@@ -106,8 +141,7 @@ def _containment_2d(ax: Axes, run: RunData, h: np.ndarray, alpha: float) -> None
     lead, foll = run.leaders, run.followers
     hull = [lead[j] for j in hull_indices(h[lead])]
     ring = h[hull + hull[:1]]
-    ax.plot(ring[:, 0], ring[:, 1], ls="--", color=UAV_COLORS[0], lw=1.3, alpha=alpha,
-            zorder=2)
+    ax.plot(ring[:, 0], ring[:, 1], ls="--", color=UAV_COLORS[0], lw=1.3, alpha=alpha, zorder=2)
     for a, b in star_segments(h[foll]):
         ax.plot([a[0], b[0]], [a[1], b[1]], color=SHAPE_COLOR, lw=0.9, alpha=alpha, zorder=2)
 
@@ -118,13 +152,18 @@ def _formation_2d(ax: Axes, run: RunData, h: np.ndarray, alpha: float) -> None:
     for f in foll:
         d = np.linalg.norm(h[lead] - h[f], axis=1)
         li = lead[int(np.nanargmin(d))] if np.any(np.isfinite(d)) else lead[0]
-        ax.plot([h[li, 0], h[f, 0]], [h[li, 1], h[f, 1]], color=SHAPE_COLOR, lw=0.9,
-                alpha=alpha, zorder=2)
+        ax.plot(
+            [h[li, 0], h[f, 0]],
+            [h[li, 1], h[f, 1]],
+            color=SHAPE_COLOR,
+            lw=0.9,
+            alpha=alpha,
+            zorder=2,
+        )
     if len(foll) >= 3:
         order = [foll[j] for j in hull_indices(h[foll])]
         ring = h[order + order[:1]]
-        ax.plot(ring[:, 0], ring[:, 1], color=SHAPE_COLOR, ls=":", lw=0.9, alpha=alpha,
-                zorder=2)
+        ax.plot(ring[:, 0], ring[:, 1], color=SHAPE_COLOR, ls=":", lw=0.9, alpha=alpha, zorder=2)
 
 
 def _tracks_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
@@ -135,16 +174,35 @@ def _tracks_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
     dec = decimate(len(run.t))
     for i, st in enumerate(vehicle_style(run)):
         p = pos[dec, i]
-        ax.plot(p[:, east_i], p[:, north_i], color=st["color"], lw=st["lw"], label=st["label"],
-                zorder=3)
+        ax.plot(
+            p[:, east_i], p[:, north_i], color=st["color"], lw=st["lw"], label=st["label"], zorder=3
+        )
         rng = finite_range(pos[:, i])
         if rng is None:
             continue
         s, e = pos[rng[0], i], pos[rng[1], i]
-        ax.plot(s[east_i], s[north_i], marker=st["marker"], ms=7, mfc="white", mec=st["color"],
-                mew=1.5, ls="none", zorder=4)
-        ax.plot(e[east_i], e[north_i], marker=st["marker"], ms=9, mfc=st["color"], mec="black",
-                mew=0.8, ls="none", zorder=5)
+        ax.plot(
+            s[east_i],
+            s[north_i],
+            marker=st["marker"],
+            ms=7,
+            mfc="white",
+            mec=st["color"],
+            mew=1.5,
+            ls="none",
+            zorder=4,
+        )
+        ax.plot(
+            e[east_i],
+            e[north_i],
+            marker=st["marker"],
+            ms=9,
+            mfc=st["color"],
+            mec="black",
+            mew=0.8,
+            ls="none",
+            zorder=5,
+        )
 
 
 def _legend_handles(ax: Axes, run: RunData) -> list[Any]:
@@ -162,11 +220,25 @@ def _legend_handles(ax: Axes, run: RunData) -> list[Any]:
         extra.append(Line2D([], [], color=SHAPE_COLOR, lw=0.9, label="leader-follower links"))
     shapes = set(run.obstacles[:, 4].astype(int).tolist()) if len(run.obstacles) else set()
     if 0 in shapes:
-        extra.append(Patch(facecolor=OBSTACLE_COLOR, alpha=0.35, edgecolor="0.2", hatch="//",
-                           label="cylinder obstacle"))
+        extra.append(
+            Patch(
+                facecolor=OBSTACLE_COLOR,
+                alpha=0.35,
+                edgecolor="0.2",
+                hatch="//",
+                label="cylinder obstacle",
+            )
+        )
     if 1 in shapes:
-        extra.append(Patch(facecolor=SPHERE_COLOR, alpha=0.35, edgecolor="0.15", ls="--",
-                           label="sphere obstacle (full radius)"))
+        extra.append(
+            Patch(
+                facecolor=SPHERE_COLOR,
+                alpha=0.35,
+                edgecolor="0.15",
+                ls="--",
+                label="sphere obstacle (full radius)",
+            )
+        )
     return handles + extra + fault_handles(run.fault_events(), markers=True)
 
 
@@ -184,12 +256,28 @@ def _mark_faults_2d(ax: Axes, run: RunData, cols: tuple[int, int]) -> None:
                 continue
             if ev.kind in FAULT_MARKER:
                 p = run.position[k0, i]
-                ax.plot(p[cols[0]], p[cols[1]], marker=FAULT_MARKER[ev.kind], ms=11, color=color,
-                        mec="black", mew=0.8, ls="none", zorder=7)
+                ax.plot(
+                    p[cols[0]],
+                    p[cols[1]],
+                    marker=FAULT_MARKER[ev.kind],
+                    ms=11,
+                    color=color,
+                    mec="black",
+                    mew=0.8,
+                    ls="none",
+                    zorder=7,
+                )
             else:
-                seg = run.position[k0:time_index(run, ev.end) + 1, i]
-                ax.plot(seg[:, cols[0]], seg[:, cols[1]], color=color, lw=7, alpha=0.35,
-                        solid_capstyle="round", zorder=2.5)
+                seg = run.position[k0 : time_index(run, ev.end) + 1, i]
+                ax.plot(
+                    seg[:, cols[0]],
+                    seg[:, cols[1]],
+                    color=color,
+                    lw=7,
+                    alpha=0.35,
+                    solid_capstyle="round",
+                    zorder=2.5,
+                )
 
 
 def _map_extent(run: RunData) -> tuple[float, float]:
@@ -242,8 +330,7 @@ def draw_traj3d(ax: Any, run: RunData) -> None:
     x0, x1, y0, y1, z0, z1 = box
     # Water surface.
     gx, gy = np.meshgrid([x0, x1], [y0, y1])
-    ax.plot_surface(gx, gy, np.zeros_like(gx), color="#6baed6", alpha=0.15, shade=False,
-                    zorder=0)
+    ax.plot_surface(gx, gy, np.zeros_like(gx), color="#6baed6", alpha=0.15, shade=False, zorder=0)
     _obstacles_3d(ax, run, (east_i, north_i, vert_i), box)
     _shapes_3d(ax, run, xyz)
     _tracks_3d(ax, run, xyz)
@@ -292,17 +379,30 @@ def _obstacles_3d(ax: Any, run: RunData, cols: tuple[int, int, int], box: Box) -
         ox, oy, oz, r = o[east_i], o[north_i], -o[vert_i], o[3]
         if int(o[4]) == 1:
             u, v = np.meshgrid(th, np.linspace(0, np.pi, 20))
-            ax.plot_surface(ox + r * np.cos(u) * np.sin(v), oy + r * np.sin(u) * np.sin(v),
-                            oz + r * np.cos(v), color=OBSTACLE_COLOR, alpha=0.3, shade=True,
-                            linewidth=0)
+            ax.plot_surface(
+                ox + r * np.cos(u) * np.sin(v),
+                oy + r * np.sin(u) * np.sin(v),
+                oz + r * np.cos(v),
+                color=OBSTACLE_COLOR,
+                alpha=0.3,
+                shade=True,
+                linewidth=0,
+            )
         else:
             # altitude is -z (NED): a column's z_min (top) / z_max (bottom) clip it; NaN or a
             # 5-column row is unbounded
             top = -float(o[5]) if len(o) > 6 and np.isfinite(o[5]) else z1
             bottom = -float(o[6]) if len(o) > 6 and np.isfinite(o[6]) else z0
             tt, zz = np.meshgrid(th, [max(z0, bottom), min(z1, top)])
-            ax.plot_surface(ox + r * np.cos(tt), oy + r * np.sin(tt), zz, color=OBSTACLE_COLOR,
-                            alpha=0.25, shade=True, linewidth=0)
+            ax.plot_surface(
+                ox + r * np.cos(tt),
+                oy + r * np.sin(tt),
+                zz,
+                color=OBSTACLE_COLOR,
+                alpha=0.25,
+                shade=True,
+                linewidth=0,
+            )
 
 
 def _shapes_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
@@ -310,7 +410,7 @@ def _shapes_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
     with the followers' star, or the leader-follower links."""
     assert run.position is not None
     snaps = snapshot_indices(run)
-    alphas = SNAPSHOT_ALPHAS[-len(snaps):] if snaps else ()
+    alphas = SNAPSHOT_ALPHAS[-len(snaps) :] if snaps else ()
     lead, foll = run.leaders, run.followers
     for k, alpha in zip(snaps, alphas, strict=True):
         px, py, pz = xyz(run.position[k])
@@ -320,12 +420,19 @@ def _shapes_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
             for f in foll:
                 d = np.hypot(px[lead] - px[f], py[lead] - py[f])
                 li = lead[int(np.nanargmin(d))] if np.any(np.isfinite(d)) else lead[0]
-                ax.plot([px[li], px[f]], [py[li], py[f]], [pz[li], pz[f]], color=SHAPE_COLOR,
-                        lw=0.8, alpha=alpha)
+                ax.plot(
+                    [px[li], px[f]],
+                    [py[li], py[f]],
+                    [pz[li], pz[f]],
+                    color=SHAPE_COLOR,
+                    lw=0.8,
+                    alpha=alpha,
+                )
 
 
-def _containment_3d(ax: Any, run: RunData, p: tuple[np.ndarray, np.ndarray, np.ndarray],
-                    alpha: float, last: bool) -> None:
+def _containment_3d(
+    ax: Any, run: RunData, p: tuple[np.ndarray, np.ndarray, np.ndarray], alpha: float, last: bool
+) -> None:
     px, py, pz = p
     lead, foll = run.leaders, run.followers
     h = np.stack([px, py], axis=1)
@@ -333,15 +440,28 @@ def _containment_3d(ax: Any, run: RunData, p: tuple[np.ndarray, np.ndarray, np.n
     ring = hull + hull[:1]
     ax.plot(px[ring], py[ring], pz[ring], color=UAV_COLORS[0], lw=1.0, alpha=alpha)
     depth = float(np.nanmean(pz[foll])) if foll else 0.0
-    ax.plot(px[ring], py[ring], np.full(len(ring), depth), ls="--", color=UAV_COLORS[0],
-            lw=1.3, alpha=alpha)
+    ax.plot(
+        px[ring],
+        py[ring],
+        np.full(len(ring), depth),
+        ls="--",
+        color=UAV_COLORS[0],
+        lw=1.3,
+        alpha=alpha,
+    )
     if last:
         for j in hull:
-            ax.plot([px[j], px[j]], [py[j], py[j]], [pz[j], depth], ls=":",
-                    color=UAV_COLORS[0], lw=0.8, alpha=0.7)
+            ax.plot(
+                [px[j], px[j]],
+                [py[j], py[j]],
+                [pz[j], depth],
+                ls=":",
+                color=UAV_COLORS[0],
+                lw=0.8,
+                alpha=0.7,
+            )
     for a, b in star_segments(np.stack([px[foll], py[foll], pz[foll]], axis=1)):
-        ax.plot([a[0], b[0]], [a[1], b[1]], [a[2], b[2]], color=SHAPE_COLOR, lw=0.8,
-                alpha=alpha)
+        ax.plot([a[0], b[0]], [a[1], b[1]], [a[2], b[2]], color=SHAPE_COLOR, lw=0.8, alpha=alpha)
 
 
 def _tracks_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
@@ -357,9 +477,17 @@ def _tracks_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
             continue
         for k, filled in ((rng[0], False), (rng[1], True)):
             sx, sy, sz = xyz(pos[k, i])
-            ax.plot([sx], [sy], [sz], marker=st["marker"], ms=8 if filled else 6, ls="none",
-                    mfc=st["color"] if filled else "white", mec="black" if filled else st["color"],
-                    mew=0.8 if filled else 1.4)
+            ax.plot(
+                [sx],
+                [sy],
+                [sz],
+                marker=st["marker"],
+                ms=8 if filled else 6,
+                ls="none",
+                mfc=st["color"] if filled else "white",
+                mec="black" if filled else st["color"],
+                mew=0.8 if filled else 1.4,
+            )
 
 
 def _faults_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
@@ -373,8 +501,17 @@ def _faults_3d(ax: Any, run: RunData, xyz: XYZ) -> None:
         for vid in ev.targets:
             if vid in index:
                 fx, fy, fz = xyz(run.position[k0, index[vid]])
-                ax.plot([fx], [fy], [fz], marker=FAULT_MARKER[ev.kind], ms=10, ls="none",
-                        color=FAULT_COLOR[ev.kind], mec="black", mew=0.8)
+                ax.plot(
+                    [fx],
+                    [fy],
+                    [fz],
+                    marker=FAULT_MARKER[ev.kind],
+                    ms=10,
+                    ls="none",
+                    color=FAULT_COLOR[ev.kind],
+                    mec="black",
+                    mew=0.8,
+                )
 
 
 def plot_traj3d(run: RunData, path: Path) -> Path:
@@ -386,16 +523,17 @@ def plot_traj3d(run: RunData, path: Path) -> Path:
     handles.append(Patch(facecolor="#6baed6", alpha=0.3, label="water surface (z=0)"))
     if run.task == "containment":
         handles.append(Line2D([], [], color=UAV_COLORS[0], label="leaders' hull"))
-        handles.append(Line2D([], [], ls="--", color=UAV_COLORS[0],
-                              label="hull projected to AUV depth"))
+        handles.append(
+            Line2D([], [], ls="--", color=UAV_COLORS[0], label="hull projected to AUV depth")
+        )
     else:
         handles.append(Line2D([], [], color=SHAPE_COLOR, lw=0.9, label="leader-follower links"))
     if len(run.obstacles):
         handles.append(Patch(facecolor=OBSTACLE_COLOR, alpha=0.35, label="obstacle"))
-    handles += fault_handles([e for e in run.fault_events() if e.kind in FAULT_MARKER],
-                             markers=True)
+    handles += fault_handles(
+        [e for e in run.fault_events() if e.kind in FAULT_MARKER], markers=True
+    )
     fig.legend(handles=handles, loc="center left", bbox_to_anchor=(0.82, 0.5), fontsize=8)
     fig.subplots_adjust(left=0.0, right=0.86, bottom=0.02, top=0.95)
-    ax.set_title(f"{run_title(run)}\n3D trajectories (vertical axis not to scale)",
-                 fontsize=10)
+    ax.set_title(f"{run_title(run)}\n3D trajectories (vertical axis not to scale)", fontsize=10)
     return save_figure(fig, path)

@@ -45,8 +45,9 @@ def error_rows(runs: Sequence[RunData]) -> list[tuple[str, str]]:
     return rows
 
 
-def _draw_series(ax: Axes, run: RunData, key: str, color: str, label: str, ls: str = "-",
-                 lw: float = 1.4) -> bool:
+def _draw_series(
+    ax: Axes, run: RunData, key: str, color: str, label: str, ls: str = "-", lw: float = 1.4
+) -> bool:
     s = run.series.get(key)
     if s is None or run.t is None or not np.isfinite(s).any():
         return False
@@ -73,8 +74,9 @@ def draw_errors(axs: Sequence[Axes], runs: Sequence[RunData], labels: Sequence[s
     axs[-1].set_xlabel("sim time t [s]")
 
 
-def _error_panel(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str],
-                 headline: bool) -> None:
+def _error_panel(
+    ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str], headline: bool
+) -> None:
     """Series ``k`` of every run on ``ax``; the headline error gets the settling band."""
     multi = len(runs) > 1
     yl = dict(error_rows(runs))[k]
@@ -82,14 +84,22 @@ def _error_panel(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[str
     for j, (run, lab) in enumerate(zip(runs, labels, strict=True)):
         c = RUN_COLORS[j % len(RUN_COLORS)]
         own = yl.split("\n")[0].replace(" [m]", "")
-        drawn |= _draw_series(ax, run, k, c, lab if multi else own,
-                              ls=RUN_STYLES[j % len(RUN_STYLES)] if multi else "-")
+        drawn |= _draw_series(
+            ax,
+            run,
+            k,
+            c,
+            lab if multi else own,
+            ls=RUN_STYLES[j % len(RUN_STYLES)] if multi else "-",
+        )
         if not multi and k == Traj.containment_error:
-            _draw_series(ax, run, Traj.formation_error, "0.5",
-                         "formation error (RMS, star offsets)", lw=1.0)
+            _draw_series(
+                ax, run, Traj.formation_error, "0.5", "formation error (RMS, star offsets)", lw=1.0
+            )
     if not drawn:
-        ax.text(0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center",
-                va="center", color="0.4")
+        ax.text(
+            0.5, 0.5, "not recorded", transform=ax.transAxes, ha="center", va="center", color="0.4"
+        )
     if k in (Traj.min_clearance, Traj.min_separation) and drawn:
         ax.axhline(0.0, color="black", lw=0.8, alpha=0.6)
     if headline and drawn:
@@ -100,8 +110,12 @@ def _settling_band(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[s
     """Limits that show the settling band; a note where containment stayed 0 throughout."""
     multi = len(runs) > 1
     shown = [k, Traj.formation_error] if not multi else [k]
-    top = max(float(np.nanmax(r.series[x])) for r in runs for x in shown
-              if x in r.series and np.isfinite(r.series[x]).any())
+    top = max(
+        float(np.nanmax(r.series[x]))
+        for r in runs
+        for x in shown
+        if x in r.series and np.isfinite(r.series[x]).any()
+    )
     top = max(top, *(number(r.metrics.get(Metric.settle_threshold_m)) or 0.0 for r in runs))
     ax.set_ylim(-0.04 * max(top, 0.05), 1.08 * max(top, 0.05))
     thr = number(runs[0].metrics.get(Metric.settle_threshold_m))
@@ -110,12 +124,20 @@ def _settling_band(ax: Axes, k: str, runs: Sequence[RunData], labels: Sequence[s
     for j, run in enumerate(runs):
         s = run.series.get(k)
         if k == Traj.containment_error and s is not None and np.nanmax(s) <= 1e-9:
-            note = (f"{labels[j]}: 0 throughout (inside the hull)" if multi else
-                    "containment error 0 throughout: every follower inside the "
-                    "leaders' hull")
-            ax.text(0.01, 0.1 + 0.1 * j, note, transform=ax.transAxes, ha="left",
-                    fontsize=8, color=RUN_COLORS[j % len(RUN_COLORS)] if multi
-                    else "#1f77b4")
+            note = (
+                f"{labels[j]}: 0 throughout (inside the hull)"
+                if multi
+                else "containment error 0 throughout: every follower inside the leaders' hull"
+            )
+            ax.text(
+                0.01,
+                0.1 + 0.1 * j,
+                note,
+                transform=ax.transAxes,
+                ha="left",
+                fontsize=8,
+                color=RUN_COLORS[j % len(RUN_COLORS)] if multi else "#1f77b4",
+            )
 
 
 def _mark_settling(axs: Sequence[Axes], runs: Sequence[RunData], labels: Sequence[str]) -> None:
@@ -126,17 +148,23 @@ def _mark_settling(axs: Sequence[Axes], runs: Sequence[RunData], labels: Sequenc
         c = RUN_COLORS[j % len(RUN_COLORS)] if multi else "black"
         if ts is None:
             msg = "not settled" + (f" ({lab})" if multi else "")
-            axs[0].text(0.01, 0.92 - 0.1 * j, msg, transform=axs[0].transAxes, fontsize=8,
-                        color=c, va="top")
+            axs[0].text(
+                0.01, 0.92 - 0.1 * j, msg, transform=axs[0].transAxes, fontsize=8, color=c, va="top"
+            )
             continue
         for ax in axs:
             ax.axvline(ts, color=c, ls="--", lw=1.0, alpha=0.8)
         right = ts > 0.7 * max(run.t_end, 1e-9)
-        axs[0].annotate(f"settled {ts:.1f} s" + (f" ({lab})" if multi else ""), (ts, 1.0),
-                        xycoords=("data", "axes fraction"),
-                        xytext=(-3 if right else 3, -12 - 11 * j),
-                        textcoords="offset points", fontsize=8, color=c,
-                        ha="right" if right else "left")
+        axs[0].annotate(
+            f"settled {ts:.1f} s" + (f" ({lab})" if multi else ""),
+            (ts, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(-3 if right else 3, -12 - 11 * j),
+            textcoords="offset points",
+            fontsize=8,
+            color=c,
+            ha="right" if right else "left",
+        )
 
 
 def plot_errors(run: RunData, path: Path) -> Path:
@@ -145,8 +173,10 @@ def plot_errors(run: RunData, path: Path) -> Path:
     fig = Figure(figsize=(9.0, 2.4 * len(rows) + 0.8))
     axs = np.atleast_1d(fig.subplots(len(rows), 1, sharex=True))
     draw_errors(list(axs), [run], [run.name])
-    fig.suptitle(f"{run_title(run)}\n{run.primary_error[0].replace('_', ' ')} and safety "
-                 "margins", fontsize=10)
+    fig.suptitle(
+        f"{run_title(run)}\n{run.primary_error[0].replace('_', ' ')} and safety margins",
+        fontsize=10,
+    )
     fig.align_ylabels(axs)
     return save_figure(fig, path)
 
@@ -169,8 +199,10 @@ def _vehicles_of(run: RunData, kind: str) -> list[int]:
     return [i for i, k in enumerate(run.kinds) if k == kind and np.isfinite(run.cruise_z[i])]
 
 
-VERTICAL_LABEL = {"uav": "UAV altitude error [m]\nz − z_ref (+ = too low)",
-                  "auv": "AUV depth error [m]\nz − z_ref (+ = too deep)"}
+VERTICAL_LABEL = {
+    "uav": "UAV altitude error [m]\nz − z_ref (+ = too low)",
+    "auv": "AUV depth error [m]\nz − z_ref (+ = too deep)",
+}
 
 
 def plot_agents(run: RunData, path: Path) -> Path | None:
@@ -179,8 +211,9 @@ def plot_agents(run: RunData, path: Path) -> Path | None:
     styles = vehicle_style(run)
     dec = decimate(len(run.t))
     vert = vertical_error(run)
-    panels = (["follower"] if run.follower_error is not None and run.follower_error.size
-              else []) + list(vert)
+    panels = (
+        ["follower"] if run.follower_error is not None and run.follower_error.size else []
+    ) + list(vert)
     if not panels:
         return None
     fig = Figure(figsize=(10.0, 2.6 * len(panels) + 0.8))
@@ -190,21 +223,35 @@ def plot_agents(run: RunData, path: Path) -> Path | None:
         if panel == "follower":
             assert run.follower_error is not None
             for col, i in enumerate(run.followers):
-                ax.plot(run.t[dec], run.follower_error[dec, col], color=styles[i]["color"],
-                        lw=1.1, label=run.ids[i])
+                ax.plot(
+                    run.t[dec],
+                    run.follower_error[dec, col],
+                    color=styles[i]["color"],
+                    lw=1.1,
+                    label=run.ids[i],
+                )
             ax.set_ylabel("follower error [m]\n|p − p_d| horizontal", fontsize=9)
             ax.set_ylim(bottom=0.0)
         else:
             for col, i in enumerate(_vehicles_of(run, panel)):
-                ax.plot(run.t[dec], vert[panel][dec, col], color=styles[i]["color"], lw=1.1,
-                        label=run.ids[i])
+                ax.plot(
+                    run.t[dec],
+                    vert[panel][dec, col],
+                    color=styles[i]["color"],
+                    lw=1.1,
+                    label=run.ids[i],
+                )
             ax.axhline(0.0, color="black", lw=0.7, alpha=0.6)
             ax.set_ylabel(VERTICAL_LABEL[panel], fontsize=9)
         shade_faults(ax, events)
         mark_window(ax, run)
         ax.grid(True, alpha=0.3)
-        ax.legend(handles=ax.get_legend_handles_labels()[0] + fault_handles(events),
-                  fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+        ax.legend(
+            handles=ax.get_legend_handles_labels()[0] + fault_handles(events),
+            fontsize=7,
+            loc="center left",
+            bbox_to_anchor=(1.01, 0.5),
+        )
     axs[-1].set_xlabel("sim time t [s]")
     fig.suptitle(f"{run_title(run)}\nper-agent errors", fontsize=10)
     fig.align_ylabels(axs)
@@ -244,8 +291,7 @@ def plot_inputs(run: RunData, path: Path) -> Path | None:
                 ax.set_visible(False)
                 continue
             for i in members:
-                ax.plot(t[dec], u[dec, i, c], color=styles[i]["color"], lw=0.9,
-                        label=run.ids[i])
+                ax.plot(t[dec], u[dec, i, c], color=styles[i]["color"], lw=0.9, label=run.ids[i])
             shade_faults(ax, events)
             ax.set_title(f"{kind} {names[c]}", fontsize=9)
             ax.grid(True, alpha=0.3)
@@ -253,8 +299,9 @@ def plot_inputs(run: RunData, path: Path) -> Path | None:
         axs[r, len(names) - 1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     for ax in axs[-1]:
         ax.set_xlabel("sim time t [s]", fontsize=8)
-    fig.suptitle(f"{run_title(run)}\nactuator inputs (as commanded; applied tau later)",
-                 fontsize=10)
+    fig.suptitle(
+        f"{run_title(run)}\nactuator inputs (as commanded; applied tau later)", fontsize=10
+    )
     return save_figure(fig, path)
 
 
@@ -286,13 +333,18 @@ def plot_l1(run: RunData, path: Path) -> Path | None:
     for ax, (_key, label, vals) in zip(axs, rows, strict=True):
         for i, vid in enumerate(run.ids):
             if np.isfinite(vals[:, i]).any():
-                ax.plot(t, vals[:, i], color=styles[i]["color"], lw=1.0, marker=".", ms=3,
-                        label=vid)
+                ax.plot(
+                    t, vals[:, i], color=styles[i]["color"], lw=1.0, marker=".", ms=3, label=vid
+                )
         shade_faults(ax, events)
         ax.set_ylabel(label, fontsize=8)
         ax.grid(True, alpha=0.3)
-    axs[0].legend(handles=axs[0].get_legend_handles_labels()[0] + fault_handles(events),
-                  fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    axs[0].legend(
+        handles=axs[0].get_legend_handles_labels()[0] + fault_handles(events),
+        fontsize=7,
+        loc="center left",
+        bbox_to_anchor=(1.01, 0.5),
+    )
     axs[-1].set_xlabel("sim time t [s] (agents report once per second)")
     fig.suptitle(f"{run_title(run)}\nL1 estimates", fontsize=10)
     fig.align_ylabels(axs)

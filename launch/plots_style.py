@@ -40,8 +40,14 @@ SPHERE_COLOR = "#9e7bb5"
 RUN_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd")
 RUN_STYLES = ("-", "--", ":", "-.")
 # fault shading / markers: link faults amber, crash red, freeze blue, restart green
-FAULT_COLOR = {"drop": "#f0a000", "delay": "#f0a000", "partition": "#e06000",
-               "crash": "#d62728", "freeze": "#1f78b4", "restart": "#2ca02c"}
+FAULT_COLOR = {
+    "drop": "#f0a000",
+    "delay": "#f0a000",
+    "partition": "#e06000",
+    "crash": "#d62728",
+    "freeze": "#1f78b4",
+    "restart": "#2ca02c",
+}
 FAULT_MARKER = {"crash": "X", "freeze": "D", "restart": "P"}
 WINDOW_COLOR = "0.35"
 
@@ -167,16 +173,32 @@ def fault_handles(events: Sequence[FaultEvent], markers: bool = False) -> list[A
         seen.add(kind)
         color = FAULT_COLOR.get(ev.kind, "0.5")
         if markers and ev.kind in FAULT_MARKER:
-            out.append(Line2D([], [], marker=FAULT_MARKER[ev.kind], ms=9, color=color,
-                              mec="black", ls="none", label=kind))
+            out.append(
+                Line2D(
+                    [],
+                    [],
+                    marker=FAULT_MARKER[ev.kind],
+                    ms=9,
+                    color=color,
+                    mec="black",
+                    ls="none",
+                    label=kind,
+                )
+            )
         elif markers:
-            out.append(Line2D([], [], color=color, lw=7, alpha=0.35,
-                              label=f"{kind} (affected stretch)"))
+            out.append(
+                Line2D([], [], color=color, lw=7, alpha=0.35, label=f"{kind} (affected stretch)")
+            )
         elif ev.kind == "restart":
             out.append(Line2D([], [], color=color, ls="--", lw=1.2, label=kind))
         else:
-            out.append(Patch(facecolor=color, alpha=0.18, label=f"{kind} (uncontrolled)"
-                             if ev.kind == "crash" else kind))
+            out.append(
+                Patch(
+                    facecolor=color,
+                    alpha=0.18,
+                    label=f"{kind} (uncontrolled)" if ev.kind == "crash" else kind,
+                )
+            )
     return out
 
 
@@ -186,8 +208,9 @@ def shade_faults(ax: Axes, events: Sequence[FaultEvent], color: str | None = Non
         c = color or FAULT_COLOR.get(ev.kind, "0.5")
         if ev.end > ev.start:
             ax.axvspan(ev.start, ev.end, color=c, alpha=0.15, lw=0, zorder=0)
-        ax.axvline(ev.start, color=c, ls="--" if ev.kind == "restart" else ":", lw=1.1,
-                   alpha=0.9, zorder=1)
+        ax.axvline(
+            ev.start, color=c, ls="--" if ev.kind == "restart" else ":", lw=1.1, alpha=0.9, zorder=1
+        )
 
 
 def shade_runs_faults(ax: Axes, runs: Sequence[RunData]) -> None:

@@ -27,19 +27,38 @@ __all__ = ["ERROR_PAIRS", "write_report"]
 # (label, metric after settling, metric over the fixed window): the errors scored both ways
 ERROR_PAIRS: tuple[tuple[str, str, str], ...] = (
     ("formation error, RMS", Metric.formation_rms_m, Metric.formation_rms_window_m),
-    ("containment error, max", Metric.containment_error_max_m,
-     Metric.containment_error_max_window_m),
-    ("tracking error (own desired point), RMS", Metric.tracking_rms_m,
-     Metric.tracking_rms_window_m),
+    (
+        "containment error, max",
+        Metric.containment_error_max_m,
+        Metric.containment_error_max_window_m,
+    ),
+    (
+        "tracking error (own desired point), RMS",
+        Metric.tracking_rms_m,
+        Metric.tracking_rms_window_m,
+    ),
     ("altitude / depth error, RMS", Metric.z_rms_m, Metric.z_rms_window_m),
 )
 # shown elsewhere in the report, not in the metrics table
-SHOWN_APART = frozenset({Metric.per_agent, Metric.faults, Metric.scenario, Metric.mode,
-                         Metric.seed, Metric.task, Metric.complete, Metric.settled,
-                         Metric.settling_time_s, Metric.settle_threshold_m, Metric.window_start_s,
-                         *(k for _, a, b in ERROR_PAIRS for k in (a, b))})
-PER_AGENT_APART = frozenset({AgentStat.kind, AgentStat.role, AgentStat.law, AgentStat.counters,
-                             AgentStat.controller})
+SHOWN_APART = frozenset(
+    {
+        Metric.per_agent,
+        Metric.faults,
+        Metric.scenario,
+        Metric.mode,
+        Metric.seed,
+        Metric.task,
+        Metric.complete,
+        Metric.settled,
+        Metric.settling_time_s,
+        Metric.settle_threshold_m,
+        Metric.window_start_s,
+        *(k for _, a, b in ERROR_PAIRS for k in (a, b)),
+    }
+)
+PER_AGENT_APART = frozenset(
+    {AgentStat.kind, AgentStat.role, AgentStat.law, AgentStat.counters, AgentStat.controller}
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -50,8 +69,16 @@ def unit(key: str) -> str:
     """Unit of a metric from its name's suffix (``ticks_per_s`` is a rate, 1/s)."""
     if key.endswith("_per_s"):
         return "1/s"
-    units = (("_m", "m"), ("_s", "s"), ("_mps", "m/s"), ("_hz", "Hz"), ("_ms", "ms"),
-             ("_us", "µs"), ("_deg", "deg"), ("_rad", "rad"))
+    units = (
+        ("_m", "m"),
+        ("_s", "s"),
+        ("_mps", "m/s"),
+        ("_hz", "Hz"),
+        ("_ms", "ms"),
+        ("_us", "µs"),
+        ("_deg", "deg"),
+        ("_rad", "rad"),
+    )
     for suffix, u in units:
         if key.endswith(suffix):
             return u
@@ -114,14 +141,21 @@ def header_table(run: RunData, base: Path | None = None) -> list[str]:
     if scen.exists():
         rel = Path(os.path.relpath(scen, base or run.run_dir)).as_posix()
         name += f" ([{rundir.SCENARIO}]({rel}))"
-    cells = [("scenario", name), ("law", f"`{run.law}`"),
-             ("predictor input", f"`{run.predictor_input}`"),
-             ("seed", fmt(run.metrics.get(Metric.seed, run.scenario.get("seed")))),
-             ("mode", fmt(run.metrics.get(Metric.mode))), ("task", run.task or fmt(None))]
+    cells = [
+        ("scenario", name),
+        ("law", f"`{run.law}`"),
+        ("predictor input", f"`{run.predictor_input}`"),
+        ("seed", fmt(run.metrics.get(Metric.seed, run.scenario.get("seed")))),
+        ("mode", fmt(run.metrics.get(Metric.mode))),
+        ("task", run.task or fmt(None)),
+    ]
     if run.ids:
         cells.append(("vehicles", f"{len(run.leaders)} leaders, {len(run.followers)} followers"))
-    return ["| " + " | ".join(k for k, _ in cells) + " |", "|" + "---|" * len(cells),
-            "| " + " | ".join(v for _, v in cells) + " |"]
+    return [
+        "| " + " | ".join(k for k, _ in cells) + " |",
+        "|" + "---|" * len(cells),
+        "| " + " | ".join(v for _, v in cells) + " |",
+    ]
 
 
 def settling_lines(run: RunData) -> list[str]:
@@ -131,17 +165,20 @@ def settling_lines(run: RunData) -> list[str]:
         return []
     thr = m.get(Metric.settle_threshold_m)
     band = f"{fmt(thr)} m" if thr is not None else "the settling band"
-    what = "formation and containment errors" if run.task == "containment" else \
-        "formation error"
+    what = "formation and containment errors" if run.task == "containment" else "formation error"
     ts = m.get(Metric.settling_time_s)
     end = fmt(m.get(Metric.sim_time_s, run.t_end))
     if m.get(Metric.settled) and ts is not None:
-        return [f"**Settled at t = {fmt(ts)} s**: from then to the end of the run (t = {end} s) "
-                f"the {what} stayed at or below {band} (`settled`, `settling_time_s`, "
-                "`settle_threshold_m`)."]
-    return [f"**Not settled**: the {what} did not stay at or below {band} until the end "
-            f"(t = {end} s); the after-settling metrics cover the last quarter of the run "
-            "(`settled`, `settle_threshold_m`)."]
+        return [
+            f"**Settled at t = {fmt(ts)} s**: from then to the end of the run (t = {end} s) "
+            f"the {what} stayed at or below {band} (`settled`, `settling_time_s`, "
+            "`settle_threshold_m`)."
+        ]
+    return [
+        f"**Not settled**: the {what} did not stay at or below {band} until the end "
+        f"(t = {end} s); the after-settling metrics cover the last quarter of the run "
+        "(`settled`, `settle_threshold_m`)."
+    ]
 
 
 def error_table(run: RunData) -> list[str]:
@@ -153,13 +190,21 @@ def error_table(run: RunData) -> list[str]:
         return []
     head = f"fixed window t ≥ {fmt(w0)} s" if w0 is not None else "fixed window"
     note = " (`window_start_s`)" if w0 is not None else ""
-    lines = [f"Fixed window: t ≥ {fmt(w0)} s{note}.", "",
-             f"| error | after settling | {head} | unit |", "|---|---:|---:|---|"]
-    lines += [f"| {label} (`{a}`, `{b}`) | {fmt(m.get(a))} | {fmt(m.get(b))} | {unit(a)} |"
-              for label, a, b in rows]
+    lines = [
+        f"Fixed window: t ≥ {fmt(w0)} s{note}.",
+        "",
+        f"| error | after settling | {head} | unit |",
+        "|---|---:|---:|---|",
+    ]
+    lines += [
+        f"| {label} (`{a}`, `{b}`) | {fmt(m.get(a))} | {fmt(m.get(b))} | {unit(a)} |"
+        for label, a, b in rows
+    ]
     if w0 is not None and run.t_end and w0 > run.t_end:
-        lines += ["", f"The run ended (t = {fmt(run.t_end)} s) before the window starts: no "
-                  "window metrics."]
+        lines += [
+            "",
+            f"The run ended (t = {fmt(run.t_end)} s) before the window starts: no window metrics.",
+        ]
     return lines
 
 
@@ -168,20 +213,26 @@ def fault_lines(run: RunData) -> list[str]:
     faults = run.metrics.get(Metric.faults)
     if not isinstance(faults, dict):
         return []
-    lines = [f"- {ev.label}: t = {fmt(ev.start)} s" + (
-        f" to {fmt(ev.end)} s" if ev.end > ev.start else "") for ev in run.fault_events()]
+    lines = [
+        f"- {ev.label}: t = {fmt(ev.start)} s"
+        + (f" to {fmt(ev.end)} s" if ev.end > ev.start else "")
+        for ev in run.fault_events()
+    ]
     for f in faults.get(FaultStat.injected) or ():
         if isinstance(f, dict) and f.get("kind") in ("crash", "freeze"):
-            lines.append(f"- planned: {f.get('kind')} {', '.join(f.get('agents') or ())} at "
-                         f"t = {fmt(f.get('start'))} s")
-    counts = [(k, v) for k, v in faults.items()
-              if k not in (FaultStat.injected, FaultStat.process_faults)
-              and v not in (None, {}, [])]
+            lines.append(
+                f"- planned: {f.get('kind')} {', '.join(f.get('agents') or ())} at "
+                f"t = {fmt(f.get('start'))} s"
+            )
+    counts = [
+        (k, v)
+        for k, v in faults.items()
+        if k not in (FaultStat.injected, FaultStat.process_faults) and v not in (None, {}, [])
+    ]
     for k, v in counts:
         suffix = " s" if k.endswith("_s") and not isinstance(v, dict) else ""
         if isinstance(v, dict):
-            v = ", ".join(f"{a} {fmt(x)}{' s' if k.endswith('_s') else ''}"
-                          for a, x in v.items())
+            v = ", ".join(f"{a} {fmt(x)}{' s' if k.endswith('_s') else ''}" for a, x in v.items())
         lines.append(f"- {k.removesuffix('_s').replace('_', ' ')}: {fmt(v)}{suffix}")
     return lines if any(faults.get(k) for k in faults) else []
 
@@ -210,14 +261,17 @@ def per_agent_tables(run: RunData) -> list[str]:
     info = dict(zip(run.ids, zip(run.kinds, run.roles, strict=True), strict=True))
     laws = run.laws()
     out: list[str] = []
-    for part, title in ((None, "Per agent"),
-                        (AgentStat.controller, "Controller internals at the end "
-                                               "(AgentDiag.controller)"),
-                        (AgentStat.counters,
-                         "Agent counters (AgentDiag.counters; all-zero omitted)")):
+    for part, title in (
+        (None, "Per agent"),
+        (AgentStat.controller, "Controller internals at the end (AgentDiag.controller)"),
+        (AgentStat.counters, "Agent counters (AgentDiag.counters; all-zero omitted)"),
+    ):
         cols = _columns(per, part)
-        rows = {aid: dict(flatten(v if part is None else v.get(part) or {}))
-                for aid, v in per.items() if isinstance(v, dict)}
+        rows = {
+            aid: dict(flatten(v if part is None else v.get(part) or {}))
+            for aid, v in per.items()
+            if isinstance(v, dict)
+        }
         if part == AgentStat.counters:
             cols = [c for c in cols if any(r.get(c) not in (None, 0) for r in rows.values())]
         if not cols:
@@ -225,12 +279,14 @@ def per_agent_tables(run: RunData) -> list[str]:
         head = ["agent", "vehicle", *[f"{c} [{unit(c)}]" if unit(c) else c for c in cols]]
         lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
         for aid, flat in rows.items():
-            kind, role = info.get(aid, (str(per[aid].get(AgentStat.kind, "")),
-                                        str(per[aid].get(AgentStat.role, ""))))
+            kind, role = info.get(
+                aid, (str(per[aid].get(AgentStat.kind, "")), str(per[aid].get(AgentStat.role, "")))
+            )
             law = laws.get(aid, per[aid].get(AgentStat.law, ""))
             who = f"{kind.upper()} {role}, {law}".strip(", ")
-            lines.append("| " + " | ".join([f"`{aid}`", who, *[fmt(flat.get(c)) for c in cols]])
-                         + " |")
+            lines.append(
+                "| " + " | ".join([f"`{aid}`", who, *[fmt(flat.get(c)) for c in cols]]) + " |"
+            )
         out += [*lines, ""]
     return out
 
@@ -243,7 +299,8 @@ def banner(run: RunData) -> list[str]:
         lines.append(
             "> **⚠ INCOMPLETE RUN** — metrics.json says `complete: false`: the run stopped before "
             "the scenario's end, so the metrics cover only the recorded part."
-            + (f" Reason: {fmt(reason)}." if reason else ""))
+            + (f" Reason: {fmt(reason)}." if reason else "")
+        )
     lines += [f"> **⚠ {p}**" for p in run.problems]
     return [*lines, ""] if lines else []
 
@@ -265,10 +322,16 @@ def write_report(run_dir: Path, figures: bool = True) -> Path:
     md += [*settling_lines(run), ""]
     errors = error_table(run)
     if errors:
-        md += ["## Errors: after settling and over the fixed window", "", *errors, "",
-               "After settling: from `settling_time_s` (or the last quarter if not settled); "
-               "window: from `metrics.window_start` of the scenario, the same for every run, "
-               "so two runs compare over the same time.", ""]
+        md += [
+            "## Errors: after settling and over the fixed window",
+            "",
+            *errors,
+            "",
+            "After settling: from `settling_time_s` (or the last quarter if not settled); "
+            "window: from `metrics.window_start` of the scenario, the same for every run, "
+            "so two runs compare over the same time.",
+            "",
+        ]
     faults = fault_lines(run)
     if faults:
         md += ["## Faults", "", *faults, ""]

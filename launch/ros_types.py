@@ -76,8 +76,7 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
 
 
 @dataclass
-class TwistWithCovariance(IdlStruct,
-                          typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
     twist: Twist = field(default_factory=Twist)
     covariance: COVARIANCE = field(default_factory=_zeros36)
 

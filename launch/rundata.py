@@ -66,8 +66,9 @@ class RunData:
     @property
     def name(self) -> str:
         """Scenario name (from metrics.json), else the run folder's name."""
-        return str(self.metrics.get(Metric.scenario) or self.scenario.get("name")
-                   or self.run_dir.name)
+        return str(
+            self.metrics.get(Metric.scenario) or self.scenario.get("name") or self.run_dir.name
+        )
 
     @property
     def t_end(self) -> float:
@@ -96,8 +97,7 @@ class RunData:
         """The resolved controller table of vehicle ``vid`` (its own, else the scenario's)."""
         base = dict(self.scenario.get("controller") or {})
         for v in self.scenario.get("vehicles") or ():
-            if isinstance(v, dict) and v.get("id") == vid and isinstance(v.get("controller"),
-                                                                         dict):
+            if isinstance(v, dict) and v.get("id") == vid and isinstance(v.get("controller"), dict):
                 return {**base, **v["controller"]}
         return base
 
@@ -106,21 +106,30 @@ class RunData:
         ``l1/projection``), else the scenario's ``controller.law``."""
         per = self.metrics.get(Metric.per_agent)
         per = per if isinstance(per, dict) else {}
-        ids = self.ids or [str(v.get("id")) for v in self.scenario.get("vehicles") or ()
-                           if isinstance(v, dict)] or list(per)
+        ids = (
+            self.ids
+            or [
+                str(v.get("id")) for v in self.scenario.get("vehicles") or () if isinstance(v, dict)
+            ]
+            or list(per)
+        )
         out: dict[str, str] = {}
         for vid in ids:
             row = per.get(vid)
             said = row.get(AgentStat.law) if isinstance(row, dict) else None
-            out[vid] = str(said) if said else str(self._controller(vid).get(
-                "law", ControllerSpec().law))
+            out[vid] = (
+                str(said) if said else str(self._controller(vid).get("law", ControllerSpec().law))
+            )
         return out
 
     def predictor_inputs(self) -> dict[str, str]:
         """L1 agent id -> what drives its predictor (``controller.predictor_input``)."""
         default = ControllerSpec().predictor_input
-        return {vid: str(self._controller(vid).get("predictor_input", default))
-                for vid, law in self.laws().items() if law.startswith("l1")}
+        return {
+            vid: str(self._controller(vid).get("predictor_input", default))
+            for vid, law in self.laws().items()
+            if law.startswith("l1")
+        }
 
     @property
     def law(self) -> str:
@@ -168,8 +177,13 @@ class RunData:
             targets = agents or self._link_targets(links)
             what = ", ".join(agents) if agents else ", ".join(links) or "all links"
             kind = str(f["kind"])
-            detail = (f" {_num(f.get('rate'), 1.0):.0%}" if kind == "drop" else
-                      f" {_num(f.get('delay'), 0.0):g} s" if kind == "delay" else "")
+            detail = (
+                f" {_num(f.get('rate'), 1.0):.0%}"
+                if kind == "drop"
+                else f" {_num(f.get('delay'), 0.0):g} s"
+                if kind == "delay"
+                else ""
+            )
             events.append(FaultEvent(kind, start, stop, targets, f"{kind}{detail} {what}"))
         downtime = _table(faults, FaultStat.downtime_s)
         restarts = _table(faults, FaultStat.restarts)
@@ -183,8 +197,9 @@ class RunData:
             ticks = _num(row.get(AgentStat.uncontrolled_ticks), 0.0)
             # a crash lasts the world's uncontrolled ticks of that agent (ground truth);
             # a freeze (token still alive) its downtime
-            lost = ticks * dt if kind == "crash" and ticks and dt else _num(
-                downtime.get(target), 0.0)
+            lost = (
+                ticks * dt if kind == "crash" and ticks and dt else _num(downtime.get(target), 0.0)
+            )
             share = lost / max(per_target[target], 1)
             back = _num(restarts.get(target), 0.0) > 0 or kind == "freeze"
             t1 = min(t0 + share, end) if back and share > 0 else end
@@ -257,7 +272,8 @@ def load_run(run_dir: Path) -> RunData:
     traj_path, metrics_path = run_dir / rundir.TRAJECTORIES, run_dir / rundir.METRICS
     if not traj_path.exists() and not metrics_path.exists():
         raise FileNotFoundError(
-            f"{run_dir} holds neither {rundir.TRAJECTORIES} nor {rundir.METRICS}")
+            f"{run_dir} holds neither {rundir.TRAJECTORIES} nor {rundir.METRICS}"
+        )
 
     problems: list[str] = []
     metrics: dict[str, Any] = {}
@@ -278,8 +294,10 @@ def load_run(run_dir: Path) -> RunData:
         try:
             scenario = tomllib.loads(scen_path.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            problems.append(f"`{rundir.SCENARIO}` cannot be read ({exc}): law and predictor "
-                            "input come from metrics.json only.")
+            problems.append(
+                f"`{rundir.SCENARIO}` cannot be read ({exc}): law and predictor "
+                "input come from metrics.json only."
+            )
 
     run = RunData(run_dir=run_dir, metrics=metrics, scenario=scenario, problems=problems)
     if not traj_path.exists():
@@ -303,19 +321,30 @@ def _read_trajectories(run: RunData, path: Path) -> None:
         n_t, n = len(t), len(ids)
         kinds = _names(npz, Traj.kinds, "auv", n, path)
         roles = _names(npz, Traj.roles, "follower", n, path)
-        run.task = (str(npz[Traj.task]) if Traj.task in npz.files
-                    else str(run.metrics.get(Metric.task, "")))
+        run.task = (
+            str(npz[Traj.task]) if Traj.task in npz.files else str(run.metrics.get(Metric.task, ""))
+        )
         if Traj.desired in npz.files:
-            run.desired = _shaped(npz, Traj.desired, pos.shape, "'position' " + str(pos.shape),
-                                  path)
-        for key in (Traj.formation_error, Traj.containment_error, Traj.min_separation,
-                    Traj.min_clearance):
+            run.desired = _shaped(
+                npz, Traj.desired, pos.shape, "'position' " + str(pos.shape), path
+            )
+        for key in (
+            Traj.formation_error,
+            Traj.containment_error,
+            Traj.min_separation,
+            Traj.min_clearance,
+        ):
             if key in npz.files:
                 run.series[key] = _series(npz, key, n_t, path)
         n_f = sum(r.lower() != "leader" for r in roles)
         if Traj.follower_error in npz.files:
-            run.follower_error = _shaped(npz, Traj.follower_error, (n_t, n_f),
-                                         f"expected (T, followers) = ({n_t}, {n_f})", path)
+            run.follower_error = _shaped(
+                npz,
+                Traj.follower_error,
+                (n_t, n_f),
+                f"expected (T, followers) = ({n_t}, {n_f})",
+                path,
+            )
         if Traj.cruise_z in npz.files:
             run.cruise_z = _per_vehicle_values(npz, Traj.cruise_z, n, path)
         if Traj.obstacles in npz.files:
@@ -337,8 +366,9 @@ def _required(npz: Any, path: Path) -> tuple[np.ndarray, list[str], np.ndarray]:
     pos = np.asarray(npz[Traj.position], dtype=float)
     n_t, n = len(t), len(ids)
     if pos.shape != (n_t, n, 3):
-        raise ValueError(f"{path}: 'position' has shape {pos.shape}, "
-                         f"expected (T, N, 3) = ({n_t}, {n}, 3)")
+        raise ValueError(
+            f"{path}: 'position' has shape {pos.shape}, expected (T, N, 3) = ({n_t}, {n}, 3)"
+        )
     return t, ids, pos
 
 
@@ -350,8 +380,7 @@ def _names(npz: Any, key: str, default: str, n: int, path: Path) -> list[str]:
     return vals
 
 
-def _shaped(npz: Any, key: str, shape: tuple[int, ...], expected: str, path: Path
-            ) -> np.ndarray:
+def _shaped(npz: Any, key: str, shape: tuple[int, ...], expected: str, path: Path) -> np.ndarray:
     a = np.asarray(npz[key], dtype=float)
     if a.shape != shape:
         raise ValueError(f"{path}: '{key}' has shape {a.shape}, {expected}")
@@ -393,23 +422,30 @@ def _read_diagnostics(run: RunData, path: Path) -> None:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: npz[k] for k in npz.files}
     except (OSError, ValueError) as exc:
-        run.problems.append(f"`{rundir.DIAGNOSTICS}` cannot be read ({exc}): no input or L1 "
-                            "plots.")
+        run.problems.append(f"`{rundir.DIAGNOSTICS}` cannot be read ({exc}): no input or L1 plots.")
         return
     # key -> (number of axes, the one that counts vehicles)
-    expect = {Diag.inputs: (3, 1), Diag.diag: (3, 1), Diag.tracking_ms: (2, 1),
-              Diag.input_names: (2, 0)}
+    expect = {
+        Diag.inputs: (3, 1),
+        Diag.diag: (3, 1),
+        Diag.tracking_ms: (2, 1),
+        Diag.input_names: (2, 0),
+    }
     for key, (ndim, axis) in expect.items():
         a = arrays.get(key)
         if a is not None and (a.ndim != ndim or a.shape[axis] != n):
-            run.problems.append(f"`{rundir.DIAGNOSTICS}`: '{key}' has shape {a.shape}, "
-                                f"expected {ndim} axes, axis {axis} the N = {n} vehicles: "
-                                "ignored.")
+            run.problems.append(
+                f"`{rundir.DIAGNOSTICS}`: '{key}' has shape {a.shape}, "
+                f"expected {ndim} axes, axis {axis} the N = {n} vehicles: "
+                "ignored."
+            )
             arrays.pop(key)
     for a_key, t_key in ((Diag.inputs, Diag.input_t), (Diag.diag, Diag.diag_t)):
         a, t = arrays.get(a_key), arrays.get(t_key)
         if a is not None and (t is None or len(t) != len(a)):
-            run.problems.append(f"`{rundir.DIAGNOSTICS}`: '{a_key}' has {len(a)} rows, "
-                                f"'{t_key}' {0 if t is None else len(t)}: ignored.")
+            run.problems.append(
+                f"`{rundir.DIAGNOSTICS}`: '{a_key}' has {len(a)} rows, "
+                f"'{t_key}' {0 if t is None else len(t)}: ignored."
+            )
             arrays.pop(a_key)
     run.diag = arrays

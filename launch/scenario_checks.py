@@ -43,19 +43,26 @@ def check_names(sc: Scenario) -> None:
     """The fleet names a key chunk, the scenario its run folder."""
     _named(("fleet",), sc.fleet, "fleet")
     if not _RUN_NAME(sc.name):
-        raise Bad(("name",), f"names the run folder: A-Z a-z 0-9 _ . - only, not starting "
-                             f"with '.', no '..', got {gate.show(sc.name)}")
+        raise Bad(
+            ("name",),
+            f"names the run folder: A-Z a-z 0-9 _ . - only, not starting "
+            f"with '.', no '..', got {gate.show(sc.name)}",
+        )
 
 
 def check_clock(sc: Scenario) -> None:
     """The physics step fits in a tick; the run has at most :data:`MAX_TICKS` ticks."""
     if sc.clock.physics_dt > sc.clock.dt:
-        raise Bad(("clock", "physics_dt"),
-                  f"{sc.clock.physics_dt!r} exceeds clock.dt {sc.clock.dt!r}")
+        raise Bad(
+            ("clock", "physics_dt"), f"{sc.clock.physics_dt!r} exceeds clock.dt {sc.clock.dt!r}"
+        )
     ticks = sc.duration / sc.clock.dt
     if ticks > MAX_TICKS:
-        raise Bad(("duration",), f"{sc.duration!r} s at clock.dt {sc.clock.dt!r} s is "
-                                 f"{ticks:.3g} ticks, over the {MAX_TICKS:.3g} a run may have")
+        raise Bad(
+            ("duration",),
+            f"{sc.duration!r} s at clock.dt {sc.clock.dt!r} s is "
+            f"{ticks:.3g} ticks, over the {MAX_TICKS:.3g} a run may have",
+        )
 
 
 def check_has_leader(sc: Scenario) -> None:
@@ -67,16 +74,16 @@ def check_has_leader(sc: Scenario) -> None:
 VehicleCheck = Callable[[Scenario, int, Vehicle, list[str], set[str]], None]
 
 
-def check_vehicle_id(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
-                     seen: set[str]) -> None:
+def check_vehicle_id(sc: Scenario, i: int, v: Vehicle, leaders: list[str], seen: set[str]) -> None:
     """An id is a key chunk and unique."""
     _named(("vehicles", i, "id"), v.id, "id")
     if v.id in seen:
         raise Bad(("vehicles", i, "id"), f"duplicate id {v.id!r}")
 
 
-def check_vehicle_model(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
-                        seen: set[str]) -> None:
+def check_vehicle_model(
+    sc: Scenario, i: int, v: Vehicle, leaders: list[str], seen: set[str]
+) -> None:
     """The vehicle's model (its own, else the scenario's for its kind) exists for its kind."""
     model = model_of(sc, v)
     known = [name for name, kinds in MODEL_KINDS.items() if v.kind in kinds]
@@ -85,15 +92,18 @@ def check_vehicle_model(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
         raise Bad(path, f"{gate.show(model)} is not a {v.kind} model ({known})")
 
 
-def check_vehicle_leaders(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
-                          seen: set[str]) -> None:
+def check_vehicle_leaders(
+    sc: Scenario, i: int, v: Vehicle, leaders: list[str], seen: set[str]
+) -> None:
     """A formation follower names a leader; a containment follower's weights are convex over
     leaders; a backup leader is a leader."""
     at = ("vehicles", i)
     if v.role == "follower" and sc.task == "formation":
         if v.leader is None:
-            raise Bad((*at, "leader"), f"a formation follower must name its leader "
-                                       f"(task = {sc.task!r}), got none")
+            raise Bad(
+                (*at, "leader"),
+                f"a formation follower must name its leader (task = {sc.task!r}), got none",
+            )
         if v.leader not in leaders:
             raise Bad((*at, "leader"), f"{v.leader!r} is not a leader ({leaders})")
     if v.role == "follower" and v.weights is not None:
@@ -107,16 +117,23 @@ def check_vehicle_leaders(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
         raise Bad((*at, "backup_leader"), f"{v.backup_leader!r} is not a leader ({leaders})")
 
 
-def check_vehicle_external(sc: Scenario, i: int, v: Vehicle, leaders: list[str],
-                           seen: set[str]) -> None:
+def check_vehicle_external(
+    sc: Scenario, i: int, v: Vehicle, leaders: list[str], seen: set[str]
+) -> None:
     """Only a leader is driven from outside the fleet."""
     if v.external and v.role != "leader":
-        raise Bad(("vehicles", i, "external"), f"only a leader can be driven from outside, "
-                                               f"got role {v.role!r}")
+        raise Bad(
+            ("vehicles", i, "external"),
+            f"only a leader can be driven from outside, got role {v.role!r}",
+        )
 
 
 VEHICLE_CHECKS: tuple[VehicleCheck, ...] = (
-    check_vehicle_id, check_vehicle_model, check_vehicle_leaders, check_vehicle_external)
+    check_vehicle_id,
+    check_vehicle_model,
+    check_vehicle_leaders,
+    check_vehicle_external,
+)
 
 
 def check_vehicles(sc: Scenario) -> None:
@@ -133,11 +150,15 @@ def check_qos(sc: Scenario) -> None:
     """``[qos]`` maps known topics to known profiles."""
     for topic, name in sc.qos.items():
         if topic not in TOPIC_DEFAULTS:
-            raise Bad(("qos", topic), f"unknown topic {gate.show(topic)}; topics: "
-                                      f"{', '.join(TOPIC_DEFAULTS)}")
+            raise Bad(
+                ("qos", topic),
+                f"unknown topic {gate.show(topic)}; topics: {', '.join(TOPIC_DEFAULTS)}",
+            )
         if name not in PROFILES:
-            raise Bad(("qos", topic), f"unknown profile {gate.show(name)}; profiles: "
-                                      f"{', '.join(PROFILES)}")
+            raise Bad(
+                ("qos", topic),
+                f"unknown profile {gate.show(name)}; profiles: {', '.join(PROFILES)}",
+            )
 
 
 def check_faults(sc: Scenario) -> None:
@@ -151,11 +172,12 @@ def check_faults(sc: Scenario) -> None:
             raise Bad(("faults", j, name), text)
         unknown = sorted(set(f.agents) - nodes)
         if unknown:
-            raise Bad(("faults", j, "agents"), f"unknown nodes {unknown} (known: "
-                                               f"{sorted(nodes)})")
+            raise Bad(("faults", j, "agents"), f"unknown nodes {unknown} (known: {sorted(nodes)})")
         if f.kind == "partition" and "world" in f.agents:
-            raise Bad(("faults", j, "agents"), f"partition the agents, not the world, got "
-                                               f"{gate.show(list(f.agents))}")
+            raise Bad(
+                ("faults", j, "agents"),
+                f"partition the agents, not the world, got {gate.show(list(f.agents))}",
+            )
 
 
 def check_obstacles(sc: Scenario) -> None:
@@ -164,12 +186,16 @@ def check_obstacles(sc: Scenario) -> None:
         if o.shape == "sphere":
             for name in ("z_min", "z_max"):
                 if getattr(o, name) is not None:
-                    raise Bad(("obstacles", j, name),
-                              f"a sphere has no vertical limits, got {getattr(o, name)}")
+                    raise Bad(
+                        ("obstacles", j, name),
+                        f"a sphere has no vertical limits, got {getattr(o, name)}",
+                    )
         elif o.z_min is not None and o.z_max is not None and not o.z_min < o.z_max:
-            raise Bad(("obstacles", j, "z_max"),
-                      f"must be > z_min (NED, z_max is the bottom), got z_min = {o.z_min}, "
-                      f"z_max = {o.z_max}")
+            raise Bad(
+                ("obstacles", j, "z_max"),
+                f"must be > z_min (NED, z_max is the bottom), got z_min = {o.z_min}, "
+                f"z_max = {o.z_max}",
+            )
 
 
 def check_payload(sc: Scenario) -> None:
@@ -179,18 +205,35 @@ def check_payload(sc: Scenario) -> None:
     # could come near the cap.
     size = len(msgspec.msgpack.encode(sc))
     if size * 8 > MAX_PAYLOAD_BYTES:
-        size = len(msgspec.msgpack.encode(ScenarioSummary(
-            name=sc.name, task=sc.task, toml=to_toml(sc),
-            vehicles=tuple((v.id, v.kind, v.role) for v in sc.vehicles))))
+        size = len(
+            msgspec.msgpack.encode(
+                ScenarioSummary(
+                    name=sc.name,
+                    task=sc.task,
+                    toml=to_toml(sc),
+                    vehicles=tuple((v.id, v.kind, v.role) for v in sc.vehicles),
+                )
+            )
+        )
     if size > MAX_PAYLOAD_BYTES:
-        raise Bad(("vehicles",), f"the resolved scenario is {size} bytes on the wire, over "
-                                 f"the {MAX_PAYLOAD_BYTES}-byte payload cap "
-                                 f"({len(sc.vehicles)} vehicles)")
+        raise Bad(
+            ("vehicles",),
+            f"the resolved scenario is {size} bytes on the wire, over "
+            f"the {MAX_PAYLOAD_BYTES}-byte payload cap "
+            f"({len(sc.vehicles)} vehicles)",
+        )
 
 
 CHECKS: tuple[Callable[[Scenario], None], ...] = (
-    check_names, check_clock, check_has_leader, check_vehicles, check_qos, check_faults,
-    check_obstacles, check_payload)
+    check_names,
+    check_clock,
+    check_has_leader,
+    check_vehicles,
+    check_qos,
+    check_faults,
+    check_obstacles,
+    check_payload,
+)
 
 
 def check(sc: Scenario) -> None:

@@ -38,18 +38,42 @@ def world_spec(sc: Scenario) -> WorldSpec:
     vehicles = []
     for v in sc.vehicles:
         leaders, weights = _leader_weights(sc, v)
-        vehicles.append(WorldVehicle(id=v.id, kind=v.kind, role=v.role, model=model_of(sc, v),
-                                     start=v.start, tau=v.tau, leaders=leaders, weights=weights,
-                                     offset=v.offset, cruise_z=_cruise_z(sc, v) + v.offset[2]))
+        vehicles.append(
+            WorldVehicle(
+                id=v.id,
+                kind=v.kind,
+                role=v.role,
+                model=model_of(sc, v),
+                start=v.start,
+                tau=v.tau,
+                leaders=leaders,
+                weights=weights,
+                offset=v.offset,
+                cruise_z=_cruise_z(sc, v) + v.offset[2],
+            )
+        )
     return WorldSpec(
-        name=sc.name, task=sc.task, fleet=sc.fleet, mode=sc.clock.mode, dt=sc.clock.dt,
-        physics_dt=sc.clock.physics_dt, duration=sc.duration,
-        step_timeout=sc.clock.step_timeout, start_timeout=sc.clock.start_timeout, seed=sc.seed,
+        name=sc.name,
+        task=sc.task,
+        fleet=sc.fleet,
+        mode=sc.clock.mode,
+        dt=sc.clock.dt,
+        physics_dt=sc.clock.physics_dt,
+        duration=sc.duration,
+        step_timeout=sc.clock.step_timeout,
+        start_timeout=sc.clock.start_timeout,
+        seed=sc.seed,
         overlap=sc.clock.overlap,
-        vehicles=tuple(vehicles), obstacles=sc.obstacles, environment=sc.environment,
+        vehicles=tuple(vehicles),
+        obstacles=sc.obstacles,
+        environment=sc.environment,
+        metrics=sc.metrics,
         # (a VehicleKind is a str, but dict is invariant)
-        metrics=sc.metrics, max_accel=sc.max_accel, scenario_toml=to_toml(sc),  # type: ignore[arg-type]
-        faults=sc.faults, uncontrolled=sc.supervision.uncontrolled, qos=sc.qos,
+        max_accel=sc.max_accel,  # type: ignore[arg-type]
+        scenario_toml=to_toml(sc),
+        faults=sc.faults,
+        uncontrolled=sc.supervision.uncontrolled,
+        qos=sc.qos,
     )
 
 
@@ -117,12 +141,27 @@ def agent_spec(sc: Scenario, vid: str) -> AgentSpec:
     nbrs = neighbours_of(sc, vid)
     models = {x.id: x for x in sc.vehicles}
     return AgentSpec(
-        id=v.id, kind=v.kind, role=v.role, model=model_of(sc, v), fleet=sc.fleet,
-        mode=sc.clock.mode, dt=sc.clock.dt, tau=v.tau, cruise_z=cruise,
-        neighbours=nbrs, neighbour_models=tuple(model_of(sc, models[n]) for n in nbrs),
-        leaders=leaders, weights=weights, offset=v.offset,
-        path=sc.path if v.role == "leader" else None, flocking=sc.flocking,
-        controller=v.controller or sc.controller, neighbour_timeout=sc.neighbour_timeout,
-        backup_leader=v.backup_leader, seed=sc.seed, faults=sc.faults, qos=sc.qos,
+        id=v.id,
+        kind=v.kind,
+        role=v.role,
+        model=model_of(sc, v),
+        fleet=sc.fleet,
+        mode=sc.clock.mode,
+        dt=sc.clock.dt,
+        tau=v.tau,
+        cruise_z=cruise,
+        neighbours=nbrs,
+        neighbour_models=tuple(model_of(sc, models[n]) for n in nbrs),
+        leaders=leaders,
+        weights=weights,
+        offset=v.offset,
+        path=sc.path if v.role == "leader" else None,
+        flocking=sc.flocking,
+        controller=v.controller or sc.controller,
+        neighbour_timeout=sc.neighbour_timeout,
+        backup_leader=v.backup_leader,
+        seed=sc.seed,
+        faults=sc.faults,
+        qos=sc.qos,
         external=v.external,
     )

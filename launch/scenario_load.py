@@ -140,8 +140,10 @@ def load_raw(source: str) -> tuple[dict[str, Any], str]:
     base = raw.pop("extends", None)
     if base is not None:
         if not isinstance(base, str) or base not in builtin_names():
-            raise ScenarioError(f"{label}: field 'extends': {gate.show(base)} is not a "
-                                f"built-in scenario ({', '.join(builtin_names())})")
+            raise ScenarioError(
+                f"{label}: field 'extends': {gate.show(base)} is not a "
+                f"built-in scenario ({', '.join(builtin_names())})"
+            )
         parent, _ = load_raw(base)
         raw = deep_merge(parent, raw)
     return raw, label
@@ -153,18 +155,24 @@ def _field_path(path: gate.Path, raw: dict[str, Any]) -> str:
     if len(path) >= 2 and path[0] == "vehicles" and isinstance(path[1], int):
         items = raw.get("vehicles", [])
         i = path[1]
-        if 0 <= i < len(items) and isinstance(items[i], dict) and isinstance(
-                items[i].get("id"), str) and len(items[i]["id"]) <= 64:
+        if (
+            0 <= i < len(items)
+            and isinstance(items[i], dict)
+            and isinstance(items[i].get("id"), str)
+            and len(items[i]["id"]) <= 64
+        ):
             head = f"vehicles[{i}]"
-            text = f"{head} ({items[i]['id']}){text[len(head):]}"
+            text = f"{head} ({items[i]['id']}){text[len(head) :]}"
     return text
 
 
 @functools.cache
 def _dict_defaults() -> tuple[tuple[str, Callable[[], Any]], ...]:
-    return tuple((f.name, f.default_factory) for f in msgspec.structs.fields(Scenario)
-                 if f.default_factory is not msgspec.NODEFAULT
-                 and isinstance(f.default_factory(), dict))
+    return tuple(
+        (f.name, f.default_factory)
+        for f in msgspec.structs.fields(Scenario)
+        if f.default_factory is not msgspec.NODEFAULT and isinstance(f.default_factory(), dict)
+    )
 
 
 def _schema_defaults() -> dict[str, Any]:
@@ -197,8 +205,11 @@ def decode(raw: dict[str, Any], label: str, overrides: Overrides = ()) -> Scenar
     try:
         deep = gate.too_deep(full, MAX_DEPTH)
         if deep is not None:
-            raise Bad(deep[:-1], f"nested more than {MAX_DEPTH} levels deep, got "
-                                 f"{gate.show(gate.lookup(full, deep[:-1]))}")
+            raise Bad(
+                deep[:-1],
+                f"nested more than {MAX_DEPTH} levels deep, got "
+                f"{gate.show(gate.lookup(full, deep[:-1]))}",
+            )
         try:
             sc = msgspec.convert(full, Scenario, strict=False)
         except msgspec.ValidationError as exc:

@@ -140,10 +140,12 @@ class Scenario(_Strict, frozen=True, kw_only=True):
     environment: EnvironmentSpec = EnvironmentSpec()
     metrics: MetricsSpec = MetricsSpec()
     max_accel: dict[VehicleKind, PositiveAccel] = msgspec.field(
-        default_factory=lambda: {"uav": 3.0, "auv": 1.0})
+        default_factory=lambda: {"uav": 3.0, "auv": 1.0}
+    )
     # vehicle model per kind, unless a vehicle names its own: "point" is the placeholder
     models: dict[VehicleKind, ShortText] = msgspec.field(
-        default_factory=lambda: {"uav": "quadrotor", "auv": "mares"})
+        default_factory=lambda: {"uav": "quadrotor", "auv": "mares"}
+    )
     neighbour_timeout: Timeout = 2.0
     faults: Annotated[tuple[Fault, ...], msgspec.Meta(max_length=MAX_FAULTS)] = ()
     supervision: Supervision = Supervision()

@@ -51,30 +51,86 @@ def make_ca(out: Path, cn: str = "zfleet run CA") -> tuple[Path, Path]:
         raise SecureSetupError("--secure needs the openssl command line")
     out.mkdir(parents=True, exist_ok=True)
     cert, key = out / "ca.pem", out / "ca-key.pem"
-    _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1",
-             "-nodes", "-sha256", "-days", str(DAYS), "-subj", f"/CN={cn}",
-             "-keyout", str(key), "-out", str(cert),
-             "-addext", "basicConstraints=critical,CA:TRUE",
-             "-addext", "keyUsage=critical,keyCertSign,cRLSign")
+    _openssl(
+        "req",
+        "-x509",
+        "-newkey",
+        "ec",
+        "-pkeyopt",
+        "ec_paramgen_curve:prime256v1",
+        "-nodes",
+        "-sha256",
+        "-days",
+        str(DAYS),
+        "-subj",
+        f"/CN={cn}",
+        "-keyout",
+        str(key),
+        "-out",
+        str(cert),
+        "-addext",
+        "basicConstraints=critical,CA:TRUE",
+        "-addext",
+        "keyUsage=critical,keyCertSign,cRLSign",
+    )
     os.chmod(key, 0o600)
     return cert, key
 
 
-def issue(out: Path, name: str, cn: str, ca: tuple[Path, Path], *, server: bool = False,
-          sans: Sequence[str] = ()) -> tuple[Path, Path]:
+def issue(
+    out: Path,
+    name: str,
+    cn: str,
+    ca: tuple[Path, Path],
+    *,
+    server: bool = False,
+    sans: Sequence[str] = (),
+) -> tuple[Path, Path]:
     """A certificate ``<name>.pem`` + ``<name>-key.pem`` for ``CN=cn`` signed by ``ca``."""
     cert, key = out / f"{name}.pem", out / f"{name}-key.pem"
     with tempfile.TemporaryDirectory() as tmp:
         csr, ext = Path(tmp) / "req.csr", Path(tmp) / "ext.cnf"
-        _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                 "-sha256", "-subj", f"/CN={cn}", "-keyout", str(key), "-out", str(csr))
+        _openssl(
+            "req",
+            "-newkey",
+            "ec",
+            "-pkeyopt",
+            "ec_paramgen_curve:prime256v1",
+            "-nodes",
+            "-sha256",
+            "-subj",
+            f"/CN={cn}",
+            "-keyout",
+            str(key),
+            "-out",
+            str(csr),
+        )
         usage = "serverAuth,clientAuth" if server else "clientAuth"
         san = ",".join(sans) if sans else f"DNS:{cn}"
-        ext.write_text("basicConstraints=critical,CA:FALSE\nkeyUsage=critical,digitalSignature\n"
-                       f"extendedKeyUsage={usage}\nsubjectAltName={san}\n")
-        _openssl("x509", "-req", "-sha256", "-days", str(DAYS), "-in", str(csr),
-                 "-CA", str(ca[0]), "-CAkey", str(ca[1]), "-CAserial", str(Path(tmp) / "ca.srl"),
-                 "-CAcreateserial", "-extfile", str(ext), "-out", str(cert))
+        ext.write_text(
+            "basicConstraints=critical,CA:FALSE\nkeyUsage=critical,digitalSignature\n"
+            f"extendedKeyUsage={usage}\nsubjectAltName={san}\n"
+        )
+        _openssl(
+            "x509",
+            "-req",
+            "-sha256",
+            "-days",
+            str(DAYS),
+            "-in",
+            str(csr),
+            "-CA",
+            str(ca[0]),
+            "-CAkey",
+            str(ca[1]),
+            "-CAserial",
+            str(Path(tmp) / "ca.srl"),
+            "-CAcreateserial",
+            "-extfile",
+            str(ext),
+            "-out",
+            str(cert),
+        )
     os.chmod(key, 0o600)
     return cert, key
 
@@ -95,10 +151,17 @@ class SecureFleet:
     principals: list[Principal] = field(default_factory=list)
 
     @classmethod
-    def create(cls, folder: Path, fleet: str, agent_ids: Iterable[str],
-               listen: Sequence[str] = (), observers: Sequence[str] = (OBSERVER_CN,),
-               extra_sans: Sequence[str] = (), mtls: bool = True,
-               external: Iterable[str] = ()) -> SecureFleet:
+    def create(
+        cls,
+        folder: Path,
+        fleet: str,
+        agent_ids: Iterable[str],
+        listen: Sequence[str] = (),
+        observers: Sequence[str] = (OBSERVER_CN,),
+        extra_sans: Sequence[str] = (),
+        mtls: bool = True,
+        external: Iterable[str] = (),
+    ) -> SecureFleet:
         """Make the CA, certificates and configs in ``folder`` for fleet ``fleet``
         (``external``: the leaders the DDS bridge may drive)."""
         endpoints = list(listen) or [f"tls/{DEFAULT_HOST}:{free_port()}"]
@@ -112,22 +175,42 @@ class SecureFleet:
         sans = ["DNS:router", "DNS:localhost", f"IP:{DEFAULT_HOST}", *extra_sans]
         rcert, rkey = issue(folder, "router", "router", ca, server=True, sans=sans)
         router_doc = {
-            "transport": {"link": {"tls": {
-                "root_ca_certificate": str(ca[0]), "listen_certificate": str(rcert),
-                "listen_private_key": str(rkey), "enable_mtls": mtls}}},
+            "transport": {
+                "link": {
+                    "tls": {
+                        "root_ca_certificate": str(ca[0]),
+                        "listen_certificate": str(rcert),
+                        "listen_private_key": str(rkey),
+                        "enable_mtls": mtls,
+                    }
+                }
+            },
             "access_control": access_control(keys, principals),
         }
-        router_cfg = _write_json5(folder / "zenoh-router.json5", router_doc,
-                                  f"zfleet --secure router of fleet {fleet!r}: mTLS + ACL")
+        router_cfg = _write_json5(
+            folder / "zenoh-router.json5",
+            router_doc,
+            f"zfleet --secure router of fleet {fleet!r}: mTLS + ACL",
+        )
         configs: dict[str, Path] = {}
         for p in principals:
             cert, key = issue(folder, p.name, p.name, ca)
-            doc = {"transport": {"link": {"tls": {
-                "root_ca_certificate": str(ca[0]), "connect_certificate": str(cert),
-                "connect_private_key": str(key), "enable_mtls": mtls,
-                "verify_name_on_connect": True}}}}
-            configs[p.name] = _write_json5(folder / f"zenoh-{p.name}.json5", doc,
-                                           f"zfleet --secure client {p.name} ({p.role})")
+            doc = {
+                "transport": {
+                    "link": {
+                        "tls": {
+                            "root_ca_certificate": str(ca[0]),
+                            "connect_certificate": str(cert),
+                            "connect_private_key": str(key),
+                            "enable_mtls": mtls,
+                            "verify_name_on_connect": True,
+                        }
+                    }
+                }
+            }
+            configs[p.name] = _write_json5(
+                folder / f"zenoh-{p.name}.json5", doc, f"zfleet --secure client {p.name} ({p.role})"
+            )
         return cls(folder, endpoints, router_cfg, configs, principals)
 
     def config_for(self, child: str) -> Path:
@@ -146,6 +229,10 @@ class SecureFleet:
 
 def for_scenario(sc: Any, out_dir: Path, listen: Sequence[str] = ()) -> SecureFleet:
     """A :class:`SecureFleet` for a launch scenario, in ``<out_dir>/secure``."""
-    return SecureFleet.create(out_dir / "secure", str(sc.fleet), [v.id for v in sc.vehicles],
-                              listen, external=[v.id for v in sc.vehicles
-                                                if v.external])
+    return SecureFleet.create(
+        out_dir / "secure",
+        str(sc.fleet),
+        [v.id for v in sc.vehicles],
+        listen,
+        external=[v.id for v in sc.vehicles if v.external],
+    )

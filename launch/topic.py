@@ -34,18 +34,36 @@ from zfleet.middleware.fleet.topics import PROFILES
 from .errors import add_zenoh_flags, session_from_args
 
 TYPES: dict[str, type[msgspec.Struct]] = {
-    t.__name__: t for t in (m.VehicleState, m.SharedState, m.Command, m.Obstacles, m.ClockTick,
-                            m.WorldStatus, m.MetricsSample, m.ScenarioSummary, m.AgentDiag,
-                            m.States, m.Commands, m.SharedStates)
+    t.__name__: t
+    for t in (
+        m.VehicleState,
+        m.SharedState,
+        m.Command,
+        m.Obstacles,
+        m.ClockTick,
+        m.WorldStatus,
+        m.MetricsSample,
+        m.ScenarioSummary,
+        m.AgentDiag,
+        m.States,
+        m.Commands,
+        m.SharedStates,
+    )
 }
 # (key fragment, type): the first fragment found in a key decides.
 KEY_TYPES: tuple[tuple[str, type[msgspec.Struct]], ...] = (
-    ("/batch/states/", m.States), ("/batch/cmds/", m.Commands),
+    ("/batch/states/", m.States),
+    ("/batch/cmds/", m.Commands),
     ("/batch/shares/", m.SharedStates),  # a host's batches (agents/host.py)
-    ("/state/", m.VehicleState), ("/shared/", m.SharedState), ("/cmd/", m.Command),
-    ("/world/obstacles", m.Obstacles), ("/world/clock", m.ClockTick),
-    ("/world/status", m.WorldStatus), ("/world/scenario", m.ScenarioSummary),
-    ("/metrics", m.MetricsSample), ("/diag/", m.AgentDiag),
+    ("/state/", m.VehicleState),
+    ("/shared/", m.SharedState),
+    ("/cmd/", m.Command),
+    ("/world/obstacles", m.Obstacles),
+    ("/world/clock", m.ClockTick),
+    ("/world/status", m.WorldStatus),
+    ("/world/scenario", m.ScenarioSummary),
+    ("/metrics", m.MetricsSample),
+    ("/diag/", m.AgentDiag),
 )
 
 
@@ -98,19 +116,34 @@ def qos_from_args(args: argparse.Namespace, base: QoSProfile) -> QoSProfile:
 def _qos_flags(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("qos (DDS policies; given none, echo adapts to the writers)")
     g.add_argument("--qos", choices=sorted(PROFILES), help="named base profile (docs/QOS.md)")
-    g.add_argument("--durability", choices=["volatile", "transient_local"],
-                   help="transient_local: a late joiner gets the writer's history")
-    g.add_argument("--reliability", choices=["best_effort", "reliable"],
-                   help="reliable: gaps are reported as sample_lost")
+    g.add_argument(
+        "--durability",
+        choices=["volatile", "transient_local"],
+        help="transient_local: a late joiner gets the writer's history",
+    )
+    g.add_argument(
+        "--reliability",
+        choices=["best_effort", "reliable"],
+        help="reliable: gaps are reported as sample_lost",
+    )
     g.add_argument("--history", metavar="keep_last:N|keep_all", help="history and depth")
-    g.add_argument("--ownership", choices=["shared", "exclusive"],
-                   help="exclusive: only the strongest writer of a key is heard")
-    g.add_argument("--strength", type=int, metavar="N",
-                   help="ownership strength (pub: SIGUSR1 / SIGUSR2 add / take 1 while running)")
-    g.add_argument("--deadline", type=float, metavar="S",
-                   help="longest gap between two samples of a key")
-    g.add_argument("--lifespan", type=float, metavar="S",
-                   help="samples older than this are not delivered")
+    g.add_argument(
+        "--ownership",
+        choices=["shared", "exclusive"],
+        help="exclusive: only the strongest writer of a key is heard",
+    )
+    g.add_argument(
+        "--strength",
+        type=int,
+        metavar="N",
+        help="ownership strength (pub: SIGUSR1 / SIGUSR2 add / take 1 while running)",
+    )
+    g.add_argument(
+        "--deadline", type=float, metavar="S", help="longest gap between two samples of a key"
+    )
+    g.add_argument(
+        "--lifespan", type=float, metavar="S", help="samples older than this are not delivered"
+    )
     g.add_argument("--lease", type=float, metavar="S", help="MANUAL_BY_TOPIC liveliness lease")
 
 
@@ -144,8 +177,11 @@ def field_of(data: Any, path: str) -> Any:
     for part in (p for p in path.split(".") if p):
         if isinstance(node, dict) and part in node:
             node = node[part]
-        elif isinstance(node, list | tuple) and part.lstrip("-").isdigit() and \
-                -len(node) <= int(part) < len(node):
+        elif (
+            isinstance(node, list | tuple)
+            and part.lstrip("-").isdigit()
+            and -len(node) <= int(part) < len(node)
+        ):
             node = node[int(part)]
         else:
             raise KeyError(f"--field {path!r}: no {part!r} in this sample")
@@ -164,9 +200,20 @@ def decode_sample(raw: Any, key: str, forced: type[msgspec.Struct] | None) -> An
 
 
 def _user_qos(args: argparse.Namespace) -> bool:
-    return any(getattr(args, n, None) is not None for n in (
-        "qos", "durability", "reliability", "history", "ownership", "strength", "deadline",
-        "lifespan", "lease"))
+    return any(
+        getattr(args, n, None) is not None
+        for n in (
+            "qos",
+            "durability",
+            "reliability",
+            "history",
+            "ownership",
+            "strength",
+            "deadline",
+            "lifespan",
+            "lease",
+        )
+    )
 
 
 def cmd_echo(args: argparse.Namespace) -> int:
@@ -207,8 +254,9 @@ def cmd_echo(args: argparse.Namespace) -> int:
                 line = json.dumps(data, default=str) if not isinstance(data, str) else data
             else:
                 writer = graph[0].name(info.writer) if graph and info.writer else info.writer
-                line = json.dumps({"kind": "sample", "key": info.key, "writer": writer,
-                                   "data": data}, default=str)
+                line = json.dumps(
+                    {"kind": "sample", "key": info.key, "writer": writer, "data": data}, default=str
+                )
             sys.stdout.write(line + "\n")
             sys.stdout.flush()
         if last:
@@ -229,8 +277,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
             qos = adapted_reader_qos(writers, qos)
             if writers and args.verbose_qos:
                 print(f"zfleet topic echo: reader QoS {qos_summary(qos)}", file=sys.stderr)
-        node.subscriber(args.key, Any, qos, on_event=on_event,
-                        info_callback=on_sample)
+        node.subscriber(args.key, Any, qos, on_event=on_event, info_callback=on_sample)
         try:
             done.wait(args.timeout)
         except KeyboardInterrupt:
@@ -238,8 +285,10 @@ def cmd_echo(args: argparse.Namespace) -> int:
     finally:
         node.close()
     if args.count and count[0] < args.count:
-        print(f"zfleet topic echo: {count[0]}/{args.count} samples in {args.timeout} s",
-              file=sys.stderr)
+        print(
+            f"zfleet topic echo: {count[0]}/{args.count} samples in {args.timeout} s",
+            file=sys.stderr,
+        )
         return ExitCode.FAILED
     return ExitCode.OK
 
@@ -293,8 +342,8 @@ def _strength_signals(pub: Any) -> None:
         def handler(_sig: int, _frame: Any) -> None:
             strength = pub.qos.ownership_strength + delta
             pub.set_ownership_strength(strength)
-            print(f"zfleet topic pub: ownership strength {strength}", file=sys.stderr,
-                  flush=True)
+            print(f"zfleet topic pub: ownership strength {strength}", file=sys.stderr, flush=True)
+
         return handler
 
     if threading.current_thread() is threading.main_thread():
@@ -363,7 +412,7 @@ def period_stats(stamps: list[float]) -> tuple[float, float, float, float] | Non
     mean = sum(periods) / len(periods)
     var = sum((p - mean) ** 2 for p in periods) / len(periods)
     rate = 1.0 / mean if mean > 0 else float("inf")
-    return rate, min(periods), max(periods), var ** 0.5
+    return rate, min(periods), max(periods), var**0.5
 
 
 def cmd_hz(args: argparse.Namespace) -> int:
@@ -381,8 +430,12 @@ def cmd_hz(args: argparse.Namespace) -> int:
     node = _node(args, "topic-hz")
     reports = 0
     try:
-        node.subscriber(args.key, msgspec.Raw, QoSProfile(reliability=Reliability.BEST_EFFORT),
-                        info_callback=on_sample)
+        node.subscriber(
+            args.key,
+            msgspec.Raw,
+            QoSProfile(reliability=Reliability.BEST_EFFORT),
+            info_callback=on_sample,
+        )
         end = time.monotonic() + args.duration if args.duration else None
         while end is None or time.monotonic() < end:
             time.sleep(args.period)
@@ -396,8 +449,11 @@ def cmd_hz(args: argparse.Namespace) -> int:
                     continue
                 rate, lo, hi, sd = st
                 label = f"{key}: " if len(snap) > 1 or args.key != key else ""
-                print(f"{label}average rate: {rate:.3f}\n\tmin: {lo:.6f}s max: {hi:.6f}s "
-                      f"std dev: {sd:.6f}s window: {len(ts)}", flush=True)
+                print(
+                    f"{label}average rate: {rate:.3f}\n\tmin: {lo:.6f}s max: {hi:.6f}s "
+                    f"std dev: {sd:.6f}s window: {len(ts)}",
+                    flush=True,
+                )
                 reports += 1
     except KeyboardInterrupt:
         pass
@@ -411,74 +467,140 @@ def add_parser(subparsers: Any) -> None:
     p = subparsers.add_parser("topic", help="list / info / echo / hz / pub topics")
     sub = p.add_subparsers(dest="topic_verb", required=True)
 
-    e = sub.add_parser("echo", help="print samples and QoS events on KEY as JSON lines",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-                       description="Print what is published on KEY. With no QoS flag the reader "
-                       "adapts to the writers it discovers (latched topics are echoed at once).")
+    e = sub.add_parser(
+        "echo",
+        help="print samples and QoS events on KEY as JSON lines",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Print what is published on KEY. With no QoS flag the reader "
+        "adapts to the writers it discovers (latched topics are echoed at once).",
+    )
     e.add_argument("key", metavar="KEY", help="key expression, e.g. zfleet/default/state/*")
-    e.add_argument("--type", metavar="NAME", help=f"decode as this type ({', '.join(TYPES)}); "
-                   "by default the key decides")
-    e.add_argument("--count", type=int, default=0, metavar="N",
-                   help="print exactly N samples, then exit (0: until interrupted)")
+    e.add_argument(
+        "--type",
+        metavar="NAME",
+        help=f"decode as this type ({', '.join(TYPES)}); by default the key decides",
+    )
+    e.add_argument(
+        "--count",
+        type=int,
+        default=0,
+        metavar="N",
+        help="print exactly N samples, then exit (0: until interrupted)",
+    )
     e.add_argument("--once", action="store_true", help="print one sample and exit (--count 1)")
     e.add_argument("--field", metavar="PATH", help="print only this field, e.g. position.2")
     e.add_argument("--raw", action="store_true", help="do not round numbers")
-    e.add_argument("--digits", type=int, default=4, metavar="N",
-                   help="decimals numbers are rounded to")
-    e.add_argument("--timeout", type=float, default=None, metavar="S",
-                   help="give up after S seconds (exit 1 if --count was not reached)")
-    e.add_argument("--events", action="store_true",
-                   help="also print QoS events (deadline missed, sample lost, ...) as JSON lines "
-                        "with kind 'event'; they never count towards --count")
-    e.add_argument("--verbose-qos", action="store_true",
-                   help="print the reader QoS adapted to the writers")
+    e.add_argument(
+        "--digits", type=int, default=4, metavar="N", help="decimals numbers are rounded to"
+    )
+    e.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="S",
+        help="give up after S seconds (exit 1 if --count was not reached)",
+    )
+    e.add_argument(
+        "--events",
+        action="store_true",
+        help="also print QoS events (deadline missed, sample lost, ...) as JSON lines "
+        "with kind 'event'; they never count towards --count",
+    )
+    e.add_argument(
+        "--verbose-qos", action="store_true", help="print the reader QoS adapted to the writers"
+    )
     _qos_flags(e)
     add_zenoh_flags(e)
     e.set_defaults(func=cmd_echo)
 
-    q = sub.add_parser("pub", help="publish a JSON value (validated) msgpack-encoded",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    q = sub.add_parser(
+        "pub",
+        help="publish a JSON value (validated) msgpack-encoded",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     q.add_argument("key", metavar="KEY", help="key to publish on (its fleet type validates)")
     q.add_argument("json", nargs="?", metavar="JSON", help="the value (or --data)")
     q.add_argument("--data", metavar="JSON", help="the value as JSON")
     q.add_argument("--type", metavar="NAME", help="validate as this type (default: by key)")
-    q.add_argument("--rate", type=float, default=0.0, metavar="HZ",
-                   help="publish repeatedly at this rate (0: --count samples back to back)")
+    q.add_argument(
+        "--rate",
+        type=float,
+        default=0.0,
+        metavar="HZ",
+        help="publish repeatedly at this rate (0: --count samples back to back)",
+    )
     q.add_argument("--count", type=int, default=1, metavar="N", help="0 = until interrupted")
-    q.add_argument("--wait", type=float, default=0.5, metavar="S",
-                   help="wait before the first put (discovery)")
+    q.add_argument(
+        "--wait", type=float, default=0.5, metavar="S", help="wait before the first put (discovery)"
+    )
     _qos_flags(q)
     add_zenoh_flags(q)
     q.set_defaults(func=cmd_pub)
 
-    ls = sub.add_parser("list", help="keys with their type and writer / reader counts",
-                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ls.add_argument("key", nargs="?", default="zfleet/**", metavar="KEY",
-                    help="key expression to list")
-    ls.add_argument("-v", "--verbose", dest="detail", action="store_true",
-                    help="add the writers' QoS")
-    ls.add_argument("--duration", type=float, default=1.0, metavar="S",
-                    help="how long to wait for the discovery replies")
+    ls = sub.add_parser(
+        "list",
+        help="keys with their type and writer / reader counts",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ls.add_argument(
+        "key", nargs="?", default="zfleet/**", metavar="KEY", help="key expression to list"
+    )
+    ls.add_argument(
+        "-v", "--verbose", dest="detail", action="store_true", help="add the writers' QoS"
+    )
+    ls.add_argument(
+        "--duration",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="how long to wait for the discovery replies",
+    )
     add_zenoh_flags(ls)
     ls.set_defaults(func=cmd_list)
 
-    i = sub.add_parser("info", help="a key's type, writers and readers (-v: node and QoS)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    i = sub.add_parser(
+        "info",
+        help="a key's type, writers and readers (-v: node and QoS)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     i.add_argument("key", metavar="KEY", help="key (or key expression)")
-    i.add_argument("-v", "--verbose", dest="detail", action="store_true",
-                   help="each writer and reader with its node and QoS in DDS words")
-    i.add_argument("--duration", type=float, default=1.0, metavar="S",
-                   help="how long to wait for the discovery replies")
+    i.add_argument(
+        "-v",
+        "--verbose",
+        dest="detail",
+        action="store_true",
+        help="each writer and reader with its node and QoS in DDS words",
+    )
+    i.add_argument(
+        "--duration",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="how long to wait for the discovery replies",
+    )
     add_zenoh_flags(i)
     i.set_defaults(func=cmd_info)
 
-    h = sub.add_parser("hz", help="rate and period statistics of KEY",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    h = sub.add_parser(
+        "hz",
+        help="rate and period statistics of KEY",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     h.add_argument("key", metavar="KEY", help="key expression (one line per key)")
-    h.add_argument("--window", type=int, default=10000, metavar="N",
-                   help="samples the statistics are computed over")
+    h.add_argument(
+        "--window",
+        type=int,
+        default=10000,
+        metavar="N",
+        help="samples the statistics are computed over",
+    )
     h.add_argument("--period", type=float, default=1.0, metavar="S", help="print every S s")
-    h.add_argument("--duration", type=float, default=0.0, metavar="S",
-                   help="stop after S s (0: until interrupted)")
+    h.add_argument(
+        "--duration",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="stop after S s (0: until interrupted)",
+    )
     add_zenoh_flags(h)
     h.set_defaults(func=cmd_hz)

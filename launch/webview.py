@@ -127,9 +127,11 @@ def listening_ports(pid: int) -> set[int] | None:
     that lost the race for a port exits, but another process would still answer on it.
     """
     try:
-        inodes = {os.readlink(f"/proc/{pid}/fd/{fd}")[8:-1]
-                  for fd in os.listdir(f"/proc/{pid}/fd")
-                  if os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:[")}
+        inodes = {
+            os.readlink(f"/proc/{pid}/fd/{fd}")[8:-1]
+            for fd in os.listdir(f"/proc/{pid}/fd")
+            if os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:[")
+        }
     except OSError:
         return None
     ports: set[int] = set()
@@ -161,8 +163,13 @@ def _ready(viewer: WebViewer) -> bool:
     return _accepts(viewer.host, viewer.web_port) and _accepts(viewer.host, viewer.grpc_port)
 
 
-def serve(host: str = LOOPBACK, web_port: int = 0, grpc_port: int = 0,
-          memory_limit: str = "1GiB", timeout: float = START_TIMEOUT_S) -> WebViewer:
+def serve(
+    host: str = LOOPBACK,
+    web_port: int = 0,
+    grpc_port: int = 0,
+    memory_limit: str = "1GiB",
+    timeout: float = START_TIMEOUT_S,
+) -> WebViewer:
     """Start the web viewer on ``host``; port 0 = a free one. Returns once both ports accept.
 
     Raises WebViewerError naming the port (or the binary) when it cannot start.
@@ -177,8 +184,18 @@ def serve(host: str = LOOPBACK, web_port: int = 0, grpc_port: int = 0,
         raise WebViewerError(f"cannot bind --web-host {host}: {exc}") from None
     if web_port == grpc_port:
         raise WebViewerError(f"--web-port and --grpc-port are both {web_port}")
-    cmd = [str(binary), "--serve-web", "--bind", host, "--port", str(grpc_port),
-           "--web-viewer-port", str(web_port), "--server-memory-limit", memory_limit]
+    cmd = [
+        str(binary),
+        "--serve-web",
+        "--bind",
+        host,
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        "--server-memory-limit",
+        memory_limit,
+    ]
     if host != LOOPBACK and host != "localhost":
         # the proxy answers CORS for localhost and rerun.io only; a page opened by another
         # name (the host's) comes from http://<that name>:<web port>
@@ -186,9 +203,15 @@ def serve(host: str = LOOPBACK, web_port: int = 0, grpc_port: int = 0,
     fd, log_name = tempfile.mkstemp(prefix="zfleet-webviewer-", suffix=".log")
     env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "0"), NO_COLOR="1")
     with os.fdopen(fd, "wb") as log_file:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=log_file,
-                                stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True, preexec_fn=_die_with_parent)
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=log_file,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+            preexec_fn=_die_with_parent,
+        )
     viewer = WebViewer(proc, host, web_port, grpc_port, Path(log_name))
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -196,12 +219,16 @@ def serve(host: str = LOOPBACK, web_port: int = 0, grpc_port: int = 0,
             tail = viewer.log_tail()
             viewer.close()
             used = " (a port is in use)" if "in use" in tail else ""
-            raise WebViewerError(f"rerun --serve-web on {host} web port {web_port}, gRPC port "
-                                 f"{grpc_port} exited with {proc.returncode}{used}: "
-                                 f"{tail.strip().splitlines()[-1] if tail.strip() else ''}")
+            raise WebViewerError(
+                f"rerun --serve-web on {host} web port {web_port}, gRPC port "
+                f"{grpc_port} exited with {proc.returncode}{used}: "
+                f"{tail.strip().splitlines()[-1] if tail.strip() else ''}"
+            )
         if _ready(viewer):
             return viewer
         time.sleep(0.1)
     viewer.close()
-    raise WebViewerError(f"rerun --serve-web on {host} did not accept on web port {web_port} "
-                         f"and gRPC port {grpc_port} within {timeout:g} s")
+    raise WebViewerError(
+        f"rerun --serve-web on {host} did not accept on web port {web_port} "
+        f"and gRPC port {grpc_port} within {timeout:g} s"
+    )

@@ -37,6 +37,7 @@ class _NotUnit(AssertionError):
 def _refuse(what: str) -> object:
     def refused(*args: object, **kwargs: object) -> object:
         raise _NotUnit(f"a unit test {what}: mark it system (pytest.mark.system)")
+
     return refused
 
 
@@ -69,8 +70,7 @@ def pid_alive(pid: int) -> bool:
 
 
 def run_zfleet(args: list[str], timeout: float, **kw: object) -> subprocess.CompletedProcess:
-    return subprocess.run([*ZFLEET, *args], capture_output=True, text=True, timeout=timeout,
-                          **kw)  # type: ignore[arg-type]
+    return subprocess.run([*ZFLEET, *args], capture_output=True, text=True, timeout=timeout, **kw)  # type: ignore[arg-type]
 
 
 def assert_no_orphans(run_dir: Path) -> None:

@@ -32,14 +32,23 @@ import numpy as np
 GL_FLAGS = ("--use-angle=swiftshader", "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist")
 # A headless page counts as hidden: without these Chromium throttles its timers and frames,
 # and the viewer falls further behind the live stream.
-PACE_FLAGS = ("--disable-background-timer-throttling", "--disable-renderer-backgrounding",
-              "--disable-backgrounding-occluded-windows")
+PACE_FLAGS = (
+    "--disable-background-timer-throttling",
+    "--disable-renderer-backgrounding",
+    "--disable-backgrounding-occluded-windows",
+)
 # Offline: every host name except loopback fails to resolve, so a page that reached for the
 # internet would show it (a failed request, see ``Browser.offsite``) instead of hanging on it.
-OFFLINE_FLAGS = ("--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1",
-                 "--no-proxy-server", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run",
-                 "--disable-default-apps", "--metrics-recording-only")
+OFFLINE_FLAGS = (
+    "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE localhost, EXCLUDE 127.0.0.1",
+    "--no-proxy-server",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-default-apps",
+    "--metrics-recording-only",
+)
 
 
 def chromium_binary() -> str | None:
@@ -71,11 +80,24 @@ class Browser:
         # close_fds=False: it would close 3 and 4 after the preexec; Python's own fds are
         # close-on-exec anyway (PEP 446), so nothing else leaks into chromium
         self.proc = subprocess.Popen(
-            [binary, "--headless=new", "--no-sandbox", "--remote-debugging-pipe",
-             f"--window-size={width},{height}", f"--user-data-dir={self._profile}",
-             *GL_FLAGS, *PACE_FLAGS, *OFFLINE_FLAGS, "about:blank"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            close_fds=False, preexec_fn=fds_3_and_4)
+            [
+                binary,
+                "--headless=new",
+                "--no-sandbox",
+                "--remote-debugging-pipe",
+                f"--window-size={width},{height}",
+                f"--user-data-dir={self._profile}",
+                *GL_FLAGS,
+                *PACE_FLAGS,
+                *OFFLINE_FLAGS,
+                "about:blank",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            close_fds=False,
+            preexec_fn=fds_3_and_4,
+        )
         os.close(child_r)
         os.close(child_w)
         self._w = os.fdopen(cmd_w, "wb", buffering=0)
@@ -120,8 +142,9 @@ class Browser:
                 self._replies[msg["id"]] = msg
                 self._cv.notify_all()
 
-    def call(self, method: str, timeout: float = 30.0, session: str | None = None,
-             **params: Any) -> dict[str, Any]:
+    def call(
+        self, method: str, timeout: float = 30.0, session: str | None = None, **params: Any
+    ) -> dict[str, Any]:
         """Send one CDP command and wait for its reply; raises on a protocol error."""
         with self._cv:
             self._next_id += 1
@@ -149,8 +172,14 @@ class Browser:
         sid = self.call("Target.attachToTarget", targetId=page, flatten=True)["sessionId"]
         self.call("Network.enable", session=sid)
         self.call("Page.enable", session=sid)
-        self.call("Emulation.setDeviceMetricsOverride", session=sid, width=width,
-                  height=height, deviceScaleFactor=1, mobile=False)
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            session=sid,
+            width=width,
+            height=height,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
         return sid
 
     def open(self, url: str) -> None:
@@ -167,8 +196,17 @@ class Browser:
 
     def offsite(self) -> list[str]:
         """Requests to anything but loopback, data: or blob: URLs."""
-        local = ("http://127.0.0.1", "http://localhost", "ws://127.0.0.1", "ws://localhost",
-                 "data:", "blob:", "about:", "chrome", "devtools:")
+        local = (
+            "http://127.0.0.1",
+            "http://localhost",
+            "ws://127.0.0.1",
+            "ws://localhost",
+            "data:",
+            "blob:",
+            "about:",
+            "chrome",
+            "devtools:",
+        )
         return [u for u in self.requests if not u.startswith(local)]
 
     def close(self) -> None:

@@ -21,9 +21,12 @@ class LiveRun:
         self.lines: list[str] = []
         self._ep: list[str] = []
         self._scheme = scheme
-        self.proc = subprocess.Popen([*ZFLEET, "run", *args, "--no-report", "--out", str(out)],
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True)
+        self.proc = subprocess.Popen(
+            [*ZFLEET, "run", *args, "--no-report", "--out", str(out)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         self._reader = threading.Thread(target=self._pump, daemon=True)
         self._reader.start()
 
@@ -52,8 +55,12 @@ class LiveRun:
     def __enter__(self) -> LiveRun:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()

@@ -58,14 +58,19 @@ from .conftest import wait_until
 
 unit = pytest.mark.unit
 DT = 0.01
-OBSTACLES = Obstacles(obstacles=(Obstacle(center=(5.0, 5.0, 0.0), radius=2.0, shape="cylinder"),
-                                 Obstacle(center=(-3.0, 2.0, 4.0), radius=1.0, shape="sphere")))
+OBSTACLES = Obstacles(
+    obstacles=(
+        Obstacle(center=(5.0, 5.0, 0.0), radius=2.0, shape="cylinder"),
+        Obstacle(center=(-3.0, 2.0, 4.0), radius=1.0, shape="sphere"),
+    )
+)
 TABLE = ObstacleTable.of(obstacle_array(OBSTACLES.obstacles))
 
 
 @functools.cache
-def _spec(scenario: str, vid: str, law: str = "baseline", safety: str = "cbf",
-          backup: str | None = None) -> AgentSpec:
+def _spec(
+    scenario: str, vid: str, law: str = "baseline", safety: str = "cbf", backup: str | None = None
+) -> AgentSpec:
     sc = load(scenario, [f"controller.law={law}", f"flocking.safety={safety}"])
     return msgspec.structs.replace(agent_spec(sc, vid), backup_leader=backup)
 
@@ -75,20 +80,29 @@ def _pure(spec: AgentSpec) -> tuple[TickState, TickParams]:
     return TickState.initial(params, build_controller(spec)), params
 
 
-def _state(rng: np.random.Generator, vid: str, kind: str, k: int, centre: np.ndarray,
-           spread: float = 0.5) -> VehicleState:
+def _state(
+    rng: np.random.Generator, vid: str, kind: str, k: int, centre: np.ndarray, spread: float = 0.5
+) -> VehicleState:
     return VehicleState(
-        k=k, t=k * DT, id=vid, kind=kind,  # type: ignore[arg-type]
+        k=k,
+        t=k * DT,
+        id=vid,
+        kind=kind,  # type: ignore[arg-type]
         position=tuple((centre + rng.normal(size=3) * spread).tolist()),
         velocity=tuple((rng.normal(size=3) * 0.5).tolist()),
         euler=tuple((rng.normal(size=3) * 0.1).tolist()),
-        omega=tuple((rng.normal(size=3) * 0.1).tolist()))
+        omega=tuple((rng.normal(size=3) * 0.1).tolist()),
+    )
 
 
 def _shared(rng: np.random.Generator, nid: str, k: int, centre: np.ndarray) -> SharedState:
-    return SharedState(k=k, t=k * DT, id=nid,
-                       position=tuple((centre + rng.normal(size=3) * 0.3).tolist()),
-                       velocity=tuple((rng.normal(size=3) * 0.3).tolist()))
+    return SharedState(
+        k=k,
+        t=k * DT,
+        id=nid,
+        position=tuple((centre + rng.normal(size=3) * 0.3).tolist()),
+        velocity=tuple((rng.normal(size=3) * 0.3).tolist()),
+    )
 
 
 def _run(spec: AgentSpec, seed: int, ticks: int, gone_at: dict[int, set[str]] | None = None):
@@ -103,13 +117,19 @@ def _run(spec: AgentSpec, seed: int, ticks: int, gone_at: dict[int, set[str]] | 
             gone = gone_at[k]
         drift = np.array([0.02 * k, 0.0, 0.0])
         shared = [_shared(rng, nid, k - 1, sc_starts[nid] + drift) for nid in spec.neighbours]
-        out.append((_state(rng, spec.id, spec.kind, k, sc_starts[spec.id] + drift), shared,
-                    frozenset(gone)))
+        out.append(
+            (
+                _state(rng, spec.id, spec.kind, k, sc_starts[spec.id] + drift),
+                shared,
+                frozenset(gone),
+            )
+        )
     return out
 
 
-def _nbrs(spec: AgentSpec, shared: list[SharedState], gone: frozenset[str]
-          ) -> dict[str, SharedState]:
+def _nbrs(
+    spec: AgentSpec, shared: list[SharedState], gone: frozenset[str]
+) -> dict[str, SharedState]:
     return {m.id: m for m in shared if m.id not in gone}
 
 
@@ -126,19 +146,34 @@ def test_tick_module_needs_no_transport_and_no_clock():
             names |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             names.add(node.module or "")
-    banned = {"zenoh", "time", "threading", "queue", "zfleet.middleware.dds.pubsub",
-              "zfleet.middleware.dds.session", "logging"}
+    banned = {
+        "zenoh",
+        "time",
+        "threading",
+        "queue",
+        "zfleet.middleware.dds.pubsub",
+        "zfleet.middleware.dds.session",
+        "logging",
+    }
     assert not names & banned, names & banned
 
 
-CASES = [("containment", "uav1"), ("containment", "auv2"), ("formation", "uav1"),
-         ("formation", "auv3")]
+CASES = [
+    ("containment", "uav1"),
+    ("containment", "auv2"),
+    ("formation", "uav1"),
+    ("formation", "auv3"),
+]
 
 
 @unit
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=st.sampled_from(CASES), law=st.sampled_from(["baseline", "pid", "l1"]),
-       seed=st.integers(0, 2**31 - 1), obstacles=st.booleans())
+@given(
+    case=st.sampled_from(CASES),
+    law=st.sampled_from(["baseline", "pid", "l1"]),
+    seed=st.integers(0, 2**31 - 1),
+    obstacles=st.booleans(),
+)
 def test_tick_invariants(case, law, seed, obstacles):
     """On generated ticks: u has the model's input size and is finite; the field's velocity
     reference is no faster than max_speed; a leader's desired point is its path point plus offset at
@@ -148,7 +183,8 @@ def test_tick_invariants(case, law, seed, obstacles):
     spec = _spec(*case, law=law)
     st_, params = _pure(spec)
     off_spec = msgspec.structs.replace(
-        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off"))
+        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off")
+    )
     raw_st, raw_params = _pure(off_spec)
     table = TABLE if obstacles else tick.NO_OBSTACLES
     sq: dict[int, list[float]] = {}
@@ -172,29 +208,38 @@ def test_tick_invariants(case, law, seed, obstacles):
         elif len(spec.leaders) > 1:
             lp = np.array([nbrs[lid].position for lid in spec.leaders])
             w = np.asarray(params.weights)
-            np.testing.assert_allclose(p_d[:2], (w[:, None] * lp).sum(0)[:2] + off[:2],
-                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(
+                p_d[:2], (w[:, None] * lp).sum(0)[:2] + off[:2], rtol=0, atol=1e-12
+            )
         if obstacles or nbrs:  # the filter on the field's reference (obstacles and pairs)
             assert diag.safety is not None and params.safety is not None
             p, v = tick.floats(state.position), tick.floats(state.velocity)
             peers = tick._peers(params, params.safety, state.t, p, v, nbrs)
             want = SafetyFilter(*margin_for(spec.model)).filter(
-                state.position, state.velocity, ref_raw.velocity.tolist(), p_d, table.rows,
-                spec.flocking.max_speed, peers)
+                state.position,
+                state.velocity,
+                ref_raw.velocity.tolist(),
+                p_d,
+                table.rows,
+                spec.flocking.max_speed,
+                peers,
+            )
             assert diag.safety.velocity == want.velocity == tuple(v_ref.tolist())
         else:
             assert diag.safety is None
             np.testing.assert_array_equal(v_ref, ref_raw.velocity)
         d = np.subtract(state.position, p_d)
         sq.setdefault(int(state.t), []).append(float(d @ d))
-    np.testing.assert_allclose(st_.tracking_ms(), [np.mean(sq[s]) for s in sorted(sq)],
-                               rtol=1e-12)
+    np.testing.assert_allclose(st_.tracking_ms(), [np.mean(sq[s]) for s in sorted(sq)], rtol=1e-12)
 
 
 @unit
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=st.sampled_from(CASES), law=st.sampled_from(["baseline", "l1"]),
-       seed=st.integers(0, 2**31 - 1))
+@given(
+    case=st.sampled_from(CASES),
+    law=st.sampled_from(["baseline", "l1"]),
+    seed=st.integers(0, 2**31 - 1),
+)
 def test_tick_is_deterministic_and_leaves_its_inputs_alone(case, law, seed):
     """Two tick states from the same spec fed the same inputs give bit-identical commands;
     the inputs (the neighbours' mapping, the obstacle rows) are not changed."""
@@ -245,8 +290,11 @@ def test_follower_with_no_leader_holds_station_or_follows_its_backup():
                 np.testing.assert_array_equal(diag.reference.position, state.position)
             else:
                 b = nbrs[backup].position
-                assert diag.desired == (b[0] + spec.offset[0], b[1] + spec.offset[1],
-                                        spec.cruise_z + spec.offset[2])
+                assert diag.desired == (
+                    b[0] + spec.offset[0],
+                    b[1] + spec.offset[1],
+                    spec.cruise_z + spec.offset[2],
+                )
             assert all(math.isfinite(x) for x in u)
         # no desired point, nothing to track; a backup leader's point is tracked
         assert (st_.tracking_ms() == ()) == (backup is None)
@@ -301,6 +349,7 @@ def test_agent_feeds_an_external_leaders_command_to_the_tick():
             class C:
                 def add(self, name: str, n: int = 1) -> None:
                     outer.counts[name] = outer.counts.get(name, 0) + n
+
             self.counters = C()  # type: ignore[assignment]
 
     node = Counting()
@@ -323,20 +372,36 @@ def test_flocking_float_rows_equal_the_vectorised_law():
     numpy beyond ROWS_MAX rows) on seeded inputs, cylinders and spheres, in and beyond range."""
     rng = np.random.default_rng(44)
     for i in range(200):
-        g, p, v, p_d, p_j, v_j, obs = flocking_inputs(int(rng.integers(0, 30)),
-                                                      int(rng.integers(0, 8)), seed=i)
+        g, p, v, p_d, p_j, v_j, obs = flocking_inputs(
+            int(rng.integers(0, 30)), int(rng.integers(0, 8)), seed=i
+        )
         if i % 3 == 0:
-            g = FlockingGains(k=float(rng.uniform(0.1, 20)), kcoh=float(rng.uniform(0, 20)),
-                              ko=float(rng.uniform(0.1, 20)), S=float(rng.uniform(0, 3)),
-                              M=float(rng.uniform(0, 3)), C=float(rng.uniform(0, 6)),
-                              So=float(rng.uniform(0, 3)), d0=float(rng.uniform(0.5, 4)),
-                              r0=float(rng.uniform(0.5, 4)))
-        rows = flocking.total_rows(g, tuple(p.tolist()), tuple(v.tolist()), tuple(p_d.tolist()),
-                                   [tuple(r) for r in p_j.tolist()],
-                                   [tuple(r) for r in v_j.tolist()], obs.tolist())
-        vec = (g.S * flocking._separation_np(p, np.atleast_2d(p_j), g.k, g.d0)
-               + g.M * flocking.alignment(v, v_j) + g.C * flocking.cohesion(p, p_d, g.kcoh)
-               + g.So * flocking._obstacle_np(p, np.atleast_2d(obs), g.ko, g.r0))
+            g = FlockingGains(
+                k=float(rng.uniform(0.1, 20)),
+                kcoh=float(rng.uniform(0, 20)),
+                ko=float(rng.uniform(0.1, 20)),
+                S=float(rng.uniform(0, 3)),
+                M=float(rng.uniform(0, 3)),
+                C=float(rng.uniform(0, 6)),
+                So=float(rng.uniform(0, 3)),
+                d0=float(rng.uniform(0.5, 4)),
+                r0=float(rng.uniform(0.5, 4)),
+            )
+        rows = flocking.total_rows(
+            g,
+            tuple(p.tolist()),
+            tuple(v.tolist()),
+            tuple(p_d.tolist()),
+            [tuple(r) for r in p_j.tolist()],
+            [tuple(r) for r in v_j.tolist()],
+            obs.tolist(),
+        )
+        vec = (
+            g.S * flocking._separation_np(p, np.atleast_2d(p_j), g.k, g.d0)
+            + g.M * flocking.alignment(v, v_j)
+            + g.C * flocking.cohesion(p, p_d, g.kcoh)
+            + g.So * flocking._obstacle_np(p, np.atleast_2d(obs), g.ko, g.r0)
+        )
         scale = max(1.0, float(np.abs(vec).max()))
         np.testing.assert_allclose(rows, vec, rtol=1e-12, atol=1e-12 * scale)
 
@@ -362,16 +427,24 @@ class _RecordingNode(FakeNode):
         return self.pubs.setdefault(key, _Recorder())
 
 
-NODE_CASES = [("containment", "uav1", None), ("containment", "auv2", None),
-              ("formation", "uav1", None), ("formation", "auv3", None),
-              ("formation", "auv3", "auv1")]
+NODE_CASES = [
+    ("containment", "uav1", None),
+    ("containment", "auv2", None),
+    ("formation", "uav1", None),
+    ("formation", "auv3", None),
+    ("formation", "auv3", "auv1"),
+]
 
 
 @unit
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(case=st.sampled_from(NODE_CASES), law=st.sampled_from(["baseline", "pid", "l1"]),
-       safety=st.sampled_from(["cbf", "off"]), seed=st.integers(0, 2**31 - 1),
-       loss=st.sampled_from(["none", "one", "all"]))
+@given(
+    case=st.sampled_from(NODE_CASES),
+    law=st.sampled_from(["baseline", "pid", "l1"]),
+    safety=st.sampled_from(["cbf", "off"]),
+    seed=st.integers(0, 2**31 - 1),
+    loss=st.sampled_from(["none", "one", "all"]),
+)
 def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, loss):
     """``Agent.step`` on an in-process node, with the neighbours' states put into its store as
     the subscriptions would, against ``tick`` on the same inputs: the same Command (bit for bit)
@@ -384,8 +457,11 @@ def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, l
     agent._on_obstacles(OBSTACLES, "")
     st_, params = _pure(spec)
     leaders = set(spec.leaders)
-    gone_at = {"none": {}, "one": {15: set(list(spec.leaders)[:1]), 40: set()},
-               "all": {15: leaders, 40: set()}}[loss]
+    gone_at = {
+        "none": {},
+        "one": {15: set(list(spec.leaders)[:1]), 40: set()},
+        "all": {15: leaders, 40: set()},
+    }[loss]
     want, states = [], []
     for state, shared, gone in _run(spec, seed, 60, gone_at):
         states.append(state)
@@ -400,7 +476,8 @@ def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, l
     assert got == want
     sent = node.pubs[keys.shared(vid)].sent
     assert [(m.k, m.position, m.velocity) for m in sent] == [
-        (s.k, s.position, s.velocity) for s in states]
+        (s.k, s.position, s.velocity) for s in states
+    ]
     assert agent.tracking_ms() == st_.tracking_ms()
 
 
@@ -418,8 +495,11 @@ def test_faultplan_sees_added_faults():
 
 @unit
 @settings(max_examples=200, deadline=None)
-@given(puts=st.lists(st.tuples(st.sampled_from("abc"), st.integers(0, 6)), max_size=30),
-       srcs=st.lists(st.sampled_from("abcz"), max_size=4), k=st.integers(0, 6))
+@given(
+    puts=st.lists(st.tuples(st.sampled_from("abc"), st.integers(0, 6)), max_size=30),
+    srcs=st.lists(st.sampled_from("abcz"), max_size=4),
+    k=st.integers(0, 6),
+)
 def test_tickstore_take_all_is_every_pick_or_none(puts, srcs, k):
     """``take_all`` (the agent's one-lock gather) returns what ``get`` of each source at
     exactly tick k returns, in the order asked, or None when one is missing."""
@@ -469,8 +549,9 @@ def test_agent_on_a_real_node_commands_what_the_pure_tick_computes(fleet, vid, l
     obstacles = world.publisher(keys.obstacles, topic_profile({}, "obstacles"))
     obstacles.put(OBSTACLES)
     state_pub = world.publisher(keys.state(vid), topic_profile({}, "state"))
-    shared_pubs = {n: world.publisher(keys.shared(n), topic_profile({}, "shared"))
-                   for n in spec.neighbours}
+    shared_pubs = {
+        n: world.publisher(keys.shared(n), topic_profile({}, "shared")) for n in spec.neighbours
+    }
     agent = Agent(agent_node, spec, build_controller(spec))
     runner = threading.Thread(target=agent.run, daemon=True)
     runner.start()

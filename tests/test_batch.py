@@ -64,21 +64,26 @@ def _assert_same_arrays(a: Path, b: Path) -> None:
 def test_containment_batched_hosts_equal_one_process_per_agent(tmp_path):
     common = ["--duration", "1.5"]
     m1 = _run(tmp_path / "k1", "containment", [*common, "--agents-per-process", "1"])
-    m4 = _run(tmp_path / "k4", "containment",
-              [*common, "--agents-per-process", "4", "--share-session"])
+    m4 = _run(
+        tmp_path / "k4", "containment", [*common, "--agents-per-process", "4", "--share-session"]
+    )
     m3 = _run(tmp_path / "k3", "containment", [*common, "--agents-per-process", "3"])
     for m in (m1, m4, m3):
         assert m["complete"] and m["late_commands"] == 0 and m["ticks"] == 150
         assert m["rejected"] == 0 and m["decode_errors"] == 0
         assert all(a["commands"] == 150 for a in m["per_agent"].values())
-        assert all(not a["counters"].get("neighbour_timeouts")
-                   for a in m["per_agent"].values())
+        assert all(not a["counters"].get("neighbour_timeouts") for a in m["per_agent"].values())
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k4")
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k3")
-    mp = _run(tmp_path / "p2p", "containment",
-              [*common, "--agents-per-process", "4", "--share-session", "--data-path", "p2p"])
-    assert mp["late_commands"] == 0 and all(a["commands"] == 150  # none twice, none lost
-                                            for a in mp["per_agent"].values())
+    mp = _run(
+        tmp_path / "p2p",
+        "containment",
+        [*common, "--agents-per-process", "4", "--share-session", "--data-path", "p2p"],
+    )
+    assert mp["late_commands"] == 0 and all(
+        a["commands"] == 150  # none twice, none lost
+        for a in mp["per_agent"].values()
+    )
     _assert_same_arrays(tmp_path / "k1", tmp_path / "p2p")
     pids = json.loads((tmp_path / "k4" / "pids.json").read_text())
     assert set(pids) == {"world", "agents-0", "agents-1", "agents-2"}  # 9 vehicles, 4 a host
@@ -90,8 +95,11 @@ def test_swarm_batched_hosts_equal_one_process_per_agent(tmp_path):
     _run(tmp_path / "k1", "swarm", [*common, "--agents-per-process", "1"])
     m = _run(tmp_path / "k5", "swarm", [*common, "--agents-per-process", "5", "--share-session"])
     assert m["late_commands"] == 0 and m["ticks"] == 100  # hosts of 5, 5 and 2 vehicles
-    _run(tmp_path / "nb", "swarm",
-         [*common, "--agents-per-process", "5", "--share-session", "--no-batch"])
+    _run(
+        tmp_path / "nb",
+        "swarm",
+        [*common, "--agents-per-process", "5", "--share-session", "--no-batch"],
+    )
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k5")
     _assert_same_arrays(tmp_path / "k1", tmp_path / "nb")
 
@@ -107,7 +115,9 @@ def test_drops_and_delays_batched_equal_one_process_per_agent(tmp_path):
     """World -> agent drops leave agents out of their host's States (a batch then holds only
     the agents served); agent -> agent drops and a delayed command link apply where the
     samples are used, as with one process per agent."""
-    sc = _faulty(tmp_path, """
+    sc = _faulty(
+        tmp_path,
+        """
 [[faults]]
 kind = "drop"
 links = ["world->auv2", "uav1->auv*", "auv1->*"]
@@ -121,7 +131,8 @@ links = ["auv3->world"]
 delay = 0.05
 start = 0.5
 duration = 1.5
-""")
+""",
+    )
     common = ["--duration", "2.5", *POINT]
     m1 = _run(tmp_path / "k1", sc, common)
     m2 = _run(tmp_path / "k2", sc, [*common, "--agents-per-process", "2", "--share-session"])
@@ -137,13 +148,16 @@ duration = 1.5
 def test_a_frozen_batched_host_is_held_for_as_an_unbatched_one(tmp_path):
     """A freeze of auv3 stops its host (auv2, auv3) at a lock-step hold, batched or not: the
     same ticks held, the same uncontrolled ticks, the same trajectories."""
-    sc = _faulty(tmp_path, """
+    sc = _faulty(
+        tmp_path,
+        """
 [[faults]]
 kind = "freeze"
 agents = ["auv3"]
 start = 1.0
 duration = 0.3
-""")
+""",
+    )
     common = ["--duration", "2", "--agents-per-process", "2", *POINT]
     mb = _run(tmp_path / "b", sc, common)
     mn = _run(tmp_path / "n", sc, [*common, "--no-batch"])
@@ -156,21 +170,47 @@ duration = 0.3
 
 # ---- what a user sees: the per-vehicle keys, on demand ----------------------------------------
 @pytest.fixture(scope="module", params=["router", "p2p"])
-def batched(request: pytest.FixtureRequest,
-            tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, str]]:
+def batched(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> Iterator[dict[str, str]]:
     """A realtime formation fleet, 2 agents per host, registered in a private registry; its
     lock-step traffic through the router or peer to peer (the tools attach to the router)."""
     tmp = tmp_path_factory.mktemp("batched")
     env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
     out = tmp / "run"
-    p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "60",
-                          "--set", "clock.dt=0.02", "--controller", "baseline", "--out", str(out),
-                          "--no-report", "--agents-per-process", "2", "--share-session",
-                          "--data-path", request.param, *POINT],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    p = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--mode",
+            "realtime",
+            "--duration",
+            "60",
+            "--set",
+            "clock.dt=0.02",
+            "--controller",
+            "baseline",
+            "--out",
+            str(out),
+            "--no-report",
+            "--agents-per-process",
+            "2",
+            "--share-session",
+            "--data-path",
+            request.param,
+            *POINT,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
-                     daemon=True).start()
+    threading.Thread(
+        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
+        daemon=True,
+    ).start()
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not any("rtf" in x for x in lines):
@@ -197,11 +237,13 @@ def _tool(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[s
 def test_topic_list_shows_the_per_vehicle_keys_and_the_batches(batched):
     r = _tool(["topic", "list", "-v"], batched)
     assert r.returncode == 0, r.stderr
-    for line in ("zfleet/default/state/auv1 [VehicleState] 1 writer(s)",
-                 "zfleet/default/cmd/auv1 [Command] 1 writer(s)",
-                 "zfleet/default/shared/auv1 [SharedState] 1 writer(s)",
-                 "zfleet/default/batch/states/agents-0 [States] 1 writer(s)",
-                 "zfleet/default/batch/cmds/agents-0 [Commands] 1 writer(s)"):
+    for line in (
+        "zfleet/default/state/auv1 [VehicleState] 1 writer(s)",
+        "zfleet/default/cmd/auv1 [Command] 1 writer(s)",
+        "zfleet/default/shared/auv1 [SharedState] 1 writer(s)",
+        "zfleet/default/batch/states/agents-0 [States] 1 writer(s)",
+        "zfleet/default/batch/cmds/agents-0 [Commands] 1 writer(s)",
+    ):
         assert line in r.stdout, r.stdout
 
 
@@ -275,15 +317,20 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
         for src in fleet:
             if src != v:
                 b.shared_cbs.setdefault(src, []).append(
-                    lambda m, key, v=v: got[v].append((m.id, m.k)))
+                    lambda m, key, v=v: got[v].append((m.id, m.k))
+                )
     ticks = data.draw(st.integers(1, 4), label="ticks")
     for tick in range(ticks):
         served = data.draw(st.lists(st.sampled_from(mine), unique=True), label=f"served {tick}")
-        states = tuple(VehicleState(k=tick, t=0.0, id=v, kind="auv", position=(0.0,) * 3,
-                                    velocity=(0.0,) * 3) for v in mine if v in served)
+        states = tuple(
+            VehicleState(k=tick, t=0.0, id=v, kind="auv", position=(0.0,) * 3, velocity=(0.0,) * 3)
+            for v in mine
+            if v in served
+        )
         b.state_cbs.update({v: lambda *_a: None for v in mine})
-        node.subs[k.host_states("agents-0")](States(k=tick, t=0.0, host="agents-0",
-                                                    states=states), k.host_states("agents-0"))
+        node.subs[k.host_states("agents-0")](
+            States(k=tick, t=0.0, host="agents-0", states=states), k.host_states("agents-0")
+        )
         # each served agent shares, then commands; the agents interleave at random
         steps = [(v, "shared") for v in served] + [(v, "cmd") for v in served]
         order: list[tuple[str, str]] = []
@@ -294,14 +341,20 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
                 order.append((v, what))
         for v, what in order:
             if what == "shared":
-                b.add_shared(SharedState(k=tick, t=0.0, id=v, position=(0.0,) * 3,
-                                         velocity=(0.0,) * 3))
+                b.add_shared(
+                    SharedState(k=tick, t=0.0, id=v, position=(0.0,) * 3, velocity=(0.0,) * 3)
+                )
             else:
                 b.add_command(Command(k=tick, t=0.0, id=v, u=(0.0,)))
         for h in others:
-            remote = SharedStates(k=tick, host=h, shared=tuple(
-                SharedState(k=tick, t=0.0, id=v, position=(0.0,) * 3, velocity=(0.0,) * 3)
-                for v in groups[h]))
+            remote = SharedStates(
+                k=tick,
+                host=h,
+                shared=tuple(
+                    SharedState(k=tick, t=0.0, id=v, position=(0.0,) * 3, velocity=(0.0,) * 3)
+                    for v in groups[h]
+                ),
+            )
             node.subs[k.host_shares(h)](remote, k.host_shares(h))
         cmds = [m for key, m in node.sent if isinstance(m, Commands) and m.k == tick]
         shares = [m for key, m in node.sent if isinstance(m, SharedStates) and m.k == tick]
@@ -311,8 +364,9 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
         else:
             assert not cmds and not shares
         for v in mine:  # in process from the host, from the batch of the other host
-            want = sorted([(s, tick) for s in served if s != v]
-                          + [(s, tick) for s in fleet[n_host:]])
+            want = sorted(
+                [(s, tick) for s in served if s != v] + [(s, tick) for s in fleet[n_host:]]
+            )
             assert sorted(x for x in got[v] if x[1] == tick) == want
     ks = [m.k for _key, m in node.sent if isinstance(m, Commands)]
     assert ks == sorted(ks)
@@ -321,8 +375,9 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
 @pytest.mark.unit
 def test_a_batch_is_refused_naming_the_bad_host():
     with pytest.raises(msgspec.ValidationError, match="host"):
-        msgspec.msgpack.decode(msgspec.msgpack.encode(
-            {"k": 0, "host": "a b", "commands": []}), type=Commands)
+        msgspec.msgpack.decode(
+            msgspec.msgpack.encode({"k": 0, "host": "a b", "commands": []}), type=Commands
+        )
 
 
 @pytest.mark.unit

@@ -23,7 +23,10 @@ def _scenario(tmp_path, base, body):
 
 
 def test_lockstep_with_drops_and_delays_is_reproducible(tmp_path):
-    sc = _scenario(tmp_path, "formation", """
+    sc = _scenario(
+        tmp_path,
+        "formation",
+        """
 [[faults]]
 kind = "drop"
 links = ["uav1->auv*", "auv1->*"]
@@ -38,15 +41,18 @@ delay = 0.05
 jitter = 0.03
 start = 0.5
 duration = 2.0
-""")
+""",
+    )
     runs = []
     for i in range(2):
         out = tmp_path / f"r{i}"
-        r = run_zfleet(["run", sc, "--duration", "4", "--out", str(out), "--no-report", *POINT],
-                       timeout=240)
+        r = run_zfleet(
+            ["run", sc, "--duration", "4", "--out", str(out), "--no-report", *POINT], timeout=240
+        )
         assert r.returncode == 0, r.stdout[-3000:]
-        runs.append((np.load(out / "trajectories.npz"), json.loads((out / "metrics.json")
-                                                                    .read_text())))
+        runs.append(
+            (np.load(out / "trajectories.npz"), json.loads((out / "metrics.json").read_text()))
+        )
     (a, ma), (b, mb) = runs
     assert np.array_equal(a["position"], b["position"])
     assert ma["faults"]["dropped_messages"] > 50
@@ -57,7 +63,10 @@ duration = 2.0
 
 
 def test_crashed_agent_is_restarted_and_recovers(tmp_path):
-    sc = _scenario(tmp_path, "formation", """
+    sc = _scenario(
+        tmp_path,
+        "formation",
+        """
 [supervision]
 restart = "on-failure"
 max_restarts = 2
@@ -68,11 +77,27 @@ uncontrolled = "zero"
 kind = "crash"
 agents = ["auv2"]
 start = 3.0
-""")
+""",
+    )
     out = tmp_path / "run"
     # realtime: the fleet goes on at wall-clock pace while auv2 restarts (a few seconds)
-    r = run_zfleet(["run", sc, "--duration", "30", "--mode", "realtime", "--set", "clock.dt=0.02",
-                    "--out", str(out), "--no-report", *POINT], timeout=300)
+    r = run_zfleet(
+        [
+            "run",
+            sc,
+            "--duration",
+            "30",
+            "--mode",
+            "realtime",
+            "--set",
+            "clock.dt=0.02",
+            "--out",
+            str(out),
+            "--no-report",
+            *POINT,
+        ],
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-4000:]
     assert "fault: crash auv2" in r.stderr and "restart 1/2" in r.stderr
     assert_no_orphans(out)
@@ -91,7 +116,10 @@ start = 3.0
 
 
 def test_lost_leader_is_retargeted_without_collision(tmp_path):
-    sc = _scenario(tmp_path, "containment", """
+    sc = _scenario(
+        tmp_path,
+        "containment",
+        """
 [supervision]
 uncontrolled = "hover"
 
@@ -99,10 +127,12 @@ uncontrolled = "hover"
 kind = "crash"
 agents = ["uav1"]
 start = 4.0
-""")
+""",
+    )
     out = tmp_path / "run"
-    r = run_zfleet(["run", sc, "--duration", "15", "--out", str(out), "--no-report", *POINT],
-                   timeout=300)
+    r = run_zfleet(
+        ["run", sc, "--duration", "15", "--out", str(out), "--no-report", *POINT], timeout=300
+    )
     assert r.returncode == 1  # a crash nobody restarted is a failure ...
     assert "uav1 (exit -9)" in r.stderr
     assert "leader uav1 unavailable: re-targeting" in r.stdout
@@ -113,23 +143,58 @@ start = 4.0
 
 def test_chaos_cli_against_a_running_fleet(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "15",
-                          "--set", "clock.dt=0.02", "--out", str(out), "--no-report", *POINT],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--mode",
+            "realtime",
+            "--duration",
+            "15",
+            "--set",
+            "clock.dt=0.02",
+            "--out",
+            str(out),
+            "--no-report",
+            *POINT,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
-                     daemon=True).start()
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not any("rtf" in x for x in lines):
             time.sleep(0.2)
         ep = next(x for x in lines if "router listening on" in x).split()[4]
-        r = subprocess.run([*ZFLEET, "chaos", "drop", "auv1->auv2", "--rate", "0.5", "--for",
-                            "3", "--connect", ep], capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [
+                *ZFLEET,
+                "chaos",
+                "drop",
+                "auv1->auv2",
+                "--rate",
+                "0.5",
+                "--for",
+                "3",
+                "--connect",
+                ep,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         assert "drop auv1->auv2" in r.stdout
-        r = subprocess.run([*ZFLEET, "chaos", "freeze", "auv3", "--for", "1", "--connect", ep],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [*ZFLEET, "chaos", "freeze", "auv3", "--for", "1", "--connect", ep],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0, r.stdout + r.stderr
         code = p.wait(timeout=180)
     finally:
@@ -142,8 +207,9 @@ def test_chaos_cli_against_a_running_fleet(tmp_path):
     assert m["per_agent"]["auv2"]["counters"].get("fault_dropped", 0) > 0
     assert [f["target"] for f in m["faults"]["process_faults"]] == ["auv3"]
     assert_no_orphans(out)
-    bad = subprocess.run([*ZFLEET, "chaos", "drop", "nolink"], capture_output=True, text=True,
-                         timeout=60)
+    bad = subprocess.run(
+        [*ZFLEET, "chaos", "drop", "nolink"], capture_output=True, text=True, timeout=60
+    )
     assert bad.returncode == 2 and "links" in bad.stderr
 
 
@@ -158,10 +224,17 @@ def test_chaos_cli_errors_are_one_line_with_meaningful_exit_codes(tmp_path) -> N
     ep = f"tcp/127.0.0.1:{free_port()}"
     bad = tmp_path / "bad.json5"
     bad.write_text("{ not json5")
-    for extra, code, says in (([], 1, f"cannot reach a zenoh router at {ep}"),
-                              (["--zenoh-config", str(bad)], 2, str(bad))):
-        ran = subprocess.run([*ZFLEET, "chaos", "drop", "a->b", "--connect", ep, *extra],
-                             capture_output=True, text=True, timeout=60, env=env)
+    for extra, code, says in (
+        ([], 1, f"cannot reach a zenoh router at {ep}"),
+        (["--zenoh-config", str(bad)], 2, str(bad)),
+    ):
+        ran = subprocess.run(
+            [*ZFLEET, "chaos", "drop", "a->b", "--connect", ep, *extra],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            env=env,
+        )
         assert ran.returncode == code, ran.stderr
         assert says in ran.stderr and "Traceback" not in ran.stderr, ran.stderr
 
@@ -194,7 +267,10 @@ def test_lockstep_crash_restart_and_freeze_are_bit_reproducible(tmp_path):
     Two runs are identical array by array and metric by metric (NaN == NaN), and downtime is
     uncontrolled sim time: exactly the ticks without a process, times dt. Timeouts far beyond
     any load: only the protocol's waits, never a timeout, decide what a tick uses."""
-    sc = _scenario(tmp_path, "formation", """
+    sc = _scenario(
+        tmp_path,
+        "formation",
+        """
 neighbour_timeout = 30.0
 
 [clock]
@@ -216,17 +292,20 @@ kind = "freeze"
 agents = ["auv3"]
 start = 2.0
 duration = 0.3
-""")
+""",
+    )
     runs = []
     for i in range(2):
         out = tmp_path / f"r{i}"
-        r = run_zfleet(["run", sc, "--duration", "4", "--out", str(out), "--no-report", *POINT],
-                       timeout=300)
+        r = run_zfleet(
+            ["run", sc, "--duration", "4", "--out", str(out), "--no-report", *POINT], timeout=300
+        )
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
         assert r.stdout.count("auv2: auv follower") == 2  # started twice
         assert_no_orphans(out)
-        runs.append((np.load(out / "trajectories.npz"), json.loads((out / "metrics.json")
-                                                                    .read_text())))
+        runs.append(
+            (np.load(out / "trajectories.npz"), json.loads((out / "metrics.json").read_text()))
+        )
     (a, ma), (b, mb) = runs
     assert a.files == b.files and len(a.files) > 10
     for name in a.files:
@@ -234,13 +313,16 @@ duration = 0.3
     assert ma["complete"] is True and ma["failure"] is None
     assert ma["late_commands"] == 0 and mb["late_commands"] == 0
     for m in (ma, mb):
-        assert not any(row.get("counters", {}).get("neighbour_timeouts")
-                       for row in m["per_agent"].values()), m["per_agent"]
+        assert not any(
+            row.get("counters", {}).get("neighbour_timeouts") for row in m["per_agent"].values()
+        ), m["per_agent"]
     assert _same(ma, mb) == []
     f = ma["faults"]
     assert f["holds"] == [100, 150, 200, 230]
     assert [(p["kind"], p["target"], p["tick"]) for p in f["process_faults"]] == [
-        ("crash", "auv2", 100), ("freeze", "auv3", 200)]
+        ("crash", "auv2", 100),
+        ("freeze", "auv3", 200),
+    ]
     assert f["restarts"] == {"auv2": 1}
     dt = ma["dt"]
     for aid, row in ma["per_agent"].items():
@@ -260,7 +342,10 @@ def test_lockstep_crash_of_a_host_takes_its_agents_and_restarts_them(tmp_path):
     """K = 2 agents per process: a crash of auv2 at 1 s kills its host (auv2 and auv3), which
     is restarted at the hold 0.5 s later; both vehicles were uncontrolled for exactly those
     50 ticks, and the run is complete."""
-    sc = _scenario(tmp_path, "formation", """
+    sc = _scenario(
+        tmp_path,
+        "formation",
+        """
 [supervision]
 restart = "on-failure"
 backoff = 0.5
@@ -269,10 +354,24 @@ backoff = 0.5
 kind = "crash"
 agents = ["auv2"]
 start = 1.0
-""")
+""",
+    )
     out = tmp_path / "run"
-    r = run_zfleet(["run", sc, "--duration", "3", "--out", str(out), "--no-report",
-                    "--agents-per-process", "2", *POINT], timeout=300)
+    r = run_zfleet(
+        [
+            "run",
+            sc,
+            "--duration",
+            "3",
+            "--out",
+            str(out),
+            "--no-report",
+            "--agents-per-process",
+            "2",
+            *POINT,
+        ],
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "hits its whole process agents-1" in r.stderr
     assert_no_orphans(out)

@@ -29,8 +29,7 @@ pytestmark = pytest.mark.xdist_group("compose-certs")  # its module-scoped certi
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCKER = ROOT / "docker"
-DEMOS = {"compose.formation.yml": "formation",
-         "compose.containment.yml": "containment-obstacles"}
+DEMOS = {"compose.formation.yml": "formation", "compose.containment.yml": "containment-obstacles"}
 
 
 @pytest.mark.unit
@@ -40,7 +39,8 @@ def test_committed_demo_matches_generator(filename):
     committed = (DOCKER / filename).read_text()
     assert fresh == committed, (
         f"docker/{filename} drifted from the generator; regenerate it with: "
-        f"zfleet compose {DEMOS[filename]} -o docker/{filename}")
+        f"zfleet compose {DEMOS[filename]} -o docker/{filename}"
+    )
 
 
 @pytest.mark.unit
@@ -49,8 +49,7 @@ def test_output_is_deterministic_and_parses():
     assert a == b
     doc = parse_text(a)
     assert list(doc["services"]) == sorted(doc["services"])
-    assert set(doc["services"]) == {"router", "world", "observer", "uav1", "auv1", "auv2",
-                                    "auv3"}
+    assert set(doc["services"]) == {"router", "world", "observer", "uav1", "auv1", "auv2", "auv3"}
 
 
 def _schema_validator():
@@ -62,8 +61,7 @@ def _schema_validator():
 
 @pytest.mark.unit
 @pytest.mark.parametrize("tls", [False, True], ids=["tcp", "tls"])
-@pytest.mark.parametrize("scenario", ["formation", "containment-obstacles",
-                                      "formation-disturbed"])
+@pytest.mark.parametrize("scenario", ["formation", "containment-obstacles", "formation-disturbed"])
 def test_generated_files_pass_compose_schema_and_lint(scenario, tls):
     validator = _schema_validator()
     doc = parse_text(render(build_compose(scenario, tls=tls)))
@@ -120,9 +118,13 @@ def test_env_file_and_scenario_file(tmp_path):
     r = run_zfleet(["compose", str(toml), "-o", str(out), "--env-file", str(env)], timeout=60)
     assert r.returncode == 0, r.stderr
     doc = parse_text(out.read_text())
-    assert env.read_text().splitlines()[1:] == ["DURATION=60", "FLEET=blue",
-                                                "ROUTER_PUBLISH=7447", "SEED=42",
-                                                "ZFLEET_ROUTER=tcp/router:7447"]
+    assert env.read_text().splitlines()[1:] == [
+        "DURATION=60",
+        "FLEET=blue",
+        "ROUTER_PUBLISH=7447",
+        "SEED=42",
+        "ZFLEET_ROUTER=tcp/router:7447",
+    ]
     assert render_env(doc) == env.read_text()
     # a scenario file is written resolved next to the compose file and mounted read-only
     side = tmp_path / "c.scenario.toml"
@@ -130,7 +132,8 @@ def test_env_file_and_scenario_file(tmp_path):
     world = doc["services"]["world"]
     assert "./c.scenario.toml:/etc/zfleet/scenario.toml:ro" in world["volumes"]
     assert world["command"][world["command"].index("--scenario") + 1] == (
-        "/etc/zfleet/scenario.toml")
+        "/etc/zfleet/scenario.toml"
+    )
     bad = run_zfleet(["compose", str(tmp_path / "nope.toml")], timeout=60)
     assert bad.returncode == 2 and "nope.toml" in bad.stderr
 
@@ -141,8 +144,7 @@ def test_tls_variant_uses_snippets_and_certs():
     s = doc["services"]
     assert s["router"]["command"][:3] == ["router", "--listen", "tls/0.0.0.0:7447"]
     assert "./docker/zenoh-router-tls.json5:/etc/zfleet/zenoh.json5:ro" in s["router"]["volumes"]
-    assert ("./docker/zenoh-client-tls.json5:/etc/zfleet/zenoh.json5:ro"
-            in s["observer"]["volumes"])
+    assert "./docker/zenoh-client-tls.json5:/etc/zfleet/zenoh.json5:ro" in s["observer"]["volumes"]
     for name, svc in s.items():
         assert "./docker/certs:/etc/zfleet/certs:ro" in svc["volumes"], name
         assert svc["command"][-2:] == ["--zenoh-config", "/etc/zfleet/zenoh.json5"], name
@@ -167,20 +169,31 @@ def _composes() -> list[list[str]]:
     found = []
     if shutil.which("docker-compose"):
         found.append(["docker-compose"])
-    if shutil.which("docker") and subprocess.run(
-            ["docker", "compose", "version"], capture_output=True, timeout=180).returncode == 0:
+    if (
+        shutil.which("docker")
+        and subprocess.run(
+            ["docker", "compose", "version"], capture_output=True, timeout=180
+        ).returncode
+        == 0
+    ):
         found.append(["docker", "compose"])
     if not found:
-        print("no docker-compose (v1) nor docker compose (v2) installed: only the schema "
-              "checks the files")
+        print(
+            "no docker-compose (v1) nor docker compose (v2) installed: only the schema "
+            "checks the files"
+        )
     return found
 
 
 def _config_context(compose: list[str], path: Path) -> Path:
     """Run ``config`` of a compose CLI on ``path``; the router's build context it resolved."""
     # generous: docker-compose 1.29 is a Python program that starts slowly on a busy machine
-    r = subprocess.run([*compose, "-p", "zfleet-test", "-f", str(path), "config"],
-                       capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [*compose, "-p", "zfleet-test", "-f", str(path), "config"],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert r.returncode == 0, f"{' '.join(compose)} config {path}: {r.stderr}"
     # compose prints YAML; the context line is all this needs (no YAML library in the venv)
     found = re.findall(r"^\s+context: (.+)$", r.stdout, re.M)
@@ -205,8 +218,10 @@ def test_paths_resolve_from_any_output_folder(tmp_path, tls):
     toml = tmp_path / "mine.toml"
     toml.write_text('extends = "formation"\nname = "mine"\n')
     validator = _schema_validator()
-    for out, extra in ((tmp_path / "deep" / "er" / "c.yml", []),
-                       (tmp_path / "abs.yml", ["--context", str(ROOT)])):
+    for out, extra in (
+        (tmp_path / "deep" / "er" / "c.yml", []),
+        (tmp_path / "abs.yml", ["--context", str(ROOT)]),
+    ):
         args = ["compose", str(toml), "-o", str(out), *(["--tls"] if tls else []), *extra]
         r = run_zfleet(args, timeout=60)
         assert r.returncode == 0, r.stderr
@@ -215,16 +230,21 @@ def test_paths_resolve_from_any_output_folder(tmp_path, tls):
         ctx = doc["services"]["router"]["build"]["context"]
         assert Path(ctx).is_absolute() == bool(extra)
         assert (out.parent / ctx).resolve() == ROOT
-        hosts = {v.split(":", 1)[0] for svc in doc["services"].values()
-                 for v in svc.get("volumes", []) if v.startswith((".", "/"))}
+        hosts = {
+            v.split(":", 1)[0]
+            for svc in doc["services"].values()
+            for v in svc.get("volumes", [])
+            if v.startswith((".", "/"))
+        }
         for h in hosts:  # every mounted host path exists where compose will look
             target = (out.parent / h).resolve()
             assert target.exists() or target.name == "certs", h
         side = out.with_name(out.stem + ".scenario.toml")
         assert any((out.parent / h).resolve() == side.resolve() for h in hosts)
         if tls:
-            assert any((out.parent / h).resolve() == DOCKER / "zenoh-router-tls.json5"
-                       for h in hosts)
+            assert any(
+                (out.parent / h).resolve() == DOCKER / "zenoh-router-tls.json5" for h in hosts
+            )
         for compose in _composes():
             assert _config_context(compose, out) == ROOT
 
@@ -234,19 +254,32 @@ def certs(tmp_path_factory):
     if shutil.which("openssl") is None:
         pytest.skip("openssl not installed")
     out = tmp_path_factory.mktemp("certs")
-    r = subprocess.run(["sh", str(DOCKER / "make-certs.sh"), str(out), "IP:10.77.0.1"],
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        ["sh", str(DOCKER / "make-certs.sh"), str(out), "IP:10.77.0.1"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     return out
 
 
 @pytest.mark.system
 def test_make_certs(certs):
-    for f in ("ca.pem", "ca-key.pem", "router.pem", "router-key.pem", "client.pem",
-              "client-key.pem"):
+    for f in (
+        "ca.pem",
+        "ca-key.pem",
+        "router.pem",
+        "router-key.pem",
+        "client.pem",
+        "client-key.pem",
+    ):
         assert (certs / f).is_file(), f
-    san = subprocess.run(["openssl", "x509", "-in", str(certs / "router.pem"), "-noout",
-                          "-ext", "subjectAltName"], capture_output=True, text=True).stdout
+    san = subprocess.run(
+        ["openssl", "x509", "-in", str(certs / "router.pem"), "-noout", "-ext", "subjectAltName"],
+        capture_output=True,
+        text=True,
+    ).stdout
     assert "DNS:router" in san and "10.77.0.1" in san
 
 
@@ -262,8 +295,9 @@ def test_tls_snippets_work_with_zenoh(certs):
     from zfleet.middleware.dds.session import free_port, open_session
 
     ep = f"tls/localhost:{free_port()}"
-    router = open_session("router", listen=[ep],
-                          config_file=_local_config(certs, "zenoh-router-tls.json5"))
+    router = open_session(
+        "router", listen=[ep], config_file=_local_config(certs, "zenoh-router-tls.json5")
+    )
     client_cfg = _local_config(certs, "zenoh-client-tls.json5")
     sessions = []
     try:
@@ -280,15 +314,20 @@ def test_tls_snippets_work_with_zenoh(certs):
         assert got.is_set(), "no sample over mutual TLS"
         # mutual TLS: a client without a certificate is refused
         with pytest.raises(Exception):  # noqa: B017 - zenoh raises ZError
-            sessions.append(open_session(
-                "client", connect=[ep],
-                overrides={"transport/link/tls/root_ca_certificate": str(certs / "ca.pem"),
-                           "connect/timeout_ms": 1500}))
+            sessions.append(
+                open_session(
+                    "client",
+                    connect=[ep],
+                    overrides={
+                        "transport/link/tls/root_ca_certificate": str(certs / "ca.pem"),
+                        "connect/timeout_ms": 1500,
+                    },
+                )
+            )
     finally:
         for s in sessions:
             s.close()
         router.close()
-
 
 
 @pytest.mark.unit

@@ -62,11 +62,14 @@ def test_shared_discovery_one_subscription_and_right_entities(fleet):
         assert all(e.remote_key == "zfleet/t/sd/*" for e in wev)  # type: ignore[attr-defined]
         assert w.id not in {e.remote for e in wev}  # type: ignore[attr-defined]
         # a gone token is forgotten
-        gone = {far.id, next(v[1] for v in hub.known.values() if v[3] == "zfleet/t/sd/x"
-                             and v[0] == "w")}
+        gone = {
+            far.id,
+            next(v[1] for v in hub.known.values() if v[3] == "zfleet/t/sd/x" and v[0] == "w"),
+        }
         remote.close()
-        assert wait_until(lambda: not any(v[1] in gone for v in list(hub.known.values())),
-                          timeout=10.0), hub.known
+        assert wait_until(
+            lambda: not any(v[1] in gone for v in list(hub.known.values())), timeout=10.0
+        ), hub.known
     finally:
         for n in nodes:
             n.close()
@@ -103,8 +106,13 @@ def test_token_layout_round_trips_and_rejects_garbage():
     tok = token_key("w", "0123abcd.7", LEADER, "zfleet/f/leader/*")
     assert tok.startswith("@zfqos/zfleet/f/leader/~/w/")  # the key first, the id last
     assert parse_token(tok) == ("w", "0123abcd.7", LEADER, "zfleet/f/leader/*")
-    for bad in ("@zfqos/x", "@other/k/w/R;V;A1;S0;-;-;A-/id", "@zfqos/k/q/R;V;A1;S0;-;-;A-/id",
-                "@zfqos/k/w/garbage/id", "@zfqos/w/R;V;A1;S0;-;-;A-/id"):
+    for bad in (
+        "@zfqos/x",
+        "@other/k/w/R;V;A1;S0;-;-;A-/id",
+        "@zfqos/k/q/R;V;A1;S0;-;-;A-/id",
+        "@zfqos/k/w/garbage/id",
+        "@zfqos/w/R;V;A1;S0;-;-;A-/id",
+    ):
         try:
             parse_token(bad)
         except ValueError:

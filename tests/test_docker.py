@@ -37,14 +37,17 @@ IMAGE = "zfleet:latest"
 DURATION = 8.0  # sim s of each demo run (the scenario's 60 s, shortened through DURATION)
 CHAOS_DURATION = 45.0
 DT = 0.01
-AGENTS = sorted(n for n in build_compose(SCENARIO)["services"]
-                if n not in ("router", "world", "observer"))
+AGENTS = sorted(
+    n for n in build_compose(SCENARIO)["services"] if n not in ("router", "world", "observer")
+)
 
 
-def _run(cmd: list[str], timeout: float = 120, check: bool = True,
-         env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                       env={**os.environ, **(env or {})})
+def _run(
+    cmd: list[str], timeout: float = 120, check: bool = True, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess:
+    r = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=timeout, env={**os.environ, **(env or {})}
+    )
     if check and r.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} exited {r.returncode}:\n{r.stdout}\n{r.stderr}")
     return r
@@ -69,8 +72,9 @@ def engine(tmp_path_factory) -> Iterator[None]:
         if why is None:
             log = tmp_path_factory.mktemp("dockerd") / "dockerd.log"
             with open(log, "w") as f:
-                proc = subprocess.Popen(["dockerd"], stdout=f, stderr=subprocess.STDOUT,
-                                        start_new_session=True)
+                proc = subprocess.Popen(
+                    ["dockerd"], stdout=f, stderr=subprocess.STDOUT, start_new_session=True
+                )
             end = time.monotonic() + 60
             while time.monotonic() < end and proc.poll() is None and not _engine_up():
                 time.sleep(0.5)
@@ -108,22 +112,23 @@ def image(engine) -> str:
     """zfleet:latest, built by docker/build-image.sh (layer cache makes a rebuild quick)."""
     t0 = time.monotonic()
     r = _run(["sh", str(ROOT / "docker" / "build-image.sh"), IMAGE], timeout=1500)
-    print(f"{r.stdout}test_docker: image ready in {time.monotonic() - t0:.0f} s",
-          file=sys.stderr)
+    print(f"{r.stdout}test_docker: image ready in {time.monotonic() - t0:.0f} s", file=sys.stderr)
     return IMAGE
 
 
 class Project:
     """One compose project of the demo file, torn down (with its volumes) by :meth:`down`."""
 
-    def __init__(self, compose: list[str], name: str, files: list[Path],
-                 env: dict[str, str]) -> None:
+    def __init__(
+        self, compose: list[str], name: str, files: list[Path], env: dict[str, str]
+    ) -> None:
         self.compose, self.name = compose, name
         self.args = [*compose, "-p", name, *(a for f in files for a in ("-f", str(f)))]
         self.env = {"ROUTER_PUBLISH": "127.0.0.1:", **env}
 
-    def __call__(self, *args: str, timeout: float = 300, check: bool = True
-                 ) -> subprocess.CompletedProcess:
+    def __call__(
+        self, *args: str, timeout: float = 300, check: bool = True
+    ) -> subprocess.CompletedProcess:
         return _run([*self.args, *args], timeout=timeout, check=check, env=self.env)
 
     def container(self, service: str) -> str:
@@ -133,8 +138,9 @@ class Project:
 
     def wait_world(self, timeout: float) -> int:
         """Block until the world container exits; its exit code."""
-        return int(_run(["docker", "wait", self.container("world")], timeout=timeout)
-                   .stdout.strip())
+        return int(
+            _run(["docker", "wait", self.container("world")], timeout=timeout).stdout.strip()
+        )
 
     def wait_log(self, service: str, text: str, timeout: float) -> None:
         """Poll the service's log until ``text`` appears."""
@@ -145,8 +151,9 @@ class Project:
             if text in r.stdout + r.stderr:
                 return
             time.sleep(1.0)
-        raise AssertionError(f"{self.name}: {text!r} not in the {service} log within "
-                             f"{timeout:g} s\n{_logs(self)}")
+        raise AssertionError(
+            f"{self.name}: {text!r} not in the {service} log within {timeout:g} s\n{_logs(self)}"
+        )
 
     def down(self) -> None:
         self("down", "-v", "--remove-orphans", "-t", "10", check=False)
@@ -154,18 +161,38 @@ class Project:
     def leftovers(self) -> dict[str, list[str]]:
         """Containers, networks and volumes still labelled with this project."""
         label = f"label=com.docker.compose.project={self.name}"
-        return {kind: _run(["docker", kind, "ls", "-q", "--filter", label]
-                           if kind != "container" else
-                           ["docker", "ps", "-aq", "--filter", label]).stdout.split()
-                for kind in ("container", "network", "volume")}
+        return {
+            kind: _run(
+                ["docker", kind, "ls", "-q", "--filter", label]
+                if kind != "container"
+                else ["docker", "ps", "-aq", "--filter", label]
+            ).stdout.split()
+            for kind in ("container", "network", "volume")
+        }
 
 
 def _copy_runs(project: Project, dest: Path) -> Path:
     """The runs volume's content, copied out through a throw-away container."""
     dest.mkdir(parents=True, exist_ok=True)
-    _run(["docker", "run", "--rm", "--user", "0", "--entrypoint", "cp",
-          "-v", f"{project.name}_runs:/data:ro", "-v", f"{dest}:/out", IMAGE,
-          "-r", "/data/.", "/out/"])
+    _run(
+        [
+            "docker",
+            "run",
+            "--rm",
+            "--user",
+            "0",
+            "--entrypoint",
+            "cp",
+            "-v",
+            f"{project.name}_runs:/data:ro",
+            "-v",
+            f"{dest}:/out",
+            IMAGE,
+            "-r",
+            "/data/.",
+            "/out/",
+        ]
+    )
     return dest
 
 
@@ -186,8 +213,7 @@ def _check_metrics(metrics: dict, duration: float) -> None:
 def single_run(compose, image, tmp_path_factory) -> dict:
     """The demo as one compose project: metrics, trajectories, the up/down transcript."""
     out = tmp_path_factory.mktemp("single")
-    p = Project(compose, f"zfleet-t{os.getpid()}", [COMPOSE_FILE],
-                {"DURATION": f"{DURATION:g}"})
+    p = Project(compose, f"zfleet-t{os.getpid()}", [COMPOSE_FILE], {"DURATION": f"{DURATION:g}"})
     t0 = time.monotonic()
     try:
         up = p("up", "-d")
@@ -200,14 +226,22 @@ def single_run(compose, image, tmp_path_factory) -> dict:
         p.down()
     left = p.leftovers()
     metrics = json.loads((runs / SCENARIO / "metrics.json").read_text())
-    print(f"test_docker: single project up -> world done in {wall:.1f} s; metrics: ticks "
-          f"{metrics['ticks']}, containment_error_max_m {metrics['containment_error_max_m']}, "
-          f"collisions {metrics['collisions']}, late {metrics['late_commands']}, world loop "
-          f"{metrics['wall_time_s']:.1f} s wall (realtime factor "
-          f"{metrics['realtime_factor']:.2f})",
-          file=sys.stderr)
-    return {"metrics": metrics, "npz": dict(np.load(runs / SCENARIO / "trajectories.npz")),
-            "runs": runs, "left": left, "up": up.stdout + up.stderr, "logs": logs}
+    print(
+        f"test_docker: single project up -> world done in {wall:.1f} s; metrics: ticks "
+        f"{metrics['ticks']}, containment_error_max_m {metrics['containment_error_max_m']}, "
+        f"collisions {metrics['collisions']}, late {metrics['late_commands']}, world loop "
+        f"{metrics['wall_time_s']:.1f} s wall (realtime factor "
+        f"{metrics['realtime_factor']:.2f})",
+        file=sys.stderr,
+    )
+    return {
+        "metrics": metrics,
+        "npz": dict(np.load(runs / SCENARIO / "trajectories.npz")),
+        "runs": runs,
+        "left": left,
+        "up": up.stdout + up.stderr,
+        "logs": logs,
+    }
 
 
 @pytest.mark.timeout(1800)
@@ -228,8 +262,9 @@ def test_split_projects_match_single_project_bit_for_bit(compose, image, single_
     net = f"zfleet-split-{tag}"
     override = tmp_path / "shared-network.yml"
     # both projects attach their `fleet` network to the one created here
-    override.write_text(json.dumps({"version": "2.4",
-                                    "networks": {"fleet": {"external": True, "name": net}}}))
+    override.write_text(
+        json.dumps({"version": "2.4", "networks": {"fleet": {"external": True, "name": net}}})
+    )
     files = [COMPOSE_FILE, override]
     core = Project(compose, f"zfleet-core{tag}", files, {"DURATION": f"{DURATION:g}"})
     agents = None
@@ -237,10 +272,17 @@ def test_split_projects_match_single_project_bit_for_bit(compose, image, single_
     try:
         core("up", "-d", "router", "world", "observer")
         # the agents reach the router by its container name on the shared network
-        router = _run(["docker", "inspect", "-f", "{{.Name}}", core.container("router")]
-                      ).stdout.strip().lstrip("/")
-        agents = Project(compose, f"zfleet-agents{tag}", files,
-                         {"DURATION": f"{DURATION:g}", "ZFLEET_ROUTER": f"tcp/{router}:7447"})
+        router = (
+            _run(["docker", "inspect", "-f", "{{.Name}}", core.container("router")])
+            .stdout.strip()
+            .lstrip("/")
+        )
+        agents = Project(
+            compose,
+            f"zfleet-agents{tag}",
+            files,
+            {"DURATION": f"{DURATION:g}", "ZFLEET_ROUTER": f"tcp/{router}:7447"},
+        )
         agents("up", "-d", "--no-deps", *AGENTS)
         code = core.wait_world(timeout=600)
         assert code == 0, f"world exited {code}\n{_logs(core)}\n{_logs(agents)}"
@@ -259,8 +301,11 @@ def test_split_projects_match_single_project_bit_for_bit(compose, image, single_
     for p in (core, agents):
         assert all(v == [] for v in p.leftovers().values()), p.leftovers()
     assert _run(["docker", "network", "ls", "-q", "--filter", f"name=^{net}$"]).stdout == ""
-    print(f"test_docker: split run == single run bit for bit over {len(split['t'])} ticks; "
-          f"containment_error_max_m {metrics['containment_error_max_m']}", file=sys.stderr)
+    print(
+        f"test_docker: split run == single run bit for bit over {len(split['t'])} ticks; "
+        f"containment_error_max_m {metrics['containment_error_max_m']}",
+        file=sys.stderr,
+    )
 
 
 @pytest.mark.timeout(1800)
@@ -268,8 +313,9 @@ def test_chaos_kill_and_container_stop_show_downtime(compose, image, tmp_path):
     """`docker stop` / `docker start` one agent and `zfleet chaos kill` another (its restart
     policy brings it back) mid-run: the world's metrics count the ticks each was away."""
     killed, stopped = "auv2", "auv4"
-    p = Project(compose, f"zfleet-chaos{os.getpid()}", [COMPOSE_FILE],
-                {"DURATION": f"{CHAOS_DURATION:g}"})
+    p = Project(
+        compose, f"zfleet-chaos{os.getpid()}", [COMPOSE_FILE], {"DURATION": f"{CHAOS_DURATION:g}"}
+    )
     try:
         p("up", "-d")
         port = p("port", "router", "7447").stdout.strip().rsplit(":", 1)[1]
@@ -280,9 +326,23 @@ def test_chaos_kill_and_container_stop_show_downtime(compose, image, tmp_path):
         # while auv4 is away the others wait out neighbour_timeout for its share on every
         # tick, so the clock crawls: stay away long enough for some ticks to pass
         cid = p.container(stopped)
-        chaos = subprocess.Popen([sys.executable, "-m", "zfleet.launch.cli", "chaos", "kill",
-                                  killed, "--connect", ep, "--wait", "60"],
-                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        chaos = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "zfleet.launch.cli",
+                "chaos",
+                "kill",
+                killed,
+                "--connect",
+                ep,
+                "--wait",
+                "60",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             _run(["docker", "stop", "-t", "5", cid])
             time.sleep(6.0)
@@ -297,8 +357,10 @@ def test_chaos_kill_and_container_stop_show_downtime(compose, image, tmp_path):
         assert "crash" in r.stdout, r.stdout
         victim = p.container(killed)
         end = time.monotonic() + 120
-        while time.monotonic() < end and int(_run(
-                ["docker", "inspect", "-f", "{{.RestartCount}}", victim]).stdout) < 1:
+        while (
+            time.monotonic() < end
+            and int(_run(["docker", "inspect", "-f", "{{.RestartCount}}", victim]).stdout) < 1
+        ):
             time.sleep(0.5)
         restarts = int(_run(["docker", "inspect", "-f", "{{.RestartCount}}", victim]).stdout)
         assert restarts == 1, f"{killed} was not restarted\n{_logs(p)}"
@@ -307,8 +369,10 @@ def test_chaos_kill_and_container_stop_show_downtime(compose, image, tmp_path):
         # exit 1); the announced chaos kill is not blamed
         assert code == 1, f"world exited {code}\n{_logs(p)}"
         # both came back and ended with the run (an agent exits 0 on the world's "done")
-        back = {a: int(_run(["docker", "wait", p.container(a)], timeout=120).stdout)
-                for a in (killed, stopped)}
+        back = {
+            a: int(_run(["docker", "wait", p.container(a)], timeout=120).stdout)
+            for a in (killed, stopped)
+        }
         runs = _copy_runs(p, tmp_path / "runs")
         logs = p("logs", "--no-color", killed, check=False).stdout
     finally:
@@ -325,6 +389,9 @@ def test_chaos_kill_and_container_stop_show_downtime(compose, image, tmp_path):
     assert metrics["faults"]["uncontrolled_ticks"] == down[killed] + down[stopped]
     assert "chaos kill" in logs, logs[-2000:]
     assert all(v == [] for v in p.leftovers().values()), p.leftovers()
-    print(f"test_docker: downtime (uncontrolled ticks of {DT} s): {killed} {down[killed]} "
-          f"(chaos kill, restart policy), {stopped} {down[stopped]} (docker stop/start); "
-          f"collisions {metrics['collisions']}", file=sys.stderr)
+    print(
+        f"test_docker: downtime (uncontrolled ticks of {DT} s): {killed} {down[killed]} "
+        f"(chaos kill, restart policy), {stopped} {down[stopped]} (docker stop/start); "
+        f"collisions {metrics['collisions']}",
+        file=sys.stderr,
+    )

@@ -33,7 +33,7 @@ def _state(rng: np.random.Generator, n: int, euler_at: int, nu_scale: float) -> 
     x = np.empty((n, 12))
     x[:] = rng.normal(0.0, nu_scale, (n, 12))
     x[:, :3] = rng.uniform(-100.0, 100.0, (n, 3))
-    x[:, euler_at:euler_at + 2] = rng.uniform(-1.2, 1.2, (n, 2))
+    x[:, euler_at : euler_at + 2] = rng.uniform(-1.2, 1.2, (n, 2))
     x[:, euler_at + 2] = rng.uniform(-np.pi, np.pi, n)
     return x
 
@@ -53,14 +53,20 @@ def _mares_case(seed: int) -> tuple[np.ndarray, np.ndarray, Environment]:
 QUAD_PARAMS = [QuadrotorParams(), QuadrotorParams(ix=0.009, iy=0.0081, iz=0.02, kt=1.3)]
 MARES_PARAMS = [
     MaresParams(),
-    MaresParams(rho=1040.0, r_g=(0.01, -0.005, 0.02), r_b=(0.003, 0.002, -0.01),
-                d_lin=(5.0, 7.0, 9.0, 0.1, 2.0, 3.0), d_quad=(1.2, 0.8, 1.0, 1.0, 1.5, 0.9)),
+    MaresParams(
+        rho=1040.0,
+        r_g=(0.01, -0.005, 0.02),
+        r_b=(0.003, 0.002, -0.01),
+        d_lin=(5.0, 7.0, 9.0, 0.1, 2.0, 3.0),
+        d_quad=(1.2, 0.8, 1.0, 1.0, 1.5, 0.9),
+    ),
 ]
 
 
 @pytest.fixture
 def no_numpy_fallback(monkeypatch):
     """Make the numpy reference raise inside jit models, so a silent fallback cannot pass."""
+
     def forbid(cls):
         ref = cls.derivative_numpy
 
@@ -68,7 +74,9 @@ def no_numpy_fallback(monkeypatch):
             if self.jit:
                 raise AssertionError("jit model fell back to the numpy derivative")
             return ref(self, x, u, env)
+
         monkeypatch.setattr(cls, "derivative_numpy", guarded)
+
     forbid(Quadrotor)
     forbid(Mares)
 
@@ -101,8 +109,10 @@ def test_mares_kernel_derivative_matches_numpy(params, seed, no_numpy_fallback):
 @needs_jit
 def test_environment_terms_reach_the_kernels(no_numpy_fallback):
     """Wind, current and force each change the kernels' derivative like the reference's."""
-    for model, (x, u, env), flow in ((Quadrotor, _quad_case(3), "wind"),
-                                     (Mares, _mares_case(3), "current")):
+    for model, (x, u, env), flow in (
+        (Quadrotor, _quad_case(3), "wind"),
+        (Mares, _mares_case(3), "current"),
+    ):
         for name in (flow, "force"):
             calm = Environment(N)
             setattr(calm, name, getattr(env, name))
@@ -145,8 +155,9 @@ def test_kernels_accept_strided_and_broadcast_inputs(no_numpy_fallback):
     e = Environment(1)
     e.wind = np.array([[1.0, -2.0, 0.5]])  # one row for every vehicle
     q_fast, q_ref = Quadrotor(jit=True), Quadrotor(jit=False)
-    np.testing.assert_allclose(q_fast.derivative(xs, us, e), q_ref.derivative(xs, us, e),
-                               rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        q_fast.derivative(xs, us, e), q_ref.derivative(xs, us, e), rtol=1e-12, atol=1e-12
+    )
 
 
 @pytest.mark.unit
@@ -163,8 +174,10 @@ def test_plant_tick_jit_equals_numpy(monkeypatch):
     assert all(g.model.jit for g in fast_p.groups) == jit
     hover = fast_p.hover_inputs()
     for k in range(3):
-        inputs = [h * (1.0 + 0.05 * rng.normal(size=h.shape)) + 0.1 * rng.normal(size=h.shape)
-                  for h in hover]
+        inputs = [
+            h * (1.0 + 0.05 * rng.normal(size=h.shape)) + 0.1 * rng.normal(size=h.shape)
+            for h in hover
+        ]
         wind, current = rng.normal(0, 2, (fast_p.n, 3)), rng.normal(0, 0.3, (fast_p.n, 3))
         for p in plants:
             p.step(inputs, wind, current, spec.dt, k)
@@ -197,16 +210,23 @@ def test_no_jit_env_forces_the_numpy_path(monkeypatch):
 @pytest.mark.system
 def test_no_jit_world_does_not_import_numba(tmp_path):
     """With ZFLEET_NO_JIT=1 a plant steps on numpy alone (the fallback without numba)."""
-    code = ("import sys, numpy as np\n"
-            "from zfleet.launch.scenario import load, world_spec\n"
-            "from zfleet.world.plant import Plant\n"
-            "spec = world_spec(load('containment'))\n"
-            "p = Plant(spec)\n"
-            "p.step(p.hover_inputs(), np.zeros((p.n, 3)), np.zeros((p.n, 3)), spec.dt, 0)\n"
-            "assert 'numba' not in sys.modules, 'numba imported'\n"
-            "print('ok')\n")
+    code = (
+        "import sys, numpy as np\n"
+        "from zfleet.launch.scenario import load, world_spec\n"
+        "from zfleet.world.plant import Plant\n"
+        "spec = world_spec(load('containment'))\n"
+        "p = Plant(spec)\n"
+        "p.step(p.hover_inputs(), np.zeros((p.n, 3)), np.zeros((p.n, 3)), spec.dt, 0)\n"
+        "assert 'numba' not in sys.modules, 'numba imported'\n"
+        "print('ok')\n"
+    )
     env = {**os.environ, "ZFLEET_NO_JIT": "1"}
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       timeout=120, env=env, cwd=tmp_path)
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        cwd=tmp_path,
+    )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
-

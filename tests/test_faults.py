@@ -22,8 +22,7 @@ def test_drop_is_deterministic_and_close_to_rate():
 
 
 def test_window_and_partition():
-    plan = FaultPlan([Fault(kind="partition", agents=("uav1",), start=1.0, duration=2.0)],
-                     dt=0.01)
+    plan = FaultPlan([Fault(kind="partition", agents=("uav1",), start=1.0, duration=2.0)], dt=0.01)
     assert not plan.dropped("uav1", "auv1", 99)
     assert plan.dropped("uav1", "auv1", 100) and plan.dropped("world", "uav1", 150)
     assert not plan.dropped("auv1", "auv2", 150)  # both outside the cut-off set
@@ -36,8 +35,9 @@ def test_delay_in_ticks():
 
 
 def test_tickstore_picks_delayed_or_previous_undropped_sample():
-    plan = FaultPlan([Fault(kind="drop", links=("a->me",), rate=1.0, start=0.05,
-                            duration=0.02)], dt=0.01)
+    plan = FaultPlan(
+        [Fault(kind="drop", links=("a->me",), rate=1.0, start=0.05, duration=0.02)], dt=0.01
+    )
     store = TickStore("me", ["a"], plan)
     for k in range(10):
         store.put("a", k, f"s{k}")
@@ -55,13 +55,16 @@ def test_tickstore_skips_ticks_never_produced():
     assert sample == "two" and on_time
 
 
-@pytest.mark.parametrize("fault,field", [
-    (Fault(kind="drop"), "links"),
-    (Fault(kind="crash"), "agents"),
-    (Fault(kind="drop", links=("a-b",)), "links"),
-    (Fault(kind="drop", links=("a->b",), rate=2.0), "rate"),
-    (Fault(kind="freeze", agents=("a",)), "duration"),
-])
+@pytest.mark.parametrize(
+    "fault,field",
+    [
+        (Fault(kind="drop"), "links"),
+        (Fault(kind="crash"), "agents"),
+        (Fault(kind="drop", links=("a-b",)), "links"),
+        (Fault(kind="drop", links=("a->b",), rate=2.0), "rate"),
+        (Fault(kind="freeze", agents=("a",)), "duration"),
+    ],
+)
 def test_check_fault_names_the_field(fault, field):
     assert check_fault(fault).startswith(field)
 
@@ -82,8 +85,11 @@ def test_tickstore_has_all_and_lacking_agree_with_has():
 
 
 @settings(max_examples=300, deadline=None)
-@given(k=st.integers(0, 10**7), dt=st.sampled_from([0.001, 0.002, 0.01, 0.02, 0.05, 0.1, 0.3]),
-       frac=st.floats(1e-6, 1.0))
+@given(
+    k=st.integers(0, 10**7),
+    dt=st.sampled_from([0.001, 0.002, 0.01, 0.02, 0.05, 0.1, 0.3]),
+    frac=st.floats(1e-6, 1.0),
+)
 def test_fault_tick_is_the_first_tick_at_or_after_t(k, dt, frac):
     """A process fault at t = k * dt lands on k whatever the float rounding; anywhere in
     (k - 1) dt < t < k dt (beyond the billionth of a tick it tolerates) it lands on k too."""

@@ -16,16 +16,29 @@ pytestmark = pytest.mark.system
 
 def test_formation_converges_and_leaves_no_process(tmp_path):
     out = tmp_path / "run"
-    r = run_zfleet(["run", "formation", "--duration", "15", "--out", str(out), "--no-report"],
-                   timeout=240)
+    r = run_zfleet(
+        ["run", "formation", "--duration", "15", "--out", str(out), "--no-report"], timeout=240
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "router listening on tcp/127.0.0.1:" in r.stdout
     assert "[auv1" in r.stdout and "[world" in r.stdout  # prefixed process output
     assert_no_orphans(out)
     m = json.loads((out / "metrics.json").read_text())
-    for key in ("formation_rms_m", "containment_error_max_m", "min_separation_m",
-                "min_clearance_m", "settling_time_s", "collisions", "ticks", "sim_time_s",
-                "wall_time_s", "realtime_factor", "late_commands", "decode_errors", "per_agent"):
+    for key in (
+        "formation_rms_m",
+        "containment_error_max_m",
+        "min_separation_m",
+        "min_clearance_m",
+        "settling_time_s",
+        "collisions",
+        "ticks",
+        "sim_time_s",
+        "wall_time_s",
+        "realtime_factor",
+        "late_commands",
+        "decode_errors",
+        "per_agent",
+    ):
         assert key in m, key
     assert m["ticks"] == 1500 and m["late_commands"] == 0 and m["decode_errors"] == 0
     assert m["formation_rms_m"] < 0.3, m
@@ -49,8 +62,20 @@ def test_lockstep_is_bit_reproducible(tmp_path):
     runs = []
     for i in range(2):
         out = tmp_path / f"r{i}"
-        r = run_zfleet(["run", "formation-disturbed", "--duration", "4", "--seed", "7",
-                        "--out", str(out), "--no-report"], timeout=240)
+        r = run_zfleet(
+            [
+                "run",
+                "formation-disturbed",
+                "--duration",
+                "4",
+                "--seed",
+                "7",
+                "--out",
+                str(out),
+                "--no-report",
+            ],
+            timeout=240,
+        )
         assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
         runs.append(np.load(out / "trajectories.npz"))
     a, b = runs
@@ -59,8 +84,20 @@ def test_lockstep_is_bit_reproducible(tmp_path):
     assert np.array_equal(a["velocity"], b["velocity"])
     # a different seed changes the disturbed trajectories
     out = tmp_path / "r2"
-    r = run_zfleet(["run", "formation-disturbed", "--duration", "4", "--seed", "8",
-                    "--out", str(out), "--no-report"], timeout=240)
+    r = run_zfleet(
+        [
+            "run",
+            "formation-disturbed",
+            "--duration",
+            "4",
+            "--seed",
+            "8",
+            "--out",
+            str(out),
+            "--no-report",
+        ],
+        timeout=240,
+    )
     assert r.returncode == 0
     assert not np.array_equal(np.load(out / "trajectories.npz")["position"], a["position"])
 
@@ -68,12 +105,14 @@ def test_lockstep_is_bit_reproducible(tmp_path):
 @pytest.mark.serial  # under load the agents can exit before the world sees the SIGINT
 def test_sigint_stops_everything(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([*ZFLEET, "run", "containment", "--duration", "600", "--out", str(out),
-                          "--no-report"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True)
+    p = subprocess.Popen(
+        [*ZFLEET, "run", "containment", "--duration", "600", "--out", str(out), "--no-report"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
-                              daemon=True)
+    reader = threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True)
     reader.start()
     try:
         deadline = time.monotonic() + 120
@@ -98,8 +137,20 @@ def test_overlapped_physics_gives_the_same_trajectories(tmp_path):
     runs = []
     for overlap in ("true", "false"):
         out = tmp_path / overlap
-        r = run_zfleet(["run", "formation-disturbed", "--duration", "3", "--out", str(out),
-                        "--no-report", "--set", f"clock.overlap={overlap}"], timeout=240)
+        r = run_zfleet(
+            [
+                "run",
+                "formation-disturbed",
+                "--duration",
+                "3",
+                "--out",
+                str(out),
+                "--no-report",
+                "--set",
+                f"clock.overlap={overlap}",
+            ],
+            timeout=240,
+        )
         assert r.returncode == 0, r.stdout[-3000:]
         runs.append(np.load(out / "trajectories.npz")["position"])
     assert np.array_equal(runs[0], runs[1])

@@ -22,8 +22,7 @@ def test_separation_outside_d0_is_zero_and_averages_over_n():
     s = flocking.separation(np.zeros(3), np.array([[0, 1.0, 0], [10.0, 0, 0]]), k=10.0, d0=2.0)
     np.testing.assert_allclose(s, [0, -5.0, 0])
     # two within d0: the mean of their pushes
-    s = flocking.separation(np.zeros(3), np.array([[0, 1.0, 0], [0, -1.0, 0.0]]), k=10.0,
-                            d0=2.0)
+    s = flocking.separation(np.zeros(3), np.array([[0, 1.0, 0], [0, -1.0, 0.0]]), k=10.0, d0=2.0)
     np.testing.assert_allclose(s, [0, 0, 0])
 
 
@@ -61,8 +60,12 @@ def test_total_is_weighted_sum_eq49():
     p, v, pd = np.zeros(3), np.array([0.5, 0, 0]), np.array([1.0, 0, 0])
     pj, vj = np.array([[0, 1.0, 0]]), np.array([[1.0, 0, 0]])
     obs = np.array([[-2.0, 0, 0, 0.5, 0]])
-    expected = (2 * flocking.separation(p, pj, 10, 2) + 3 * flocking.alignment(v, vj)
-                + 5 * flocking.cohesion(p, pd, 10) + 7 * flocking.obstacle_avoidance(p, obs, 10, 3))
+    expected = (
+        2 * flocking.separation(p, pj, 10, 2)
+        + 3 * flocking.alignment(v, vj)
+        + 5 * flocking.cohesion(p, pd, 10)
+        + 7 * flocking.obstacle_avoidance(p, obs, 10, 3)
+    )
     np.testing.assert_allclose(flocking.total(g, p, v, pd, pj, vj, obs), expected)
 
 

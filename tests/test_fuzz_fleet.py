@@ -61,21 +61,37 @@ N_PAYLOADS = 12_000
 ENC = msgspec.msgpack.Encoder()
 
 # ---- in-process property: decoders raise only what the subscriber catches ------------------
-TYPES = [ClockTick, VehicleState, SharedState, Command, Obstacles, WorldStatus, ScenarioSummary,
-         MetricsSample, AgentDiag]
+TYPES = [
+    ClockTick,
+    VehicleState,
+    SharedState,
+    Command,
+    Obstacles,
+    WorldStatus,
+    ScenarioSummary,
+    MetricsSample,
+    AgentDiag,
+]
 CAUGHT = (msgspec.DecodeError, msgspec.ValidationError, ValueError, TypeError)
 
 
 @pytest.mark.unit
 @settings(max_examples=300, deadline=None)
-@given(data=st.one_of(
-    st.binary(max_size=256),
-    st.recursive(st.none() | st.booleans() | st.floats()
-                 | st.integers(-2**63, 2**64 - 1) | st.text(max_size=8),
-                 lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=4), c,
-                                                                     max_size=4),
-                 max_leaves=12).map(ENC.encode)),
-    typ=st.sampled_from(TYPES))
+@given(
+    data=st.one_of(
+        st.binary(max_size=256),
+        st.recursive(
+            st.none()
+            | st.booleans()
+            | st.floats()
+            | st.integers(-(2**63), 2**64 - 1)
+            | st.text(max_size=8),
+            lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=4), c, max_size=4),
+            max_leaves=12,
+        ).map(ENC.encode),
+    ),
+    typ=st.sampled_from(TYPES),
+)
 def test_decoders_only_raise_caught_errors(data: bytes, typ: type) -> None:
     try:
         msgspec.msgpack.decode(data, type=typ)
@@ -88,30 +104,42 @@ def _templates(ids: list[str]) -> dict[str, Any]:
     """A valid message (as builtins) for each key family."""
     v3 = (1.0, 2.0, 3.0)
     return {
-        "state": msgspec.to_builtins(VehicleState(k=5, t=0.5, id=ids[0], kind="auv",
-                                                  position=v3, velocity=v3, x=(0.0,) * 12)),
+        "state": msgspec.to_builtins(
+            VehicleState(k=5, t=0.5, id=ids[0], kind="auv", position=v3, velocity=v3, x=(0.0,) * 12)
+        ),
         "cmd": msgspec.to_builtins(Command(k=5, t=0.5, id=ids[0], u=(0.0,) * 6)),
-        "shared": msgspec.to_builtins(SharedState(k=5, t=0.5, id=ids[0], position=v3,
-                                                  velocity=v3)),
+        "shared": msgspec.to_builtins(SharedState(k=5, t=0.5, id=ids[0], position=v3, velocity=v3)),
         "diag": msgspec.to_builtins(AgentDiag(k=5, t=0.5, id=ids[0], counters={"x": 1})),
         "clock": msgspec.to_builtins(ClockTick(k=5, t=0.5, dt=0.01)),
-        "obstacles": msgspec.to_builtins(Obstacles(obstacles=())) | {
-            "obstacles": [{"shape": "cylinder", "center": list(v3), "radius": 1.0}]},
+        "obstacles": msgspec.to_builtins(Obstacles(obstacles=()))
+        | {"obstacles": [{"shape": "cylinder", "center": list(v3), "radius": 1.0}]},
         "status": msgspec.to_builtins(WorldStatus(state="running")),
-        "scenario": msgspec.to_builtins(ScenarioSummary(name="x", task="formation",
-                                                        vehicles=(("a", "auv", "follower"),))),
-        "metrics": msgspec.to_builtins(MetricsSample(k=1, t=0.1, formation_error_m=0.0,
-                                                     containment_error_m=0.0,
-                                                     min_separation_m=1.0, min_clearance_m=1.0)),
+        "scenario": msgspec.to_builtins(
+            ScenarioSummary(name="x", task="formation", vehicles=(("a", "auv", "follower"),))
+        ),
+        "metrics": msgspec.to_builtins(
+            MetricsSample(
+                k=1,
+                t=0.1,
+                formation_error_m=0.0,
+                containment_error_m=0.0,
+                min_separation_m=1.0,
+                min_clearance_m=1.0,
+            )
+        ),
         "chaos": {"fault": {"kind": "drop"}, "origin": "chaos"},
     }
 
 
 # fields whose bounds make NaN / inf / 1e300 invalid (plain floats of MetricsSample /
 # WorldStatus accept NaN: nobody in a run subscribes to metrics, and status gets other cases)
-FINITE_PATHS = {"state": ["t", ("position", 0), ("velocity", 2), ("x", 3)],
-                "cmd": ["t", ("u", 0)], "shared": ["t", ("position", 1)],
-                "diag": ["t"], "clock": ["t", "dt"]}
+FINITE_PATHS = {
+    "state": ["t", ("position", 0), ("velocity", 2), ("x", 3)],
+    "cmd": ["t", ("u", 0)],
+    "shared": ["t", ("position", 1)],
+    "diag": ["t"],
+    "clock": ["t", "dt"],
+}
 HAS_ID = {"state", "cmd", "shared", "diag"}
 HAS_TICK = {"state", "cmd", "shared", "diag", "clock"}
 BAD_IDS = ["", "a" * 65, "../etc", "auv1/x", "auv 1", "é", 7, None]
@@ -166,34 +194,42 @@ def _invalid(rng: random.Random, family: str, tpl: dict[str, Any]) -> tuple[str,
             doc[field] = [0] * (TRACKING_MAX_S + 1 if field == "tracking_ms" else size)
         return case, ENC.encode(doc)
     if case == "nonfinite":
-        _set(doc, rng.choice(FINITE_PATHS[family]), rng.choice([float("nan"), float("inf"),
-                                                                 -float("inf"), 1e300]))
+        _set(
+            doc,
+            rng.choice(FINITE_PATHS[family]),
+            rng.choice([float("nan"), float("inf"), -float("inf"), 1e300]),
+        )
         return case, ENC.encode(doc)
     if case == "bad_id":
         doc["id"] = rng.choice(BAD_IDS)
         return case, ENC.encode(doc)
-    doc["k"] = rng.choice([-2, -10**6, 2**53 + 1, 2**62])  # tick_out_of_range
+    doc["k"] = rng.choice([-2, -(10**6), 2**53 + 1, 2**62])  # tick_out_of_range
     return case, ENC.encode(doc)
 
 
-def plan(rng: random.Random, ids: list[str], neighbours: dict[str, tuple[str, ...]],
-         n: int) -> list[tuple[str, bytes, int, str]]:
+def plan(
+    rng: random.Random, ids: list[str], neighbours: dict[str, tuple[str, ...]], n: int
+) -> list[tuple[str, bytes, int, str]]:
     """``n`` payloads as (key, payload, expected count in metrics.json, case)."""
     tpl = _templates(ids)
     n_agents = len(ids)
     listeners = {i: sum(i in nb for nb in neighbours.values()) for i in ids}
     targets: list[tuple[str, str, int]] = []  # (key, family, subscribers that count)
     for i in [*ids, "ghost"]:
-        targets += [(f"{ROOT}/state/{i}", "state", 1 if i in ids else 0),
-                    (f"{ROOT}/cmd/{i}", "cmd", 1),
-                    (f"{ROOT}/shared/{i}", "shared", listeners.get(i, 0)),
-                    (f"{ROOT}/diag/{i}", "diag", 1)]
-    targets += [(f"{ROOT}/world/clock", "clock", 0),
-                (f"{ROOT}/world/obstacles", "obstacles", n_agents),
-                (f"{ROOT}/world/status", "status", n_agents),
-                (f"{ROOT}/world/scenario", "scenario", 0),
-                (f"{ROOT}/metrics", "metrics", 0),
-                (f"{ROOT}/control/chaos", "chaos", 1 + n_agents)]
+        targets += [
+            (f"{ROOT}/state/{i}", "state", 1 if i in ids else 0),
+            (f"{ROOT}/cmd/{i}", "cmd", 1),
+            (f"{ROOT}/shared/{i}", "shared", listeners.get(i, 0)),
+            (f"{ROOT}/diag/{i}", "diag", 1),
+        ]
+    targets += [
+        (f"{ROOT}/world/clock", "clock", 0),
+        (f"{ROOT}/world/obstacles", "obstacles", n_agents),
+        (f"{ROOT}/world/status", "status", n_agents),
+        (f"{ROOT}/world/scenario", "scenario", 0),
+        (f"{ROOT}/metrics", "metrics", 0),
+        (f"{ROOT}/control/chaos", "chaos", 1 + n_agents),
+    ]
     out: list[tuple[str, bytes, int, str]] = []
     for j in range(n):
         key, family, subs = rng.choice(targets)
@@ -202,18 +238,33 @@ def plan(rng: random.Random, ids: list[str], neighbours: dict[str, tuple[str, ..
             vid = key.rsplit("/", 1)[-1]
             other = rng.choice([x for x in [*ids, "ghost"] if x != vid])
             u = (0.0,) * rng.choice([4, 6, 13])
-            out.append((key, ENC.encode(Command(k=rng.randint(0, 10**9), t=0.0, id=other, u=u)),
-                        1, "mismatched_id"))
+            out.append(
+                (
+                    key,
+                    ENC.encode(Command(k=rng.randint(0, 10**9), t=0.0, id=other, u=u)),
+                    1,
+                    "mismatched_id",
+                )
+            )
         elif family == "cmd" and r < 0.2 and key.rsplit("/", 1)[-1] in ids:
             vid = key.rsplit("/", 1)[-1]  # right id, wrong input length: rejected
-            out.append((key, ENC.encode(Command(k=0, t=0.0, id=vid, u=(0.0,) * 13)), 1,
-                        "wrong_dims"))
+            out.append(
+                (key, ENC.encode(Command(k=0, t=0.0, id=vid, u=(0.0,) * 13)), 1, "wrong_dims")
+            )
         elif family == "diag" and r < 0.05:  # ignored by design: diag naming another agent
             out.append((key, ENC.encode(AgentDiag(k=0, t=0.0, id="ghost2")), 0, "ignored"))
         elif family == "shared" and r < 0.1:  # id not the key's: every listener rejects it
             other = rng.choice([x for x in [*ids, "ghost2"] if x != key.rsplit("/", 1)[-1]])
-            out.append((key, ENC.encode(SharedState(k=0, t=0.0, id=other, position=(0.0,) * 3,
-                                                    velocity=(0.0,) * 3)), subs, "mismatched_id"))
+            out.append(
+                (
+                    key,
+                    ENC.encode(
+                        SharedState(k=0, t=0.0, id=other, position=(0.0,) * 3, velocity=(0.0,) * 3)
+                    ),
+                    subs,
+                    "mismatched_id",
+                )
+            )
         elif j % 1000 == 0:  # over the size cap: dropped undecoded, counted as a decode error
             out.append((key, b"\x91" + rng.randbytes(MAX_PAYLOAD_BYTES + 16), subs, "oversize"))
         else:
@@ -225,8 +276,15 @@ def plan(rng: random.Random, ids: list[str], neighbours: dict[str, tuple[str, ..
 @pytest.mark.unit
 def test_plan_is_all_invalid() -> None:
     """Every planned payload with a non-zero count fails to decode or is a rejected command."""
-    decoders = {"state": VehicleState, "cmd": Command, "shared": SharedState, "diag": AgentDiag,
-                "clock": ClockTick, "obstacles": Obstacles, "status": WorldStatus}
+    decoders = {
+        "state": VehicleState,
+        "cmd": Command,
+        "shared": SharedState,
+        "diag": AgentDiag,
+        "clock": ClockTick,
+        "obstacles": Obstacles,
+        "status": WorldStatus,
+    }
     payloads = plan(random.Random(7), ["uav1", "auv1"], {"uav1": (), "auv1": ("uav1",)}, 3000)
     for key, data, expected, case in payloads:
         family = key.split("/")[2] if "/world/" not in key else key.rsplit("/", 1)[-1]
@@ -262,9 +320,23 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
     payloads = plan(random.Random(20240610), ids, neighbours, N_PAYLOADS)
     out = tmp_path / "run"
     # about hostile payloads, not the law: the PD baseline (far cheaper per step than L1)
-    proc = subprocess.Popen([*ZFLEET, "run", "formation", "--duration", "10", "--no-report",
-                             "--controller", "baseline", "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--duration",
+            "10",
+            "--no-report",
+            "--controller",
+            "baseline",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     endpoint: list[str] = []
     got_ep = threading.Event()
@@ -287,8 +359,9 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
 
         def on_clock(sample: Any) -> None:  # our own garbage arrives here too
             try:
-                tick[0] = max(tick[0], msgspec.msgpack.decode(sample.payload.to_bytes(),
-                                                              type=ClockTick).k)
+                tick[0] = max(
+                    tick[0], msgspec.msgpack.decode(sample.payload.to_bytes(), type=ClockTick).k
+                )
             except CAUGHT:
                 pass
 
@@ -302,10 +375,11 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
         for j in range(0, len(payloads), batch):
             if tick[0] >= 900:  # leave the last second alone: final diags must count all
                 break
-            for key, data, exp, case in payloads[j:j + batch]:
+            for key, data, exp, case in payloads[j : j + batch]:
                 att = random.randbytes(8) if len(data) % 10 == 0 else None
-                session.put(key, data, attachment=att,
-                            congestion_control=zenoh.CongestionControl.BLOCK)
+                session.put(
+                    key, data, attachment=att, congestion_control=zenoh.CongestionControl.BLOCK
+                )
                 sent[case] += 1
                 expected += exp
             # spread the payloads over ticks 0..850 whatever the world's speed (lock-step runs
@@ -330,11 +404,18 @@ def test_fuzz_live_fleet(tmp_path: Path) -> None:
     assert_no_orphans(out)
     m = json.loads((out / "metrics.json").read_text())
     counted = m["decode_errors"] + m["rejected"]
-    summary = {"sent": total, "by_case": dict(sent), "expected_counted": expected,
-               "decode_errors": m["decode_errors"], "rejected": m["rejected"],
-               "formation_rms_m": m["formation_rms_m"], "collisions": m["collisions"],
-               "ticks": m["ticks"], "fuzzing_until_tick": fuzz_ticks,
-               "per_agent": {a: r.get("counters", {}) for a, r in m["per_agent"].items()}}
+    summary = {
+        "sent": total,
+        "by_case": dict(sent),
+        "expected_counted": expected,
+        "decode_errors": m["decode_errors"],
+        "rejected": m["rejected"],
+        "formation_rms_m": m["formation_rms_m"],
+        "collisions": m["collisions"],
+        "ticks": m["ticks"],
+        "fuzzing_until_tick": fuzz_ticks,
+        "per_agent": {a: r.get("counters", {}) for a, r in m["per_agent"].items()},
+    }
     print(json.dumps(summary, indent=1))
     (tmp_path / "fuzz-summary.json").write_text(json.dumps(summary, indent=1))
     sys.stdout.flush()

@@ -22,20 +22,33 @@ from zfleet.middleware.fleet.messages import ChaosEnvelope, ChaosRequest, gate_c
 
 from .conftest import ZFLEET, assert_no_orphans
 
-FAST = ["--controller", "baseline", "--set", "models.uav=point", "--set", "models.auv=point",
-        "--set", "clock.dt=0.02", "--set", "clock.physics_dt=0.01"]
+FAST = [
+    "--controller",
+    "baseline",
+    "--set",
+    "models.uav=point",
+    "--set",
+    "models.auv=point",
+    "--set",
+    "clock.dt=0.02",
+    "--set",
+    "clock.physics_dt=0.01",
+]
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("fault,field,value", [
-    ({"kind": "delay", "links": ["a->b"], "delay": math.nan}, "fault.delay", "nan"),
-    ({"kind": "delay", "links": ["a->b"], "delay": math.inf}, "fault.delay", "inf"),
-    ({"kind": "drop", "links": ["a->b"], "jitter": -1.0}, "fault.jitter", "-1.0"),
-    ({"kind": "freeze", "agents": ["auv1"], "duration": 1e308}, "fault.duration", "1e+308"),
-    ({"kind": "crash", "agents": ["a" * 10_000]}, "fault.agents[0]", "10000 characters"),
-    ({"kind": "drop", "links": ["a->b"], "start": math.nan}, "fault.start", "nan"),
-    ({"kind": "drop"}, "fault.links", "src->dst"),
-])
+@pytest.mark.parametrize(
+    "fault,field,value",
+    [
+        ({"kind": "delay", "links": ["a->b"], "delay": math.nan}, "fault.delay", "nan"),
+        ({"kind": "delay", "links": ["a->b"], "delay": math.inf}, "fault.delay", "inf"),
+        ({"kind": "drop", "links": ["a->b"], "jitter": -1.0}, "fault.jitter", "-1.0"),
+        ({"kind": "freeze", "agents": ["auv1"], "duration": 1e308}, "fault.duration", "1e+308"),
+        ({"kind": "crash", "agents": ["a" * 10_000]}, "fault.agents[0]", "10000 characters"),
+        ({"kind": "drop", "links": ["a->b"], "start": math.nan}, "fault.start", "nan"),
+        ({"kind": "drop"}, "fault.links", "src->dst"),
+    ],
+)
 def test_gate_names_field_and_value(fault, field, value) -> None:
     env = ChaosEnvelope(fault=msgspec.Raw(msgspec.msgpack.encode(fault)))
     req, problem = gate_chaos(env)
@@ -64,12 +77,26 @@ def _one_line(stderr: str) -> str:
 @pytest.mark.system
 def test_live_world_refuses_a_nan_delay_and_runs_on(tmp_path) -> None:
     out = tmp_path / "run"
-    p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "12",
-                          "--out", str(out), "--no-report", *FAST],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--mode",
+            "realtime",
+            "--duration",
+            "12",
+            "--out",
+            str(out),
+            "--no-report",
+            *FAST,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
-                     daemon=True).start()
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
     node = None
     try:
         deadline = time.monotonic() + 90
@@ -81,24 +108,49 @@ def test_live_world_refuses_a_nan_delay_and_runs_on(tmp_path) -> None:
         keys = FleetKeys("default")
         replies = ReplyWaiter(node, keys, "nan1")
         time.sleep(0.5)
-        bad = {"v": 1, "origin": "hostile", "request_id": "nan1",
-               "fault": {"kind": "delay", "links": ["auv1->auv2"], "delay": math.nan}}
+        bad = {
+            "v": 1,
+            "origin": "hostile",
+            "request_id": "nan1",
+            "fault": {"kind": "delay", "links": ["auv1->auv2"], "delay": math.nan},
+        }
         node.session.put(keys.chaos, msgspec.msgpack.encode(bad))
         reply = replies.wait(10.0)
         assert reply is not None, "".join(lines)[-2000:]
         assert not reply.accepted and reply.problem.startswith("fault.delay"), reply
         assert "nan" in reply.problem, reply
         # the CLI: a NaN delay and a 1e308 s freeze are refused on one line, exit 2
-        for args, says in ((["delay", "auv1->auv2", "--delay", "nan"], "nan"),
-                           (["freeze", "auv3", "--for", "1e308"], "1e+308")):
-            r = subprocess.run([*ZFLEET, "chaos", *args, "--connect", ep],
-                               capture_output=True, text=True, timeout=60)
+        for args, says in (
+            (["delay", "auv1->auv2", "--delay", "nan"], "nan"),
+            (["freeze", "auv3", "--for", "1e308"], "1e+308"),
+        ):
+            r = subprocess.run(
+                [*ZFLEET, "chaos", *args, "--connect", ep],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
             assert r.returncode == 2, r.stdout + r.stderr
             line = _one_line(r.stderr)
             assert says in line and ("delay" in line or "duration" in line), line
         # a good one is accepted by the same world, which is still running
-        r = subprocess.run([*ZFLEET, "chaos", "drop", "auv1->auv2", "--rate", "0.5", "--for",
-                            "2", "--connect", ep], capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [
+                *ZFLEET,
+                "chaos",
+                "drop",
+                "auv1->auv2",
+                "--rate",
+                "0.5",
+                "--for",
+                "2",
+                "--connect",
+                ep,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert r.returncode == 0 and "accepted by the world" in r.stdout, r.stdout + r.stderr
         code = p.wait(timeout=120)
     finally:

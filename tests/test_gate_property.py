@@ -57,10 +57,38 @@ def _deep(n: int) -> list[Any]:
 
 
 HOSTILE = st.one_of(
-    st.sampled_from([math.nan, math.inf, -math.inf, 1e308, -1e308, 1e-300, -1e-300, 0.0, -1.0,
-                     -5, 0, 2**63 - 1, -(2**63), True, "", "../../x", "/abs/x", "a/b", "x\n",
-                     "a" * 10_000, "point", "l1", [], {}, [math.nan] * 3, {"x": math.nan},
-                     {"a\nb": 0.5}, {"k" * 100: 1}]),
+    st.sampled_from(
+        [
+            math.nan,
+            math.inf,
+            -math.inf,
+            1e308,
+            -1e308,
+            1e-300,
+            -1e-300,
+            0.0,
+            -1.0,
+            -5,
+            0,
+            2**63 - 1,
+            -(2**63),
+            True,
+            "",
+            "../../x",
+            "/abs/x",
+            "a/b",
+            "x\n",
+            "a" * 10_000,
+            "point",
+            "l1",
+            [],
+            {},
+            [math.nan] * 3,
+            {"x": math.nan},
+            {"a\nb": 0.5},
+            {"k" * 100: 1},
+        ]
+    ),
     st.integers(9, 60).map(_deep),
     st.floats(allow_nan=True, allow_infinity=True),
     st.integers(-(2**63), 2**63 - 1),
@@ -133,8 +161,12 @@ def check_refusal(f: Path, lines: list[str]) -> None:
     assert m and m["src"] == str(f), lines[0]
     problem = m["problem"]
     # names the value: msgspec's "got ...", ours "got ...", or the offending value quoted
-    assert ("got " in problem or "unknown field" in problem or re.search(r"'[^']*'", problem)
-            or re.search(r"\d", problem)), lines[0]
+    assert (
+        "got " in problem
+        or "unknown field" in problem
+        or re.search(r"'[^']*'", problem)
+        or re.search(r"\d", problem)
+    ), lines[0]
 
 
 @pytest.mark.unit
@@ -147,8 +179,7 @@ def test_validate_accepts_runnable_or_refuses_on_one_line(tmp_path_factory, data
     for _ in range(n):
         path = data.draw(st.sampled_from(PATHS[name]))
         edges = _bounds(path)
-        value = data.draw(st.sampled_from(edges) if edges and data.draw(st.booleans())
-                          else HOSTILE)
+        value = data.draw(st.sampled_from(edges) if edges and data.draw(st.booleans()) else HOSTILE)
         try:
             _mutate(raw, path, value)
         except (KeyError, IndexError, TypeError):
@@ -168,16 +199,18 @@ def test_validate_accepts_runnable_or_refuses_on_one_line(tmp_path_factory, data
 
 
 # link faults at the edges of their bounds (process faults need the launcher's timing)
-FAULTS = st.fixed_dictionaries({
-    "kind": st.sampled_from(["drop", "delay", "partition"]),
-    "links": st.sampled_from([["*->*"], ["uav1->auv*"], ["world->auv1"], ["auv*->world"]]),
-    "agents": st.sampled_from([["auv1"], ["uav1", "auv2"]]),
-    "rate": st.sampled_from([0.0, 0.5, 1.0]),
-    "delay": st.sampled_from([0.0, 0.03, 60.0]),
-    "jitter": st.sampled_from([0.0, 60.0]),
-    "start": st.sampled_from([0.0, 0.1, 86_400.0]),
-    "duration": st.sampled_from([1e-9, 0.2, 86_400.0, math.inf]),
-})
+FAULTS = st.fixed_dictionaries(
+    {
+        "kind": st.sampled_from(["drop", "delay", "partition"]),
+        "links": st.sampled_from([["*->*"], ["uav1->auv*"], ["world->auv1"], ["auv*->world"]]),
+        "agents": st.sampled_from([["auv1"], ["uav1", "auv2"]]),
+        "rate": st.sampled_from([0.0, 0.5, 1.0]),
+        "delay": st.sampled_from([0.0, 0.03, 60.0]),
+        "jitter": st.sampled_from([0.0, 60.0]),
+        "start": st.sampled_from([0.0, 0.1, 86_400.0]),
+        "duration": st.sampled_from([1e-9, 0.2, 86_400.0, math.inf]),
+    }
+)
 
 
 # Fields whose extreme values are about the machine, not the fleet: a 1 s start-up budget is
@@ -187,8 +220,13 @@ TIMING = {("clock", "start_timeout")}
 
 # no shrinking: each example is a real run of several processes (a failure prints its file)
 @pytest.mark.system
-@settings(max_examples=2, deadline=None, derandomize=True, phases=[Phase.generate],
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+@settings(
+    max_examples=2,
+    deadline=None,
+    derandomize=True,
+    phases=[Phase.generate],
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 @given(data=st.data())
 def test_accepted_extremes_run_50_lockstep_ticks(tmp_path_factory, data) -> None:
     name = data.draw(st.sampled_from([n for n in NAMES if n != "swarm"]))
@@ -213,9 +251,12 @@ def test_accepted_extremes_run_50_lockstep_ticks(tmp_path_factory, data) -> None
     print(f"generated scenario: {f}")
     out = tmp / "out"
     n = len(raw["vehicles"])
-    r = subprocess.run([*ZFLEET, "run", str(f), "--out", str(out), "--no-report",
-                        "--agents-per-process", str(n)],
-                       capture_output=True, text=True, timeout=240)
+    r = subprocess.run(
+        [*ZFLEET, "run", str(f), "--out", str(out), "--no-report", "--agents-per-process", str(n)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     tail = (r.stdout + r.stderr)[-3000:]
     assert r.returncode == 0 and "Traceback" not in r.stderr, tail
     m = json.loads((out / "metrics.json").read_text())

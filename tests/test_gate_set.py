@@ -30,8 +30,12 @@ def _unwrap(t: mi.Type) -> mi.Type:
 
 
 def _within(t: mi.FloatType | mi.IntType, x: float) -> bool:
-    return ((t.ge is None or x >= t.ge) and (t.gt is None or x > t.gt)
-            and (t.le is None or x <= t.le) and (t.lt is None or x < t.lt))
+    return (
+        (t.ge is None or x >= t.ge)
+        and (t.gt is None or x > t.gt)
+        and (t.le is None or x <= t.le)
+        and (t.lt is None or x < t.lt)
+    )
 
 
 def other_value(t: mi.Type, current: Any, where: tuple[str, ...]) -> Any:
@@ -47,14 +51,16 @@ def other_value(t: mi.Type, current: Any, where: tuple[str, ...]) -> Any:
             if _within(t, x):
                 return x
     if isinstance(t, mi.FloatType):
-        for x in ((current * 0.5, current * 0.75, current + 0.5) if current else (0.5, 0.25)):
+        for x in (current * 0.5, current * 0.75, current + 0.5) if current else (0.5, 0.25):
             if _within(t, x) and x != current:
                 return x
     if isinstance(t, mi.TupleType):
         return [other_value(it, c, where) for it, c in zip(t.item_types, current, strict=True)]
     if isinstance(t, mi.VarTupleType) and current:
-        return [other_value(t.item_type, current[0], where), *[list(c) if isinstance(
-            c, tuple) else c for c in current[1:]]]
+        return [
+            other_value(t.item_type, current[0], where),
+            *[list(c) if isinstance(c, tuple) else c for c in current[1:]],
+        ]
     if isinstance(t, mi.StrType) and where in VALID_TEXT:
         return VALID_TEXT[where]
     raise AssertionError(f"no generated value for {where} of type {t!r}: extend other_value")
@@ -73,15 +79,19 @@ def table_cases() -> list[tuple[str, str, Any]]:
         current = getattr(sc, f.name)
         if isinstance(t, mi.StructType):
             for g in t.fields:
-                cases.append((f.name, g.name,
-                              other_value(g.type, getattr(current, g.name), (f.name, g.name))))
+                cases.append(
+                    (
+                        f.name,
+                        g.name,
+                        other_value(g.type, getattr(current, g.name), (f.name, g.name)),
+                    )
+                )
         elif isinstance(t, mi.DictType):
             if isinstance(t.key_type, mi.LiteralType):
                 key = t.key_type.values[-1]
             else:
                 key = DICT_KEYS[(f.name,)]
-            cases.append((f.name, key, other_value(t.value_type, current.get(key, 0.0),
-                                                   (f.name,))))
+            cases.append((f.name, key, other_value(t.value_type, current.get(key, 0.0), (f.name,))))
     sw = S.Swarm()
     for g in mi.type_info(S.Swarm).fields:
         cases.append(("swarm", g.name, other_value(g.type, getattr(sw, g.name), ("swarm",))))
@@ -97,8 +107,9 @@ def vehicle_table_cases() -> list[tuple[str, str, Any]]:
         if isinstance(t, mi.StructType):
             base = getattr(sc, f.name)  # the scenario-wide table it overrides
             for g in t.fields:
-                cases.append((f.name, g.name, other_value(g.type, getattr(base, g.name),
-                                                          (f.name, g.name))))
+                cases.append(
+                    (f.name, g.name, other_value(g.type, getattr(base, g.name), (f.name, g.name)))
+                )
     return cases
 
 
@@ -107,8 +118,9 @@ def _as_builtins(x: Any) -> Any:
     return msgspec.json.decode(msgspec.json.encode(x))
 
 
-@pytest.mark.parametrize("table,field,value", table_cases(),
-                         ids=lambda x: str(x) if isinstance(x, str) else "")
+@pytest.mark.parametrize(
+    "table,field,value", table_cases(), ids=lambda x: str(x) if isinstance(x, str) else ""
+)
 def test_set_changes_only_the_field(table: str, field: str, value: Any) -> None:
     source = "swarm" if table == "swarm" else BASE
     before = _as_builtins(S.load(source))
@@ -122,17 +134,21 @@ def test_set_changes_only_the_field(table: str, field: str, value: Any) -> None:
     expected = dict(before[table])
     expected[field] = _as_builtins(value)
     assert after[table] == expected  # the other fields of the table kept their values
-    assert {k: v for k, v in after.items() if k != table} == \
-        {k: v for k, v in before.items() if k != table}
+    assert {k: v for k, v in after.items() if k != table} == {
+        k: v for k, v in before.items() if k != table
+    }
 
 
-@pytest.mark.parametrize("table,field,value", vehicle_table_cases(),
-                         ids=lambda x: str(x) if isinstance(x, str) else "")
+@pytest.mark.parametrize(
+    "table,field,value", vehicle_table_cases(), ids=lambda x: str(x) if isinstance(x, str) else ""
+)
 def test_set_in_a_vehicle_table_merges_over_the_scenario_table(table, field, value) -> None:
     sc = S.load(BASE, [f"vehicles.auv2.{table}.{field}={_toml(value)}"])
     v = next(x for x in sc.vehicles if x.id == "auv2")
-    expected = msgspec.structs.replace(getattr(sc, table), **{field: msgspec.convert(
-        value, type(getattr(getattr(sc, table), field)), strict=False)})
+    expected = msgspec.structs.replace(
+        getattr(sc, table),
+        **{field: msgspec.convert(value, type(getattr(getattr(sc, table), field)), strict=False)},
+    )
     assert getattr(v, table) == expected
     assert all(getattr(x, table) is None for x in sc.vehicles if x.id != "auv2")
 
@@ -148,8 +164,7 @@ def test_models_auv_point_keeps_the_quadrotor() -> None:
     """The issue's case: --set models.auv=point changed the UAV into a point mass."""
     sc = S.load("formation", ["models.auv=point"])
     assert sc.models == {"uav": "quadrotor", "auv": "point"}
-    assert {v.kind: S.model_of(sc, v) for v in sc.vehicles} == {"uav": "quadrotor",
-                                                               "auv": "point"}
+    assert {v.kind: S.model_of(sc, v) for v in sc.vehicles} == {"uav": "quadrotor", "auv": "point"}
 
 
 def test_a_file_table_merges_over_the_schema_defaults(tmp_path) -> None:
@@ -165,9 +180,11 @@ def test_a_file_table_merges_over_the_schema_defaults(tmp_path) -> None:
 
 def test_a_list_in_an_extends_file_replaces_the_parents(tmp_path) -> None:
     f = tmp_path / "s.toml"
-    f.write_text('extends = "containment-obstacles"\nname = "one-rock"\n'
-                 '[path]\nwaypoints = [[0.0, 0.0], [5.0, 5.0], [9.0, 0.0]]\n'
-                 '[[obstacles]]\ncenter = [3.0, 3.0, 0.0]\nradius = 0.5\n')
+    f.write_text(
+        'extends = "containment-obstacles"\nname = "one-rock"\n'
+        "[path]\nwaypoints = [[0.0, 0.0], [5.0, 5.0], [9.0, 0.0]]\n"
+        "[[obstacles]]\ncenter = [3.0, 3.0, 0.0]\nradius = 0.5\n"
+    )
     parent, sc = S.load("containment-obstacles"), S.load(str(f))
     assert len(parent.obstacles) == 2 and len(sc.obstacles) == 1
     assert sc.obstacles[0].center == (3.0, 3.0, 0.0)
@@ -176,14 +193,17 @@ def test_a_list_in_an_extends_file_replaces_the_parents(tmp_path) -> None:
     assert sc.vehicles == parent.vehicles
 
 
-@pytest.mark.parametrize("assignment,field,says", [
-    ("models.auv=bogus", "models.auv", "'bogus'"),
-    ("vehicles.auv1.tau=nan", "vehicles[4] (auv1).tau", "nan"),
-    ("clock.dt=1e-300", "clock.dt", "1e-300"),
-    ("environment.density_scale=-1", "environment.density_scale", "-1"),
-    ("supervision.max_restarts=-5", "supervision.max_restarts", "-5"),
-    ("flocking.k=inf", "flocking.k", "inf"),
-])
+@pytest.mark.parametrize(
+    "assignment,field,says",
+    [
+        ("models.auv=bogus", "models.auv", "'bogus'"),
+        ("vehicles.auv1.tau=nan", "vehicles[4] (auv1).tau", "nan"),
+        ("clock.dt=1e-300", "clock.dt", "1e-300"),
+        ("environment.density_scale=-1", "environment.density_scale", "-1"),
+        ("supervision.max_restarts=-5", "supervision.max_restarts", "-5"),
+        ("flocking.k=inf", "flocking.k", "inf"),
+    ],
+)
 def test_an_error_from_set_names_the_override(tmp_path, assignment, field, says) -> None:
     f = tmp_path / "mine.toml"
     f.write_text('extends = "containment"\nname = "mine"\n')
@@ -205,11 +225,25 @@ def test_a_file_error_still_names_the_file(tmp_path) -> None:
 def test_every_table_is_covered() -> None:
     """The generated cases reach every table of the schema (guards the generator itself)."""
     tables = {t for t, _, _ in table_cases()}
-    schema = {f.name for f in mi.type_info(S.Scenario).fields
-              if isinstance(_unwrap(f.type), mi.StructType | mi.DictType)}
+    schema = {
+        f.name
+        for f in mi.type_info(S.Scenario).fields
+        if isinstance(_unwrap(f.type), mi.StructType | mi.DictType)
+    }
     assert tables == schema | {"swarm"}
-    assert {"clock", "controller", "environment", "max_accel", "models", "flocking",
-            "supervision", "graph", "metrics", "path", "qos"} <= tables
+    assert {
+        "clock",
+        "controller",
+        "environment",
+        "max_accel",
+        "models",
+        "flocking",
+        "supervision",
+        "graph",
+        "metrics",
+        "path",
+        "qos",
+    } <= tables
     assert math.isfinite(len(vehicle_table_cases())) and vehicle_table_cases()
 
 
@@ -218,9 +252,11 @@ def test_an_error_from_a_flag_names_the_flag() -> None:
 
     from zfleet.launch.cli import _scenario_sets
 
-    args = argparse.Namespace(set=["seed=2"], duration=1e308, seed=None, mode=None, fleet=None,
-                              controller="l1")
+    args = argparse.Namespace(
+        set=["seed=2"], duration=1e308, seed=None, mode=None, fleet=None, controller="l1"
+    )
     with pytest.raises(S.ScenarioError) as e:
         S.load("formation", _scenario_sets(args))
-    assert str(e.value).startswith("--duration 1e+308: field 'duration': ") and \
-        "1e+308" in str(e.value)
+    assert str(e.value).startswith("--duration 1e+308: field 'duration': ") and "1e+308" in str(
+        e.value
+    )

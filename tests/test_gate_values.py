@@ -33,8 +33,13 @@ CASES: list[tuple[str, tuple[Any, ...], Any, str, str]] = [
     ("fault delay inf", ("faults",), _fault(delay=INF), "faults[0].delay", "inf"),
     ("fault jitter NaN", ("faults",), _fault(delay=0.1, jitter=NAN), "faults[0].jitter", "nan"),
     ("fault start NaN", ("faults",), _fault(start=NAN), "faults[0].start", "nan"),
-    ("freeze 1e308 s", ("faults",), [{"kind": "freeze", "agents": ["auv1"],
-                                      "duration": 1e308}], "faults[0].duration", "1e+308"),
+    (
+        "freeze 1e308 s",
+        ("faults",),
+        [{"kind": "freeze", "agents": ["auv1"], "duration": 1e308}],
+        "faults[0].duration",
+        "1e+308",
+    ),
     ("start_timeout inf", ("clock", "start_timeout"), INF, "clock.start_timeout", "inf"),
     ("duration 1e308", ("duration",), 1e308, "duration", "1e+308"),
     ("dt 1e-300", ("clock", "dt"), 1e-300, "clock.dt", "1e-300"),
@@ -43,12 +48,27 @@ CASES: list[tuple[str, tuple[Any, ...], Any, str, str]] = [
     ("backoff 1e308", ("supervision", "backoff"), 1e308, "supervision.backoff", "1e+308"),
     ("10k-char vehicle id", ("vehicles", 0, "id"), LONG, "vehicles[0].id", "10000 characters"),
     ("10k-char fleet", ("fleet",), LONG, "fleet", "10000 characters"),
-    ("10k-char leader", ("vehicles", 4, "weights"), {LONG: 1.0}, "vehicles[4] (auv1).weights",
-     "10000 characters"),
-    ("1,025 obstacles", ("obstacles",), [{"center": [50.0, 50.0, 0.0], "radius": 1.0}] * 1025,
-     "obstacles", "1025 items"),
-    ("NaN weight", ("vehicles", 4, "weights", "uav1"), NAN, "vehicles[4] (auv1).weights.uav1",
-     "nan"),
+    (
+        "10k-char leader",
+        ("vehicles", 4, "weights"),
+        {LONG: 1.0},
+        "vehicles[4] (auv1).weights",
+        "10000 characters",
+    ),
+    (
+        "1,025 obstacles",
+        ("obstacles",),
+        [{"center": [50.0, 50.0, 0.0], "radius": 1.0}] * 1025,
+        "obstacles",
+        "1025 items",
+    ),
+    (
+        "NaN weight",
+        ("vehicles", 4, "weights", "uav1"),
+        NAN,
+        "vehicles[4] (auv1).weights.uav1",
+        "nan",
+    ),
     ("NaN flocking gain", ("flocking", "k"), NAN, "flocking.k", "nan"),
     ("NaN controller gain", ("controller", "kp"), NAN, "controller.kp", "nan"),
     ("NaN altitude", ("uav_altitude",), NAN, "uav_altitude", "nan"),
@@ -57,20 +77,39 @@ CASES: list[tuple[str, tuple[Any, ...], Any, str, str]] = [
     ("NaN start", ("vehicles", 0, "start", 2), NAN, "vehicles[0] (uav1).start[2]", "nan"),
     ("inf speed", ("path", "speed"), INF, "path.speed", "inf"),
     ("negative neighbour_timeout", ("neighbour_timeout",), -1.0, "neighbour_timeout", "-1.0"),
-    ("density_scale -1", ("environment", "density_scale"), -1.0, "environment.density_scale",
-     "-1.0"),
+    (
+        "density_scale -1",
+        ("environment", "density_scale"),
+        -1.0,
+        "environment.density_scale",
+        "-1.0",
+    ),
     ("max_restarts -5", ("supervision", "max_restarts"), -5, "supervision.max_restarts", "-5"),
     ("NaN tau", ("vehicles", 1, "tau"), NAN, "vehicles[1] (uav2).tau", "nan"),
-    ("inf current", ("environment", "current"), [INF, 0.0, 0.0], "environment.current[0]",
-     "inf"),
+    ("inf current", ("environment", "current"), [INF, 0.0, 0.0], "environment.current[0]", "inf"),
     ("huge wind", ("environment", "wind"), [0.0, 1e300, 0.0], "environment.wind[1]", "1e+300"),
-    ("NaN obstacle radius", ("obstacles",), [{"center": [1.0, 1.0, 0.0], "radius": NAN}],
-     "obstacles[0].radius", "nan"),
+    (
+        "NaN obstacle radius",
+        ("obstacles",),
+        [{"center": [1.0, 1.0, 0.0], "radius": NAN}],
+        "obstacles[0].radius",
+        "nan",
+    ),
     ("seed -1", ("seed",), -1, "seed", "-1"),
-    ("a weight keyed by a newline", ("vehicles", 4, "weights"), {"a\nb": 1.0},
-     "vehicles[4] (auv1).weights", "'a\\nb'"),
-    ("a NaN weight keyed by a newline", ("vehicles", 4, "weights"), {"uav1": 0.5, "x\ny": NAN},
-     "vehicles[4] (auv1).weights['x\\ny']", "nan"),
+    (
+        "a weight keyed by a newline",
+        ("vehicles", 4, "weights"),
+        {"a\nb": 1.0},
+        "vehicles[4] (auv1).weights",
+        "'a\\nb'",
+    ),
+    (
+        "a NaN weight keyed by a newline",
+        ("vehicles", 4, "weights"),
+        {"uav1": 0.5, "x\ny": NAN},
+        "vehicles[4] (auv1).weights['x\\ny']",
+        "nan",
+    ),
     ("graph.k 0", ("graph", "k"), 0, "graph.k", "0"),
     ("metrics axis 7", ("metrics", "axes"), [0, 7], "metrics.axes[1]", "7"),
     ("absolute name", ("name",), "/tmp/escape", "name", "'/tmp/escape'"),
@@ -78,10 +117,14 @@ CASES: list[tuple[str, tuple[Any, ...], Any, str, str]] = [
     ("name with /", ("name",), "a/b", "name", "'a/b'"),
     ("name ..", ("name",), "a..b", "name", "'a..b'"),
     ("name with a newline", ("name",), "run\n", "name", "'run\\n'"),
-    ("deep value", ("path", "waypoints"), "DEEP", "path.waypoints[0][0][0][0][0][0]",
-     "a list of 1 items"),
-    ("a day of ticks at 10 kHz", ("clock",), {"dt": 1e-4, "physics_dt": 1e-4},
-     "duration", "ticks"),
+    (
+        "deep value",
+        ("path", "waypoints"),
+        "DEEP",
+        "path.waypoints[0][0][0][0][0][0]",
+        "a list of 1 items",
+    ),
+    ("a day of ticks at 10 kHz", ("clock",), {"dt": 1e-4, "physics_dt": 1e-4}, "duration", "ticks"),
 ]
 
 
@@ -107,8 +150,9 @@ def validate(f: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, list[str
 
 
 @pytest.mark.parametrize("what,path,value,field,shown", CASES, ids=[c[0] for c in CASES])
-def test_hostile_value_is_refused_on_one_line(tmp_path, capsys, what, path, value, field,
-                                              shown) -> None:
+def test_hostile_value_is_refused_on_one_line(
+    tmp_path, capsys, what, path, value, field, shown
+) -> None:
     raw = copy.deepcopy(BASE)
     if what == "a day of ticks at 10 kHz":
         raw["duration"] = 86_400.0
@@ -138,8 +182,9 @@ def test_nested_toml_5000_deep_is_one_line(tmp_path, capsys) -> None:
 def test_what_validates_fits_the_wire() -> None:
     """The scenario's obstacle cap is the Obstacles message's: 1,024 validate and decode."""
     raw = copy.deepcopy(BASE)
-    raw["obstacles"] = [{"center": [50.0 + i, 50.0, 0.0], "radius": 0.5}
-                        for i in range(MAX_OBSTACLES)]
+    raw["obstacles"] = [
+        {"center": [50.0 + i, 50.0, 0.0], "radius": 0.5} for i in range(MAX_OBSTACLES)
+    ]
     sc = S.decode(raw, "x.toml")
     wire = msgspec.msgpack.encode(Obstacles(obstacles=S.world_spec(sc).obstacles))
     assert len(msgspec.msgpack.decode(wire, type=Obstacles).obstacles) == MAX_OBSTACLES

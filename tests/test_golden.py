@@ -24,8 +24,14 @@ pytestmark = pytest.mark.system
 
 GOLDEN = Path(__file__).parent / "golden"
 UPDATE = os.environ.get("ZFLEET_UPDATE_GOLDEN") == "1"
-PAPER_SCENARIOS = ["formation", "formation-disturbed", "formation-obstacles",
-                   "containment", "containment-disturbed", "containment-obstacles"]
+PAPER_SCENARIOS = [
+    "formation",
+    "formation-disturbed",
+    "formation-obstacles",
+    "containment",
+    "containment-disturbed",
+    "containment-obstacles",
+]
 DURATION_S = 8.0  # the containment leaders start moving at 5 s
 SEED = 1
 # what the wall clock or the network's timing decides, not the simulation
@@ -56,14 +62,19 @@ def _digest(path: Path) -> dict[str, str]:
 def record(run_dir: Path) -> dict[str, Any]:
     """The golden record of one run folder."""
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    return {"metrics": _strip(metrics),
-            "arrays": {f: _digest(run_dir / f) for f in ("trajectories.npz", "diagnostics.npz")}}
+    return {
+        "metrics": _strip(metrics),
+        "arrays": {f: _digest(run_dir / f) for f in ("trajectories.npz", "diagnostics.npz")},
+    }
 
 
 def _diff(want: Any, got: Any, path: str = "") -> list[str]:
     if isinstance(want, dict) and isinstance(got, dict):
-        return [d for k in sorted(set(want) | set(got))
-                for d in _diff(want.get(k, "<absent>"), got.get(k, "<absent>"), f"{path}.{k}")]
+        return [
+            d
+            for k in sorted(set(want) | set(got))
+            for d in _diff(want.get(k, "<absent>"), got.get(k, "<absent>"), f"{path}.{k}")
+        ]
     same = json.dumps(want) == json.dumps(got)  # (NaN equals itself here; 0.1 is its repr)
     return [] if same else [f"{path.lstrip('.')}: golden {want!r}, now {got!r}"]
 
@@ -71,8 +82,22 @@ def _diff(want: Any, got: Any, path: str = "") -> list[str]:
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
 def test_paper_scenario_matches_golden(name: str, tmp_path: Path) -> None:
     out = tmp_path / "run"
-    r = run_zfleet(["run", name, "--duration", str(DURATION_S), "--seed", str(SEED),
-                    "--mode", "lockstep", "--out", str(out), "--no-report"], timeout=240)
+    r = run_zfleet(
+        [
+            "run",
+            name,
+            "--duration",
+            str(DURATION_S),
+            "--seed",
+            str(SEED),
+            "--mode",
+            "lockstep",
+            "--out",
+            str(out),
+            "--no-report",
+        ],
+        timeout=240,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert_no_orphans(out)
     got = record(out)

@@ -79,8 +79,7 @@ def test_degenerate_hulls():
     np.testing.assert_allclose(project_into_hull(np.array([2.0, 3.0]), seg), [2.0, 0.0])
     np.testing.assert_allclose(project_into_hull(np.array([9.0, 0.0]), seg), [4.0, 0.0])
     one = np.array([[1.0, 2.0], [1.0, 2.0], [1.0, 2.0]])
-    np.testing.assert_allclose(project_into_hull(np.array([5.0, 5.0]), one, margin=1.0),
-                               [1.0, 2.0])
+    np.testing.assert_allclose(project_into_hull(np.array([5.0, 5.0]), one, margin=1.0), [1.0, 2.0])
     two = np.array([[0.0, 0.0], [0.0, 2.0]])
     np.testing.assert_allclose(project_into_hull(np.array([3.0, 1.0]), two), [0.0, 1.0])
 
@@ -89,12 +88,15 @@ def test_degenerate_hulls():
 def test_projection_imports_no_scipy():
     """A follower re-targets on its first realtime tick when leaders are not heard yet: a
     scipy.spatial import there stalled it ~0.5 s (37 overrun ticks at N = 10)."""
-    code = ("import sys, numpy as np\n"
-            "from zfleet.agents.guidance import project_into_hull\n"
-            "project_into_hull(np.zeros(2), np.array([[1.0, 1], [2, 3], [4, 1]]))\n"
-            "print('scipy.spatial' in sys.modules)\n")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, check=True).stdout.strip()
+    code = (
+        "import sys, numpy as np\n"
+        "from zfleet.agents.guidance import project_into_hull\n"
+        "project_into_hull(np.zeros(2), np.array([[1.0, 1], [2, 3], [4, 1]]))\n"
+        "print('scipy.spatial' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, check=True
+    ).stdout.strip()
     assert out == "False"
 
 
@@ -113,17 +115,25 @@ def test_a_leader_never_heard_is_not_reported_lost(caplog):
 
     spec = agent_spec(load("containment"), "auv1")
     agent = Agent(FakeNode(), spec, build_controller(spec))
-    msg = {lid: SharedState(k=0, t=0.0, id=lid, position=(float(i), 2.0 * i, -10.0),
-                            velocity=(0.0, 0.0, 0.0)) for i, lid in enumerate(spec.leaders)}
+    msg = {
+        lid: SharedState(
+            k=0, t=0.0, id=lid, position=(float(i), 2.0 * i, -10.0), velocity=(0.0, 0.0, 0.0)
+        )
+        for i, lid in enumerate(spec.leaders)
+    }
     first, *rest = spec.leaders
     with caplog.at_level(logging.INFO, logger="zfleet.agent"):
         agent._desired(0.0, {first: msg[first]})
         agent._desired(0.01, msg)
         agent._desired(0.02, {lid: msg[lid] for lid in rest})
     got = [(r.levelno, r.getMessage()) for r in caplog.records]
-    assert got == [*((logging.INFO, f"auv1: leader {lid} not heard from yet: re-targeting")
-                     for lid in sorted(rest)),
-                   (logging.WARNING, f"auv1: leader {first} unavailable: re-targeting")]
+    assert got == [
+        *(
+            (logging.INFO, f"auv1: leader {lid} not heard from yet: re-targeting")
+            for lid in sorted(rest)
+        ),
+        (logging.WARNING, f"auv1: leader {first} unavailable: re-targeting"),
+    ]
 
 
 def _qhull_distance(p: np.ndarray, v: np.ndarray) -> float:

@@ -59,12 +59,20 @@ def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     world.declare_token(keys.alive("world", "world"))
     neighbour = client("auv9")
     token = neighbour.declare_token(keys.alive("agent", "auv9"))
-    two = Obstacles(obstacles=(Obstacle(center=(1.0, 2.0, 0.0), radius=1.0),
-                               Obstacle(center=(5.0, 2.0, 0.0), radius=0.5)))
-    assert wait_until(lambda: (obstacles.put(two), status.put(WorldStatus(state="running")),
-                               bool(early.obstacles and early.status and early.world
-                                    and early.agents))[-1],
-                      timeout=10.0)
+    two = Obstacles(
+        obstacles=(
+            Obstacle(center=(1.0, 2.0, 0.0), radius=1.0),
+            Obstacle(center=(5.0, 2.0, 0.0), radius=0.5),
+        )
+    )
+    assert wait_until(
+        lambda: (
+            obstacles.put(two),
+            status.put(WorldStatus(state="running")),
+            bool(early.obstacles and early.status and early.world and early.agents),
+        )[-1],
+        timeout=10.0,
+    )
     assert early.obstacles[-1] == 2 and early.status[-1] == "running"
     assert early.world[-1] == (keys.alive("world", "world"), True)
     feeds.add(late)  # type: ignore[arg-type]
@@ -72,8 +80,11 @@ def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     assert late.world == [(keys.alive("world", "world"), True)]
     assert early.agents == late.agents == [(keys.alive("agent", "auv9"), True)]
     token.undeclare()  # a neighbour leaving reaches every agent of the host
-    assert wait_until(lambda: early.agents[-1] == late.agents[-1]
-                      == (keys.alive("agent", "auv9"), False), timeout=10.0)
+    assert wait_until(
+        lambda: early.agents[-1] == late.agents[-1] == (keys.alive("agent", "auv9"), False),
+        timeout=10.0,
+    )
     status.put(WorldStatus(state="done"))
-    assert wait_until(lambda: early.status[-1] == "done" and late.status[-1] == "done",
-                      timeout=10.0)
+    assert wait_until(
+        lambda: early.status[-1] == "done" and late.status[-1] == "done", timeout=10.0
+    )

@@ -40,14 +40,17 @@ def _matvec(r, v):
 
 def _rot_of_quat(q):
     x, y, z, w = q
-    return [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), angles),
-       st.tuples(coords, coords, coords))
+@given(
+    st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), angles), st.tuples(coords, coords, coords)
+)
 def test_a_body_vector_lands_where_ned_puts_it(euler, v_body_frd) -> None:
     """The ENU/FLU pose is the NED/FRD pose seen in other axes: a body vector rotated by the
     ROS quaternion is the NED-rotated vector re-expressed in ENU (REP 103)."""
@@ -61,8 +64,9 @@ def test_a_body_vector_lands_where_ned_puts_it(euler, v_body_frd) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), angles),
-       st.tuples(coords, coords, coords))
+@given(
+    st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), angles), st.tuples(coords, coords, coords)
+)
 def test_body_velocity_has_the_world_velocitys_length_and_maps_back(euler, v_ned) -> None:
     v_flu = rosframes.body_velocity_flu(euler, v_ned)
     back = rosframes.enu_to_ned(_matvec(rosframes.rotation_enu_flu(euler), v_flu))
@@ -100,10 +104,15 @@ def test_the_users_cyclone_config_comes_after_the_bridges_default() -> None:
 # ---- a real ROS 2 node reads a running fleet through the bridge ---------------------------------
 def _dds_env(tmp: Path) -> dict[str, str]:
     domain = 210 + os.getpid() % 20
-    return dict(os.environ, CYCLONEDDS_URI=CYCLONE_LOOPBACK, ROS_DOMAIN_ID=str(domain),
-                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
-                FASTDDS_DEFAULT_PROFILES_FILE=str(HERE / "fastdds_loopback.xml"),
-                ROS_LOG_DIR=str(tmp / "roslog"), ZFLEET_RUNTIME_DIR=str(tmp / "registry"))
+    return dict(
+        os.environ,
+        CYCLONEDDS_URI=CYCLONE_LOOPBACK,
+        ROS_DOMAIN_ID=str(domain),
+        ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+        FASTDDS_DEFAULT_PROFILES_FILE=str(HERE / "fastdds_loopback.xml"),
+        ROS_LOG_DIR=str(tmp / "roslog"),
+        ZFLEET_RUNTIME_DIR=str(tmp / "registry"),
+    )
 
 
 def wait_bridge_ready(proc: subprocess.Popen, timeout: float = 90.0) -> None:
@@ -134,8 +143,9 @@ def _stop(proc: subprocess.Popen, timeout: float = 15.0) -> None:
             proc.wait()
 
 
-def test_an_rclpy_node_gets_the_fleets_states_as_odometry(tmp_path: Path,
-                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_rclpy_node_gets_the_fleets_states_as_odometry(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     try:  # a failure, not a skip: `make test` installs the ros extra
         import rclpy  # noqa: F401
     except ImportError as exc:
@@ -144,25 +154,63 @@ def test_an_rclpy_node_gets_the_fleets_states_as_odometry(tmp_path: Path,
     for k in ("ZFLEET_RUNTIME_DIR",):
         monkeypatch.setenv(k, env[k])
     out = tmp_path / "probe.json"
-    probe = subprocess.Popen([sys.executable, str(HERE / "ros_probe.py"), "--topic",
-                              "/zfleet/default/uav1/odom", "--out", str(out), "--seconds", "90",
-                              "--strict-topic", "/zfleet/default/auv1/odom"],
-                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    probe = subprocess.Popen(
+        [
+            sys.executable,
+            str(HERE / "ros_probe.py"),
+            "--topic",
+            "/zfleet/default/uav1/odom",
+            "--out",
+            str(out),
+            "--seconds",
+            "90",
+            "--strict-topic",
+            "/zfleet/default/auv1/odom",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     bridge = None
     try:
-        with LiveRun(["formation-obstacles", "--duration", "6", "--mode", "realtime",
-                      "--set", "path.start_time=0.5"],
-                     tmp_path / "run") as run:
+        with LiveRun(
+            [
+                "formation-obstacles",
+                "--duration",
+                "6",
+                "--mode",
+                "realtime",
+                "--set",
+                "path.start_time=0.5",
+            ],
+            tmp_path / "run",
+        ) as run:
             ep = run.endpoint()
-            bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--connect", ep,
-                                       "--exit-on-done", "--linger", "15"], env=env,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            bridge = subprocess.Popen(
+                [*ZFLEET, "bridge", "dds", "--connect", ep, "--exit-on-done", "--linger", "15"],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert run.wait(timeout=120) == 0, run.text[-3000:]
             # a node that joins after the run ended (the bridge lingers) still gets the
             # obstacles the world published before tick 0: TRANSIENT_LOCAL end to end
-            late = subprocess.run([sys.executable, str(HERE / "ros_latched.py"), "--topic",
-                                   "/zfleet/default/obstacles", "--seconds", "12"], env=env,
-                                  capture_output=True, text=True, timeout=60)
+            late = subprocess.run(
+                [
+                    sys.executable,
+                    str(HERE / "ros_latched.py"),
+                    "--topic",
+                    "/zfleet/default/obstacles",
+                    "--seconds",
+                    "12",
+                ],
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
             b_out, b_err = bridge.communicate(timeout=60)
         assert bridge.returncode == 0, b_err[-3000:]
         stats = json.loads(b_out.strip().splitlines()[-1])
@@ -178,9 +226,12 @@ def test_an_rclpy_node_gets_the_fleets_states_as_odometry(tmp_path: Path,
     # router drops what it cannot take (DROP path, docs/adr/0001), and the bridge counts every
     # gap: what it did not bridge is in `dropped`, never missing silently. (It may join after
     # tick 0, so the sum is at most, not exactly, 3000.)
-    seen = (stats["bridged"]["odom"] + stats["bridged"]["clock"]
-            + stats["dropped"].get("zenoh_lost_odom", 0)
-            + stats["dropped"].get("zenoh_lost_clock", 0))
+    seen = (
+        stats["bridged"]["odom"]
+        + stats["bridged"]["clock"]
+        + stats["dropped"].get("zenoh_lost_odom", 0)
+        + stats["dropped"].get("zenoh_lost_clock", 0)
+    )
     assert 2000 <= seen <= 5 * 600, stats
     assert all(k.startswith("zenoh_lost_") for k in stats["dropped"]), stats
     # the shared states, metrics and status went to DDS too (docs/INTEROP.md's table)
@@ -250,21 +301,49 @@ def test_only_a_leader_can_be_external() -> None:
 
 
 def test_an_rclpy_twist_drives_an_external_leader_and_the_followers_keep_formation(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     env = _dds_env(tmp_path)
     monkeypatch.setenv("ZFLEET_RUNTIME_DIR", env["ZFLEET_RUNTIME_DIR"])
     # forward at 0.4 m/s: the quadrotor leader faces north (psi = 0), so it goes north
-    teleop = subprocess.Popen([sys.executable, str(HERE / "ros_teleop.py"), "--topic",
-                               "/zfleet/default/uav1/cmd_vel", "--vx", "0.4", "--seconds", "90"],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    teleop = subprocess.Popen(
+        [
+            sys.executable,
+            str(HERE / "ros_teleop.py"),
+            "--topic",
+            "/zfleet/default/uav1/cmd_vel",
+            "--vx",
+            "0.4",
+            "--seconds",
+            "90",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     bridge = None
     try:
-        with LiveRun(["formation", "--duration", "12", "--mode", "realtime",
-                      "--set", "vehicles.uav1.external=true"], tmp_path / "run") as run:
+        with LiveRun(
+            [
+                "formation",
+                "--duration",
+                "12",
+                "--mode",
+                "realtime",
+                "--set",
+                "vehicles.uav1.external=true",
+            ],
+            tmp_path / "run",
+        ) as run:
             ep = run.endpoint()
-            bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--connect", ep,
-                                       "--exit-on-done", "--linger", "0.5"], env=env,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            bridge = subprocess.Popen(
+                [*ZFLEET, "bridge", "dds", "--connect", ep, "--exit-on-done", "--linger", "0.5"],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert run.wait(timeout=120) == 0, run.text[-3000:]
             b_out, b_err = bridge.communicate(timeout=60)
         assert bridge.returncode == 0, b_err[-3000:]
@@ -302,8 +381,16 @@ def test_odometry_of_a_state_and_the_external_leaders_of_a_summary() -> None:
     from zfleet.launch.scenario import load, to_toml
     from zfleet.middleware.fleet.messages import ScenarioSummary, VehicleState
 
-    st = VehicleState(k=3, t=1.25, id="auv-2", kind="auv", position=(1.0, 2.0, 5.0),
-                      velocity=(0.5, 0.0, 0.0), euler=(0.0, 0.0, 0.0), omega=(0.1, 0.2, 0.3))
+    st = VehicleState(
+        k=3,
+        t=1.25,
+        id="auv-2",
+        kind="auv",
+        position=(1.0, 2.0, 5.0),
+        velocity=(0.5, 0.0, 0.0),
+        euler=(0.0, 0.0, 0.0),
+        omega=(0.1, 0.2, 0.3),
+    )
     o = odometry(st, ros_types)
     assert (o.header.stamp.sec, o.header.stamp.nanosec) == (1, 250_000_000)
     assert o.header.frame_id == "map" and o.child_frame_id == "auv_2/base_link"
@@ -316,18 +403,27 @@ def test_odometry_of_a_state_and_the_external_leaders_of_a_summary() -> None:
 
     sc = load("containment", ["vehicles.uav2.external=true"])
     toml = to_toml(sc)  # what the world publishes
-    summary = ScenarioSummary(name=sc.name, task=sc.task, vehicles=tuple(
-        (v.id, v.kind, v.role) for v in sc.vehicles), toml=toml)
+    summary = ScenarioSummary(
+        name=sc.name,
+        task=sc.task,
+        vehicles=tuple((v.id, v.kind, v.role) for v in sc.vehicles),
+        toml=toml,
+    )
     assert external_leaders(summary) == ["uav2"]
-    assert external_leaders(ScenarioSummary(name="x", task="formation", vehicles=(),
-                                            toml="not [toml")) == []
+    assert (
+        external_leaders(ScenarioSummary(name="x", task="formation", vehicles=(), toml="not [toml"))
+        == []
+    )
 
 
 # ---- the IDL structs against ROS 2's own serialisation (rclpy's typesupport) ---------------
 @settings(max_examples=50, deadline=None)
-@given(st.tuples(coords, coords, coords), st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5),
-                                                    angles),
-       st.floats(0.0, 1e6), st.from_regex(r"[a-z][a-z0-9_]{0,12}", fullmatch=True))
+@given(
+    st.tuples(coords, coords, coords),
+    st.tuples(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), angles),
+    st.floats(0.0, 1e6),
+    st.from_regex(r"[a-z][a-z0-9_]{0,12}", fullmatch=True),
+)
 def test_our_cdr_is_ros_2s_cdr(pos, euler, t, vid) -> None:
     """Bytes written from launch/ros_types.py decode in rclpy to the same values, and rclpy's
     bytes decode in CycloneDDS (padding bytes aside, which rclpy leaves uninitialised)."""
@@ -340,15 +436,24 @@ def test_our_cdr_is_ros_2s_cdr(pos, euler, t, vid) -> None:
     from zfleet.launch.bridge import markers, odometry
     from zfleet.middleware.fleet.messages import Obstacle, Obstacles, VehicleState
 
-    o = odometry(VehicleState(k=1, t=t, id=vid, kind="uav", position=pos, velocity=pos[::-1],
-                              euler=euler, omega=euler), ros_types)
+    o = odometry(
+        VehicleState(
+            k=1, t=t, id=vid, kind="uav", position=pos, velocity=pos[::-1], euler=euler, omega=euler
+        ),
+        ros_types,
+    )
     r = deserialize_message(o.serialize(), RosOdometry)
-    assert (r.header.stamp.sec, r.header.stamp.nanosec) == (o.header.stamp.sec,
-                                                            o.header.stamp.nanosec)
+    assert (r.header.stamp.sec, r.header.stamp.nanosec) == (
+        o.header.stamp.sec,
+        o.header.stamp.nanosec,
+    )
     assert (r.header.frame_id, r.child_frame_id) == ("map", f"{vid}/base_link")
     rp, op = r.pose.pose, o.pose.pose
-    assert (rp.position.x, rp.position.y, rp.position.z) == (op.position.x, op.position.y,
-                                                             op.position.z)
+    assert (rp.position.x, rp.position.y, rp.position.z) == (
+        op.position.x,
+        op.position.y,
+        op.position.z,
+    )
     assert (rp.orientation.x, rp.orientation.w) == (op.orientation.x, op.orientation.w)
     tw = r.twist.twist
     assert (tw.linear.z, tw.angular.y) == (o.twist.twist.linear.z, o.twist.twist.angular.y)
@@ -360,20 +465,30 @@ def test_our_cdr_is_ros_2s_cdr(pos, euler, t, vid) -> None:
     tw2 = ros_types.Twist.deserialize(serialize_message(ros_tw))
     assert (tw2.linear.x, tw2.angular.z) == (pos[0], pos[1])
 
-    m = markers(Obstacles(obstacles=(Obstacle(center=pos, radius=1.5),
-                                     Obstacle(shape="sphere", center=pos, radius=0.5))),
-                ros_types)
+    m = markers(
+        Obstacles(
+            obstacles=(
+                Obstacle(center=pos, radius=1.5),
+                Obstacle(shape="sphere", center=pos, radius=0.5),
+            )
+        ),
+        ros_types,
+    )
     rm = deserialize_message(m.serialize(), RosMarkerArray)
-    assert [(x.type, x.id, x.ns) for x in rm.markers] == [(3, 0, "zfleet/obstacles"),
-                                                          (2, 1, "zfleet/obstacles")]
+    assert [(x.type, x.id, x.ns) for x in rm.markers] == [
+        (3, 0, "zfleet/obstacles"),
+        (2, 1, "zfleet/obstacles"),
+    ]
     assert rm.markers[1].scale.x == 1.0 and rm.markers[0].scale.z == 100.0
     # (compared after one round trip of ours: the colours are float32 on the wire)
-    assert (ros_types.MarkerArray.deserialize(serialize_message(rm))
-            == ros_types.MarkerArray.deserialize(m.serialize()))
+    assert ros_types.MarkerArray.deserialize(
+        serialize_message(rm)
+    ) == ros_types.MarkerArray.deserialize(m.serialize())
 
 
 def test_a_plain_cyclonedds_participant_reads_the_clock_and_an_incompatible_one_gets_nothing(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """No ROS, no zfleet import on the DDS side (tests/interop/cyclone_plain.py declares
     rosgraph_msgs/Clock by hand): its RELIABLE + VOLATILE reader gets the fleet's sim clock in
     order (the positive control: the type matches); its TRANSIENT_LOCAL reader asks more than the
@@ -381,17 +496,34 @@ def test_a_plain_cyclonedds_participant_reads_the_clock_and_an_incompatible_one_
     sides (DDS status, the bridge's counter and log)."""
     env = _dds_env(tmp_path)
     monkeypatch.setenv("ZFLEET_RUNTIME_DIR", env["ZFLEET_RUNTIME_DIR"])
-    probe = subprocess.Popen([sys.executable, str(HERE / "cyclone_plain.py"), "--domain",
-                              env["ROS_DOMAIN_ID"], "--seconds", "30"], env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    probe = subprocess.Popen(
+        [
+            sys.executable,
+            str(HERE / "cyclone_plain.py"),
+            "--domain",
+            env["ROS_DOMAIN_ID"],
+            "--seconds",
+            "30",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     bridge = None
     try:
-        with LiveRun(["formation", "--duration", "5", "--mode", "realtime",
-                      "--controller", "baseline"], tmp_path / "run") as run:
+        with LiveRun(
+            ["formation", "--duration", "5", "--mode", "realtime", "--controller", "baseline"],
+            tmp_path / "run",
+        ) as run:
             ep = run.endpoint()
-            bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--connect", ep,
-                                       "--exit-on-done", "--linger", "2"], env=env,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            bridge = subprocess.Popen(
+                [*ZFLEET, "bridge", "dds", "--connect", ep, "--exit-on-done", "--linger", "2"],
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert run.wait(timeout=120) == 0, run.text[-3000:]
             b_out, b_err = bridge.communicate(timeout=60)
         p_out, p_err = probe.communicate(timeout=90)
@@ -412,9 +544,13 @@ def test_a_plain_cyclonedds_participant_reads_the_clock_and_an_incompatible_one_
 
 
 @settings(max_examples=50, deadline=None)
-@given(st.tuples(coords, coords, coords), st.tuples(coords, coords, coords), st.floats(0.0, 1e6),
-       st.sampled_from(["waiting", "running", "done", "failed"]),
-       st.floats(allow_nan=True, allow_infinity=True))
+@given(
+    st.tuples(coords, coords, coords),
+    st.tuples(coords, coords, coords),
+    st.floats(0.0, 1e6),
+    st.sampled_from(["waiting", "running", "done", "failed"]),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
 def test_shared_states_metrics_and_status_are_ros_2s_cdr(pos, vel, t, state, err) -> None:
     """The shared state (Odometry in map, no attitude) and the metrics / status
     (DiagnosticArray) from launch/bridge_msgs.py decode in rclpy's typesupport to the values
@@ -441,20 +577,35 @@ def test_shared_states_metrics_and_status_are_ros_2s_cdr(pos, vel, t, state, err
     assert [r.pose.covariance[i * 7] for i in range(6)] == [0.0] * 3 + [UNKNOWN_VARIANCE] * 3
     assert ros_types.Odometry.deserialize(serialize_message(r)) == o
 
-    m = metrics_diagnostics("f", MetricsSample(k=7, t=t, formation_error_m=err,
-                                               containment_error_m=1.5, min_separation_m=2.0,
-                                               min_clearance_m=float("inf")),
-                            ros_types_extra, ros_types)
+    m = metrics_diagnostics(
+        "f",
+        MetricsSample(
+            k=7,
+            t=t,
+            formation_error_m=err,
+            containment_error_m=1.5,
+            min_separation_m=2.0,
+            min_clearance_m=float("inf"),
+        ),
+        ros_types_extra,
+        ros_types,
+    )
     rm = deserialize_message(m.serialize(), RosDiagnosticArray)
     (status,) = rm.status
     kv = {x.key: x.value for x in status.values}
     assert status.name == "zfleet/f/metrics" and status.level == b"\x00"
     assert kv["k"] == "7" and kv["min_clearance_m"] == "inf"
     assert (math.isnan(err) and kv["formation_error_m"] == "nan") or float(
-        kv["formation_error_m"]) == err
-    s = status_diagnostics("f", WorldStatus(state=state, k=3, t=t, detail="x"), ros_types_extra,
-                           ros_types)
+        kv["formation_error_m"]
+    ) == err
+    s = status_diagnostics(
+        "f", WorldStatus(state=state, k=3, t=t, detail="x"), ros_types_extra, ros_types
+    )
     rs = deserialize_message(s.serialize(), RosDiagnosticArray).status[0]
     assert rs.message == state and rs.level == (b"\x02" if state == "failed" else b"\x00")
-    assert ros_types_extra.DiagnosticArray.deserialize(serialize_message(
-        deserialize_message(s.serialize(), RosDiagnosticArray))) == s
+    assert (
+        ros_types_extra.DiagnosticArray.deserialize(
+            serialize_message(deserialize_message(s.serialize(), RosDiagnosticArray))
+        )
+        == s
+    )

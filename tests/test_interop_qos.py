@@ -43,8 +43,13 @@ PHASE2_T = 100.0  # sim-time stamp offset of the samples after the strong writer
 def _profile(strength: int) -> QoSProfile:
     # deadline and lease with room for a starved test process (load 25 on 2 cores): a DDS
     # reader may rightly hand an instance over when its owner misses either
-    return LEADER.replace(ownership_strength=strength, lifespan=5.0, deadline=1.5,
-                          liveliness=Liveliness.MANUAL_BY_TOPIC, lease=2.0)
+    return LEADER.replace(
+        ownership_strength=strength,
+        lifespan=5.0,
+        deadline=1.5,
+        liveliness=Liveliness.MANUAL_BY_TOPIC,
+        lease=2.0,
+    )
 
 
 def _publish(pubs: list, seconds: float, t0: float, marks: list[float]) -> None:
@@ -54,14 +59,23 @@ def _publish(pubs: list, seconds: float, t0: float, marks: list[float]) -> None:
     for i in range(n):
         for pub, mark in zip(pubs, marks, strict=True):
             # ENU y of the odometry is NED x: which writer a DDS sample came from
-            pub.put(VehicleState(k=i, t=t0 + i * period, id="v1", kind="uav",
-                                 position=(mark, 0.0, -10.0), velocity=(0.0, 0.0, 0.0)))
+            pub.put(
+                VehicleState(
+                    k=i,
+                    t=t0 + i * period,
+                    id="v1",
+                    kind="uav",
+                    position=(mark, 0.0, -10.0),
+                    velocity=(0.0, 0.0, 0.0),
+                )
+            )
         nxt += period
         time.sleep(max(0.0, nxt - time.monotonic()))
 
 
 def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
-        tmp_path: Path) -> None:
+    tmp_path: Path,
+) -> None:
     env = _dds_env(tmp_path)
     router, eps = open_router()
     keys = FleetKeys(FLEET)
@@ -69,24 +83,54 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
     nodes = [Node(open_session("client", connect=eps), name) for name in ("lead-a", "lead-b")]
     probe = bridge = info = None
     try:
-        strong = nodes[0].publisher(keys.state("v1"), _profile(20),
-                                    on_event=events["strong"].append)
-        weak = nodes[1].publisher(keys.state("v1"), _profile(10),
-                                  on_event=events["weak"].append)
-        probe = subprocess.Popen([sys.executable, str(HERE / "cyclone_ownership.py"), "--domain",
-                                  env["ROS_DOMAIN_ID"], "--topic", f"rt/zfleet/{FLEET}/v1/odom",
-                                  "--seconds", "120"], env=env, stdout=subprocess.PIPE,
-                                 stderr=subprocess.PIPE, text=True)
-        bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--fleet", FLEET, "--connect",
-                                   eps[0]], env=env, stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True)
+        strong = nodes[0].publisher(
+            keys.state("v1"), _profile(20), on_event=events["strong"].append
+        )
+        weak = nodes[1].publisher(keys.state("v1"), _profile(10), on_event=events["weak"].append)
+        probe = subprocess.Popen(
+            [
+                sys.executable,
+                str(HERE / "cyclone_ownership.py"),
+                "--domain",
+                env["ROS_DOMAIN_ID"],
+                "--topic",
+                f"rt/zfleet/{FLEET}/v1/odom",
+                "--seconds",
+                "120",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        bridge = subprocess.Popen(
+            [*ZFLEET, "bridge", "dds", "--fleet", FLEET, "--connect", eps[0]],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         wait_bridge_ready(bridge)
         time.sleep(2.0)  # its DDS writers match the probe's readers
         # (asked while the writers publish: a pause would be a lost lease, and DDS readers
         # rightly hand the instance to whichever writer speaks first after it)
-        info = subprocess.Popen([*ZFLEET, "topic", "info", keys.state("v1"), "-v", "--connect",
-                                 eps[0], "--duration", "2"], env=env, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
+        info = subprocess.Popen(
+            [
+                *ZFLEET,
+                "topic",
+                "info",
+                keys.state("v1"),
+                "-v",
+                "--connect",
+                eps[0],
+                "--duration",
+                "2",
+            ],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         _publish([strong, weak], 8.0, 0.0, [2.0, 1.0])
         out, info_err = info.communicate(timeout=60)
         strong.undeclare()  # its DDS writer goes: DDS readers hand ownership to the weaker one
@@ -124,8 +168,11 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
     # ... and on the fleet side: the bridge announced those DDS readers, and each fleet writer
     # found them incompatible, naming the policy
     for side in ("strong", "weak"):
-        dds = {e.policy for e in events[side]
-               if getattr(e, "remote", "").split(".", 1)[-1].startswith("dds-")}
+        dds = {
+            e.policy
+            for e in events[side]
+            if getattr(e, "remote", "").split(".", 1)[-1].startswith("dds-")
+        }
         assert {"ownership", "liveliness"} <= dds, (side, events[side])
     # zfleet topic info -v lists the DDS readers with their QoS, as bridge-dds endpoints
     assert info.returncode == 0, info_err
@@ -135,8 +182,9 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
     assert all("SUBSCRIPTION" in b for b in dds), out
     assert any("Ownership: EXCLUSIVE" in b and "Deadline: 2 s" in b for b in dds), out
     assert any("Ownership: SHARED" in b for b in dds), out
-    assert any("Liveliness: MANUAL_BY_TOPIC" in b and "lease duration: 0.5 s" in b
-               for b in dds), out
+    assert any("Liveliness: MANUAL_BY_TOPIC" in b and "lease duration: 0.5 s" in b for b in dds), (
+        out
+    )
     assert out.count("Endpoint type: PUBLISHER") == 2, out
 
 
@@ -145,19 +193,37 @@ durations = st.one_of(st.none(), st.floats(1e-3, 1e5))
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.sampled_from(list(Reliability)), st.sampled_from(list(Durability)),
-       st.sampled_from(list(History)), st.integers(1, 1000), st.sampled_from(list(Ownership)),
-       st.integers(-1000, 1000), durations, durations, st.sampled_from(list(Liveliness)),
-       durations)
-def test_a_profile_maps_to_dds_and_back(rel, dur, hist, depth, own, strength, deadline,
-                                        lifespan, liv, lease) -> None:
+@given(
+    st.sampled_from(list(Reliability)),
+    st.sampled_from(list(Durability)),
+    st.sampled_from(list(History)),
+    st.integers(1, 1000),
+    st.sampled_from(list(Ownership)),
+    st.integers(-1000, 1000),
+    durations,
+    durations,
+    st.sampled_from(list(Liveliness)),
+    durations,
+)
+def test_a_profile_maps_to_dds_and_back(
+    rel, dur, hist, depth, own, strength, deadline, lifespan, liv, lease
+) -> None:
     """What a DDS reader of the mirror sees (from_dds of to_dds) is the fleet writer's
     profile, but for the history, which the bridge bounds (KEEP_ALL -> KEEP_LAST depth)."""
     from zfleet.launch.bridge_qos import from_dds, to_dds
 
-    q = QoSProfile(reliability=rel, durability=dur, history=hist, depth=depth, ownership=own,
-                   ownership_strength=strength if own is Ownership.EXCLUSIVE else 0,
-                   deadline=deadline, lifespan=lifespan, liveliness=liv, lease=lease)
+    q = QoSProfile(
+        reliability=rel,
+        durability=dur,
+        history=hist,
+        depth=depth,
+        ownership=own,
+        ownership_strength=strength if own is Ownership.EXCLUSIVE else 0,
+        deadline=deadline,
+        lifespan=lifespan,
+        liveliness=liv,
+        lease=lease,
+    )
     back = from_dds(to_dds(q, depth=7), "w")
     assert back.reliability is rel and back.durability is dur and back.ownership is own
     assert back.ownership_strength == q.ownership_strength

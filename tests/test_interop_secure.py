@@ -36,14 +36,22 @@ def test_the_bridge_may_write_ext_of_external_leaders_only() -> None:
     ps = {p.name: p for p in fleet_principals(KEYS, LEADERS, external=["uav1"])}
     bridge = ps[BRIDGE_CN]
     assert may_put(bridge, KEYS.external("uav1"))
-    for key in (KEYS.external("uav2"), KEYS.cmd("uav1"), KEYS.state("uav1"), KEYS.clock,
-                KEYS.chaos, KEYS.shared("uav1")):
+    for key in (
+        KEYS.external("uav2"),
+        KEYS.cmd("uav1"),
+        KEYS.state("uav1"),
+        KEYS.clock,
+        KEYS.chaos,
+        KEYS.shared("uav1"),
+    ):
         assert not may_put(bridge, key), key
     # its discovery tokens: a writer of ext/uav1 (a DDS teleop it announces), readers anywhere
-    assert may_declare_token(bridge, KEYS, token_key("w", "z.dds-1", SENSOR_DATA,
-                                                     KEYS.external("uav1")))
-    assert not may_declare_token(bridge, KEYS, token_key("w", "z.dds-1", SENSOR_DATA,
-                                                         KEYS.external("uav2")))
+    assert may_declare_token(
+        bridge, KEYS, token_key("w", "z.dds-1", SENSOR_DATA, KEYS.external("uav1"))
+    )
+    assert not may_declare_token(
+        bridge, KEYS, token_key("w", "z.dds-1", SENSOR_DATA, KEYS.external("uav2"))
+    )
     assert may_declare_token(bridge, KEYS, token_key("r", "z.dds-2", LATCHED, KEYS.state("uav2")))
     # no other principal may drive a leader from outside
     assert [n for n, p in ps.items() if may_put(p, KEYS.external("uav1"))] == [BRIDGE_CN]
@@ -52,14 +60,21 @@ def test_the_bridge_may_write_ext_of_external_leaders_only() -> None:
 
 
 def _summary() -> ScenarioSummary:
-    toml = "".join(f'[[vehicles]]\nid = "{v}"\nkind = "uav"\nrole = "leader"\nexternal = true\n'
-                   for v in LEADERS)
-    return ScenarioSummary(name="secb", task="formation",
-                           vehicles=tuple((v, "uav", "leader") for v in LEADERS), toml=toml)
+    toml = "".join(
+        f'[[vehicles]]\nid = "{v}"\nkind = "uav"\nrole = "leader"\nexternal = true\n'
+        for v in LEADERS
+    )
+    return ScenarioSummary(
+        name="secb",
+        task="formation",
+        vehicles=tuple((v, "uav", "leader") for v in LEADERS),
+        toml=toml,
+    )
 
 
 def test_a_bridge_without_the_grant_is_refused_and_counts_it(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from cyclonedds.domain import DomainParticipant
     from cyclonedds.pub import DataWriter
     from cyclonedds.topic import Topic
@@ -75,18 +90,35 @@ def test_a_bridge_without_the_grant_is_refused_and_counts_it(
     # (as if the scenario had changed since the certificates were made)
     sf = SecureFleet.create(tmp_path / "secure", FLEET, LEADERS, external=["uav1"])
     router = open_session("router", listen=sf.listen, config_file=sf.router_config)
-    world = Node(open_session("client", connect=sf.listen,
-                              config_file=sf.client_configs["world"]), "world")
+    world = Node(
+        open_session("client", connect=sf.listen, config_file=sf.client_configs["world"]), "world"
+    )
     agent = open_session("client", connect=sf.listen, config_file=sf.client_configs["agent-uav1"])
     got: list[str] = []
     agent.declare_subscriber(KEYS.external("*"), lambda s: got.append(str(s.key_expr)))
     world.publisher(KEYS.scenario, LATCHED).put(_summary())
     dp = DomainParticipant(int(env["ROS_DOMAIN_ID"]))
-    writers = {v: DataWriter(dp, Topic(dp, f"rt/zfleet/{FLEET}/{v}/cmd_vel", ros_types.Twist))
-               for v in LEADERS}
-    bridge = subprocess.Popen([*ZFLEET, "bridge", "dds", "--fleet", FLEET, "--connect",
-                               sf.listen[0], "--zenoh-config", str(sf.client_configs[BRIDGE_CN])],
-                              env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    writers = {
+        v: DataWriter(dp, Topic(dp, f"rt/zfleet/{FLEET}/{v}/cmd_vel", ros_types.Twist))
+        for v in LEADERS
+    }
+    bridge = subprocess.Popen(
+        [
+            *ZFLEET,
+            "bridge",
+            "dds",
+            "--fleet",
+            FLEET,
+            "--connect",
+            sf.listen[0],
+            "--zenoh-config",
+            str(sf.client_configs[BRIDGE_CN]),
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         wait_bridge_ready(bridge)
         end = time.monotonic() + 12.0  # > GRANT_CHECK_S: the check is over half-way

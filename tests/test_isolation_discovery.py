@@ -27,8 +27,10 @@ from zfleet.middleware.dds.qos import QoSProfile, Reliability
 from zfleet.middleware.fleet.acl import agent_cn, fleet_principals, may_declare_token
 from zfleet.middleware.fleet.keys import FleetKeys
 
-pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
-              pytest.mark.xdist_group("secure-router")]  # its module-scoped router
+pytestmark = [
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
+    pytest.mark.xdist_group("secure-router"),
+]  # its module-scoped router
 FLEET = "disc"
 KEYS = FleetKeys(FLEET)
 IDS = ["uav1", "auv1"]
@@ -76,16 +78,20 @@ def secure(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 def test_router_denies_forged_writer_tokens(secure: Any) -> None:
     from zfleet.middleware.dds.session import open_session
 
-    sessions = {cn: open_session("client", connect=secure.listen,
-                                 config_file=secure.client_configs[cn])
-                for cn in ("world", "observer", agent_cn("auv1"))}
+    sessions = {
+        cn: open_session("client", connect=secure.listen, config_file=secure.client_configs[cn])
+        for cn in ("world", "observer", agent_cn("auv1"))
+    }
     try:
         seen: list[str] = []
         sessions["world"].liveliness().declare_subscriber(
-            f"{DISCOVERY_ROOT}/**", lambda s: seen.append(str(s.key_expr)))
+            f"{DISCOVERY_ROOT}/**", lambda s: seen.append(str(s.key_expr))
+        )
         time.sleep(0.3)
-        forged = [token_key("w", "real", BEST_EFFORT, KEYS.cmd("auv1")),
-                  token_key("w", "real", BEST_EFFORT, KEYS.state("auv1"))]
+        forged = [
+            token_key("w", "real", BEST_EFFORT, KEYS.cmd("auv1")),
+            token_key("w", "real", BEST_EFFORT, KEYS.state("auv1")),
+        ]
         own_reader = token_key("r", "obs1", BEST_EFFORT, f"{KEYS.root}/**")
         own_writer = token_key("w", "a1", BEST_EFFORT, KEYS.cmd("auv1"))
         held = [sessions["observer"].liveliness().declare_token(t) for t in forged]
@@ -115,11 +121,13 @@ def _spoof(session: Any, targets: list[str], held: list[Any]) -> None:
             return
         if role == "w" and key in targets and remote not in done:
             done.add(remote)
-            held.append(session.liveliness().declare_token(
-                token_key("w", remote, BEST_EFFORT, key)))
+            held.append(
+                session.liveliness().declare_token(token_key("w", remote, BEST_EFFORT, key))
+            )
 
-    held.append(session.liveliness().declare_subscriber(f"{DISCOVERY_ROOT}/**", on_token,
-                                                        history=True))
+    held.append(
+        session.liveliness().declare_subscriber(f"{DISCOVERY_ROOT}/**", on_token, history=True)
+    )
 
 
 @pytest.mark.system
@@ -127,9 +135,22 @@ def test_observer_cannot_stall_a_secure_fleet_with_forged_discovery(tmp_path: Pa
     from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "6",
-                             "--no-report", "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--secure",
+            "--duration",
+            "6",
+            "--no-report",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     ep: list[str] = []
 
@@ -150,8 +171,9 @@ def test_observer_cannot_stall_a_secure_fleet_with_forged_discovery(tmp_path: Pa
         while not ep and time.monotonic() < end:
             time.sleep(0.05)
         assert ep, "".join(lines)
-        obs = open_session("client", connect=ep,
-                           config_file=out / "secure" / "zenoh-observer.json5")
+        obs = open_session(
+            "client", connect=ep, config_file=out / "secure" / "zenoh-observer.json5"
+        )
         k = FleetKeys("default")
         _spoof(obs, [k.cmd("auv1"), k.state("auv1")], held)
         rc = proc.wait(timeout=90)  # stalled, 600 ticks at 3 per 25 s would take 80 min

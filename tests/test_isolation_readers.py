@@ -56,8 +56,9 @@ time.sleep(600)
 def frozen_reader(endpoint: str, key: str) -> Iterator[subprocess.Popen[str]]:
     """A process subscribed to ``key`` (outside the fleet), stopped with SIGSTOP; yields it
     frozen, then thaws and kills it (by pid)."""
-    p = subprocess.Popen([sys.executable, "-c", _READER, endpoint, key],
-                         stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", _READER, endpoint, key], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert p.stdout is not None and p.stdout.readline().strip() == "ready"
         time.sleep(0.3)  # its subscription has reached the router
@@ -119,8 +120,9 @@ def _blocked_puts(isolated: bool, n: int = 20_000) -> tuple[float, int]:
     """A fleet publisher's BLOCK puts while an outside reader is frozen: (the longest put in
     s, samples the fleet's own subscriber got)."""
     seed = new_seed()
-    router, eps = open_router(overrides=router_overrides(seed, ["pub", "sub"]) if isolated
-                              else None)
+    router, eps = open_router(
+        overrides=router_overrides(seed, ["pub", "sub"]) if isolated else None
+    )
     pub = open_session("client", connect=eps, overrides={"id": fleet_zid(seed, "pub")})
     sub = open_session("client", connect=eps, overrides={"id": fleet_zid(seed, "sub")})
     try:
@@ -197,9 +199,11 @@ def _run(out: Path, observed: bool, freeze_s: float = 20.0) -> tuple[list[int], 
             start = time.monotonic()
             print(f"{start:.3f} window of {'observed' if observed else 'plain'} {out}")
             if observed:  # echo into a pipe that is never read: it blocks once the pipe fills
-                echo = subprocess.Popen([*ZFLEET, "topic", "echo", f"{keys.root}/**",
-                                         "--connect", ep], stdout=subprocess.PIPE,
-                                        stderr=subprocess.DEVNULL)
+                echo = subprocess.Popen(
+                    [*ZFLEET, "topic", "echo", f"{keys.root}/**", "--connect", ep],
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.DEVNULL,
+                )
                 with frozen_reader(ep, f"{keys.root}/**"):
                     time.sleep(freeze_s)
             else:
@@ -248,9 +252,10 @@ def test_frozen_and_slow_readers_leave_the_lockstep_run_unchanged(tmp_path: Path
     # cores single seconds of the *unobserved* run dip to 10 % of its median
     # (docs/adr/0001-reader-isolation.md has the traces), so the test looks at 3 s windows.
     med = statistics.median(observed)
-    worst = min(sum(observed[i:i + STALL_S]) for i in range(len(observed) - STALL_S + 1))
+    worst = min(sum(observed[i : i + STALL_S]) for i in range(len(observed) - STALL_S + 1))
     assert worst >= STALL_FRACTION * STALL_S * med, (
-        f"a stall with a frozen reader: {observed} (unobserved: {plain})")
+        f"a stall with a frozen reader: {observed} (unobserved: {plain})"
+    )
     a = np.load(tmp_path / "observed" / "trajectories.npz")
     b = np.load(tmp_path / "plain" / "trajectories.npz")
     k = min(n_obs, n_plain) - 20  # the last ticks of an interrupted run are cut short

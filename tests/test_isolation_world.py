@@ -73,8 +73,10 @@ def test_a_host_passes_a_foreign_world_token_on_but_does_not_keep_it(fleet) -> N
     world.declare_token(keys.world_alive)
     tok = other.declare_token(keys.alive("world", "impostor"))
     foreign = keys.alive("world", "impostor")
-    assert wait_until(lambda: (foreign, True) in early.world
-                      and (keys.world_alive, True) in early.world, timeout=10.0)
+    assert wait_until(
+        lambda: (foreign, True) in early.world and (keys.world_alive, True) in early.world,
+        timeout=10.0,
+    )
     tok.undeclare()
     assert wait_until(lambda: (foreign, False) in early.world, timeout=10.0)
     feeds.add(late)  # type: ignore[arg-type]

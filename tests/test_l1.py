@@ -47,8 +47,14 @@ def ramp_ref(t: float) -> Reference:
     return Reference(position=V_RAMP * t, velocity=V_RAMP.copy())
 
 
-def simulate(law: PositionLaw, ref=step_ref, duration: float = 10.0, w: float = W_TRUE,
-             force=FORCE, tau: float = TAU) -> dict[str, np.ndarray]:
+def simulate(
+    law: PositionLaw,
+    ref=step_ref,
+    duration: float = 10.0,
+    w: float = W_TRUE,
+    force=FORCE,
+    tau: float = TAU,
+) -> dict[str, np.ndarray]:
     """Closed loop with a delay buffer: the command of tick k acts over [t_k + tau, ...)."""
     model = DoubleIntegrator("uav", max_accel=10.0, drag=0.1)
     env = Environment(1)
@@ -61,8 +67,9 @@ def simulate(law: PositionLaw, ref=step_ref, duration: float = 10.0, w: float = 
     cmd = np.zeros((steps, 3))
     for k in range(steps):
         t = k * DT
-        s = VehicleState(k=k, t=t, id="a", kind="uav", position=tuple(x[0, :3]),
-                         velocity=tuple(x[0, 3:]))
+        s = VehicleState(
+            k=k, t=t, id="a", kind="uav", position=tuple(x[0, :3]), velocity=tuple(x[0, 3:])
+        )
         u = np.asarray(law.accel(s, ref(t), DT), float)
         law.applied(u)
         queue.append(u.copy())
@@ -94,8 +101,9 @@ def run(kind: str, ref: str = "step") -> tuple[dict[str, np.ndarray], PositionLa
         "l1": lambda: L1Law(),
         "l1_pw": lambda: L1Law(L1Params(adaptation="piecewise")),
         "l1_undelayed": lambda: L1Law(L1Params(predictor_input="undelayed")),
-        "l1_pw_undelayed": lambda: L1Law(L1Params(adaptation="piecewise",
-                                                  predictor_input="undelayed")),
+        "l1_pw_undelayed": lambda: L1Law(
+            L1Params(adaptation="piecewise", predictor_input="undelayed")
+        ),
         "l1_ae0": lambda: L1Law(L1Params(predictor_gain=0.0)),
         "l1_state": lambda: L1Law(L1Params(regressor="state")),
     }
@@ -183,8 +191,9 @@ def test_expm_batched_matches_scipy():
 @pytest.mark.unit
 def test_filter_dc_gain_one_and_exact_discretisation():
     law = L1Law()
-    s = VehicleState(k=0, t=0.0, id="a", kind="uav", position=(0.0, 0.0, 0.0),
-                     velocity=(0.0, 0.0, 0.0))
+    s = VehicleState(
+        k=0, t=0.0, id="a", kind="uav", position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0)
+    )
     law.reset(s)
     # C(s) = wk / (s + wk): the exact ZOH step keeps the DC gain 1 for any h
     wk = law.params.k * law.params.omega0
@@ -241,8 +250,9 @@ def test_l1_bounded_at_gamma_1e4_100hz():
     p = law.params
     assert np.all(np.linalg.norm(law.theta_hat, axis=1) <= p.theta_bound + 1e-9)
     assert np.all(np.abs(law.sigma_hat) <= p.sigma_bound + 1e-9)
-    assert np.all((law.omega_hat >= p.omega_bounds[0] - 1e-9)
-                  & (law.omega_hat <= p.omega_bounds[1] + 1e-9))
+    assert np.all(
+        (law.omega_hat >= p.omega_bounds[0] - 1e-9) & (law.omega_hat <= p.omega_bounds[1] + 1e-9)
+    )
     d = law.diagnostics()
     assert d["l1_pred_err_vel"] < 1e-3
     # the estimated matched uncertainty compensates the force: w_hat u_ad ~ -(d + (w - 1) ...)
@@ -290,12 +300,12 @@ def test_pid_between_pd_and_l1():
 def test_reset_and_diagnostics():
     law = L1Law()
     assert law.diagnostics() == {}
-    s = VehicleState(k=0, t=0.0, id="a", kind="uav", position=(5.0, 6.0, -7.0),
-                     velocity=(0.0, 0.0, 0.0))
+    s = VehicleState(
+        k=0, t=0.0, id="a", kind="uav", position=(5.0, 6.0, -7.0), velocity=(0.0, 0.0, 0.0)
+    )
     a = law.accel(s, Reference(position=np.array([5.0, 6.0, -7.0])), DT)
     assert np.allclose(a, 0.0)
-    assert set(law.diagnostics()) >= {"l1_sigma_hat_norm", "l1_omega_hat_mean",
-                                      "l1_pred_err_pos"}
+    assert set(law.diagnostics()) >= {"l1_sigma_hat_norm", "l1_omega_hat_mean", "l1_pred_err_pos"}
 
 
 # -- L1 condition (eqs. 38-40) ----------------------------------------------------------------
@@ -345,7 +355,8 @@ def test_agent_process_imports_no_scipy_and_numba_only_for_l1() -> None:
         "L1Law()\n"
         f"print(sorted(m for m in {mods} if m in sys.modules))\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True).stdout.splitlines()
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    ).stdout.splitlines()
     assert out[0] == "[]"  # a baseline agent: neither
     assert out[1] == ("['numba']" if kernel() is not None else "[]")

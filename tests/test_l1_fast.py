@@ -96,17 +96,30 @@ class ReferenceL1(L1Law):
         phi = np.column_stack([u_d, self._regressor_x(x), np.ones(3)])
         known = -(xm @ self.km)
         est0 = np.column_stack([self.omega_hat, self.theta_hat, self.sigma_hat])
-        xhat_r, est = held_system_step(self.xhat - shift, est0, xm, phi, known, self.am,
-                                       self.pb, self.gammas, h, p.predictor_gain)
+        xhat_r, est = held_system_step(
+            self.xhat - shift,
+            est0,
+            xm,
+            phi,
+            known,
+            self.am,
+            self.pb,
+            self.gammas,
+            h,
+            p.predictor_gain,
+        )
         self.xhat[:] = xhat_r + shift
         w_old = (self.omega_hat - self._w_mid)[:, None]
         w_new = (est[:, 0] - self._w_mid)[:, None]
-        self.omega_hat[:] = self._w_mid + l1._projected_update(w_old, w_new, self._w_half,
-                                                               p.epsilon)[:, 0]
-        self.theta_hat[:] = l1._projected_update(self.theta_hat, est[:, 1:3], p.theta_bound,
-                                                 p.epsilon)
-        self.sigma_hat[:] = l1._projected_update(self.sigma_hat[:, None], est[:, 3:4],
-                                                 p.sigma_bound, p.epsilon)[:, 0]
+        self.omega_hat[:] = (
+            self._w_mid + l1._projected_update(w_old, w_new, self._w_half, p.epsilon)[:, 0]
+        )
+        self.theta_hat[:] = l1._projected_update(
+            self.theta_hat, est[:, 1:3], p.theta_bound, p.epsilon
+        )
+        self.sigma_hat[:] = l1._projected_update(
+            self.sigma_hat[:, None], est[:, 3:4], p.sigma_bound, p.epsilon
+        )[:, 0]
         self.pred_err[:] = x - self.xhat
 
 
@@ -139,13 +152,17 @@ def test_extended_expm_matches_scipy():
 # The envelope of the tests: gains around the paper's (gamma 1e4, a_e 10, kp 1, kd 2-3) and well
 # beyond, ticks of 1-50 ms, a vehicle within 20 m of where its law was reset, |v| <= 5 m/s,
 # |u_d| <= 15 m/s^2, estimates anywhere in their projection sets.
-gains = st.fixed_dictionaries({
-    "kp": st.floats(0.2, 5.0), "kd": st.floats(0.5, 6.0), "predictor_gain": st.floats(0.5, 30.0),
-    "gamma1": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
-    "gamma2": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
-    "gamma3": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
-    "q": st.tuples(st.floats(0.2, 5.0), st.floats(0.2, 5.0)),
-})
+gains = st.fixed_dictionaries(
+    {
+        "kp": st.floats(0.2, 5.0),
+        "kd": st.floats(0.5, 6.0),
+        "predictor_gain": st.floats(0.5, 30.0),
+        "gamma1": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
+        "gamma2": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
+        "gamma3": st.floats(1.0, 4.5).map(lambda e: 10.0**e),
+        "q": st.tuples(st.floats(0.2, 5.0), st.floats(0.2, 5.0)),
+    }
+)
 ticks = st.floats(1e-3, 0.05)
 unit = st.floats(-1.0, 1.0)
 
@@ -169,8 +186,18 @@ def step_inputs(draw, state_regressor=None):
 def _reference(prm, h, xhat, est, x, phi):
     c = step_constants(prm)
     known = -(x @ c.km)
-    ref = held_system_step(xhat, est, x, phi, known, l1.am_matrix(prm.kp, prm.kd), c.pb,
-                           c.gammas, h, prm.predictor_gain)
+    ref = held_system_step(
+        xhat,
+        est,
+        x,
+        phi,
+        known,
+        l1.am_matrix(prm.kp, prm.kd),
+        c.pb,
+        c.gammas,
+        h,
+        prm.predictor_gain,
+    )
     return c, known, ref
 
 
@@ -198,8 +225,17 @@ def test_kernel_step_equals_held_system(g, h, inp):
     xhat, est, x, phi = inp
     c, known, (ref_x, ref_e) = _reference(prm, h, xhat, est, x, phi)
     for i in range(3):
-        a0, a1, r = k.exact_step_axis(c.vector, h, xhat[i, 0], xhat[i, 1], est[i].copy(),
-                                      x[i, 0], x[i, 1], phi[i].copy(), known[i])
+        a0, a1, r = k.exact_step_axis(
+            c.vector,
+            h,
+            xhat[i, 0],
+            xhat[i, 1],
+            est[i].copy(),
+            x[i, 0],
+            x[i, 1],
+            phi[i].copy(),
+            known[i],
+        )
         assert close([a0, a1], ref_x[i], STEP_RTOL), worst([a0, a1], ref_x[i])
         new_e = est[i] + c.gammas * phi[i] * r
         assert close(new_e, ref_e[i], STEP_RTOL), worst(new_e, ref_e[i])
@@ -226,11 +262,16 @@ def test_literal_predictor_step(g, h, inp):
 def tick_case(draw):
     """Law parameters, the estimates it has, and one tick's state, reference and input."""
     g = draw(gains)
-    prm = L1Params(**g, regressor=draw(st.sampled_from(["velocity", "state"])),
-                   bandwidth=draw(st.one_of(st.none(), st.floats(1.0, 2000.0))),
-                   u_ad_max=draw(st.floats(0.5, 10.0)), max_accel=draw(st.floats(1.0, 20.0)),
-                   theta_bound=draw(st.floats(0.5, 10.0)), sigma_bound=draw(st.floats(1.0, 30.0)),
-                   epsilon=draw(st.floats(0.01, 1.0)))
+    prm = L1Params(
+        **g,
+        regressor=draw(st.sampled_from(["velocity", "state"])),
+        bandwidth=draw(st.one_of(st.none(), st.floats(1.0, 2000.0))),
+        u_ad_max=draw(st.floats(0.5, 10.0)),
+        max_accel=draw(st.floats(1.0, 20.0)),
+        theta_bound=draw(st.floats(0.5, 10.0)),
+        sigma_bound=draw(st.floats(1.0, 30.0)),
+        epsilon=draw(st.floats(0.01, 1.0)),
+    )
     u = np.array(draw(st.lists(unit, min_size=33, max_size=33)))
     p0 = 100.0 * u[0:3]
     pos = p0 + 20.0 * u[3:6]
@@ -244,25 +285,53 @@ def tick_case(draw):
     u_ad = prm.u_ad_max * u[27:30] / np.sqrt(3.0)
     u_d = 15.0 * u[30:33]
     r = np.array(draw(st.lists(unit, min_size=9, max_size=9)))
-    ref = Reference(position=pos + 10.0 * r[0:3], velocity=3.0 * r[3:6],
-                    acceleration=2.0 * r[6:9])
-    return prm, dict(p0=p0, pos=pos, vel=vel, xhat=xhat, omega=omega, theta=theta, sigma=sigma,
-                     u_ad=u_ad, u_d=u_d), ref, draw(ticks)
+    ref = Reference(position=pos + 10.0 * r[0:3], velocity=3.0 * r[3:6], acceleration=2.0 * r[6:9])
+    return (
+        prm,
+        dict(
+            p0=p0,
+            pos=pos,
+            vel=vel,
+            xhat=xhat,
+            omega=omega,
+            theta=theta,
+            sigma=sigma,
+            u_ad=u_ad,
+            u_d=u_d,
+        ),
+        ref,
+        draw(ticks),
+    )
 
 
 def _one_tick(law: L1Law, s: dict, ref: Reference, h: float) -> dict[str, np.ndarray]:
-    law.reset(VehicleState(k=0, t=0.0, id="a", kind="uav", position=tuple(s["p0"]),
-                           velocity=(0.0, 0.0, 0.0)))
+    law.reset(
+        VehicleState(
+            k=0, t=0.0, id="a", kind="uav", position=tuple(s["p0"]), velocity=(0.0, 0.0, 0.0)
+        )
+    )
     law.xhat[:] = s["xhat"]
     law.omega_hat[:] = s["omega"]
     law.theta_hat[:] = s["theta"]
     law.sigma_hat[:] = s["sigma"]
     law.u_ad[:] = s["u_ad"]
     law.realised(s["u_d"])
-    u = law.accel(VehicleState(k=1, t=h, id="a", kind="uav", position=tuple(s["pos"]),
-                               velocity=tuple(s["vel"])), ref, h)
-    return {"u": u, "xhat": law.xhat, "omega": law.omega_hat, "theta": law.theta_hat,
-            "sigma": law.sigma_hat, "u_ad": law.u_ad, "pred_err": law.pred_err}
+    u = law.accel(
+        VehicleState(
+            k=1, t=h, id="a", kind="uav", position=tuple(s["pos"]), velocity=tuple(s["vel"])
+        ),
+        ref,
+        h,
+    )
+    return {
+        "u": u,
+        "xhat": law.xhat,
+        "omega": law.omega_hat,
+        "theta": law.theta_hat,
+        "sigma": law.sigma_hat,
+        "u_ad": law.u_ad,
+        "pred_err": law.pred_err,
+    }
 
 
 def _assert_ticks_equal(new: dict, ref: dict) -> None:
@@ -270,7 +339,9 @@ def _assert_ticks_equal(new: dict, ref: dict) -> None:
         if name == "pred_err":  # x - xhat: a difference, so its error scales with x, not itself
             scale = 1.0 + float(np.max(np.abs(ref["xhat"])))
             assert np.allclose(new[name], ref[name], rtol=0, atol=RTOL * scale), (
-                name, worst(new[name], ref[name]))
+                name,
+                worst(new[name], ref[name]),
+            )
             continue
         assert close(new[name], ref[name]), (name, worst(new[name], ref[name]))
 
@@ -292,9 +363,15 @@ def test_tick_equals_reference_law(case):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize("prm, ref", [(L1Params(), "step"), (L1Params(), "ramp"),
-                                      (L1Params(kp=3.0, kd=2.0), "step"),
-                                      (L1Params(regressor="state"), "step")])
+@pytest.mark.parametrize(
+    "prm, ref",
+    [
+        (L1Params(), "step"),
+        (L1Params(), "ramp"),
+        (L1Params(kp=3.0, kd=2.0), "step"),
+        (L1Params(regressor="state"), "step"),
+    ],
+)
 def test_closed_loop_equals_reference_law(prm, ref):
     """tests/test_l1.py's closed loop (double integrator, unknown force, input gain 0.7, 0.1 s
     delay), 10 s: every command of the run equal to the reference law's (measured ~2e-14; the
@@ -352,8 +429,14 @@ def test_numpy_path_without_numba():
         "    print('ZFLEET_NO_JIT' in str(e))\n"
     )
     env = {**os.environ, "ZFLEET_NO_JIT": "1"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=120, check=True, env=env).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+        env=env,
+    ).stdout.split()
     assert out == ["True", "True", "False", "True", "True"]
 
 
@@ -374,7 +457,16 @@ def test_step_with_a_subnormal_constant_column_is_finite_on_both_paths(tiny):
     assert np.all(np.isfinite(new_x)) and np.all(np.isfinite(new_e))
     k = l1.kernel()
     for i in range(3):
-        a0, a1, r = k.exact_step_axis(c.vector, 0.01, xhat[i, 0], xhat[i, 1], est[i].copy(),
-                                      x[i, 0], x[i, 1], phi[i].copy(), known[i])
+        a0, a1, r = k.exact_step_axis(
+            c.vector,
+            0.01,
+            xhat[i, 0],
+            xhat[i, 1],
+            est[i].copy(),
+            x[i, 0],
+            x[i, 1],
+            phi[i].copy(),
+            known[i],
+        )
         assert close([a0, a1], new_x[i], STEP_RTOL)
         assert close(est[i] + c.gammas * phi[i] * r, new_e[i], STEP_RTOL)

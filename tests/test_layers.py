@@ -23,13 +23,29 @@ ALLOWED: dict[str, set[str]] = {
     "middleware.dds": {"middleware.dds"},
     "middleware.fleet": {"middleware.dds", "middleware.fleet"},
     "middleware.models": {"middleware.fleet", "middleware.models"},
-    "middleware.ros2": {"middleware.dds", "middleware.fleet", "middleware.models",
-                        "middleware.ros2"},
-    "world": {"middleware.dds", "middleware.fleet", "middleware.models", "middleware.ros2",
-              "world"},
+    "middleware.ros2": {
+        "middleware.dds",
+        "middleware.fleet",
+        "middleware.models",
+        "middleware.ros2",
+    },
+    "world": {
+        "middleware.dds",
+        "middleware.fleet",
+        "middleware.models",
+        "middleware.ros2",
+        "world",
+    },
     "agents": {"middleware.dds", "middleware.fleet", "middleware.models", "agents"},
-    "launch": {"middleware.dds", "middleware.fleet", "middleware.models", "middleware.ros2",
-               "world", "agents", "launch"},
+    "launch": {
+        "middleware.dds",
+        "middleware.fleet",
+        "middleware.models",
+        "middleware.ros2",
+        "world",
+        "agents",
+        "launch",
+    },
 }
 
 
@@ -68,9 +84,12 @@ def imports(path: Path) -> list[tuple[int, str]]:
                 mod = node.module or ""
             out.append((node.lineno, mod))
             # `from pkg import module`: the module is what is imported
-            out += [(node.lineno, f"{mod}.{a.name}") for a in node.names
-                    if (ROOT / Path(*mod.split(".")[1:]) / a.name).is_dir()
-                    or (ROOT / Path(*mod.split(".")[1:]) / f"{a.name}.py").is_file()]
+            out += [
+                (node.lineno, f"{mod}.{a.name}")
+                for a in node.names
+                if (ROOT / Path(*mod.split(".")[1:]) / a.name).is_dir()
+                or (ROOT / Path(*mod.split(".")[1:]) / f"{a.name}.py").is_file()
+            ]
     return [(n, m) for n, m in out if m.startswith("zfleet.")]
 
 
@@ -82,8 +101,11 @@ def sources() -> list[Path]:
 
 
 def test_every_module_sits_in_a_layer() -> None:
-    loose = [p.relative_to(ROOT).as_posix() for p in sorted((ROOT / "middleware").glob("*.py"))
-             if p.name != "__init__.py"]
+    loose = [
+        p.relative_to(ROOT).as_posix()
+        for p in sorted((ROOT / "middleware").glob("*.py"))
+        if p.name != "__init__.py"
+    ]
     assert loose == [], f"middleware modules outside a layer package: {loose}"
 
 
@@ -94,8 +116,11 @@ def test_imports_only_from_its_own_and_lower_layers(path: Path) -> None:
         assert imports(path) == []
         return
     assert mine in ALLOWED, mine
-    bad = [f"{path.relative_to(ROOT)}:{n} imports {m}" for n, m in imports(path)
-           if layer_of(m) not in ALLOWED[mine]]
+    bad = [
+        f"{path.relative_to(ROOT)}:{n} imports {m}"
+        for n, m in imports(path)
+        if layer_of(m) not in ALLOWED[mine]
+    ]
     assert bad == [], "\n".join(bad)
 
 
@@ -109,6 +134,9 @@ def test_the_generic_layer_knows_nothing_of_robots() -> None:
         names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
         names |= {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
         names |= {n.name for n in ast.walk(tree) if isinstance(n, (ast.FunctionDef, ast.ClassDef))}
-        hits += [f"{p.relative_to(ROOT)}: {w}" for w in words
-                 if any(w.lower() in n.lower() for n in names)]
+        hits += [
+            f"{p.relative_to(ROOT)}: {w}"
+            for w in words
+            if any(w.lower() in n.lower() for n in names)
+        ]
     assert hits == [], hits

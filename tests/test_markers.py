@@ -29,7 +29,11 @@ def test_an_unmarked_test_is_system_and_a_marked_one_keeps_its_mark() -> None:
     items = [_Item(), _Item("unit"), _Item("system"), _Item("serial")]
     conftest.pytest_collection_modifyitems(None, items)  # type: ignore[arg-type]
     assert [sorted(m.name for m in i.marks) for i in items] == [
-        ["system"], ["unit"], ["system"], ["serial", "system"]]
+        ["system"],
+        ["unit"],
+        ["system"],
+        ["serial", "system"],
+    ]
 
 
 def test_unit_and_system_together_is_refused() -> None:
@@ -37,11 +41,14 @@ def test_unit_and_system_together_is_refused() -> None:
         conftest.pytest_collection_modifyitems(None, [_Item("unit", "system")])  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("act, what", [
-    (lambda: zenoh.open(zenoh.Config()), "opened a Zenoh session"),
-    (lambda: subprocess.run(["true"], check=False), "started a process"),
-    (lambda: os.fork(), "forked"),
-])
+@pytest.mark.parametrize(
+    "act, what",
+    [
+        (lambda: zenoh.open(zenoh.Config()), "opened a Zenoh session"),
+        (lambda: subprocess.run(["true"], check=False), "started a process"),
+        (lambda: os.fork(), "forked"),
+    ],
+)
 def test_a_unit_test_may_not_open_sessions_or_start_processes(act: object, what: str) -> None:
     before = zenoh.open, subprocess.Popen.__init__, os.fork
     call = conftest.pytest_runtest_call(_Item("unit"))  # type: ignore[arg-type]

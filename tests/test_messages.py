@@ -21,8 +21,13 @@ DEC = msgspec.msgpack.Decoder(SharedState)
 
 
 def _raw(**over):
-    base = {"k": 3, "t": 0.03, "id": "auv1", "position": [1.0, 2.0, 3.0],
-            "velocity": [0.0, 0.0, 0.0]}
+    base = {
+        "k": 3,
+        "t": 0.03,
+        "id": "auv1",
+        "position": [1.0, 2.0, 3.0],
+        "velocity": [0.0, 0.0, 0.0],
+    }
     base.update(over)
     return msgspec.msgpack.encode(base)
 
@@ -32,20 +37,23 @@ def test_valid_round_trip():
     assert DEC.decode(msgspec.msgpack.encode(msg)) == msg
 
 
-@pytest.mark.parametrize("over", [
-    {"position": [math.nan, 0.0, 0.0]},
-    {"velocity": [0.0, math.inf, 0.0]},
-    {"position": [1.0, 2.0]},
-    {"id": "../../etc"},
-    {"id": "x" * 65},
-    {"id": ""},
-    {"id": "auv1\n"},  # a trailing newline (the old ``^...$`` regex let it through)
-    {"id": "auv 1"},
-    {"k": -5},
-    {"t": "soon"},
-    {"v": 2},  # another schema version: not guessed at
-    {"v": 0},
-])
+@pytest.mark.parametrize(
+    "over",
+    [
+        {"position": [math.nan, 0.0, 0.0]},
+        {"velocity": [0.0, math.inf, 0.0]},
+        {"position": [1.0, 2.0]},
+        {"id": "../../etc"},
+        {"id": "x" * 65},
+        {"id": ""},
+        {"id": "auv1\n"},  # a trailing newline (the old ``^...$`` regex let it through)
+        {"id": "auv 1"},
+        {"k": -5},
+        {"t": "soon"},
+        {"v": 2},  # another schema version: not guessed at
+        {"v": 0},
+    ],
+)
 def test_hostile_fields_rejected(over):
     with pytest.raises(msgspec.ValidationError):
         DEC.decode(_raw(**over))
@@ -73,13 +81,19 @@ def test_random_bytes_never_escape_as_other_errors(data):
             pass
 
 
-@pytest.mark.parametrize("cls,over,field", [
-    (SharedState, {"id": "a/b"}, "id"),
-    (Command, {"id": "a b", "u": [0.0]}, "id"),
-    (AgentDiag, {"id": "é"}, "id"),
-    (ChaosRequest, {"origin": "x;y", "fault": {"kind": "drop", "rate": 0.5, "links": ["a->b"]}},
-     "origin"),
-])
+@pytest.mark.parametrize(
+    "cls,over,field",
+    [
+        (SharedState, {"id": "a/b"}, "id"),
+        (Command, {"id": "a b", "u": [0.0]}, "id"),
+        (AgentDiag, {"id": "é"}, "id"),
+        (
+            ChaosRequest,
+            {"origin": "x;y", "fault": {"kind": "drop", "rate": 0.5, "links": ["a->b"]}},
+            "origin",
+        ),
+    ],
+)
 def test_bad_id_error_names_the_field_and_value(cls, over, field):
     """Ids are checked once per distinct id (a cache of good ones) yet every bad one fails,
     whichever message carries it, and before or after good ids were seen."""

@@ -79,14 +79,33 @@ def _recorder(window_start: float, task: str = "formation"):
     from zfleet.world.recorder import Recorder
     from zfleet.world.spec import MetricsSpec, WorldSpec, WorldVehicle
 
-    vs = (WorldVehicle(id="uav1", kind="uav", role="leader", start=(0.0, 0.0, -10.0),
-                       cruise_z=-10.0),
-          WorldVehicle(id="auv1", kind="auv", role="follower", start=(0.0, 0.0, 5.0),
-                       leaders=("uav1",), offset=(2.0, 0.0, 15.0), cruise_z=5.0),
-          WorldVehicle(id="auv2", kind="auv", role="follower", start=(0.0, 0.0, 5.0),
-                       leaders=("uav1",), offset=(-2.0, 0.0, 15.0), cruise_z=5.0))
-    spec = WorldSpec(name="w", task=task, vehicles=vs,
-                     metrics=MetricsSpec(window_start=window_start, settle_threshold_m=0.5))
+    vs = (
+        WorldVehicle(id="uav1", kind="uav", role="leader", start=(0.0, 0.0, -10.0), cruise_z=-10.0),
+        WorldVehicle(
+            id="auv1",
+            kind="auv",
+            role="follower",
+            start=(0.0, 0.0, 5.0),
+            leaders=("uav1",),
+            offset=(2.0, 0.0, 15.0),
+            cruise_z=5.0,
+        ),
+        WorldVehicle(
+            id="auv2",
+            kind="auv",
+            role="follower",
+            start=(0.0, 0.0, 5.0),
+            leaders=("uav1",),
+            offset=(-2.0, 0.0, 15.0),
+            cruise_z=5.0,
+        ),
+    )
+    spec = WorldSpec(
+        name="w",
+        task=task,
+        vehicles=vs,
+        metrics=MetricsSpec(window_start=window_start, settle_threshold_m=0.5),
+    )
     return Recorder(spec, np.zeros((0, 5)))
 
 

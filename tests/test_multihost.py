@@ -73,8 +73,20 @@ class NetLab:
             ns = f"{self.prefix}-{name}"
             self._add_ns(ns)
             port = f"p{i}"
-            _ip("-n", self.switch, "link", "add", port, "type", "veth", "peer", "name", "eth0",
-                "netns", ns)
+            _ip(
+                "-n",
+                self.switch,
+                "link",
+                "add",
+                port,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                "eth0",
+                "netns",
+                ns,
+            )
             _ip("-n", self.switch, "link", "set", port, "master", "br0", "up")
             _ip("-n", ns, "link", "set", "lo", "up")
             _ip("-n", ns, "addr", "add", f"{SUBNET}.{i}/24", "dev", "eth0")
@@ -86,20 +98,37 @@ class NetLab:
         self.namespaces.append(ns)
 
     def start(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
-        cmd = ["ip", "netns", "exec", self.hosts[name], sys.executable, "-m",
-               "zfleet.launch.cli", *args]
+        cmd = [
+            "ip",
+            "netns",
+            "exec",
+            self.hosts[name],
+            sys.executable,
+            "-m",
+            "zfleet.launch.cli",
+            *args,
+        ]
         log = open(self.logs / f"{name}.log", "wb")
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        proc = subprocess.Popen(
+            cmd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+            env=dict(os.environ, PYTHONUNBUFFERED="1"),
+        )
         log.close()  # the child holds its own descriptor
         self.procs[name] = proc
         return proc
 
     def router_peers(self) -> set[str]:
         """Addresses with an established TCP connection to the router's namespace."""
-        r = subprocess.run(["ip", "netns", "exec", self.hosts["router"], "ss", "-Htn",
-                            "state", "established"], capture_output=True, text=True, timeout=10)
+        r = subprocess.run(
+            ["ip", "netns", "exec", self.hosts["router"], "ss", "-Htn", "state", "established"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return {line.split()[-1].rsplit(":", 1)[0] for line in r.stdout.splitlines() if line}
 
     def log(self, name: str) -> str:
@@ -149,9 +178,17 @@ def _wait_for(pred, timeout: float, what: str, lab: NetLab) -> None:
 
 
 def _summary(m: dict) -> str:
-    return ", ".join(f"{k}={m[k]:.4g}" if isinstance(m[k], float) else f"{k}={m[k]}"
-                     for k in ("formation_rms_m", "settling_time_s", "realtime_factor",
-                               "wall_time_s", "late_commands", "collisions"))
+    return ", ".join(
+        f"{k}={m[k]:.4g}" if isinstance(m[k], float) else f"{k}={m[k]}"
+        for k in (
+            "formation_rms_m",
+            "settling_time_s",
+            "realtime_factor",
+            "wall_time_s",
+            "late_commands",
+            "collisions",
+        )
+    )
 
 
 def test_formation_across_namespaces_matches_single_host(netlab: NetLab, tmp_path: Path):
@@ -159,16 +196,45 @@ def test_formation_across_namespaces_matches_single_host(netlab: NetLab, tmp_pat
     assert netlab.addrs["router"] == f"{SUBNET}.1"
 
     router = netlab.start("router", ["router", "--listen", ROUTER_EP])
-    _wait_for(lambda: "listening on" in netlab.log("router") or router.poll() is not None,
-              30, "the router", netlab)
+    _wait_for(
+        lambda: "listening on" in netlab.log("router") or router.poll() is not None,
+        30,
+        "the router",
+        netlab,
+    )
     assert router.poll() is None, netlab.log("router")
 
     multi = tmp_path / "multi"
-    world = netlab.start("world", ["world", "--scenario", SCENARIO, "--duration", DURATION,
-                                   "--out", str(multi), "--connect", ROUTER_EP])
+    world = netlab.start(
+        "world",
+        [
+            "world",
+            "--scenario",
+            SCENARIO,
+            "--duration",
+            DURATION,
+            "--out",
+            str(multi),
+            "--connect",
+            ROUTER_EP,
+        ],
+    )
     for a in AGENTS:
-        netlab.start(a, ["agent", "--id", a, "--scenario", SCENARIO, "--duration", DURATION,
-                         *LAW, "--connect", ROUTER_EP])
+        netlab.start(
+            a,
+            [
+                "agent",
+                "--id",
+                a,
+                "--scenario",
+                SCENARIO,
+                "--duration",
+                DURATION,
+                *LAW,
+                "--connect",
+                ROUTER_EP,
+            ],
+        )
     # the traffic really crosses the bridge: the router sees one TCP link per client address
     clients = {netlab.addrs[n] for n in ("world", *AGENTS)}
     seen: set[str] = set()
@@ -181,8 +247,12 @@ def test_formation_across_namespaces_matches_single_host(netlab: NetLab, tmp_pat
     _wait_for(lambda: world.poll() is not None, 150, "the world to finish", netlab)
     assert world.returncode == 0, netlab.log("world")[-3000:]
     # agents leave on their own once the world says done
-    _wait_for(lambda: all(netlab.procs[a].poll() is not None for a in AGENTS), 20,
-              "the agents to exit", netlab)
+    _wait_for(
+        lambda: all(netlab.procs[a].poll() is not None for a in AGENTS),
+        20,
+        "the agents to exit",
+        netlab,
+    )
     codes = {a: netlab.procs[a].returncode for a in AGENTS}
     assert set(codes.values()) == {0}, codes
 
@@ -194,12 +264,16 @@ def test_formation_across_namespaces_matches_single_host(netlab: NetLab, tmp_pat
     # the same scenario on one host, through the launcher, after the multi-host run (run one
     # after the other, the two realtime factors compare)
     single = tmp_path / "single"
-    r = run_zfleet(["run", SCENARIO, "--duration", DURATION, *LAW, "--out", str(single),
-                    "--no-report"], timeout=150)
+    r = run_zfleet(
+        ["run", SCENARIO, "--duration", DURATION, *LAW, "--out", str(single), "--no-report"],
+        timeout=150,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     s = json.loads((single / "metrics.json").read_text())
-    print(f"\nmulti-host  ({len(AGENTS) + 2} namespaces): {_summary(m)}"
-          f"\nsingle-host (zfleet run):         {_summary(s)}")
+    print(
+        f"\nmulti-host  ({len(AGENTS) + 2} namespaces): {_summary(m)}"
+        f"\nsingle-host (zfleet run):         {_summary(s)}"
+    )
     (tmp_path / "comparison.json").write_text(json.dumps({"multi": m, "single": s}, indent=1))
 
     # lockstep: the network in between changes nothing in the trajectories

@@ -39,20 +39,27 @@ DT = 0.02  # two realtime fleets side by side on a shared 2-core box: 50 Hz keep
 ENV = dict(os.environ, RERUN_ANALYTICS="0", PYTHONUNBUFFERED="1")
 KNOWN_KEYS = re.compile(
     r"^zfleet/(?P<fleet>[\w-]+)/(world/(clock|obstacles|scenario|status)|metrics"
-    r"|(state|cmd|shared|diag)/[\w-]+)$")
+    r"|(state|cmd|shared|diag)/[\w-]+)$"
+)
 
 
 def rrd_entities(path: Path) -> set[str]:
     """Entity paths of an .rrd, from `rerun rrd print` (one line per chunk: `... - /path - ...`)."""
-    r = subprocess.run([str(RERUN), "rrd", "print", str(path)], capture_output=True, text=True,
-                       timeout=60, env=ENV)
+    r = subprocess.run(
+        [str(RERUN), "rrd", "print", str(path)], capture_output=True, text=True, timeout=60, env=ENV
+    )
     assert r.returncode == 0, r.stderr[-2000:]
     return set(re.findall(r" - (/\S+) - ", r.stdout))
 
 
 def rrd_verify(path: Path) -> None:
-    r = subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True,
-                       timeout=60, env=ENV)
+    r = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=ENV,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
 
 
@@ -95,10 +102,28 @@ class Fleet:
         self.fleet = fleet
         self.lines: list[str] = []
         self.proc = subprocess.Popen(
-            [*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", str(duration),
-             "--set", f"clock.dt={DT}", "--fleet", fleet, "--no-report", "--out", str(out),
-             *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+            [
+                *ZFLEET,
+                "run",
+                "formation",
+                "--mode",
+                "realtime",
+                "--duration",
+                str(duration),
+                "--set",
+                f"clock.dt={DT}",
+                "--fleet",
+                fleet,
+                "--no-report",
+                "--out",
+                str(out),
+                *extra,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=ENV,
+        )
         self._ep = threading.Event()
         self.endpoint = ""
         threading.Thread(target=self._drain, daemon=True).start()
@@ -124,9 +149,13 @@ class Fleet:
 
 
 def _observer(endpoint: str, fleet: str, rrd: Path, log: Path) -> subprocess.Popen:
-    return subprocess.Popen([*ZFLEET, "observe", "--connect", endpoint, "--fleet", fleet,
-                             "--save", str(rrd)], stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            env=ENV, start_new_session=True)
+    return subprocess.Popen(
+        [*ZFLEET, "observe", "--connect", endpoint, "--fleet", fleet, "--save", str(rrd)],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        env=ENV,
+        start_new_session=True,
+    )
 
 
 def _kill(procs: list[subprocess.Popen]) -> None:
@@ -145,8 +174,7 @@ def _kill(procs: list[subprocess.Popen]) -> None:
 
 @pytest.mark.timeout(150)
 def test_frozen_observer_does_not_slow_the_fleet(tmp_path: Path) -> None:
-    fleets = {name: Fleet(tmp_path / name, name, DURATION, ["--record"])
-              for name in ("frz", "ref")}
+    fleets = {name: Fleet(tmp_path / name, name, DURATION, ["--record"]) for name in ("frz", "ref")}
     observers: dict[str, subprocess.Popen] = {}
     monitors: dict[str, Monitor] = {}
     try:
@@ -158,12 +186,13 @@ def test_frozen_observer_does_not_slow_the_fleet(tmp_path: Path) -> None:
         assert all(m.clock_times for m in monitors.values()), fleets["frz"].output()[-3000:]
         time.sleep(1.0)  # mid-run
         for name, f in fleets.items():
-            observers[name] = _observer(f.endpoint, name, tmp_path / f"{name}.rrd",
-                                        tmp_path / f"{name}-observer.log")
+            observers[name] = _observer(
+                f.endpoint, name, tmp_path / f"{name}.rrd", tmp_path / f"{name}-observer.log"
+            )
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and not all(
-                "attached to fleet" in (tmp_path / f"{n}-observer.log").read_text()
-                for n in observers):
+            "attached to fleet" in (tmp_path / f"{n}-observer.log").read_text() for n in observers
+        ):
             time.sleep(0.1)
         time.sleep(1.0)  # it is receiving states now
         t_stop = time.monotonic()
@@ -199,9 +228,18 @@ def test_frozen_observer_does_not_slow_the_fleet(tmp_path: Path) -> None:
         "window_s": round(t_end - t_stop, 2),
         "ticks_per_s_during_freeze": {"frozen": round(rate_frz, 1), "ref": round(rate_ref, 1)},
         "max_clock_gap_during_freeze_s": {"frozen": round(gap, 3), "ref": round(gap_ref, 3)},
-        **{k: {"frozen": frz[k], "ref": ref[k]}
-           for k in ("realtime_factor", "ticks_per_s", "late_commands", "overrun_ticks",
-                     "formation_rms_m", "decode_errors", "rejected")},
+        **{
+            k: {"frozen": frz[k], "ref": ref[k]}
+            for k in (
+                "realtime_factor",
+                "ticks_per_s",
+                "late_commands",
+                "overrun_ticks",
+                "formation_rms_m",
+                "decode_errors",
+                "rejected",
+            )
+        },
     }
     print("frozen-observer:", json.dumps(report))
     (tmp_path / "frozen_observer.json").write_text(json.dumps(report, indent=1))
@@ -222,13 +260,24 @@ def test_frozen_observer_does_not_slow_the_fleet(tmp_path: Path) -> None:
     # the mid-run observers (a late joiner got the latched obstacles and scenario) and the
     # launcher's --record observer all wrote loadable recordings with the expected entities
     vehicles = {"uav1", "auv1", "auv2", "auv3"}
-    expected = {"/world", "/world/surface", "/world/obstacles/cylinders",
-                "/world/obstacles/spheres", "/world/links", "/metrics/formation_error_m",
-                "/metrics/min_separation_m", "/status",
-                *(f"/world/vehicles/{v}" for v in vehicles),
-                *(f"/world/trails/{v}" for v in vehicles)}
-    for rrd in (tmp_path / "frz.rrd", tmp_path / "ref.rrd", fleets["ref"].out / "recording.rrd",
-                fleets["frz"].out / "recording.rrd"):
+    expected = {
+        "/world",
+        "/world/surface",
+        "/world/obstacles/cylinders",
+        "/world/obstacles/spheres",
+        "/world/links",
+        "/metrics/formation_error_m",
+        "/metrics/min_separation_m",
+        "/status",
+        *(f"/world/vehicles/{v}" for v in vehicles),
+        *(f"/world/trails/{v}" for v in vehicles),
+    }
+    for rrd in (
+        tmp_path / "frz.rrd",
+        tmp_path / "ref.rrd",
+        fleets["ref"].out / "recording.rrd",
+        fleets["frz"].out / "recording.rrd",
+    ):
         rrd_verify(rrd)
         missing = expected - rrd_entities(rrd)
         assert not missing, (rrd, missing)
@@ -247,12 +296,17 @@ def test_observer_alone_publishes_nothing_and_stops_on_duration(tmp_path: Path) 
     proc = None
     try:
         node.subscriber("zfleet/**", Message, SENSOR_DATA, lambda _m, k: seen.append(k))
-        node.liveliness(f"@{FleetKeys('default').root}/alive/**",
-                        lambda k, up: tokens.add(k) if up else None)
+        node.liveliness(
+            f"@{FleetKeys('default').root}/alive/**", lambda k, up: tokens.add(k) if up else None
+        )
         rrd = tmp_path / "alone.rrd"
-        proc = subprocess.Popen([*ZFLEET, "observe", "--connect", endpoints[0], "--save",
-                                 str(rrd), "--duration", "4"], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True, env=ENV)
+        proc = subprocess.Popen(
+            [*ZFLEET, "observe", "--connect", endpoints[0], "--save", str(rrd), "--duration", "4"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=ENV,
+        )
         out, _ = proc.communicate(timeout=40)
         assert proc.returncode == 0, out
         assert not seen and not node.counters.get("decode_errors"), seen
@@ -269,9 +323,19 @@ def test_observer_alone_publishes_nothing_and_stops_on_duration(tmp_path: Path) 
 
 
 def test_observe_rejects_bad_input(tmp_path: Path) -> None:
-    r = subprocess.run([*ZFLEET, "observe", "--fleet", "a/b", "--save", str(tmp_path / "x.rrd")],
-                       capture_output=True, text=True, timeout=30, env=ENV)
+    r = subprocess.run(
+        [*ZFLEET, "observe", "--fleet", "a/b", "--save", str(tmp_path / "x.rrd")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=ENV,
+    )
     assert r.returncode == 2 and "fleet" in r.stderr
-    r = subprocess.run([*ZFLEET, "observe", "--spawn", "--save", "x.rrd"], capture_output=True,
-                       text=True, timeout=30, env=ENV)
+    r = subprocess.run(
+        [*ZFLEET, "observe", "--spawn", "--save", "x.rrd"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        env=ENV,
+    )
     assert r.returncode == 2 and "not allowed with" in r.stderr

@@ -34,9 +34,15 @@ def simulate(model, cascade, start, target, duration, env=None):
     xs, us = [], []
     for k in range(int(round(duration / DT))):
         st = VehicleState(
-            k=k, t=k * DT, id="v", kind=model.kind,
-            position=tuple(model.position(x)[0]), velocity=tuple(model.velocity(x)[0]),
-            euler=tuple(model.euler(x)[0]), omega=tuple(model.omega(x)[0]), x=tuple(x[0]),
+            k=k,
+            t=k * DT,
+            id="v",
+            kind=model.kind,
+            position=tuple(model.position(x)[0]),
+            velocity=tuple(model.velocity(x)[0]),
+            euler=tuple(model.euler(x)[0]),
+            omega=tuple(model.omega(x)[0]),
+            x=tuple(x[0]),
         )
         buf.append(cascade.command(st, ref, DT))
         u = model.saturate(np.asarray(buf.popleft(), float)[None, :])
@@ -121,9 +127,11 @@ def test_auv_step_perturbed_with_current():
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.floats(-1.5, 1.5), st.floats(-1.4, 1.4),
-       st.sampled_from([{}, {"rho": 1030.0}, {"r_g": (0.01, -0.02, 0.03),
-                                               "r_b": (0.0, 0.01, -0.01)}]))
+@given(
+    st.floats(-1.5, 1.5),
+    st.floats(-1.4, 1.4),
+    st.sampled_from([{}, {"rho": 1030.0}, {"r_g": (0.01, -0.02, 0.03), "r_b": (0.0, 0.01, -0.01)}]),
+)
 def test_agent_restoring_is_the_vehicle_librarys(phi, theta, kw):
     """The agent's float g(eta) and middleware.vehicles.restoring: one formula, two codings."""
     from zfleet.agents.outer_loops import AuvNominal

@@ -74,11 +74,15 @@ def test_velocity_integrator_removes_a_constant_force_under_a_velocity_field():
     def run(law):
         p, v, dt = 0.0, 0.0, 0.01
         for k in range(3000):
-            s = VehicleState(k=k, t=k * dt, id="a", kind="uav", position=(p, 0.0, 0.0),
-                             velocity=(v, 0.0, 0.0))
+            s = VehicleState(
+                k=k, t=k * dt, id="a", kind="uav", position=(p, 0.0, 0.0), velocity=(v, 0.0, 0.0)
+            )
             v_ref = 1.0 * (2.0 - p)  # velocity field towards x = 2
-            a = law.accel(s, Reference(position=np.array([p, 0.0, 0.0]),
-                                       velocity=np.array([v_ref, 0.0, 0.0])), dt)
+            a = law.accel(
+                s,
+                Reference(position=np.array([p, 0.0, 0.0]), velocity=np.array([v_ref, 0.0, 0.0])),
+                dt,
+            )
             law.applied(a)
             v += dt * (a[0] - 0.3)  # constant disturbance
             p += dt * v

@@ -40,9 +40,14 @@ def test_bad_payloads_are_counted_never_raised(fleet):
     sub = b.subscriber("zfleet/t/shared/*", SharedState, TABLE6, lambda m, k: got.append(m))
     time.sleep(0.3)
     raw = a.session
-    garbage = [b"", b"\xff\xfe", msgspec.msgpack.encode({"k": "x"}),
-               msgspec.msgpack.encode({"k": 1, "t": 0.0, "id": "a", "position": [1, 2],
-                                       "velocity": [0, 0, 0]})]
+    garbage = [
+        b"",
+        b"\xff\xfe",
+        msgspec.msgpack.encode({"k": "x"}),
+        msgspec.msgpack.encode(
+            {"k": 1, "t": 0.0, "id": "a", "position": [1, 2], "velocity": [0, 0, 0]}
+        ),
+    ]
     for g in garbage:
         raw.put("zfleet/t/shared/a", g)
     pub = a.publisher("zfleet/t/shared/a", TABLE6)

@@ -64,33 +64,51 @@ profiles = st.builds(
 
 @pytest.mark.system
 # One router for every example (the fixture); each example has its own node, closed after it.
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
 @given(qos=profiles, with_info=st.booleans())
 def test_pipeline_holds_exactly_the_profiles_policies(fleet, qos, with_info):
     """Each policy of the profile is one object in the pipeline, in the documented order;
     a profile with none has an empty pipeline and takes the fast path."""
     client, _ = fleet
     node = client("p")
-    sub = node.subscriber("zfleet/t/pipe/a", SharedState, qos, lambda m, k: None,
-                          info_callback=(lambda m, i: None) if with_info else None)
+    sub = node.subscriber(
+        "zfleet/t/pipe/a",
+        SharedState,
+        qos,
+        lambda m, k: None,
+        info_callback=(lambda m, i: None) if with_info else None,
+    )
     try:
         kinds = [type(f) for f in sub._pipeline.filters + sub._pipeline.keepers]
         keep_last = qos.history is History.KEEP_LAST
         lease = qos.liveliness is Liveliness.MANUAL_BY_TOPIC and qos.lease is not None
         exclusive = qos.ownership is Ownership.EXCLUSIVE
         volatile = sub.advanced and qos.durability is Durability.VOLATILE
-        policies = {rp.Volatile: volatile, rp.Lease: lease, rp.Exclusive: exclusive,
-                    rp.KeepLast: keep_last, rp.Deadline: qos.deadline is not None,
-                    rp.Clock: lease or exclusive or qos.deadline is not None}
+        policies = {
+            rp.Volatile: volatile,
+            rp.Lease: lease,
+            rp.Exclusive: exclusive,
+            rp.KeepLast: keep_last,
+            rp.Deadline: qos.deadline is not None,
+            rp.Clock: lease or exclusive or qos.deadline is not None,
+        }
         for kind, present in policies.items():
             assert (kind in kinds) == present, (kind, qos)
         plain = not (with_info or volatile or any(policies.values()))
         assert sub._plain == plain
         # the slow path of a plain reader: only what a writer's lifespan or an incompatible
         # writer needs
-        order = [rp.Incompatible, rp.SourceTime, rp.Volatile, rp.Lifespan, rp.Clock, rp.Lease,
-                 rp.Exclusive]
+        order = [
+            rp.Incompatible,
+            rp.SourceTime,
+            rp.Volatile,
+            rp.Lifespan,
+            rp.Clock,
+            rp.Lease,
+            rp.Exclusive,
+        ]
         filters = [type(f) for f in sub._pipeline.filters]
         assert filters == [k for k in order if k in filters]
         assert filters[:2] == [rp.Incompatible, rp.SourceTime] and rp.Lifespan in filters

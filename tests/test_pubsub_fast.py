@@ -57,8 +57,11 @@ def test_one_qos_timer_thread_for_many_nodes(fleet):
     for p in pubs:
         p.put(_st(1))
     assert len(_qos_threads()) == 1
-    assert wait_until(lambda: all(s.deadline_missed >= 2 for s in subs)
-                      and all(p.deadline_missed >= 2 for p in pubs))
+    assert wait_until(
+        lambda: (
+            all(s.deadline_missed >= 2 for s in subs) and all(p.deadline_missed >= 2 for p in pubs)
+        )
+    )
     for n in nodes[:-1]:
         n.close()
     assert TIMER.running and len(_qos_threads()) == 1
@@ -87,8 +90,9 @@ def test_sequence_gap_raises_sample_lost_on_plain_reader(fleet):
     a, b = client("a"), client("b")
     ev: list[QosEvent] = []
     got = []
-    sub = b.subscriber("zfleet/t/gap/a", SharedState, TABLE6, lambda m, k: got.append(m),
-                       on_event=ev.append)
+    sub = b.subscriber(
+        "zfleet/t/gap/a", SharedState, TABLE6, lambda m, k: got.append(m), on_event=ev.append
+    )
     pub = a.publisher("zfleet/t/gap/a", TABLE6)
     assert not pub.advanced and not sub.advanced
     time.sleep(0.3)
@@ -136,8 +140,9 @@ def test_refused_samples_of_a_latched_keep_all_writer_are_counted_by_an_advanced
     ev: list[QosEvent] = []
     got: list[int] = []
     q = TABLE6.replace(durability=Durability.TRANSIENT_LOCAL, max_samples=50)
-    sub = b.subscriber("zfleet/t/lka/*", SharedState, q, lambda m, k: got.append(m.k),
-                       on_event=ev.append)
+    sub = b.subscriber(
+        "zfleet/t/lka/*", SharedState, q, lambda m, k: got.append(m.k), on_event=ev.append
+    )
     pub = a.publisher("zfleet/t/lka/a", q)
     assert sub.advanced and pub.advanced and pub.heartbeating
     time.sleep(0.3)
@@ -181,8 +186,13 @@ def test_attachment_carries_writer_and_strength(fleet):
     infos: list[SampleInfo] = []
     keys = []
     q = LEADER.replace(ownership_strength=7, deadline=None)
-    b.subscriber("zfleet/t/att/*", SharedState, q, lambda m, k: keys.append(k),
-                 info_callback=lambda m, i: infos.append(i))
+    b.subscriber(
+        "zfleet/t/att/*",
+        SharedState,
+        q,
+        lambda m, k: keys.append(k),
+        info_callback=lambda m, i: infos.append(i),
+    )
     pub = a.publisher("zfleet/t/att/x", q)
     time.sleep(0.3)
     t0 = time.time()
@@ -223,11 +233,20 @@ def test_manual_lease_writer_side_and_reader_side(fleet):
     pub.put(_st(1))
     assert wait_until(lambda: sub.latest("zfleet/t/ml/a") is not None)
     assert wait_until(lambda: any(isinstance(e, LivelinessLost) for e in wev), 2.0)
-    assert wait_until(lambda: any(isinstance(e, LivelinessChanged) and not e.alive
-                                  and e.reason == "lease expired" for e in rev), 2.0)
+    assert wait_until(
+        lambda: any(
+            isinstance(e, LivelinessChanged) and not e.alive and e.reason == "lease expired"
+            for e in rev
+        ),
+        2.0,
+    )
     pub.put(_st(2))
-    assert wait_until(lambda: any(isinstance(e, LivelinessChanged) and e.alive
-                                  and e.reason == "sample after lease expiry" for e in rev))
+    assert wait_until(
+        lambda: any(
+            isinstance(e, LivelinessChanged) and e.alive and e.reason == "sample after lease expiry"
+            for e in rev
+        )
+    )
     assert pub.liveliness_lost == 1 and sub.not_alive_count == 1
 
 
@@ -303,8 +322,9 @@ def test_liveliness_query_with_more_tokens_than_a_channel_holds(tmp_path):
     script = tmp_path / "many.py"
     script.write_text(_MANY_TOKENS)
     try:
-        out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
-                             timeout=60)
+        out = subprocess.run(
+            [sys.executable, str(script)], capture_output=True, text=True, timeout=60
+        )
     except subprocess.TimeoutExpired:
         pytest.fail("Liveliness.query hung with 400 tokens (no exit within 60 s)")
     assert out.returncode == 0, out.stderr[-2000:]
@@ -319,13 +339,16 @@ def test_discovery_watches_only_the_entitys_keys(fleet):
     from zfleet.middleware.dds.discovery import DISCOVERY_ROOT, discovery_patterns
 
     assert discovery_patterns("zfleet/f/shared/auv1") == (
-        f"{DISCOVERY_ROOT}/zfleet/f/shared/auv1/*/*/*", f"{DISCOVERY_ROOT}/zfleet/f/shared/~/*/*/*")
+        f"{DISCOVERY_ROOT}/zfleet/f/shared/auv1/*/*/*",
+        f"{DISCOVERY_ROOT}/zfleet/f/shared/~/*/*/*",
+    )
     assert discovery_patterns("zfleet/f/cmd/*") == (f"{DISCOVERY_ROOT}/**",)
     client, _ = fleet
     a, b, c = client("a"), client("b"), client("c")
     a.publisher("zfleet/t/dw/x", TABLE6)
     c.publisher("zfleet/t/dw/other", TABLE6)  # not b's business
     b.subscriber("zfleet/t/dw/x", SharedState, TABLE6)
+
     def keys(node):
         return {v[3] for v in list(node._known.values())}
 

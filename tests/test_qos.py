@@ -41,8 +41,6 @@ EXCL = QoSProfile(ownership=Ownership.EXCLUSIVE, depth=1)
 SLACK_S = 0.25
 
 
-
-
 def _st(k, who="a"):
     return SharedState(k=k, t=k * 0.01, id=who, position=(0.0, 0.0, 0.0), velocity=(0, 0, 0))
 
@@ -75,9 +73,21 @@ class _Pump:
 def test_profiles_tokens_and_table6():
     t6 = PROFILES["table6"]
     assert (t6.durability, t6.reliability, t6.history, t6.ownership) == (
-        Durability.VOLATILE, Reliability.RELIABLE, History.KEEP_ALL, Ownership.SHARED)
-    for q in [*PROFILES.values(), QoSProfile(deadline=0.25, lifespan=1.5, lease=2.0,
-                                             ownership=Ownership.EXCLUSIVE, ownership_strength=7)]:
+        Durability.VOLATILE,
+        Reliability.RELIABLE,
+        History.KEEP_ALL,
+        Ownership.SHARED,
+    )
+    for q in [
+        *PROFILES.values(),
+        QoSProfile(
+            deadline=0.25,
+            lifespan=1.5,
+            lease=2.0,
+            ownership=Ownership.EXCLUSIVE,
+            ownership_strength=7,
+        ),
+    ]:
         assert QoSProfile.from_token(q.to_token()) == q.replace(max_blocking_time=0.1)
     with pytest.raises(ValueError, match="deadline"):
         QoSProfile(deadline=0)
@@ -91,7 +101,8 @@ def test_rxo_rules():
     assert incompatible_policies(offered=rel, requested=LATCHED) == ["durability"]
     assert incompatible_policies(offered=LATCHED, requested=rel) == []
     assert incompatible_policies(rel.replace(deadline=1.0), rel.replace(deadline=0.5)) == [
-        "deadline"]
+        "deadline"
+    ]
     assert incompatible_policies(rel.replace(deadline=0.5), rel.replace(deadline=1.0)) == []
     assert incompatible_policies(rel, rel.replace(deadline=1.0)) == ["deadline"]
     assert incompatible_policies(rel, EXCL) == ["ownership"]
@@ -125,8 +136,9 @@ def test_transient_local_late_joiner_gets_last_depth_per_key(fleet):
     t0 = time.monotonic()
     late = client("late")
     got: dict[str, list[int]] = {}
-    late.subscriber("zfleet/t/late/*", SharedState, q,
-                    lambda m, k: got.setdefault(k, []).append(m.k))
+    late.subscriber(
+        "zfleet/t/late/*", SharedState, q, lambda m, k: got.setdefault(k, []).append(m.k)
+    )
     vol = []
     late.subscriber("zfleet/t/late/*", SharedState, QoSProfile(), lambda m, k: vol.append(m))
     assert wait_until(lambda: sum(map(len, got.values())) >= 6)
@@ -143,9 +155,13 @@ def test_exclusive_only_stronger_then_failover_on_close(fleet):
     reader = client("reader")
     events: list[QosEvent] = []
     seen: list[tuple[str, float]] = []
-    sub = reader.subscriber("zfleet/t/lead/*", SharedState, EXCL,
-                            lambda m, k: seen.append((f"{k}:{m.id}", time.monotonic())),
-                            on_event=events.append)
+    sub = reader.subscriber(
+        "zfleet/t/lead/*",
+        SharedState,
+        EXCL,
+        lambda m, k: seen.append((f"{k}:{m.id}", time.monotonic())),
+        on_event=events.append,
+    )
     weak, strong = client("weak"), client("strong")
     p3 = weak.publisher("zfleet/t/lead/x", EXCL.replace(ownership_strength=3))
     p4 = strong.publisher("zfleet/t/lead/x", EXCL.replace(ownership_strength=4))
@@ -249,10 +265,15 @@ def test_incompatible_qos_both_sides_no_data(fleet):
     rev: list[QosEvent] = []
     wev: list[QosEvent] = []
     got = []
-    b.subscriber("zfleet/t/ix/*", SharedState, QoSProfile(), lambda m, k: got.append(m),
-                 on_event=rev.append)
-    b.subscriber("zfleet/t/ix/*", SharedState, EXCL.replace(reliability=Reliability.BEST_EFFORT),
-                 on_event=rev.append)
+    b.subscriber(
+        "zfleet/t/ix/*", SharedState, QoSProfile(), lambda m, k: got.append(m), on_event=rev.append
+    )
+    b.subscriber(
+        "zfleet/t/ix/*",
+        SharedState,
+        EXCL.replace(reliability=Reliability.BEST_EFFORT),
+        on_event=rev.append,
+    )
     pub = a.publisher("zfleet/t/ix/a", SENSOR_DATA, on_event=wev.append)
     assert wait_until(lambda: len(rev) >= 2 and len(wev) >= 2)
     for k in range(5):
@@ -293,8 +314,12 @@ def test_best_effort_never_blocks_reliable_keep_all_blocks_at_most_max_blocking_
     max_blocking_time each, and are then refused, counted, and the rest delivered after
     SIGCONT."""
     ep = tcp_endpoint(free_port())
-    proc = subprocess.Popen([sys.executable, "-c", _FROZEN_READER, ep], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _FROZEN_READER, ep],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     wnode = None
     thaw = None
     try:
@@ -324,8 +349,10 @@ def test_best_effort_never_blocks_reliable_keep_all_blocks_at_most_max_blocking_
         assert block.blocking_timeouts >= 1 and results.count(False) == block.blocking_timeouts
         assert wnode.counters.get("blocking_timeout") == block.blocking_timeouts
         assert block.flush(30.0) and block.sent == results.count(True)
-        print(f"worst DROP put {worst_drop * 1000:.1f} ms; 300 BLOCK puts {took_block:.2f} s, "
-              f"worst {worst_block * 1000:.0f} ms, {block.blocking_timeouts} refused")
+        print(
+            f"worst DROP put {worst_drop * 1000:.1f} ms; 300 BLOCK puts {took_block:.2f} s, "
+            f"worst {worst_block * 1000:.0f} ms, {block.blocking_timeouts} refused"
+        )
     finally:
         if thaw is not None:
             thaw.cancel()
@@ -385,13 +412,16 @@ def test_writer_to_a_frozen_reliable_reader_blocks_at_most_max_blocking_time(fle
     (their sequence numbers are gaps; a refused tail is counted by the heartbeats)."""
     client, eps = fleet
     mbt = 0.1
-    proc = subprocess.Popen([sys.executable, "-c", _FROZEN_RELIABLE_READER, eps[0]],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _FROZEN_RELIABLE_READER, eps[0]],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert proc.stdout.readline().strip() == "ready"
         w = client("w")
-        pub = w.publisher("zfleet/t/frz/a", TABLE6.replace(max_blocking_time=mbt,
-                                                           max_samples=200))
+        pub = w.publisher("zfleet/t/frz/a", TABLE6.replace(max_blocking_time=mbt, max_samples=200))
         assert wait_until(lambda: any(v[0] == "r" for v in w._known.values()), 5.0)
         pad = b"x" * 1000
         k, worst, results = 0, 0.0, []
@@ -442,16 +472,39 @@ def test_exclusive_failover_when_owner_process_is_killed(fleet):
     client, eps = fleet
     reader = client("reader")
     seen: list[tuple[str, float]] = []
-    reader.subscriber("zfleet/t/kill/x", SharedState, EXCL,
-                      lambda m, k: seen.append((m.id, time.monotonic())))
+    reader.subscriber(
+        "zfleet/t/kill/x", SharedState, EXCL, lambda m, k: seen.append((m.id, time.monotonic()))
+    )
     data = msgspec.json.encode(_st(0, "strong")).decode()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "zfleet.launch.cli", "topic", "pub", "zfleet/t/kill/x",
-         "--data", data, "--ownership", "exclusive", "--strength", "4", "--rate", "20",
-         "--count", "0", "--connect", eps[0]], stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL)
-    weak = _Pump(client("weak").publisher("zfleet/t/kill/x", EXCL.replace(ownership_strength=3)),
-                 "weak", hz=20)
+        [
+            sys.executable,
+            "-m",
+            "zfleet.launch.cli",
+            "topic",
+            "pub",
+            "zfleet/t/kill/x",
+            "--data",
+            data,
+            "--ownership",
+            "exclusive",
+            "--strength",
+            "4",
+            "--rate",
+            "20",
+            "--count",
+            "0",
+            "--connect",
+            eps[0],
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    weak = _Pump(
+        client("weak").publisher("zfleet/t/kill/x", EXCL.replace(ownership_strength=3)),
+        "weak",
+        hz=20,
+    )
     try:
         assert wait_until(lambda: any(w == "strong" for w, _ in seen), 10.0)
         time.sleep(0.3)
@@ -496,12 +549,19 @@ def test_exclusive_failover_when_owner_is_frozen_is_bounded_by_its_lease(fleet, 
     client, eps = fleet
     reader = client("reader")
     seen: list[tuple[str, float]] = []
-    reader.subscriber("zfleet/t/stop/x", SharedState, EXCL,
-                      lambda m, k: seen.append((m.id, time.monotonic())))
-    proc = subprocess.Popen([sys.executable, "-c", _STRONG_WRITER, eps[0], str(lease)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    weak = _Pump(client("weak").publisher("zfleet/t/stop/x", EXCL.replace(ownership_strength=3)),
-                 "weak", hz=20)
+    reader.subscriber(
+        "zfleet/t/stop/x", SharedState, EXCL, lambda m, k: seen.append((m.id, time.monotonic()))
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _STRONG_WRITER, eps[0], str(lease)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    weak = _Pump(
+        client("weak").publisher("zfleet/t/stop/x", EXCL.replace(ownership_strength=3)),
+        "weak",
+        hz=20,
+    )
     try:
         assert wait_until(lambda: any(w == "strong" for w, _ in seen), 15.0)
         time.sleep(0.5)
@@ -600,14 +660,15 @@ def test_reader_lifespan_only_shortens_the_writers(fleet):
 
 
 @pytest.mark.system
-@pytest.mark.parametrize("max_samples,expected", [(None, list(range(1, 81))),
-                                                  (50, list(range(31, 81)))])
-def test_transient_local_keep_all_history_is_bounded_by_max_samples(fleet, max_samples,
-                                                                    expected):
+@pytest.mark.parametrize(
+    "max_samples,expected", [(None, list(range(1, 81))), (50, list(range(31, 81)))]
+)
+def test_transient_local_keep_all_history_is_bounded_by_max_samples(fleet, max_samples, expected):
     client, _ = fleet
     a = client("a")
-    q = QoSProfile(durability=Durability.TRANSIENT_LOCAL, history=History.KEEP_ALL,
-                   max_samples=max_samples)
+    q = QoSProfile(
+        durability=Durability.TRANSIENT_LOCAL, history=History.KEEP_ALL, max_samples=max_samples
+    )
     pub = a.publisher("zfleet/t/ka/a", q)
     for k in range(1, 81):
         pub.put(_st(k))
@@ -631,8 +692,9 @@ def test_keep_last_late_joiner_gets_exactly_the_writers_last_n_per_key(fleet):
     time.sleep(0.2)
     got: dict[str, list[int]] = {}
     rq = QoSProfile(durability=Durability.TRANSIENT_LOCAL, depth=100)  # asks beyond the 4 kept
-    client("late").subscriber("zfleet/t/kl/*", SharedState, rq,
-                              lambda m, k: got.setdefault(k, []).append(m.k))
+    client("late").subscriber(
+        "zfleet/t/kl/*", SharedState, rq, lambda m, k: got.setdefault(k, []).append(m.k)
+    )
     assert wait_until(lambda: sum(map(len, got.values())) >= 8, 5.0)
     time.sleep(0.2)
     assert got == {"zfleet/t/kl/x": [7, 8, 9, 10], "zfleet/t/kl/y": [7, 8, 9, 10]}
@@ -644,16 +706,18 @@ def test_set_ownership_strength_rearbitrates_on_the_next_sample(fleet):
     a, b, c = client("a"), client("b"), client("c")
     ev: list[QosEvent] = []
     got: list[str] = []
-    sub = c.subscriber("zfleet/t/rs/x", SharedState, EXCL, lambda m, k: got.append(m.id),
-                       on_event=ev.append)
+    sub = c.subscriber(
+        "zfleet/t/rs/x", SharedState, EXCL, lambda m, k: got.append(m.id), on_event=ev.append
+    )
     weak = a.publisher("zfleet/t/rs/x", EXCL.replace(ownership_strength=3))
     strong = b.publisher("zfleet/t/rs/x", EXCL.replace(ownership_strength=4))
     time.sleep(0.3)
     for _ in range(3):
         weak.put(_st(0, "w"))
         strong.put(_st(0, "s"))
-    assert wait_until(lambda: sub.owner("zfleet/t/rs/x") == strong.id
-                      and got.count("s") == 3)  # everything of the first round is in
+    assert wait_until(
+        lambda: sub.owner("zfleet/t/rs/x") == strong.id and got.count("s") == 3
+    )  # everything of the first round is in
     time.sleep(0.2)
     weak.set_ownership_strength(5)
     assert weak.qos.ownership_strength == 5
@@ -721,11 +785,31 @@ def test_topic_pub_strength_changes_on_sigusr1_and_sigusr2(fleet):
     heard: list[int] = []
     client("r").subscriber("zfleet/t/sig/a", SharedState, EXCL, lambda m, k: heard.append(m.k))
     proc = subprocess.Popen(
-        [sys.executable, "-m", "zfleet.launch.cli", "topic", "pub", "zfleet/t/sig/a",
-         '{"k":1,"t":0,"id":"a","position":[0,0,0],"velocity":[0,0,0]}',
-         "--connect", eps[0], "--ownership", "exclusive", "--strength", "4", "--rate", "20",
-         "--count", "0", "--wait", "0"],
-        stderr=subprocess.PIPE, text=True, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "zfleet.launch.cli",
+            "topic",
+            "pub",
+            "zfleet/t/sig/a",
+            '{"k":1,"t":0,"id":"a","position":[0,0,0],"velocity":[0,0,0]}',
+            "--connect",
+            eps[0],
+            "--ownership",
+            "exclusive",
+            "--strength",
+            "4",
+            "--rate",
+            "20",
+            "--count",
+            "0",
+            "--wait",
+            "0",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         # Publishing means its signal handlers are installed (before the first put).
         assert wait_until(lambda: heard, 30.0)
@@ -790,8 +874,13 @@ for line in sys.stdin:
 def test_decode_errors_on_60k_distinct_keys_keep_memory_flat(fleet):
     """Bad payloads on 60k made-up keys: counted, and the reader's RSS stays within 5 MB."""
     _, eps = fleet
-    proc = subprocess.Popen([sys.executable, "-c", RSS_SCRIPT, eps[0]], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", RSS_SCRIPT, eps[0]],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     raw = open_session("client", connect=eps)
     import zenoh
 

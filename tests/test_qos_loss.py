@@ -23,8 +23,10 @@ from .conftest import wait_until
 
 @pytest.mark.unit
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.integers(1, 300), max_size=200),
-       st.lists(st.tuples(st.integers(1, 320), st.integers(0, 40)), max_size=20))
+@given(
+    st.lists(st.integers(1, 300), max_size=200),
+    st.lists(st.tuples(st.integers(1, 320), st.integers(0, 40)), max_size=20),
+)
 def test_spent_seqs_counts_like_a_set(spent, queries):
     """Sequence numbers added in any order (refusals and failed sends interleave): the
     ranges stay disjoint and count exactly what a set would."""
@@ -51,8 +53,10 @@ def test_spent_seqs_forgets_the_oldest_ranges_beyond_its_bound():
 
 @pytest.mark.unit
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.tuples(st.integers(1, 300), st.integers(0, 20)), max_size=30),
-       st.tuples(st.integers(1, 320), st.integers(0, 60)))
+@given(
+    st.lists(st.tuples(st.integers(1, 300), st.integers(0, 20)), max_size=30),
+    st.tuples(st.integers(1, 320), st.integers(0, 60)),
+)
 def test_ranges_merge_and_uncovered_is_the_set_difference(ranges, query):
     s = SpentSeqs()
     ref: set[int] = set()
@@ -62,7 +66,8 @@ def test_ranges_merge_and_uncovered_is_the_set_difference(ranges, query):
     first, last = query[0], query[0] + query[1]
     parts = s.uncovered(first, last)
     assert [q for a, b in parts for q in range(a, b + 1)] == [
-        q for q in range(first, last + 1) if q not in ref]
+        q for q in range(first, last + 1) if q not in ref
+    ]
     assert s.count_in(first, last) == len(ref & set(range(first, last + 1)))
     assert all(s._ends[i] + 1 < s._starts[i + 1] for i in range(len(s) - 1))
 
@@ -128,8 +133,12 @@ def test_writer_counts_samples_a_cut_link_lost(fleet):
     the same ones, minus those it refused itself: refused + lost on the link = the reader's
     sample_lost, and received + sample_lost = written."""
     client, eps = fleet
-    proc = subprocess.Popen([sys.executable, "-c", _CUT_READER, eps[0]],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CUT_READER, eps[0]],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         reader_id = proc.stdout.readline().strip()
         events = []
@@ -168,15 +177,18 @@ def test_writer_counts_samples_a_cut_link_lost(fleet):
         spent = pub.blocking_timeouts + pub.put_errors
         assert wait_until(lambda: spent + pub.samples_lost_on_link_cut >= res["lost"], 10.0)
         cut = pub.samples_lost_on_link_cut
-        print(f"{k} puts, {pub.blocking_timeouts} refused, {pub.put_errors} put errors, "
-              f"{cut} lost on the cut link (writer); reader: {res}")
+        print(
+            f"{k} puts, {pub.blocking_timeouts} refused, {pub.put_errors} put errors, "
+            f"{cut} lost on the cut link (writer); reader: {res}"
+        )
         assert res["count"] + res["lost"] == k and res["increasing"]
         assert cut > 0, "the link was not cut: nothing lost on the way"
         assert spent + cut == res["lost"]
         assert w.counters.get("samples_lost_on_link_cut") == cut
         lost = [e for e in events if type(e).__name__ == "SampleLost"]
-        assert lost and all(e.side == "writer" and e.reader == reader_id
-                            and e.writer == pub.id for e in lost)
+        assert lost and all(
+            e.side == "writer" and e.reader == reader_id and e.writer == pub.id for e in lost
+        )
         assert sum(e.count for e in lost) == cut and lost[-1].total_count == cut
     finally:
         os.kill(proc.pid, signal.SIGCONT)

@@ -26,9 +26,18 @@ pytestmark = pytest.mark.unit
 
 def _spec(n_followers: int = 2) -> WorldSpec:
     vs = [WorldVehicle(id="uav1", kind="uav", role="leader", start=(0.0, 0.0, -10.0))]
-    vs += [WorldVehicle(id=f"auv{i}", kind="auv", role="follower", start=(float(i), 0.0, 5.0),
-                        leaders=("uav1",), offset=(float(i), 1.0, 15.0), cruise_z=5.0)
-           for i in range(1, n_followers + 1)]
+    vs += [
+        WorldVehicle(
+            id=f"auv{i}",
+            kind="auv",
+            role="follower",
+            start=(float(i), 0.0, 5.0),
+            leaders=("uav1",),
+            offset=(float(i), 1.0, 15.0),
+            cruise_z=5.0,
+        )
+        for i in range(1, n_followers + 1)
+    ]
     return WorldSpec(name="rec", task="formation", vehicles=tuple(vs), duration=1.0)
 
 
@@ -45,10 +54,14 @@ def _rss_kb() -> int:
         return next(int(line.split()[1]) for line in f if line.startswith("VmRSS:"))
 
 
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(n=st.integers(0, 3 * rec_mod.CHUNK_ROWS + 7), followers=st.integers(1, 4),
-       seed=st.integers(0, 2**31))
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    n=st.integers(0, 3 * rec_mod.CHUNK_ROWS + 7),
+    followers=st.integers(1, 4),
+    seed=st.integers(0, 2**31),
+)
 def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followers, seed):
     """Across chunk boundaries (0, a partial chunk, several), every array of a spooled
     recording is the in-memory one, and the spool file is gone after the write."""
@@ -65,8 +78,9 @@ def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followe
     for k in a:
         assert np.array_equal(a[k], b[k], equal_nan=a[k].dtype.kind == "f"), k
     assert a["position"].shape == (n, followers + 1, 3)
-    assert np.array_equal(a["position"], samples[:, 0]) and np.array_equal(a["euler"],
-                                                                          samples[:, 2])
+    assert np.array_equal(a["position"], samples[:, 0]) and np.array_equal(
+        a["euler"], samples[:, 2]
+    )
     da, db = mem.diagnostic_arrays({}), disk.diagnostic_arrays({})
     assert da.keys() == set(rundir.Diag)
     for k in da:
@@ -79,7 +93,9 @@ def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followe
     written = disk.write(out, {})
     # the recorder's share of metrics.json: contract fields only (the world adds the rest)
     assert set(written) <= set(rundir.Metric) and written.keys() >= {
-        rundir.Metric.formation_rms_m, rundir.Metric.tracking_rms_window_m}
+        rundir.Metric.formation_rms_m,
+        rundir.Metric.tracking_rms_window_m,
+    }
     assert all(set(row) <= set(rundir.AgentStat) for row in written["per_agent"].values())
     assert not (out / rec_mod.SPOOL_NAME).exists() and (out / "metrics.json").is_file()
     assert not (out / rec_mod.INPUTS_SPOOL_NAME).exists()

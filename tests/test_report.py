@@ -33,8 +33,15 @@ def _hull_distance(p: np.ndarray, poly: np.ndarray) -> float:
 
 
 def make_run(
-    root: Path, task: str, *, complete: bool = True, seed: int = 0, gain: float = 1.0,
-    law: str = "l1/projection", obstacles_on: bool = True, faults: bool = False,
+    root: Path,
+    task: str,
+    *,
+    complete: bool = True,
+    seed: int = 0,
+    gain: float = 1.0,
+    law: str = "l1/projection",
+    obstacles_on: bool = True,
+    faults: bool = False,
 ) -> Path:
     """Write a plausible synthetic run folder (trajectories.npz, diagnostics.npz, metrics.json,
     scenario.toml)."""
@@ -121,16 +128,30 @@ def make_run(
     n = n_l + n_f
     keys = ["l1_sigma_hat_norm", "l1_omega_hat_mean", "l1_u_ad_norm"]
     diag_t = np.arange(0.0, 60.0, 1.0)
-    diag = np.stack([np.outer(1 - np.exp(-diag_t / 5), np.ones(n)),
-                     np.full((len(diag_t), n), 0.97), np.full((len(diag_t), n), 0.5)], axis=2)
+    diag = np.stack(
+        [
+            np.outer(1 - np.exp(-diag_t / 5), np.ones(n)),
+            np.full((len(diag_t), n), 0.97),
+            np.full((len(diag_t), n), 0.5),
+        ],
+        axis=2,
+    )
     u = np.full((n_t, n, 6), np.nan)
     u[:, :n_l, :4] = 200 + np.sin(t)[:, None, None]
     u[:, n_l:, :] = np.cos(t)[:, None, None]
     names = [["Ω1 [rad/s]", "Ω2 [rad/s]", "Ω3 [rad/s]", "Ω4 [rad/s]", "", ""]] * n_l + [
-        ["X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]"]] * n_f
-    np.savez(run / "diagnostics.npz", input_t=t, inputs=u, input_names=np.array(names),
-             diag_t=diag_t, diag_keys=np.array(keys), diag=diag if law.startswith("l1") else
-             np.zeros((0, n, 0)), tracking_ms=np.full((60, n), 0.04 / gain))
+        ["X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]"]
+    ] * n_f
+    np.savez(
+        run / "diagnostics.npz",
+        input_t=t,
+        inputs=u,
+        input_names=np.array(names),
+        diag_t=diag_t,
+        diag_keys=np.array(keys),
+        diag=diag if law.startswith("l1") else np.zeros((0, n, 0)),
+        tracking_ms=np.full((60, n), 0.04 / gain),
+    )
     settled = t[np.argmax(form_err < 0.5)] if (form_err < 0.5).any() else None
     metrics = {
         "scenario": name,
@@ -160,7 +181,9 @@ def make_run(
                 "path_length_m": float(np.sum(np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1))),
                 "max_speed_mps": float(np.linalg.norm(vel[:, i], axis=1).max()),
                 "late_commands": int(i == 1),
-                "kind": kinds[i], "role": roles[i], "law": law,
+                "kind": kinds[i],
+                "role": roles[i],
+                "law": law,
                 "uncontrolled_ticks": 25 if faults and aid == "auv1" else 0,
                 "counters": {"decode_errors": 0, "neighbour_timeouts": 2},
                 "controller": {"l1_sigma_hat_norm": 0.5} if law.startswith("l1") else {},
@@ -170,16 +193,29 @@ def make_run(
     }
     if faults:
         metrics["faults"] = {
-            "injected": [{"kind": "drop", "start": 20.0, "duration": 5.0, "rate": 0.3,
-                          "links": ["uav*->auv*"], "agents": []},
-                         {"kind": "crash", "start": 30.0, "agents": ["auv1"]}],
-            "dropped_messages": 123, "held_commands": 0, "uncontrolled_ticks": 25,
+            "injected": [
+                {
+                    "kind": "drop",
+                    "start": 20.0,
+                    "duration": 5.0,
+                    "rate": 0.3,
+                    "links": ["uav*->auv*"],
+                    "agents": [],
+                },
+                {"kind": "crash", "start": 30.0, "agents": ["auv1"]},
+            ],
+            "dropped_messages": 123,
+            "held_commands": 0,
+            "uncontrolled_ticks": 25,
             "process_faults": [{"kind": "crash", "target": "auv1", "t": 30.0}],
-            "restarts": {"auv1": 1}, "downtime_s": {"auv1": 5.0}}
+            "restarts": {"auv1": 1},
+            "downtime_s": {"auv1": 5.0},
+        }
     (run / "metrics.json").write_text(json.dumps(metrics, indent=2))
     (run / "scenario.toml").write_text(
         f'name = "{name}"\ntask = "{task}"\nseed = {seed}\n\n[controller]\n'
-        f'law = "{law.split("/")[0]}"\npredictor_input = "delayed"\n')
+        f'law = "{law.split("/")[0]}"\npredictor_input = "delayed"\n'
+    )
     return run
 
 
@@ -320,7 +356,8 @@ def test_panels_present_or_absent(tmp_path: Path) -> None:
     assert plots.l1_estimates(load_run(run)) == []
     assert [names for names, _ in plots.input_groups(with_obs)] == [
         ("Ω1 [rad/s]", "Ω2 [rad/s]", "Ω3 [rad/s]", "Ω4 [rad/s]"),
-        ("X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]")]
+        ("X [N]", "Y [N]", "Z [N]", "K [N m]", "M [N m]", "N [N m]"),
+    ]
 
 
 @pytest.mark.unit
@@ -407,8 +444,10 @@ def test_compare_labels_and_panels(tmp_path: Path) -> None:
     a = make_run(tmp_path, "formation", seed=1)
     b = make_run(tmp_path, "formation", seed=2)
     ra, rb = load_run(a), load_run(b)
-    assert cmp.default_labels(ra, rb) == ("l1/projection (delayed), formation-obstacles, seed 1",
-                                          "l1/projection (delayed), formation-obstacles, seed 2")
+    assert cmp.default_labels(ra, rb) == (
+        "l1/projection (delayed), formation-obstacles, seed 1",
+        "l1/projection (delayed), formation-obstacles, seed 2",
+    )
     assert cmp.ratio_order(ra, rb) == (0, 1)
     md = compare(a, b, tmp_path / "c", labels=("first", "second")).read_text()
     assert "# zfleet comparison: first vs second" in md and "ratio A ÷ B" in md
@@ -427,9 +466,27 @@ def test_report_of_a_real_short_run(tmp_path: Path) -> None:
     from zfleet.world import rundir
 
     out = tmp_path / "run"
-    r = run_zfleet(["run", "containment", "--duration", "2.5", "--controller", "l1",
-                    "--seed", "4", "--out", str(out), "--set", "metrics.window_start=1.5",
-                    "--set", "models.uav=point", "--set", "models.auv=point"], timeout=300)
+    r = run_zfleet(
+        [
+            "run",
+            "containment",
+            "--duration",
+            "2.5",
+            "--controller",
+            "l1",
+            "--seed",
+            "4",
+            "--out",
+            str(out),
+            "--set",
+            "metrics.window_start=1.5",
+            "--set",
+            "models.uav=point",
+            "--set",
+            "models.auv=point",
+        ],
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert_no_orphans(out)
     with np.load(out / rundir.TRAJECTORIES) as npz:
@@ -449,24 +506,33 @@ def test_report_of_a_real_short_run(tmp_path: Path) -> None:
     assert set(m["faults"]) == set(rundir.FaultStat), set(m["faults"]) ^ set(rundir.FaultStat)
     assert set(m["safety"]) == set(rundir.SafetyStat)
     assert set(m["per_agent"]) == {f"uav{i}" for i in range(1, 5)} | {
-        f"auv{i}" for i in range(1, 6)}
+        f"auv{i}" for i in range(1, 6)
+    }
     rows = m["per_agent"].values()
-    assert set().union(*rows) == set(rundir.AgentStat), set().union(*rows) ^ set(
-        rundir.AgentStat)
+    assert set().union(*rows) == set(rundir.AgentStat), set().union(*rows) ^ set(rundir.AgentStat)
     files = {p.name for p in out.iterdir()}
-    assert {rundir.TRAJECTORIES, rundir.DIAGNOSTICS, rundir.METRICS, rundir.SCENARIO,
-            rundir.REPORT, rundir.PIDS} <= files
+    assert {
+        rundir.TRAJECTORIES,
+        rundir.DIAGNOSTICS,
+        rundir.METRICS,
+        rundir.SCENARIO,
+        rundir.REPORT,
+        rundir.PIDS,
+    } <= files
     assert not files & {rundir.PARTIAL, rundir.SAMPLES_SPOOL, rundir.INPUTS_SPOOL}
     assert m["window_start_s"] == 1.5
-    for key in ("formation_rms_window_m", "containment_error_max_window_m", "z_rms_window_m",
-                "tracking_rms_window_m"):
+    for key in (
+        "formation_rms_window_m",
+        "containment_error_max_window_m",
+        "z_rms_window_m",
+        "tracking_rms_window_m",
+    ):
         assert isinstance(m[key], float), (key, m[key])
     md = (out / rundir.REPORT).read_text()
     head = _header(md)
     assert head["law"] == "`l1/projection`" and head["predictor input"] == "`realised`"
     assert head["seed"] == "4" and head["mode"] == "lockstep"
     assert "| fixed window t ≥ 1.5 s |" in md
-    for name in ("traj2d.png", "traj3d.png", "errors.png", "agents.png", "inputs.png",
-                 "l1.png"):
+    for name in ("traj2d.png", "traj3d.png", "errors.png", "agents.png", "inputs.png", "l1.png"):
         _check_png(out / name)
         assert f"]({name})" in md

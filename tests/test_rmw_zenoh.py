@@ -41,8 +41,12 @@ from zfleet.middleware.ros2 import types as ros_types
 from zfleet.middleware.ros2.typehash import type_description, type_hash
 
 SHARE = Path(sys.prefix) / "share"  # where the ros-kilted-* wheels put their interface files
-PUBLISHED = ["nav_msgs/msg/Odometry", "rosgraph_msgs/msg/Clock",
-             "visualization_msgs/msg/MarkerArray", "geometry_msgs/msg/Twist"]
+PUBLISHED = [
+    "nav_msgs/msg/Odometry",
+    "rosgraph_msgs/msg/Clock",
+    "visualization_msgs/msg/MarkerArray",
+    "geometry_msgs/msg/Twist",
+]
 
 # from rmw_zenoh's docs/design.md ("Topic and Service name mapping", "Graph Cache")
 DOC_STRING_HASH = "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
@@ -95,8 +99,9 @@ def _typestore():
 def test_odometry_cdr_is_what_rosbags_reads_and_writes(vid, t, p, v, euler, omega) -> None:
     """A state as Odometry: rosbags decodes the payload to the converted state, and encodes
     its decoding back to the same bytes."""
-    s = VehicleState(k=0, t=t, id=vid, kind="uav", position=p, velocity=v, euler=euler,
-                     omega=omega, x=())
+    s = VehicleState(
+        k=0, t=t, id=vid, kind="uav", position=p, velocity=v, euler=euler, omega=omega, x=()
+    )
     raw = cdr.encode("nav_msgs/msg/Odometry", convert.odometry(s, ros_types))
     assert raw[:4] == b"\x00\x01\x00\x00"  # CDR little-endian, no options
     ts = _typestore()
@@ -114,10 +119,17 @@ def test_odometry_cdr_is_what_rosbags_reads_and_writes(vid, t, p, v, euler, omeg
     assert ts.serialize_cdr(m, "nav_msgs/msg/Odometry") == raw
 
 
-obstacles = st.lists(st.builds(
-    Obstacle, shape=st.sampled_from(["cylinder", "sphere"]), center=vec3,
-    radius=st.floats(0.01, 100.0), z_min=st.none() | st.floats(-100.0, -1.0),
-    z_max=st.none() | st.floats(1.0, 100.0)), max_size=6)
+obstacles = st.lists(
+    st.builds(
+        Obstacle,
+        shape=st.sampled_from(["cylinder", "sphere"]),
+        center=vec3,
+        radius=st.floats(0.01, 100.0),
+        z_min=st.none() | st.floats(-100.0, -1.0),
+        z_max=st.none() | st.floats(1.0, 100.0),
+    ),
+    max_size=6,
+)
 
 
 @pytest.mark.unit
@@ -126,8 +138,10 @@ obstacles = st.lists(st.builds(
 def test_markers_and_clock_cdr_are_what_rosbags_reads(obs, t) -> None:
     """MarkerArray (sequences, strings, nested structs, float32, bools) and Clock."""
     ts = _typestore()
-    raw = cdr.encode("visualization_msgs/msg/MarkerArray",
-                     convert.markers(Obstacles(obstacles=tuple(obs)), ros_types))
+    raw = cdr.encode(
+        "visualization_msgs/msg/MarkerArray",
+        convert.markers(Obstacles(obstacles=tuple(obs)), ros_types),
+    )
     m = ts.deserialize_cdr(raw, "visualization_msgs/msg/MarkerArray")
     assert len(m.markers) == len(obs)
     for i, (mk, o) in enumerate(zip(m.markers, obs, strict=True)):
@@ -151,31 +165,43 @@ def test_a_twist_rosbags_writes_decodes_and_a_broken_one_is_refused(lin, ang, cu
     ts = _typestore()
     tw = ts.types["geometry_msgs/msg/Twist"]
     v3 = ts.types["geometry_msgs/msg/Vector3"]
-    raw = bytes(ts.serialize_cdr(tw(linear=v3(*lin), angular=v3(*ang)),
-                                 "geometry_msgs/msg/Twist"))
+    raw = bytes(ts.serialize_cdr(tw(linear=v3(*lin), angular=v3(*ang)), "geometry_msgs/msg/Twist"))
     m = cdr.decode("geometry_msgs/msg/Twist", raw)
-    assert (m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y, m.angular.z) == \
-        (*lin, *ang)
+    assert (m.linear.x, m.linear.y, m.linear.z, m.angular.x, m.angular.y, m.angular.z) == (
+        *lin,
+        *ang,
+    )
     with pytest.raises(ValueError, match="CDR"):
-        cdr.decode("geometry_msgs/msg/Twist", raw[:4 + cut])
+        cdr.decode("geometry_msgs/msg/Twist", raw[: 4 + cut])
     with pytest.raises(ValueError, match="encapsulation"):
         cdr.decode("geometry_msgs/msg/Twist", b"\x00\x00" + raw[2:])  # CDR_BE
 
 
 @pytest.mark.unit
 def test_a_fixed_array_of_the_wrong_length_is_refused_by_name() -> None:
-    odom = convert.odometry(VehicleState(k=0, t=0.0, id="a", kind="uav", position=(0, 0, 0),
-                                         velocity=(0, 0, 0), euler=(0, 0, 0), omega=(0, 0, 0),
-                                         x=()), ros_types)
+    odom = convert.odometry(
+        VehicleState(
+            k=0,
+            t=0.0,
+            id="a",
+            kind="uav",
+            position=(0, 0, 0),
+            velocity=(0, 0, 0),
+            euler=(0, 0, 0),
+            omega=(0, 0, 0),
+            x=(),
+        ),
+        ros_types,
+    )
     odom.pose.covariance = [0.0] * 35
     with pytest.raises(ValueError, match=r"PoseWithCovariance\.covariance: 35 elements"):
         cdr.encode("nav_msgs/msg/Odometry", odom)
 
 
 @pytest.mark.unit
-def test_ros2_without_the_extra_fails_at_once_naming_it(monkeypatch: pytest.MonkeyPatch,
-                                                          capsys: pytest.CaptureFixture[str],
-                                                          tmp_path: Path) -> None:
+def test_ros2_without_the_extra_fails_at_once_naming_it(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     """No xxhash (the base install): `zfleet run --ros2` refuses before it starts a process."""
     from zfleet.launch.cli import main
 
@@ -193,10 +219,12 @@ def test_keys_as_the_design_document_writes_them() -> None:
     assert rmw.dds_type_name("std_msgs/msg/String") == DOC_STRING_TYPE
     assert rmw.topic_key(0, "/chatter", DOC_STRING_TYPE, DOC_STRING_HASH) == (
         "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288"
-        "021743503259e948f6b1a18")
+        "021743503259e948f6b1a18"
+    )
     assert rmw.topic_key(0, "/robot1/chatter", DOC_STRING_TYPE, DOC_STRING_HASH) == (
         "0/robot1/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd5"
-        "9db1288021743503259e948f6b1a18")
+        "9db1288021743503259e948f6b1a18"
+    )
 
 
 @pytest.mark.unit
@@ -205,22 +233,57 @@ def test_tokens_and_qos_strings_as_the_design_document_writes_them() -> None:
     (depth 7), character for character; the QoS string leaves rmw_zenoh's defaults empty."""
     zid_l, zid_t = "aac3178e146ba6f1fc6e6a4085e77f21", "8b20917502ee955ac4476e0266340d5c"
     assert rmw.node_token(2, zid_l, 0, "/", "listener") == (
-        "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener")
-    assert rmw.endpoint_token(2, zid_l, 0, 10, rmw.SUBSCRIPTION, "/", "listener", "/chatter",
-                              DOC_STRING_TYPE, DOC_STRING_HASH, rmw.RmwQos(depth=10)) == (
+        "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/0/NN/%/%/listener"
+    )
+    assert rmw.endpoint_token(
+        2,
+        zid_l,
+        0,
+        10,
+        rmw.SUBSCRIPTION,
+        "/",
+        "listener",
+        "/chatter",
+        DOC_STRING_TYPE,
+        DOC_STRING_HASH,
+        rmw.RmwQos(depth=10),
+    ) == (
         "@ros2_lv/2/aac3178e146ba6f1fc6e6a4085e77f21/0/10/MS/%/%/listener/%chatter/std_msgs::msg"
         "::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
-        "/::,10:,:,:,,")
-    assert rmw.endpoint_token(2, zid_t, 0, 10, rmw.PUBLISHER, "/", "talker", "/chatter",
-                              DOC_STRING_TYPE, DOC_STRING_HASH, rmw.RmwQos(depth=7)) == (
+        "/::,10:,:,:,,"
+    )
+    assert rmw.endpoint_token(
+        2,
+        zid_t,
+        0,
+        10,
+        rmw.PUBLISHER,
+        "/",
+        "talker",
+        "/chatter",
+        DOC_STRING_TYPE,
+        DOC_STRING_HASH,
+        rmw.RmwQos(depth=7),
+    ) == (
         "@ros2_lv/2/8b20917502ee955ac4476e0266340d5c/0/10/MP/%/%/talker/%chatter/std_msgs::msg::"
         "dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18/"
-        "::,7:,:,:,,")
+        "::,7:,:,:,,"
+    )
     # rmw/types.h: RELIABLE 1, BEST_EFFORT 2; TRANSIENT_LOCAL 1, VOLATILE 2; KEEP_ALL 2
     assert rmw.qos_keyexpr(rmw.RmwQos()) == "::,:,:,:,,"
-    assert rmw.qos_keyexpr(rmw.RmwQos(reliability=2, durability=1, history=2, depth=1,
-                                      deadline=(5, 0), lifespan=(60, 3000))) == \
-        "2:1:2,1:5,0:60,3000:,,"
+    assert (
+        rmw.qos_keyexpr(
+            rmw.RmwQos(
+                reliability=2,
+                durability=1,
+                history=2,
+                depth=1,
+                deadline=(5, 0),
+                lifespan=(60, 3000),
+            )
+        )
+        == "2:1:2,1:5,0:60,3000:,,"
+    )
 
 
 @pytest.mark.system  # importing zenoh_ros2_sdk runs `git --version` (GitPython): a process
@@ -235,8 +298,7 @@ def test_the_qos_string_reads_back_in_an_independent_parser() -> None:
 
 @pytest.mark.system  # zenoh_ros2_sdk's import starts a process (above)
 @settings(max_examples=50, deadline=None)
-@given(st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1), st.binary(min_size=16,
-                                                                           max_size=16))
+@given(st.integers(0, 2**63 - 1), st.integers(0, 2**63 - 1), st.binary(min_size=16, max_size=16))
 def test_the_attachment_is_the_documents_33_bytes(seq, stamp, gid) -> None:
     """'8 bytes for the sequence number (int64_t), little-endian; 8 bytes for the timestamp
     (int64_t ns), little-endian; 1 byte for the length of the publisher GID (16); 16 bytes for
@@ -292,8 +354,15 @@ os._exit(0)
 
 def _messages_dir(root: Path) -> Path:
     """The Kilted .msg files of the wheels, laid out as zenoh-ros2-sdk reads them."""
-    for pkg in ("nav_msgs", "std_msgs", "geometry_msgs", "builtin_interfaces", "rosgraph_msgs",
-                "visualization_msgs", "sensor_msgs"):
+    for pkg in (
+        "nav_msgs",
+        "std_msgs",
+        "geometry_msgs",
+        "builtin_interfaces",
+        "rosgraph_msgs",
+        "visualization_msgs",
+        "sensor_msgs",
+    ):
         src = SHARE / pkg / "msg"
         assert src.is_dir(), f"{src}: missing (`make test` installs the ros extra)"
         (root / pkg / "msg").mkdir(parents=True)
@@ -316,8 +385,13 @@ class _Capture:
 
     def _on(self, s) -> None:
         with self._lock:
-            self.samples.append((str(s.key_expr), s.attachment.to_bytes() if s.attachment
-                                 else b"", s.payload.to_bytes()))
+            self.samples.append(
+                (
+                    str(s.key_expr),
+                    s.attachment.to_bytes() if s.attachment else b"",
+                    s.payload.to_bytes(),
+                )
+            )
 
     def latched(self, key: str, timeout: float) -> list[bytes]:
         """What a late TRANSIENT_LOCAL subscriber gets: Zenoh's advanced subscriber (what
@@ -326,8 +400,11 @@ class _Capture:
 
         got: list[bytes] = []
         sub = zenoh.ext.declare_advanced_subscriber(
-            self.session, key, lambda s: got.append(s.payload.to_bytes()),
-            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1))
+            self.session,
+            key,
+            lambda s: got.append(s.payload.to_bytes()),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+        )
         end = time.monotonic() + timeout
         while not got and time.monotonic() < end:
             time.sleep(0.05)
@@ -335,8 +412,11 @@ class _Capture:
         return got
 
     def tokens(self, domain: int) -> list[str]:
-        return sorted(str(r.ok.key_expr) for r in self.session.liveliness().get(
-            f"@ros2_lv/{domain}/**", timeout=5.0) if r.ok is not None)
+        return sorted(
+            str(r.ok.key_expr)
+            for r in self.session.liveliness().get(f"@ros2_lv/{domain}/**", timeout=5.0)
+            if r.ok is not None
+        )
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -351,22 +431,48 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     odom_hash = _shipped("nav_msgs/msg/Odometry")["type_hashes"][0]["hash_string"]
     odom_key = f"{DOMAIN}/zfleet/default/uav1/odom/nav_msgs::msg::dds_::Odometry_/{odom_hash}"
     markers_hash = _shipped("visualization_msgs/msg/MarkerArray")["type_hashes"][0]["hash_string"]
-    markers_key = (f"{DOMAIN}/zfleet/default/obstacles/visualization_msgs::msg::dds_::"
-                   f"MarkerArray_/{markers_hash}")
+    markers_key = (
+        f"{DOMAIN}/zfleet/default/obstacles/visualization_msgs::msg::dds_::"
+        f"MarkerArray_/{markers_hash}"
+    )
     msgs = _messages_dir(tmp_path / "msgs")
     t0_ns = time.time_ns()
     sdk = None
-    with LiveRun(["formation-obstacles", "--duration", "6", "--mode", "lockstep",
-                  "--set", "path.start_time=0.5", "--ros2", "--ros-domain", str(DOMAIN)],
-                 tmp_path / "run") as run:
+    with LiveRun(
+        [
+            "formation-obstacles",
+            "--duration",
+            "6",
+            "--mode",
+            "lockstep",
+            "--set",
+            "path.start_time=0.5",
+            "--ros2",
+            "--ros-domain",
+            str(DOMAIN),
+        ],
+        tmp_path / "run",
+    ) as run:
         endpoint = run.endpoint()
         port = int(endpoint.rsplit(":", 1)[1])
         cap = _Capture(endpoint, odom_key)
         try:
-            sdk = subprocess.Popen([sys.executable, "-c", SDK_ECHO, str(port), str(DOMAIN),
-                                    str(msgs), "/zfleet/default/uav1/odom", "600"],
-                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                   env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)})
+            sdk = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    SDK_ECHO,
+                    str(port),
+                    str(DOMAIN),
+                    str(msgs),
+                    "/zfleet/default/uav1/odom",
+                    "600",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                env={**os.environ, "ROS_DOMAIN_ID": str(DOMAIN)},
+            )
             tokens: list[str] = []
             end = time.monotonic() + 60
             while len(tokens) < 7 and time.monotonic() < end and run.proc.poll() is None:
@@ -394,19 +500,27 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     assert names["/clock"] == ["rosgraph_msgs/msg/Clock"]
     assert names["/zfleet/default/obstacles"] == ["visualization_msgs/msg/MarkerArray"]
     assert got["publishers"] == 1 and got["publisher"] == {
-        "node": "world", "ns": "/zfleet/default", "type": "nav_msgs/msg/Odometry",
-        "hash": odom_hash, "qos": ":1:,10:,:,:,,"}, got["publisher"]
+        "node": "world",
+        "ns": "/zfleet/default",
+        "type": "nav_msgs/msg/Odometry",
+        "hash": odom_hash,
+        "qos": ":1:,10:,:,:,,",
+    }, got["publisher"]
 
     # the tokens on the wire: the node and its 6 publishers (4 odometry, clock, obstacles)
-    nodes = [m for t in tokens
-             if (m := re.fullmatch(r"@ros2_lv/7/([0-9a-f]+)/0/0/NN/%/%zfleet%default/world", t))]
+    nodes = [
+        m
+        for t in tokens
+        if (m := re.fullmatch(r"@ros2_lv/7/([0-9a-f]+)/0/0/NN/%/%zfleet%default/world", t))
+    ]
     odom_tok = [t for t in tokens if "%uav1%odom" in t]
     assert len(nodes) == 1 and len(tokens) == 7 and len(odom_tok) == 1, tokens
     zid = nodes[0].group(1)
     assert re.fullmatch(
         rf"@ros2_lv/7/{zid}/0/[1-9]/MP/%/%zfleet%default/world/"
         rf"%zfleet%default%uav1%odom/nav_msgs::msg::dds_::Odometry_/{odom_hash}/:1:,10:,:,:,,",
-        odom_tok[0]), odom_tok
+        odom_tok[0],
+    ), odom_tok
 
     # the samples on the wire: the key, the 33-byte attachment field by field, CDR payloads
     import xxhash
@@ -438,10 +552,10 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
         k = round((s["sec"] + s["nanosec"] * 1e-9) / dt)
         assert (s["sec"], s["nanosec"]) == frames.stamp(t[k])
         assert s["p"] == list(frames.ned_to_enu(pos[k, i])), (k, s["p"])
-        assert s["q"] == pytest.approx(frames.quaternion(frames.rotation_enu_flu(eul[k, i])),
-                                       abs=1e-12)
-        assert s["v"] == pytest.approx(frames.body_velocity_flu(eul[k, i], vel[k, i]),
-                                       abs=1e-12)
+        assert s["q"] == pytest.approx(
+            frames.quaternion(frames.rotation_enu_flu(eul[k, i])), abs=1e-12
+        )
+        assert s["v"] == pytest.approx(frames.body_velocity_flu(eul[k, i], vel[k, i]), abs=1e-12)
     ks = [round((s["sec"] + s["nanosec"] * 1e-9) / dt) for s in odom]
     assert ks == sorted(set(ks)) and ks[-1] == len(t) - 2, (ks[:3], ks[-3:], len(t))
     assert math.dist(odom[0]["p"], odom[-1]["p"]) > 0.5
@@ -455,7 +569,9 @@ def test_zenoh_ros2_sdk_reads_a_fleet_run_with_ros2(tmp_path: Path) -> None:
     assert len(latched) == 1, latched
     m = ts.deserialize_cdr(latched[0], "visualization_msgs/msg/MarkerArray")
     assert [(k.type, k.pose.position.x, k.pose.position.y) for k in m.markers] == [
-        (3, 4.5, 10.0), (3, 10.0, 22.5)]
+        (3, 4.5, 10.0),
+        (3, 10.0, 22.5),
+    ]
 
 
 SDK_TELEOP = r"""
@@ -485,14 +601,38 @@ def test_a_zenoh_ros2_sdk_twist_drives_an_external_leader(tmp_path: Path) -> Non
     instead of along its path, and the followers keep their triangle round it."""
     msgs = _messages_dir(tmp_path / "msgs")
     teleop = None
-    with LiveRun(["formation", "--duration", "12", "--mode", "realtime", "--ros2",
-                  "--ros-domain", str(DOMAIN), "--set", "vehicles.uav1.external=true"],
-                 tmp_path / "run") as run:
+    with LiveRun(
+        [
+            "formation",
+            "--duration",
+            "12",
+            "--mode",
+            "realtime",
+            "--ros2",
+            "--ros-domain",
+            str(DOMAIN),
+            "--set",
+            "vehicles.uav1.external=true",
+        ],
+        tmp_path / "run",
+    ) as run:
         port = int(run.endpoint().rsplit(":", 1)[1])
         try:
-            teleop = subprocess.Popen([sys.executable, "-c", SDK_TELEOP, str(port), str(DOMAIN),
-                                       str(msgs), "/zfleet/default/uav1/cmd_vel", "0.4"],
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            teleop = subprocess.Popen(
+                [
+                    sys.executable,
+                    "-c",
+                    SDK_TELEOP,
+                    str(port),
+                    str(DOMAIN),
+                    str(msgs),
+                    "/zfleet/default/uav1/cmd_vel",
+                    "0.4",
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             assert run.wait(timeout=180) == 0, run.text[-3000:]
             teleop.terminate()
             out, err = teleop.communicate(timeout=30)

@@ -73,8 +73,10 @@ def test_bad_out_is_one_line_and_exit_1(tmp_path, kind):
     f.write_text("x")
     out = {"file": f, "under-a-file": f / "run", "dev-null": Path("/dev/null")}[kind]
     t0 = time.monotonic()
-    r = run_zfleet(["run", "formation", "--duration", "1", "--out", str(out), "--no-report",
-                    *POINT], timeout=60)
+    r = run_zfleet(
+        ["run", "formation", "--duration", "1", "--out", str(out), "--no-report", *POINT],
+        timeout=60,
+    )
     assert r.returncode == 1, r.stdout + r.stderr
     assert time.monotonic() - t0 < 30
     lines = [x for x in r.stderr.splitlines() if x.strip()]
@@ -86,8 +88,19 @@ def test_bad_out_is_one_line_and_exit_1(tmp_path, kind):
 @needs_root
 def test_read_only_out_is_one_line_and_exit_1(tmp_path):
     with tmpfs(tmp_path / "ro", readonly=True) as ro:
-        r = run_zfleet(["run", "formation", "--duration", "1", "--out", str(ro / "run"),
-                        "--no-report", *POINT], timeout=60)
+        r = run_zfleet(
+            [
+                "run",
+                "formation",
+                "--duration",
+                "1",
+                "--out",
+                str(ro / "run"),
+                "--no-report",
+                *POINT,
+            ],
+            timeout=60,
+        )
     assert r.returncode == 1, r.stdout + r.stderr
     lines = [x for x in r.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and "Read-only file system" in lines[0], r.stderr
@@ -100,8 +113,10 @@ def test_disk_full_during_the_run_fails_fast_and_marks_partial(tmp_path):
     with tmpfs(tmp_path / "small") as disk:
         out = disk / "run"
         t0 = time.monotonic()
-        r = run_zfleet(["run", "formation", "--duration", "60", "--out", str(out),
-                        "--no-report", *POINT], timeout=180)
+        r = run_zfleet(
+            ["run", "formation", "--duration", "60", "--out", str(out), "--no-report", *POINT],
+            timeout=180,
+        )
         wall = time.monotonic() - t0
         _assert_nothing_left(str(out))
         assert r.returncode == 1, r.stdout[-3000:] + r.stderr[-3000:]
@@ -109,8 +124,10 @@ def test_disk_full_during_the_run_fails_fast_and_marks_partial(tmp_path):
         errors = [x for x in r.stdout.splitlines() if "ERROR" in x and "[world" in x]
         assert any("No space left on device" in x for x in errors), r.stdout[-3000:]
         assert (out / PARTIAL_NAME).exists()
-        assert not (out / "metrics.json").exists() or not json.loads(
-            (out / "metrics.json").read_text())["complete"]
+        assert (
+            not (out / "metrics.json").exists()
+            or not json.loads((out / "metrics.json").read_text())["complete"]
+        )
         assert "zfleet: failed: world (exit 1)" in r.stderr
     assert wall < 60, wall  # 60 s of sim time would take longer: it stopped at the error
 
@@ -124,8 +141,10 @@ def test_disk_full_writing_pids_json_ends_the_run(tmp_path):
         (disk / "filler").write_bytes(b"\0" * (15 * 4096))  # one 4 KB page left
         out = disk / "run"
         t0 = time.monotonic()
-        r = run_zfleet(["run", "formation", "--duration", "60", "--out", str(out),
-                        "--no-report", *POINT], timeout=120)
+        r = run_zfleet(
+            ["run", "formation", "--duration", "60", "--out", str(out), "--no-report", *POINT],
+            timeout=120,
+        )
         wall = time.monotonic() - t0
         _assert_nothing_left(str(out))
         assert (out / "scenario.toml").is_file()
@@ -139,11 +158,11 @@ def test_disk_full_writing_pids_json_ends_the_run(tmp_path):
 
 
 def _start(args: list[str]) -> tuple[subprocess.Popen, list[str]]:
-    p = subprocess.Popen([*ZFLEET, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True)
+    p = subprocess.Popen(
+        [*ZFLEET, *args], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),
-                     daemon=True).start()
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
     return p, lines
 
 
@@ -158,8 +177,9 @@ def test_killed_parent_router_gives_an_incomplete_run(tmp_path):
     """SIGKILL the `zfleet run` parent (it holds the router): the world notices the router
     is gone, stops, and writes complete: false with the reason; everyone exits."""
     out = tmp_path / "run"
-    p, lines = _start(["run", "formation", "--duration", "600", "--out", str(out),
-                       "--no-report", *POINT])
+    p, lines = _start(
+        ["run", "formation", "--duration", "600", "--out", str(out), "--no-report", *POINT]
+    )
     try:
         _wait_running(p, lines)
         pids = json.loads((out / "pids.json").read_text())
@@ -189,8 +209,9 @@ def test_a_fake_world_token_never_yields_a_complete_lie(tmp_path):
     from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
-    p, lines = _start(["run", "formation", "--duration", "12", "--out", str(out),
-                       "--no-report", *POINT])
+    p, lines = _start(
+        ["run", "formation", "--duration", "12", "--out", str(out), "--no-report", *POINT]
+    )
     try:
         _wait_running(p, lines)
         ep = next(x for x in lines if "router listening on" in x).split()[4]

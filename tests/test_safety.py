@@ -63,8 +63,9 @@ def test_surface_is_the_distance_and_its_normal_the_gradient(p, row):
     dv, nv = surfaces(np.array(p), np.array([row]))
     assert dv[0] == pytest.approx(d, abs=1e-12)
     np.testing.assert_allclose(nv[0], [nx, ny, nz], atol=1e-12)
-    on_axis = math.hypot(p[0] - row[0], p[1] - row[1],
-                         (p[2] - row[2]) if row[4] == 1.0 else 0.0) < 1e-6
+    on_axis = (
+        math.hypot(p[0] - row[0], p[1] - row[1], (p[2] - row[2]) if row[4] == 1.0 else 0.0) < 1e-6
+    )
     size = math.hypot(nx, ny, nz)  # a unit normal, or none on the axis / at the centre
     assert math.isclose(size, 1.0, rel_tol=1e-9) or (on_axis and size < 1.0)
     if row[4] == 0.0 and d > 1e-3:  # outside a cylinder: the true distance to the solid
@@ -87,8 +88,10 @@ def test_a_water_column_is_not_in_a_uavs_way():
     assert push[0] > 0 and push[1] == 0 and push[2] == 0
     f = SafetyFilter(*margin_for("quadrotor"))
     toward = (-1.5, 0.0, 0.0)
-    assert f.filter((1.5, 0.0, -10.0), (0.0, 0.0, 0.0), toward, None, rock.tolist(), 1.5
-                    ).velocity == toward
+    assert (
+        f.filter((1.5, 0.0, -10.0), (0.0, 0.0, 0.0), toward, None, rock.tolist(), 1.5).velocity
+        == toward
+    )
     assert f.filter((1.5, 0.0, 5.0), (0.0, 0.0, 0.0), toward, None, rock.tolist(), 1.5).active
     # and the metrics use the same rule
     assert metrics.obstacle_clearance(np.array([[1.5, 0.0, -10.0]]), rock)[0, 0] > 12.0
@@ -97,8 +100,13 @@ def test_a_water_column_is_not_in_a_uavs_way():
 def test_unbounded_rows_are_the_five_column_rows():
     """What every obstacle was before the extent: a column through air and water."""
     rng = np.random.default_rng(3)
-    five = np.hstack([rng.uniform(-5, 5, (6, 3)), rng.uniform(0.5, 2, (6, 1)),
-                      rng.integers(0, 2, (6, 1)).astype(float)])
+    five = np.hstack(
+        [
+            rng.uniform(-5, 5, (6, 3)),
+            rng.uniform(0.5, 2, (6, 1)),
+            rng.integers(0, 2, (6, 1)).astype(float),
+        ]
+    )
     pos = rng.uniform(-8, 8, (20, 3))
     np.testing.assert_array_equal(clearance(pos, five), clearance(pos, as_rows(five)))
 
@@ -118,21 +126,34 @@ def test_the_paper_scenarios_obstacles_are_columns_every_vehicle_avoids():
 
 
 # ---- the QP ------------------------------------------------------------------------------
-unit = st.tuples(coord, coord, coord).filter(lambda n: math.hypot(*n) > 0.1).map(
-    lambda n: tuple(x / math.hypot(*n) for x in n))
+unit = (
+    st.tuples(coord, coord, coord)
+    .filter(lambda n: math.hypot(*n) > 0.1)
+    .map(lambda n: tuple(x / math.hypot(*n) for x in n))
+)
 
 
 @settings(max_examples=300, deadline=None)
 @given(point, st.lists(st.tuples(unit, st.floats(-2.0, 0.0)), min_size=1, max_size=8))
 # two sets hypothesis found: Hildreth stalled on repeated rows, and stopped feasible but short
 # of the optimum on seven distinct ones
-@example((2.0, 0.0, 0.0), [((0.0, 0.0, 1.0), 0.0)] * 5 + [
-    ((0.0, -1.0, 0.0), 0.0), ((-0.19611613513818404, 0.9805806756909202, 0.0), 0.0)])
-@example((0.0, 1.0, 0.0), [
-    ((0.0, 0.0, -1.0), 0.0), ((0.0, 1.0, 0.0), 0.0),
-    ((0.0, 0.7071067811865475, 0.7071067811865475), 0.0),
-    ((0.0, -0.4472135954999579, -0.8944271909999159), 0.0), ((1.0, 0.0, 0.0), -0.0078125),
-    ((-0.4472135954999579, 0.0, 0.8944271909999159), 0.0), ((0.0, 0.0, 1.0), 0.0)])
+@example(
+    (2.0, 0.0, 0.0),
+    [((0.0, 0.0, 1.0), 0.0)] * 5
+    + [((0.0, -1.0, 0.0), 0.0), ((-0.19611613513818404, 0.9805806756909202, 0.0), 0.0)],
+)
+@example(
+    (0.0, 1.0, 0.0),
+    [
+        ((0.0, 0.0, -1.0), 0.0),
+        ((0.0, 1.0, 0.0), 0.0),
+        ((0.0, 0.7071067811865475, 0.7071067811865475), 0.0),
+        ((0.0, -0.4472135954999579, -0.8944271909999159), 0.0),
+        ((1.0, 0.0, 0.0), -0.0078125),
+        ((-0.4472135954999579, 0.0, 0.8944271909999159), 0.0),
+        ((0.0, 0.0, 1.0), 0.0),
+    ],
+)
 def test_project_solves_the_qp(v0, cons_in):
     """With every b <= 0 (every h >= 0) v = 0 is feasible: the projection meets every
     constraint, is no longer than v0, and is the optimum (KKT against scipy's SLSQP)."""
@@ -144,16 +165,23 @@ def test_project_solves_the_qp(v0, cons_in):
     for nx, ny, nz, b in cons:
         assert nx * v[0] + ny * v[1] + nz * v[2] >= b - 1e-7
     assert math.hypot(*v) <= math.hypot(*v0) + 1e-9
-    ref = minimize(lambda x: float(np.sum((x - v0) ** 2)), np.zeros(3), method="SLSQP",
-                   constraints=[{"type": "ineq", "fun": lambda x, c=c: c[0] * x[0] + c[1] * x[1]
-                                 + c[2] * x[2] - c[3]} for c in cons],
-                   options={"ftol": 1e-12, "maxiter": 500})
+    ref = minimize(
+        lambda x: float(np.sum((x - v0) ** 2)),
+        np.zeros(3),
+        method="SLSQP",
+        constraints=[
+            {"type": "ineq", "fun": lambda x, c=c: c[0] * x[0] + c[1] * x[1] + c[2] * x[2] - c[3]}
+            for c in cons
+        ],
+        options={"ftol": 1e-12, "maxiter": 500},
+    )
     assert float(np.sum((np.array(v) - v0) ** 2)) <= float(ref.fun) + 1e-6
 
 
 @settings(max_examples=200, deadline=None)
-@given(point, point, point, st.lists(rows(), min_size=1, max_size=4),
-       st.sampled_from(sorted(RADIUS)))
+@given(
+    point, point, point, st.lists(rows(), min_size=1, max_size=4), st.sampled_from(sorted(RADIUS))
+)
 def test_the_filter_meets_every_barrier(p, v, v_ref, obs, model):
     """n . v_out >= -gamma h for every obstacle outside its margin, and the filter does not
     speed the vehicle up; inside no margin and far away it changes nothing."""
@@ -175,12 +203,10 @@ def test_head_on_goes_round_and_a_goal_inside_holds_off():
     inside the margin: the filter holds the vehicle and says so."""
     f = SafetyFilter(radius=0.5, lag=0.5)
     row = [5.0, 0.0, 0.0, 1.0, 0.0, -math.inf, math.inf]
-    res = f.filter((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (10.0, 0.0, 0.0), [row],
-                   1.5)
+    res = f.filter((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (10.0, 0.0, 0.0), [row], 1.5)
     assert res.active and not res.held and abs(res.velocity[1]) > 0.1
     assert res.velocity[0] <= GAMMA * (2.0 - 1.0 - 0.5) + 1e-12
-    res = f.filter((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (4.8, 0.0, 0.0), [row],
-                   1.5)
+    res = f.filter((3.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (4.8, 0.0, 0.0), [row], 1.5)
     assert res.held and res.held_obstacle == 0 and res.velocity[1] == 0.0
 
 
@@ -207,11 +233,14 @@ def test_the_filter_keeps_the_real_vehicles_out(model, law):
 
 
 # ---- schema ------------------------------------------------------------------------------
-@pytest.mark.parametrize(("extra", "field"), [
-    ({"shape": "sphere", "z_min": 1.0}, "obstacles[0].z_min"),
-    ({"z_min": 3.0, "z_max": 2.0}, "obstacles[0].z_max"),
-    ({"z_min": "deep"}, "z_min"),
-])
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [
+        ({"shape": "sphere", "z_min": 1.0}, "obstacles[0].z_min"),
+        ({"z_min": 3.0, "z_max": 2.0}, "obstacles[0].z_max"),
+        ({"z_min": "deep"}, "z_min"),
+    ],
+)
 def test_bad_vertical_limits_name_the_field(tmp_path, extra, field):
     o = {"center": [1.0, 2.0, 0.0], "radius": 1.0, **extra}
     body = ", ".join(f"{k} = {v!r}".replace("'", '"') for k, v in o.items())
@@ -249,12 +278,14 @@ def test_the_agent_filters_its_reference_and_counts_the_hold():
             class C:
                 def add(self, name: str, n: int = 1) -> None:
                     outer.counts[name] = outer.counts.get(name, 0) + n
+
             self.counters = C()
 
     sc = S.load("formation")
     spec = S.agent_spec(sc, "auv1")  # desired point: the leader + (4, 0, 0)
-    off = msgspec.structs.replace(spec, flocking=msgspec.structs.replace(spec.flocking,
-                                                                         safety="off"))
+    off = msgspec.structs.replace(
+        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off")
+    )
     agents = {}
     for name, sp in (("cbf", spec), ("off", off)):
         node = Counting()
@@ -262,16 +293,33 @@ def test_the_agent_filters_its_reference_and_counts_the_hold():
     pillar = Obstacles(obstacles=(Obstacle(center=(4.0, 0.0, 0.0), radius=1.0),))
     for a, _ in agents.values():
         a._on_obstacles(pillar, "")
-    lead = {"uav1": SharedState(k=0, t=0.0, id="uav1", position=(0.0, 0.0, -10.0),
-                                velocity=(0.5, 0.0, 0.0))}
-    st = VehicleState(k=1, t=0.01, id="auv1", kind="auv", position=(1.5, 0.2, 5.0),
-                      velocity=(0.6, 0.0, 0.0), euler=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0))
+    lead = {
+        "uav1": SharedState(
+            k=0, t=0.0, id="uav1", position=(0.0, 0.0, -10.0), velocity=(0.5, 0.0, 0.0)
+        )
+    }
+    st = VehicleState(
+        k=1,
+        t=0.01,
+        id="auv1",
+        kind="auv",
+        position=(1.5, 0.2, 5.0),
+        velocity=(0.6, 0.0, 0.0),
+        euler=(0.0, 0.0, 0.0),
+        omega=(0.0, 0.0, 0.0),
+    )
     cbf, node = agents["cbf"]
     r_off = agents["off"][0].reference(st, lead)
     r_cbf = cbf.reference(st, lead)
     f = SafetyFilter(*margin_for(spec.model))
-    want = f.filter(st.position, st.velocity, r_off.velocity.tolist(), (4.0, 0.0, 5.0),
-                    [[4.0, 0.0, 0.0, 1.0, 0.0, -math.inf, math.inf]], spec.flocking.max_speed)
+    want = f.filter(
+        st.position,
+        st.velocity,
+        r_off.velocity.tolist(),
+        (4.0, 0.0, 5.0),
+        [[4.0, 0.0, 0.0, 1.0, 0.0, -math.inf, math.inf]],
+        spec.flocking.max_speed,
+    )
     assert want.held and want.active
     np.testing.assert_allclose(r_cbf.velocity, want.velocity, rtol=0, atol=1e-15)
     assert r_cbf.velocity[0] < r_off.velocity[0]
@@ -286,12 +334,18 @@ def test_reuse_off_takes_only_the_same_draw(tmp_path):
     import json
 
     from bench.safety import reused_off, sweep_case, to_toml
+
     sc = sweep_case(0, 3)
     off = tmp_path / "case003" / "off"
     (off / "run").mkdir(parents=True)
     (off / "case.toml").write_text(to_toml(sc))
-    m = {"collisions": 2, "min_clearance_m": -0.5, "min_separation_m": 2.2, "complete": True,
-         "per_agent": {"uav1": {"law": "l1/projection", "counters": {}}}}
+    m = {
+        "collisions": 2,
+        "min_clearance_m": -0.5,
+        "min_separation_m": 2.2,
+        "complete": True,
+        "per_agent": {"uav1": {"law": "l1/projection", "counters": {}}},
+    }
     (off / "run" / "metrics.json").write_text(json.dumps(m))
     row = reused_off(tmp_path, 3, sc)
     assert row is not None and row["collisions"] == 2 and row["min_separation_m"] == 2.2

@@ -25,21 +25,54 @@ pytestmark = pytest.mark.system
 # Three UAV leaders in a triangle, three AUVs at convex weights; auv3's lane (the leaders'
 # centroid + (-3.2, -2.8)) runs 0.1 m beside the axis of a 1 m pillar.
 TRI_LANE = {
-    "name": "tri-lane", "task": "containment", "duration": 15.0, "seed": 1,
+    "name": "tri-lane",
+    "task": "containment",
+    "duration": 15.0,
+    "seed": 1,
     "path": {"waypoints": [[0.0, 0.0], [40.0, 0.0]], "speed": 0.5, "start_time": 2.0},
     "vehicles": [
-        {"id": "uav1", "kind": "uav", "role": "leader", "offset": [8.0, 0.0, 0.0],
-         "start": [8.0, 0.0, -10.0]},
-        {"id": "uav2", "kind": "uav", "role": "leader", "offset": [-6.0, 7.0, 0.0],
-         "start": [-6.0, 7.0, -10.0]},
-        {"id": "uav3", "kind": "uav", "role": "leader", "offset": [-6.0, -7.0, 0.0],
-         "start": [-6.0, -7.0, -10.0]},
-        {"id": "auv1", "kind": "auv", "role": "follower", "start": [-1.33, 0.0, 5.0],
-         "weights": {"uav1": 0.3333, "uav2": 0.3333, "uav3": 0.3334}},
-        {"id": "auv2", "kind": "auv", "role": "follower", "start": [-3.0, 3.5, 5.0],
-         "weights": {"uav1": 0.2, "uav2": 0.6, "uav3": 0.2}},
-        {"id": "auv3", "kind": "auv", "role": "follower", "start": [-3.0, -3.5, 5.0],
-         "weights": {"uav1": 0.2, "uav2": 0.2, "uav3": 0.6}},
+        {
+            "id": "uav1",
+            "kind": "uav",
+            "role": "leader",
+            "offset": [8.0, 0.0, 0.0],
+            "start": [8.0, 0.0, -10.0],
+        },
+        {
+            "id": "uav2",
+            "kind": "uav",
+            "role": "leader",
+            "offset": [-6.0, 7.0, 0.0],
+            "start": [-6.0, 7.0, -10.0],
+        },
+        {
+            "id": "uav3",
+            "kind": "uav",
+            "role": "leader",
+            "offset": [-6.0, -7.0, 0.0],
+            "start": [-6.0, -7.0, -10.0],
+        },
+        {
+            "id": "auv1",
+            "kind": "auv",
+            "role": "follower",
+            "start": [-1.33, 0.0, 5.0],
+            "weights": {"uav1": 0.3333, "uav2": 0.3333, "uav3": 0.3334},
+        },
+        {
+            "id": "auv2",
+            "kind": "auv",
+            "role": "follower",
+            "start": [-3.0, 3.5, 5.0],
+            "weights": {"uav1": 0.2, "uav2": 0.6, "uav3": 0.2},
+        },
+        {
+            "id": "auv3",
+            "kind": "auv",
+            "role": "follower",
+            "start": [-3.0, -3.5, 5.0],
+            "weights": {"uav1": 0.2, "uav2": 0.2, "uav3": 0.6},
+        },
     ],
     "obstacles": [{"shape": "cylinder", "center": [3.0, -2.7, 0.0], "radius": 1.0}],
 }
@@ -67,8 +100,12 @@ def test_issue_17_follower_no_longer_drives_into_the_obstacle_on_its_lane(tmp_pa
 # The sweep's cases (python -m bench.safety --seed 0 --controller l1) where, before the pair
 # barrier, a follower going round an obstacle passed within collision_distance_m (0.5 m) of a
 # neighbour: case -> (vehicles, obstacles) of the draw, the pair and its min separation then.
-PAIR_CASES = {11: (16, 2, "auv4-auv7 0.245 m"), 56: (11, 3, "auv1-auv6 0.472 m"),
-              85: (11, 1, "auv1-auv6 0.221 m"), 110: (10, 4, "auv1-auv2 0.369 m")}
+PAIR_CASES = {
+    11: (16, 2, "auv4-auv7 0.245 m"),
+    56: (11, 3, "auv1-auv6 0.472 m"),
+    85: (11, 1, "auv1-auv6 0.221 m"),
+    110: (10, 4, "auv1-auv2 0.369 m"),
+}
 
 
 @pytest.mark.timeout(600)
@@ -76,6 +113,7 @@ def test_followers_going_round_an_obstacle_keep_clear_of_their_neighbours(tmp_pa
     """The four cases of the 200-case sweep with a vehicle pair within 0.5 m under the filter,
     through the real processes (14 s, L1, two at a time): now 0 collisions, no obstacle
     entered, and every pair of MARES keeps the sum of their radii (1.5 m) between centres."""
+
     def one(c: int) -> tuple[int, dict]:
         sc = sweep_case(0, c)
         n_veh, n_obs, _ = PAIR_CASES[c]
@@ -103,13 +141,25 @@ SUITE_DURATION = 5.0
 
 
 @pytest.mark.timeout(120 + 60 * SUITE_CASES)  # the whole draw is one test item
-@settings(max_examples=max(1, SUITE_CASES // SUITE_PARALLEL), deadline=None, derandomize=True,
-          database=None,  # two fleets are a large input by nature (large_base_example)
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
-                                 HealthCheck.large_base_example])
-@given(batch=st.lists(st.tuples(cases(duration=SUITE_DURATION), st.sampled_from([None, "l1"])),
-                      min_size=SUITE_PARALLEL, max_size=SUITE_PARALLEL,
-                      unique_by=lambda job: (to_toml(job[0]), job[1])))
+@settings(
+    max_examples=max(1, SUITE_CASES // SUITE_PARALLEL),
+    deadline=None,
+    derandomize=True,
+    database=None,  # two fleets are a large input by nature (large_base_example)
+    suppress_health_check=[
+        HealthCheck.function_scoped_fixture,
+        HealthCheck.too_slow,
+        HealthCheck.large_base_example,
+    ],
+)
+@given(
+    batch=st.lists(
+        st.tuples(cases(duration=SUITE_DURATION), st.sampled_from([None, "l1"])),
+        min_size=SUITE_PARALLEL,
+        max_size=SUITE_PARALLEL,
+        unique_by=lambda job: (to_toml(job[0]), job[1]),
+    )
+)
 def test_generated_fleets_never_enter_an_obstacle(tmp_path_factory, batch):
     """Drawn cases (3-6 leaders on a path, 3-12 followers, 1-4 obstacles on lanes / in the
     hull / on the leaders' path, a current <= 0.3 m/s), each with the scenario's default law or

@@ -30,10 +30,20 @@ def _n(p, q):
 
 
 @settings(max_examples=400, deadline=None)
-@given(point, velocity, velocity, point, velocity, model, model, st.booleans(),
-       st.one_of(st.none(), point))
+@given(
+    point,
+    velocity,
+    velocity,
+    point,
+    velocity,
+    model,
+    model,
+    st.booleans(),
+    st.one_of(st.none(), point),
+)
 def test_the_filtered_velocity_meets_its_half_of_the_pair_condition(
-        p, v, v_ref, q, w, mine, theirs, yields, p_d):
+    p, v, v_ref, q, w, mine, theirs, yields, p_d
+):
     """Outside the margin (h >= 0): the filtered velocity meets n . v >= -gamma h / 2 (a
     yielding neighbour) or n . (v - w) >= -gamma h (one that does not), and a yielding
     neighbour never makes the vehicle faster than its reference."""
@@ -73,8 +83,7 @@ def test_the_two_halves_make_the_pairs_condition(p, v, v_ref, q, w, w_ref, m):
 
 
 @settings(max_examples=400, deadline=None)
-@given(point, velocity, velocity, point, velocity, model, model, st.booleans(),
-       st.floats(0.0, 0.1))
+@given(point, velocity, velocity, point, velocity, model, model, st.booleans(), st.floats(0.0, 0.1))
 def test_far_neighbours_change_nothing(p, v, v_ref, q, w, mine, theirs, yields, age):
     """Where the cheap bound says the pair cannot bind (the agent builds no Peer), the filter
     with that neighbour returns the reference bit for bit and does nothing; and the bound
@@ -91,8 +100,10 @@ def test_far_neighbours_change_nothing(p, v, v_ref, q, w, mine, theirs, yields, 
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.tuples(coord, coord), st.tuples(coord, coord)), min_size=2,
-                max_size=5), st.sampled_from(["mares", "quadrotor"]))
+@given(
+    st.lists(st.tuples(st.tuples(coord, coord), st.tuples(coord, coord)), min_size=2, max_size=5),
+    st.sampled_from(["mares", "quadrotor"]),
+)
 def test_single_integrators_never_come_closer_than_their_radii(starts_goals, m):
     """The construction, in closed loop: 2-5 vehicles that follow their filtered reference
     exactly (lag 0), each heading for its own goal through the others, every one filtering
@@ -100,8 +111,9 @@ def test_single_integrators_never_come_closer_than_their_radii(starts_goals, m):
     closer than r_i + r_j (discrete time: within gamma dt of it)."""
     r = RADIUS[m]
     starts = [s for s, _ in starts_goals]
-    assume(all(math.dist(a, b) > 2 * r + 0.01 for i, a in enumerate(starts)
-               for b in starts[i + 1:]))
+    assume(
+        all(math.dist(a, b) > 2 * r + 0.01 for i, a in enumerate(starts) for b in starts[i + 1 :])
+    )
     f = SafetyFilter(r, 0.0)
     pos = [np.array([x, y, 0.0]) for x, y in starts]
     vel = [np.zeros(3) for _ in pos]
@@ -113,12 +125,19 @@ def test_single_integrators_never_come_closer_than_their_radii(starts_goals, m):
             e = goals[i] - p
             ref = e * min(1.0, 1.5 / max(float(np.linalg.norm(e)), 1e-9))
             peers = [Peer(tuple(pos[j]), tuple(vel[j]), r) for j in range(len(pos)) if j != i]
-            new.append(np.array(f.filter(tuple(p), tuple(vel[i]), tuple(ref), tuple(goals[i]),
-                                         [], 1.5, peers).velocity))
+            new.append(
+                np.array(
+                    f.filter(
+                        tuple(p), tuple(vel[i]), tuple(ref), tuple(goals[i]), [], 1.5, peers
+                    ).velocity
+                )
+            )
         vel = new
         pos = [p + dt * u for p, u in zip(pos, vel, strict=True)]
-        closest = min(closest, min(float(np.linalg.norm(a - b)) for i, a in enumerate(pos)
-                                   for b in pos[i + 1:]))
+        closest = min(
+            closest,
+            min(float(np.linalg.norm(a - b)) for i, a in enumerate(pos) for b in pos[i + 1 :]),
+        )
     assert closest >= 2 * r - 1e-3
 
 
@@ -154,23 +173,39 @@ def test_the_agent_filters_against_a_close_follower_and_counts_it():
             class C:
                 def add(self, name: str, n: int = 1) -> None:
                     outer.counts[name] = outer.counts.get(name, 0) + n
+
             self.counters = C()
 
     sc = S.load("containment")
     spec = S.agent_spec(sc, "auv1")
     other = next(n for n in spec.neighbours if n.startswith("auv"))
-    off = msgspec.structs.replace(spec, flocking=msgspec.structs.replace(spec.flocking,
-                                                                         safety="off"))
+    off = msgspec.structs.replace(
+        spec, flocking=msgspec.structs.replace(spec.flocking, safety="off")
+    )
     node = Counting()
     cbf = Agent(node, spec, build_controller(spec))
     plain = Agent(Counting(), off, build_controller(off))
-    leaders = {lid: SharedState(k=0, t=0.0, id=lid, position=(0.0, 0.0, -10.0),
-                                velocity=(0.0, 0.0, 0.0)) for lid in spec.leaders}
-    st = VehicleState(k=1, t=0.01, id="auv1", kind="auv", position=(0.0, 0.0, 5.0),
-                      velocity=(0.5, 0.0, 0.0), euler=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0.0))
+    leaders = {
+        lid: SharedState(k=0, t=0.0, id=lid, position=(0.0, 0.0, -10.0), velocity=(0.0, 0.0, 0.0))
+        for lid in spec.leaders
+    }
+    st = VehicleState(
+        k=1,
+        t=0.01,
+        id="auv1",
+        kind="auv",
+        position=(0.0, 0.0, 5.0),
+        velocity=(0.5, 0.0, 0.0),
+        euler=(0.0, 0.0, 0.0),
+        omega=(0.0, 0.0, 0.0),
+    )
     for x, bound in ((2.0, True), (30.0, False)):
-        nb = {**leaders, other: SharedState(k=0, t=0.0, id=other, position=(x, 0.0, 5.0),
-                                            velocity=(-0.5, 0.0, 0.0))}
+        nb = {
+            **leaders,
+            other: SharedState(
+                k=0, t=0.0, id=other, position=(x, 0.0, 5.0), velocity=(-0.5, 0.0, 0.0)
+            ),
+        }
         want = plain.reference(st, nb).velocity
         got = cbf.reference(st, nb).velocity
         if not bound:

@@ -21,8 +21,13 @@ def test_builtins_load_and_round_trip(name, tmp_path):
 @pytest.mark.unit
 def test_six_paper_scenarios_exist():
     assert set(S.builtin_names()) >= {
-        "formation", "formation-disturbed", "formation-obstacles",
-        "containment", "containment-disturbed", "containment-obstacles"}
+        "formation",
+        "formation-disturbed",
+        "formation-obstacles",
+        "containment",
+        "containment-disturbed",
+        "containment-obstacles",
+    }
     f, c = S.load("formation-obstacles"), S.load("containment-obstacles")
     assert [v.kind for v in f.vehicles].count("auv") == 3 and len(f.obstacles) > 0
     assert [v.role for v in c.vehicles].count("leader") == 4
@@ -31,9 +36,15 @@ def test_six_paper_scenarios_exist():
 
 @pytest.mark.unit
 def test_set_by_path_index_and_id():
-    sc = S.load("formation", ["clock.dt=0.02", "vehicles.auv2.tau=0.25",
-                              "vehicles.0.start=[1.0, 2.0, -3.0]",
-                              "environment.current=[0.1, 0.0, 0.0]"])
+    sc = S.load(
+        "formation",
+        [
+            "clock.dt=0.02",
+            "vehicles.auv2.tau=0.25",
+            "vehicles.0.start=[1.0, 2.0, -3.0]",
+            "environment.current=[0.1, 0.0, 0.0]",
+        ],
+    )
     assert sc.clock.dt == 0.02
     assert next(v for v in sc.vehicles if v.id == "auv2").tau == 0.25
     assert sc.vehicles[0].start == (1.0, 2.0, -3.0)
@@ -56,8 +67,11 @@ def test_wrong_type_names_file_and_field(tmp_path):
 
 @pytest.mark.unit
 def test_wrong_vector_length_names_vehicle(tmp_path):
-    msg, f = _bad(tmp_path, 'extends = "formation"\n[[vehicles]]\nid = "a"\nkind = "uav"\n'
-                            'role = "leader"\nstart = [1.0, 2.0]\n')
+    msg, f = _bad(
+        tmp_path,
+        'extends = "formation"\n[[vehicles]]\nid = "a"\nkind = "uav"\n'
+        'role = "leader"\nstart = [1.0, 2.0]\n',
+    )
     assert "vehicles[0] (a).start" in msg
 
 
@@ -65,10 +79,13 @@ def test_wrong_vector_length_names_vehicle(tmp_path):
 def test_unknown_field_and_unknown_leader(tmp_path):
     msg, _ = _bad(tmp_path, 'extends = "formation"\n[flocking]\nkcohh = 3.0\n')
     assert "kcohh" in msg
-    msg, _ = _bad(tmp_path, 'extends = "formation"\n[[vehicles]]\nid = "l"\nkind = "uav"\n'
-                            'role = "leader"\nstart = [0.0, 0.0, 0.0]\n[[vehicles]]\nid = "f"\n'
-                            'kind = "auv"\nrole = "follower"\nleader = "ghost"\n'
-                            'start = [0.0, 0.0, 0.0]\n')
+    msg, _ = _bad(
+        tmp_path,
+        'extends = "formation"\n[[vehicles]]\nid = "l"\nkind = "uav"\n'
+        'role = "leader"\nstart = [0.0, 0.0, 0.0]\n[[vehicles]]\nid = "f"\n'
+        'kind = "auv"\nrole = "follower"\nleader = "ghost"\n'
+        "start = [0.0, 0.0, 0.0]\n",
+    )
     assert "vehicles[1] (f).leader" in msg and "ghost" in msg
 
 
@@ -76,10 +93,13 @@ def test_unknown_field_and_unknown_leader(tmp_path):
 def test_semantic_checks(tmp_path):
     msg, _ = _bad(tmp_path, 'extends = "formation"\nduration = -1.0\n')
     assert "'duration'" in msg and "-1.0" in msg
-    msg, _ = _bad(tmp_path, 'extends = "containment"\n[[vehicles]]\nid = "l"\nkind = "uav"\n'
-                            'role = "leader"\nstart = [0.0, 0.0, 0.0]\n[[vehicles]]\nid = "f"\n'
-                            'kind = "auv"\nrole = "follower"\nstart = [0.0, 0.0, 0.0]\n'
-                            'weights = { l = 0.5 }\n')
+    msg, _ = _bad(
+        tmp_path,
+        'extends = "containment"\n[[vehicles]]\nid = "l"\nkind = "uav"\n'
+        'role = "leader"\nstart = [0.0, 0.0, 0.0]\n[[vehicles]]\nid = "f"\n'
+        'kind = "auv"\nrole = "follower"\nstart = [0.0, 0.0, 0.0]\n'
+        "weights = { l = 0.5 }\n",
+    )
     assert "weights" in msg and "sum to 1" in msg
     msg, _ = _bad(tmp_path, 'extends = "formation"\nfleet = "a/b"\n')
     assert "'fleet'" in msg
@@ -100,11 +120,16 @@ def test_cli_validate_exit_code_2_no_traceback(tmp_path):
     r = subprocess.run([*ZFLEET, "validate", str(f)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and "clock.dt" in r.stderr and str(f) in r.stderr
-    r = subprocess.run([*ZFLEET, "validate", "formation"], capture_output=True, text=True,
-                       timeout=60)
+    r = subprocess.run(
+        [*ZFLEET, "validate", "formation"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
-    r = subprocess.run([*ZFLEET, "run", "formation", "--set", "nonsense"], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [*ZFLEET, "run", "formation", "--set", "nonsense"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and "dotted.path=value" in r.stderr
 
 
@@ -119,8 +144,14 @@ def test_qos_per_topic_is_validated_and_compiled(tmp_path):
     assert "qos.video" in msg and "unknown topic" in msg
 
 
-PAPER = ("formation", "formation-disturbed", "formation-obstacles", "containment",
-         "containment-disturbed", "containment-obstacles")
+PAPER = (
+    "formation",
+    "formation-disturbed",
+    "formation-obstacles",
+    "containment",
+    "containment-disturbed",
+    "containment-obstacles",
+)
 
 
 @pytest.mark.unit

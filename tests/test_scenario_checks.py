@@ -19,6 +19,7 @@ Edit = Callable[[dict[str, Any]], None]
 
 def _set(path: str, value: Any) -> Edit:
     """An edit of the raw scenario: ``path`` (dotted, list items by index) set to ``value``."""
+
     def edit(raw: dict[str, Any]) -> None:
         *head, last = path.split(".")
         node: Any = raw
@@ -28,6 +29,7 @@ def _set(path: str, value: Any) -> Edit:
             node[int(last)] = value
         else:
             node[last] = value
+
     return edit
 
 
@@ -38,6 +40,7 @@ def _drop(path: str) -> Edit:
         for part in head:
             node = node[int(part)] if isinstance(node, list) else node[part]
         del node[last]
+
     return edit
 
 
@@ -45,6 +48,7 @@ def _both(*edits: Edit) -> Edit:
     def edit(raw: dict[str, Any]) -> None:
         for e in edits:
             e(raw)
+
     return edit
 
 
@@ -59,60 +63,144 @@ _BIG_LINKS = [f"uav1->{'x' * 240}{i}" for i in range(1024)]
 CASES: list[tuple[str, str, Edit, str, str]] = [
     ("check_names", "containment", _set("fleet", "a.b"), "fleet", "must match"),
     ("check_names", "containment", _set("name", ".hidden"), "name", "names the run folder"),
-    ("check_clock", "containment", _set("clock", {"physics_dt": 0.02}), "clock.physics_dt",
-     "exceeds clock.dt"),
-    ("check_clock", "containment", _both(_set("duration", 86400.0), _set("clock", {
-        "dt": 0.001, "physics_dt": 0.0005})),
-     "duration", "ticks, over"),
+    (
+        "check_clock",
+        "containment",
+        _set("clock", {"physics_dt": 0.02}),
+        "clock.physics_dt",
+        "exceeds clock.dt",
+    ),
+    (
+        "check_clock",
+        "containment",
+        _both(_set("duration", 86400.0), _set("clock", {"dt": 0.001, "physics_dt": 0.0005})),
+        "duration",
+        "ticks, over",
+    ),
     ("check_has_leader", "containment", _all_followers, "vehicles", "role = 'leader'"),
-    ("check_vehicle_id", "containment", _set("vehicles.0.id", "a.b"), "vehicles[0] (a.b).id",
-     "must match"),
-    ("check_vehicle_id", "containment", _set("vehicles.1.id", "uav1"),
-     "vehicles[1] (uav1).id", "duplicate id"),
-    ("check_vehicle_model", "containment", _set("models", {"uav": "mares"}), "models.uav",
-     "is not a uav model"),
-    ("check_vehicle_model", "containment", _set("vehicles.0.model", "quadcopter"),
-     "vehicles[0] (uav1).model", "is not a uav model"),
-    ("check_vehicle_leaders", "formation", _drop("vehicles.1.leader"), ".leader",
-     "must name its leader"),
-    ("check_vehicle_leaders", "formation", _set("vehicles.1.leader", "auv2"), ".leader",
-     "is not a leader"),
-    ("check_vehicle_leaders", "containment", _set("vehicles.4.weights", {"uav9": 1.0}),
-     ".weights", "unknown leaders"),
-    ("check_vehicle_leaders", "containment", _set("vehicles.4.weights", {"uav1": 0.5}),
-     ".weights", "must sum to 1"),
-    ("check_vehicle_leaders", "containment", _set("vehicles.4.backup_leader", "auv2"),
-     ".backup_leader", "is not a leader"),
-    ("check_vehicle_external", "containment", _set("vehicles.4.external", True), ".external",
-     "only a leader"),
-    ("check_qos", "containment", _set("qos", {"nosuch": "latched"}), "qos.nosuch",
-     "unknown topic"),
-    ("check_qos", "containment", _set("qos", {"state": "nosuch"}), "qos.state",
-     "unknown profile"),
-    ("check_faults", "containment", _set("faults", [{"kind": "drop"}]), "faults[0].links",
-     "needs at least one"),
-    ("check_faults", "containment", _set("faults", [{"kind": "crash", "agents": ["nobody"]}]),
-     "faults[0].agents", "unknown nodes"),
-    ("check_faults", "containment", _set("faults", [{"kind": "partition",
-                                                      "agents": ["world"]}]),
-     "faults[0].agents", "not the world"),
-    ("check_obstacles", "containment", _set("obstacles", [
-        {"shape": "sphere", "center": [0, 0, 0], "radius": 1.0, "z_min": 1.0}]),
-     "obstacles[0].z_min", "no vertical limits"),
-    ("check_obstacles", "containment", _set("obstacles", [
-        {"center": [0, 0, 0], "radius": 1.0, "z_min": 2.0, "z_max": 1.0}]),
-     "obstacles[0].z_max", "must be > z_min"),
-    ("check_payload", "containment", _set("faults", [{"kind": "drop", "links": _BIG_LINKS}
-                                                      for _ in range(5)]),
-     "vehicles", "payload cap"),
+    (
+        "check_vehicle_id",
+        "containment",
+        _set("vehicles.0.id", "a.b"),
+        "vehicles[0] (a.b).id",
+        "must match",
+    ),
+    (
+        "check_vehicle_id",
+        "containment",
+        _set("vehicles.1.id", "uav1"),
+        "vehicles[1] (uav1).id",
+        "duplicate id",
+    ),
+    (
+        "check_vehicle_model",
+        "containment",
+        _set("models", {"uav": "mares"}),
+        "models.uav",
+        "is not a uav model",
+    ),
+    (
+        "check_vehicle_model",
+        "containment",
+        _set("vehicles.0.model", "quadcopter"),
+        "vehicles[0] (uav1).model",
+        "is not a uav model",
+    ),
+    (
+        "check_vehicle_leaders",
+        "formation",
+        _drop("vehicles.1.leader"),
+        ".leader",
+        "must name its leader",
+    ),
+    (
+        "check_vehicle_leaders",
+        "formation",
+        _set("vehicles.1.leader", "auv2"),
+        ".leader",
+        "is not a leader",
+    ),
+    (
+        "check_vehicle_leaders",
+        "containment",
+        _set("vehicles.4.weights", {"uav9": 1.0}),
+        ".weights",
+        "unknown leaders",
+    ),
+    (
+        "check_vehicle_leaders",
+        "containment",
+        _set("vehicles.4.weights", {"uav1": 0.5}),
+        ".weights",
+        "must sum to 1",
+    ),
+    (
+        "check_vehicle_leaders",
+        "containment",
+        _set("vehicles.4.backup_leader", "auv2"),
+        ".backup_leader",
+        "is not a leader",
+    ),
+    (
+        "check_vehicle_external",
+        "containment",
+        _set("vehicles.4.external", True),
+        ".external",
+        "only a leader",
+    ),
+    ("check_qos", "containment", _set("qos", {"nosuch": "latched"}), "qos.nosuch", "unknown topic"),
+    ("check_qos", "containment", _set("qos", {"state": "nosuch"}), "qos.state", "unknown profile"),
+    (
+        "check_faults",
+        "containment",
+        _set("faults", [{"kind": "drop"}]),
+        "faults[0].links",
+        "needs at least one",
+    ),
+    (
+        "check_faults",
+        "containment",
+        _set("faults", [{"kind": "crash", "agents": ["nobody"]}]),
+        "faults[0].agents",
+        "unknown nodes",
+    ),
+    (
+        "check_faults",
+        "containment",
+        _set("faults", [{"kind": "partition", "agents": ["world"]}]),
+        "faults[0].agents",
+        "not the world",
+    ),
+    (
+        "check_obstacles",
+        "containment",
+        _set("obstacles", [{"shape": "sphere", "center": [0, 0, 0], "radius": 1.0, "z_min": 1.0}]),
+        "obstacles[0].z_min",
+        "no vertical limits",
+    ),
+    (
+        "check_obstacles",
+        "containment",
+        _set("obstacles", [{"center": [0, 0, 0], "radius": 1.0, "z_min": 2.0, "z_max": 1.0}]),
+        "obstacles[0].z_max",
+        "must be > z_min",
+    ),
+    (
+        "check_payload",
+        "containment",
+        _set("faults", [{"kind": "drop", "links": _BIG_LINKS} for _ in range(5)]),
+        "vehicles",
+        "payload cap",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("rule", "base", "edit", "field", "words"), CASES,
-                         ids=[f"{c[0]}-{c[3]}-{c[4]}" for c in CASES])
-def test_every_rule_fires_and_names_its_field(rule: str, base: str, edit: Edit, field: str,
-                                              words: str, monkeypatch: pytest.MonkeyPatch
-                                              ) -> None:
+@pytest.mark.parametrize(
+    ("rule", "base", "edit", "field", "words"), CASES, ids=[f"{c[0]}-{c[3]}-{c[4]}" for c in CASES]
+)
+def test_every_rule_fires_and_names_its_field(
+    rule: str, base: str, edit: Edit, field: str, words: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
     raw, _ = S.load_raw(base)
     edit(raw)
     with pytest.raises(S.ScenarioError) as err:

@@ -13,10 +13,13 @@ pytestmark = pytest.mark.unit
 BASE, _ = S.load_raw("containment-obstacles")
 
 values = st.one_of(
-    st.none(), st.booleans(), st.integers(-10**12, 10**12),
-    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=20),
-    st.lists(st.floats(allow_nan=True), max_size=5), st.dictionaries(st.text(max_size=5),
-                                                                     st.integers(), max_size=3),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**12), 10**12),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=20),
+    st.lists(st.floats(allow_nan=True), max_size=5),
+    st.dictionaries(st.text(max_size=5), st.integers(), max_size=3),
 )
 
 

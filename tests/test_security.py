@@ -25,8 +25,10 @@ from zfleet.middleware.fleet.faults import Fault
 from zfleet.middleware.fleet.keys import FleetKeys
 from zfleet.middleware.fleet.messages import ChaosRequest, Command, WorldStatus
 
-pytestmark = [pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
-              pytest.mark.xdist_group("secure-fleet")]  # its module-scoped router
+pytestmark = [
+    pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl not installed"),
+    pytest.mark.xdist_group("secure-fleet"),
+]  # its module-scoped router
 FLEET = "sec"
 KEYS = FleetKeys(FLEET)
 IDS = ["uav1", "auv1", "auv2"]
@@ -38,8 +40,10 @@ def test_acl_model() -> None:
     assert set(ps) == {"world", "observer", "operator", "bridge", *(agent_cn(i) for i in IDS)}
     # only the operator (zfleet chaos) may inject faults, and it may do nothing else
     assert [n for n, p in ps.items() if may_put(p, KEYS.chaos)] == ["operator"]
-    assert not any(may_put(ps["operator"], k) for k in (KEYS.cmd("auv1"), KEYS.clock,
-                                                        KEYS.status, KEYS.state("auv1")))
+    assert not any(
+        may_put(ps["operator"], k)
+        for k in (KEYS.cmd("auv1"), KEYS.clock, KEYS.status, KEYS.state("auv1"))
+    )
     auv1 = ps["agent-auv1"]
     assert may_put(auv1, KEYS.cmd("auv1")) and may_put(auv1, KEYS.shared("auv1"))
     assert may_put(auv1, KEYS.diag("auv1"))
@@ -144,8 +148,7 @@ def test_any_reader_may_report_losses_to_a_writer(fleet: tuple[Any, Any]) -> Non
 @pytest.mark.system
 def test_only_the_operator_may_put_a_chaos_request(fleet: tuple[Any, Any]) -> None:
     sf, _ = fleet
-    world, obs, auv1, op = (_client(sf, n) for n in ("world", "observer", "agent-auv1",
-                                                      "operator"))
+    world, obs, auv1, op = (_client(sf, n) for n in ("world", "observer", "agent-auv1", "operator"))
     try:
         got = _collect(world, KEYS.chaos)
         time.sleep(0.3)
@@ -169,16 +172,17 @@ def test_agent_cannot_publish_another_agents_command(fleet: tuple[Any, Any]) -> 
     world, auv1, auv2 = (_client(sf, n) for n in ("world", "agent-auv1", "agent-auv2"))
     try:
         got: list[tuple[str, bytes]] = []
-        world.declare_subscriber(f"{KEYS.root}/**",
-                                 lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
-        alive = world.liveliness().declare_subscriber(KEYS.alive("agent", "*"),
-                                                      lambda s: got.append((str(s.key_expr),
-                                                                            b"token")))
+        world.declare_subscriber(
+            f"{KEYS.root}/**", lambda s: got.append((str(s.key_expr), s.payload.to_bytes()))
+        )
+        alive = world.liveliness().declare_subscriber(
+            KEYS.alive("agent", "*"), lambda s: got.append((str(s.key_expr), b"token"))
+        )
         time.sleep(0.3)
         for _ in range(20):
             auv2.put(KEYS.cmd("auv1"), b"forged")
             auv2.put(KEYS.shared("auv1"), b"forged")
-            auv2.put(KEYS.state("auv2"), b"forged")   # only the world publishes states
+            auv2.put(KEYS.state("auv2"), b"forged")  # only the world publishes states
             auv2.put(KEYS.clock, b"forged")
         token = auv2.liveliness().declare_token(KEYS.alive("agent", "auv1"))
         auv2.put(KEYS.cmd("auv2"), b"own")
@@ -210,39 +214,46 @@ def _no_valid_cert_cannot_join(sf: Any, listen: list[str], tmp: Path) -> None:
     ca = sf.folder / "ca.pem"
     base = {"connect/timeout_ms": 1500}
     # 1. TLS with the right CA but no client certificate
-    assert _refused(connect=listen, overrides={**base, "transport/link/tls/root_ca_certificate":
-                                               str(ca)})
+    assert _refused(
+        connect=listen, overrides={**base, "transport/link/tls/root_ca_certificate": str(ca)}
+    )
     # 2. a certificate that says CN=world, signed by another CA
     rogue = make_ca(tmp / "rogue", "rogue CA")
     cert, key = issue(tmp / "rogue", "world", "world", rogue)
-    assert _refused(connect=listen, overrides={
-        **base, "transport/link/tls/root_ca_certificate": str(ca),
-        "transport/link/tls/connect_certificate": str(cert),
-        "transport/link/tls/connect_private_key": str(key),
-        "transport/link/tls/enable_mtls": True})
+    assert _refused(
+        connect=listen,
+        overrides={
+            **base,
+            "transport/link/tls/root_ca_certificate": str(ca),
+            "transport/link/tls/connect_certificate": str(cert),
+            "transport/link/tls/connect_private_key": str(key),
+            "transport/link/tls/enable_mtls": True,
+        },
+    )
     # 3. plain TCP to the TLS port
     assert _refused(connect=[listen[0].replace("tls/", "tcp/")], overrides=base)
 
 
 @pytest.mark.system
-def test_process_without_valid_certificate_cannot_join(fleet: tuple[Any, Any],
-                                                       tmp_path: Path) -> None:
+def test_process_without_valid_certificate_cannot_join(
+    fleet: tuple[Any, Any], tmp_path: Path
+) -> None:
     sf, _ = fleet
     _no_valid_cert_cannot_join(sf, sf.listen, tmp_path)
 
 
 def _hostile_puts(*sessions: Any) -> int:
     """Puts that the fleet would act on without --secure; returns how many were sent."""
-    wild = Command(k=2**40, t=0.0, id="auv1", u=(1e8,) * 6)      # would be accepted
-    wrong = Command(k=0, t=0.0, id="auv1", u=(0.0,) * 13)       # would be `rejected`
-    done = WorldStatus(state="done")                               # would stop agents
+    wild = Command(k=2**40, t=0.0, id="auv1", u=(1e8,) * 6)  # would be accepted
+    wrong = Command(k=0, t=0.0, id="auv1", u=(0.0,) * 13)  # would be `rejected`
+    done = WorldStatus(state="done")  # would stop agents
     sent = 0
     for _ in range(200):
         for s in sessions:
             s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wild))
             s.put("zfleet/default/cmd/auv1", msgspec.msgpack.encode(wrong))
             s.put("zfleet/default/world/status", msgspec.msgpack.encode(done))
-            s.put("zfleet/default/diag/auv1", b"garbage")         # would be a decode error
+            s.put("zfleet/default/diag/auv1", b"garbage")  # would be a decode error
             sent += 4
         time.sleep(0.005)
     return sent
@@ -256,9 +267,22 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
     from zfleet.middleware.dds.session import open_session
 
     out = tmp_path / "run"
-    proc = subprocess.Popen([*ZFLEET, "run", "formation", "--secure", "--duration", "30",
-                             "--no-report", "--out", str(out)], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--secure",
+            "--duration",
+            "30",
+            "--no-report",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     lines: list[str] = []
     ep: list[str] = []
 
@@ -288,11 +312,25 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
         assert _wait(lambda: len(ticks) > 50, 40), "the secure fleet never ticked"
         # the operator's identity lets `zfleet chaos` in; an observer's `zfleet chaos` is sent
         # but denied at the router, so only the first fault (on auv2's links) takes effect
-        chaos = [[*ZFLEET, "chaos", "drop", f"uav1->{dst}", "--for", "2", "--connect", ep[0],
-                  "--zenoh-config", str(configs[cfg])]
-                 for dst, cfg in (("auv2", "operator"), ("auv3", "observer"))]
-        injectors = [subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                      text=True) for c in chaos]
+        chaos = [
+            [
+                *ZFLEET,
+                "chaos",
+                "drop",
+                f"uav1->{dst}",
+                "--for",
+                "2",
+                "--connect",
+                ep[0],
+                "--zenoh-config",
+                str(configs[cfg]),
+            ]
+            for dst, cfg in (("auv2", "operator"), ("auv3", "observer"))
+        ]
+        injectors = [
+            subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            for c in chaos
+        ]
         sent += _hostile_puts(obs, auv2)
         # the world answers the operator's request; the observer's never reaches it, so its
         # `zfleet chaos` gets no reply: exit 1 (launch/chaos.py)
@@ -312,10 +350,15 @@ def test_secure_run_denies_hostile_puts(tmp_path: Path) -> None:
     assert rc == 0, text[-3000:]
     assert_no_orphans(out)
     m = json.loads((out / "metrics.json").read_text())
-    evidence = {"hostile_puts": sent, "rejected": m["rejected"],
-                "decode_errors": m["decode_errors"], "ticks": m["ticks"],
-                "auv1_commands": m["per_agent"]["auv1"].get("commands"),
-                "formation_rms_m": m["formation_rms_m"], "collisions": m["collisions"]}
+    evidence = {
+        "hostile_puts": sent,
+        "rejected": m["rejected"],
+        "decode_errors": m["decode_errors"],
+        "ticks": m["ticks"],
+        "auv1_commands": m["per_agent"]["auv1"].get("commands"),
+        "formation_rms_m": m["formation_rms_m"],
+        "collisions": m["collisions"],
+    }
     (tmp_path / "evidence.json").write_text(json.dumps(evidence, indent=1))
     assert m["complete"] and m["ticks"] == 3000, evidence
     assert m["rejected"] == 0 and m["decode_errors"] == 0, evidence  # never reached the world

@@ -51,14 +51,17 @@ def test_swarm_round_trips(tmp_path):
 
 
 @pytest.mark.unit
-@pytest.mark.parametrize(("assignment", "field"), [
-    ("swarm.followers=0", "swarm.followers"),
-    ('swarm.followers="many"', "swarm.followers"),
-    ("swarm.spacing=-1.0", "swarm.spacing"),
-    ("swarm.colour=3", "swarm"),
-    ("graph.k=0", "graph.k"),
-    ('graph.follower_neighbours="star"', "graph.follower_neighbours"),
-])
+@pytest.mark.parametrize(
+    ("assignment", "field"),
+    [
+        ("swarm.followers=0", "swarm.followers"),
+        ('swarm.followers="many"', "swarm.followers"),
+        ("swarm.spacing=-1.0", "swarm.spacing"),
+        ("swarm.colour=3", "swarm"),
+        ("graph.k=0", "graph.k"),
+        ('graph.follower_neighbours="star"', "graph.follower_neighbours"),
+    ],
+)
 def test_swarm_errors_name_the_field(assignment, field):
     with pytest.raises(S.ScenarioError) as e:
         S.load("swarm", [assignment])
@@ -100,8 +103,9 @@ def _follower_edges(sc: S.Scenario) -> int:
 def test_graph_sizes():
     n = 100
     base = [f"swarm.followers={n}"]
-    assert _follower_edges(S.load("swarm", [*base, 'graph.follower_neighbours="all"'])) \
-        == n * (n - 1)
+    assert _follower_edges(S.load("swarm", [*base, 'graph.follower_neighbours="all"'])) == n * (
+        n - 1
+    )
     ring = S.load("swarm", [*base, 'graph.follower_neighbours="ring"'])
     assert _follower_edges(ring) == 2 * n
     g = S.follower_graph(ring)
@@ -134,9 +138,23 @@ def test_k_nearest_on_a_grid_is_the_grid():
 
 # ---- K agents per process --------------------------------------------------------------------
 def _run(out, k: int, extra=()) -> dict:
-    r = run_zfleet(["run", "swarm", "--set", "swarm.followers=8", "--duration", "2",
-                    "--out", str(out), "--no-report", "--agents-per-process", str(k), *extra],
-                   timeout=120)
+    r = run_zfleet(
+        [
+            "run",
+            "swarm",
+            "--set",
+            "swarm.followers=8",
+            "--duration",
+            "2",
+            "--out",
+            str(out),
+            "--no-report",
+            "--agents-per-process",
+            str(k),
+            *extra,
+        ],
+        timeout=120,
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert_no_orphans(out)
     return json.loads((out / "metrics.json").read_text())
@@ -149,7 +167,8 @@ def test_agents_per_process_matches_one_per_process(tmp_path):
     assert set(pids) == {"world", "agents-0", "agents-1", "agents-2"}  # 12 vehicles, 4 a child
     assert m4["ticks"] == 100 and m4["late_commands"] == 0 and m4["collisions"] == 0
     assert len(m4["per_agent"]) == 12 and all(
-        a.get("commands") == 100 for a in m4["per_agent"].values())
+        a.get("commands") == 100 for a in m4["per_agent"].values()
+    )
     _run(tmp_path / "k1", 1)
     a = np.load(tmp_path / "k4" / "trajectories.npz")
     b = np.load(tmp_path / "k1" / "trajectories.npz")
@@ -171,11 +190,15 @@ def test_shared_session_gives_the_same_run(tmp_path):
 
 @pytest.mark.system
 def test_agents_host_rejects_bad_ids():
-    r = run_zfleet(["agents", "--ids", "uav1,nope", "--scenario", "swarm",
-                    "--connect", "tcp/127.0.0.1:9"], timeout=60)
+    r = run_zfleet(
+        ["agents", "--ids", "uav1,nope", "--scenario", "swarm", "--connect", "tcp/127.0.0.1:9"],
+        timeout=60,
+    )
     assert r.returncode == 2 and "nope" in r.stderr
-    r = run_zfleet(["agents", "--ids", "uav1,uav1", "--scenario", "swarm",
-                    "--connect", "tcp/127.0.0.1:9"], timeout=60)
+    r = run_zfleet(
+        ["agents", "--ids", "uav1,uav1", "--scenario", "swarm", "--connect", "tcp/127.0.0.1:9"],
+        timeout=60,
+    )
     assert r.returncode == 2
 
 
@@ -187,9 +210,21 @@ def test_agents_host_stops_on_sigterm(tmp_path):
     port = free_port()
     router, endpoints = open_router([f"tcp/127.0.0.1:{port}"])
     try:
-        p = subprocess.Popen([*ZFLEET, "agents", "--ids", "uav1,uav2,auv1", "--scenario",
-                              "swarm", "--connect", endpoints[0]], stdout=subprocess.PIPE,
-                             stderr=subprocess.STDOUT, text=True)
+        p = subprocess.Popen(
+            [
+                *ZFLEET,
+                "agents",
+                "--ids",
+                "uav1,uav2,auv1",
+                "--scenario",
+                "swarm",
+                "--connect",
+                endpoints[0],
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         lines: list[str] = []
         assert p.stdout is not None
         for line in p.stdout:  # up once every agent logged its neighbours
@@ -205,8 +240,12 @@ def test_agents_host_stops_on_sigterm(tmp_path):
 
 
 def _agent_until_up(endpoint: str) -> subprocess.Popen:
-    p = subprocess.Popen([*ZFLEET, "agent", "--id", "uav1", "--scenario", "swarm", "--connect",
-                          endpoint], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    p = subprocess.Popen(
+        [*ZFLEET, "agent", "--id", "uav1", "--scenario", "swarm", "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     assert p.stdout is not None
     for line in p.stdout:
         if "neighbours [" in line:
@@ -235,8 +274,9 @@ def test_world_lost_says_whether_the_link_is_still_up(how):
             router.close()
         out, _ = p.communicate(timeout=60)
         assert p.returncode == 3, out
-        want = ("still reaches 1 router(s)" if how == "world leaves"
-                else "lost its link to the router")
+        want = (
+            "still reaches 1 router(s)" if how == "world leaves" else "lost its link to the router"
+        )
         assert "world went away" in out and want in out, out
     finally:
         if p is not None and p.poll() is None:

@@ -22,8 +22,7 @@ from .conftest import wait_until
 
 
 def _st(k: int, who: str = "a") -> SharedState:
-    return SharedState(k=k, t=k * 0.01, id=who, position=(0.0, 0.0, 0.0),
-                       velocity=(0.0, 0.0, 0.0))
+    return SharedState(k=k, t=k * 0.01, id=who, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0))
 
 
 @pytest.mark.system
@@ -45,8 +44,12 @@ def test_direct_callback_runs_on_a_zenoh_thread(fleet):
     client, _ = fleet
     where: list[str] = []
     node = client("where", callbacks="direct")
-    node.subscriber("zfleet/t/thr/where", SharedState, TABLE6,
-                    lambda _m, _k: where.append(threading.current_thread().name))
+    node.subscriber(
+        "zfleet/t/thr/where",
+        SharedState,
+        TABLE6,
+        lambda _m, _k: where.append(threading.current_thread().name),
+    )
     pub = client("where-pub").publisher("zfleet/t/thr/where", TABLE6)
     assert wait_until(lambda: (pub.put(_st(1)), bool(where))[1], timeout=10.0)
     assert where[0] != threading.main_thread().name
@@ -108,8 +111,9 @@ def test_close_under_load_does_not_deadlock(tmp_path):
     script.write_text(_CLOSE_UNDER_LOAD)
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
     try:
-        out = subprocess.run([sys.executable, str(script), "10"], capture_output=True,
-                             text=True, timeout=90, env=env)
+        out = subprocess.run(
+            [sys.executable, str(script), "10"], capture_output=True, text=True, timeout=90, env=env
+        )
     except subprocess.TimeoutExpired:
         pytest.fail("Node.close deadlocked under load (no exit within 90 s)")
     assert out.returncode == 0, out.stderr[-2000:]
@@ -122,8 +126,12 @@ def test_thread_callbacks_are_the_default_and_bad_modes_are_refused(fleet):
     where: list[str] = []
     node = client("default-mode")
     assert node.callbacks == "thread"
-    node.subscriber("zfleet/t/thr/mode", SharedState, TABLE6,
-                    lambda _m, _k: where.append(threading.current_thread().name))
+    node.subscriber(
+        "zfleet/t/thr/mode",
+        SharedState,
+        TABLE6,
+        lambda _m, _k: where.append(threading.current_thread().name),
+    )
     pub = client("mode-pub").publisher("zfleet/t/thr/mode", TABLE6)
     assert wait_until(lambda: (pub.put(_st(1)), bool(where))[1], timeout=10.0)
     session = open_session("client", connect=eps)
@@ -136,15 +144,19 @@ def test_thread_callbacks_are_the_default_and_bad_modes_are_refused(fleet):
 
 @pytest.mark.system
 def test_runtime_layout_is_applied_to_children_and_overridable():
-    code = ("import os; from zfleet.middleware.dds.session import open_session; "
-            "s = open_session('peer'); print(os.environ['ZENOH_RUNTIME']); s.close()")
+    code = (
+        "import os; from zfleet.middleware.dds.session import open_session; "
+        "s = open_session('peer'); print(os.environ['ZENOH_RUNTIME']); s.close()"
+    )
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, env=env)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
     assert out.stdout.strip() == RUNTIME
     env["ZENOH_RUNTIME"] = "(app: (worker_threads: 2))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         timeout=60, env=env)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60, env=env
+    )
     assert out.stdout.strip() == "(app: (worker_threads: 2))"
 
 
@@ -174,6 +186,7 @@ def test_latched_reader_still_gets_history(fleet):
     pub = client("latch-w").publisher("zfleet/t/thr/latched", LATCHED)
     pub.put(_st(5))
     got: list[int] = []
-    client("latch-r").subscriber("zfleet/t/thr/latched", SharedState, LATCHED,
-                                 lambda m, _k: got.append(m.k))
+    client("latch-r").subscriber(
+        "zfleet/t/thr/latched", SharedState, LATCHED, lambda m, _k: got.append(m.k)
+    )
     assert wait_until(lambda: got == [5], timeout=10.0)

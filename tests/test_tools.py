@@ -30,10 +30,12 @@ pytestmark = pytest.mark.serial  # a realtime fleet; hz measures its tick rate
 POINT = ["--set", "models.uav=point", "--set", "models.auv=point"]
 
 
-def _zfleet(args: list[str], env: dict[str, str], timeout: float = 60
-            ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([*ZFLEET, *args], capture_output=True, text=True, timeout=timeout,
-                          env=env)
+def _zfleet(
+    args: list[str], env: dict[str, str], timeout: float = 60
+) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*ZFLEET, *args], capture_output=True, text=True, timeout=timeout, env=env
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +44,34 @@ def running(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str
     tmp = tmp_path_factory.mktemp("tools")
     env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
     out = tmp / "run"
-    p = subprocess.Popen([*ZFLEET, "run", "formation", "--mode", "realtime", "--duration", "60",
-                          "--set", "clock.dt=0.02", "--controller", "baseline", "--out", str(out),
-                          "--no-report", *POINT], stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True, env=env)
+    p = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--mode",
+            "realtime",
+            "--duration",
+            "60",
+            "--set",
+            "clock.dt=0.02",
+            "--controller",
+            "baseline",
+            "--out",
+            str(out),
+            "--no-report",
+            *POINT,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
-                     daemon=True).start()
+    threading.Thread(
+        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
+        daemon=True,
+    ).start()
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not any("rtf" in x for x in lines):
@@ -102,8 +125,18 @@ def test_echo_once_on_a_latched_key_adapts_its_qos(running):
     """No --qos latched: the reader adapts to the TRANSIENT_LOCAL writer and gets the one
     sample published at start-up."""
     env, _ = running
-    r = _zfleet(["topic", "echo", "zfleet/default/world/scenario", "--once", "--timeout", "10",
-                 "--verbose-qos"], env)
+    r = _zfleet(
+        [
+            "topic",
+            "echo",
+            "zfleet/default/world/scenario",
+            "--once",
+            "--timeout",
+            "10",
+            "--verbose-qos",
+        ],
+        env,
+    )
     assert r.returncode == 0, r.stderr
     assert "TRANSIENT_LOCAL" in r.stderr
     (line,) = r.stdout.splitlines()
@@ -113,8 +146,9 @@ def test_echo_once_on_a_latched_key_adapts_its_qos(running):
 @pytest.mark.system
 def test_echo_field_and_rounding(running):
     env, _ = running
-    r = _zfleet(["topic", "echo", "zfleet/default/state/uav1", "--count", "3", "--field",
-                 "position.2"], env)
+    r = _zfleet(
+        ["topic", "echo", "zfleet/default/state/uav1", "--count", "3", "--field", "position.2"], env
+    )
     assert r.returncode == 0, r.stderr
     values = [float(x) for x in r.stdout.split()]
     assert len(values) == 3 and all(-12 < v < -8 for v in values)  # ~10 m altitude, NED
@@ -128,8 +162,7 @@ def test_hz_measures_the_tick_rate(running):
     env, _ = running
     r = _zfleet(["topic", "hz", "zfleet/default/world/clock", "--duration", "3.2"], env)
     assert r.returncode == 0, r.stderr
-    rates = [float(x.split(":")[-1]) for x in r.stdout.splitlines()
-             if "average rate" in x]
+    rates = [float(x.split(":")[-1]) for x in r.stdout.splitlines() if "average rate" in x]
     assert rates and 40 < rates[-1] < 60, r.stdout  # 50 Hz realtime (dt 0.02)
     assert "std dev" in r.stdout and "window" in r.stdout
 
@@ -185,14 +218,18 @@ def test_no_fleet_and_dead_endpoint_fail_in_one_line_within_2_s(tmp_path):
     assert "no running fleet found" in r.stderr and "--connect" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     ep = f"tcp/127.0.0.1:{free_port()}"
-    for verb in (["topic", "echo", "zfleet/**", "--once"], ["node", "list"],
-                 ["chaos", "kill", "auv1"]):
+    for verb in (
+        ["topic", "echo", "zfleet/**", "--once"],
+        ["node", "list"],
+        ["chaos", "kill", "auv1"],
+    ):
         t0 = time.monotonic()
         r = _zfleet([*verb, "--connect", ep], env)
         took = time.monotonic() - t0
         assert r.returncode == 1, (verb, r.stderr)
-        assert r.stderr.strip() == f"zfleet {verb[0]}: cannot reach a zenoh router at {ep} " \
-                                   "within 2 s", r.stderr
+        assert (
+            r.stderr.strip() == f"zfleet {verb[0]}: cannot reach a zenoh router at {ep} within 2 s"
+        ), r.stderr
         assert took - startup < 2.0 + 2.5, (took, startup)  # Zenoh's 2 s + load noise
 
 
@@ -200,8 +237,11 @@ def test_no_fleet_and_dead_endpoint_fail_in_one_line_within_2_s(tmp_path):
 def test_registry_ignores_and_removes_dead_entries(tmp_path, monkeypatch):
     monkeypatch.setenv("ZFLEET_RUNTIME_DIR", str(tmp_path))
     unregister = register("router", ["tcp/127.0.0.1:1"], fleet="f")
-    (tmp_path / "999999999.json").write_text(json.dumps(
-        {"pid": 999999999, "kind": "run", "endpoints": ["tcp/127.0.0.1:2"], "started": 1e12}))
+    (tmp_path / "999999999.json").write_text(
+        json.dumps(
+            {"pid": 999999999, "kind": "run", "endpoints": ["tcp/127.0.0.1:2"], "started": 1e12}
+        )
+    )
     (tmp_path / "junk.json").write_text("{not json")
     entries = live_entries()
     assert [e.endpoints for e in entries] == [("tcp/127.0.0.1:1",)]
@@ -219,14 +259,18 @@ def test_every_option_has_help_and_version_prints():
     missing = []
     for p in [parser, *_subparsers(parser)]:
         for action in p._actions:
-            if action.help is None and action.dest != "help" and not \
-                    action.__class__.__name__.startswith("_SubParsers"):
+            if (
+                action.help is None
+                and action.dest != "help"
+                and not action.__class__.__name__.startswith("_SubParsers")
+            ):
                 missing.append(f"{p.prog} {'/'.join(action.option_strings) or action.dest}")
     assert not missing, missing
     r = subprocess.run([*ZFLEET, "--version"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("zfleet ") and "eclipse-zenoh" in r.stdout
-    h = subprocess.run([*ZFLEET, "topic", "echo", "--help"], capture_output=True, text=True,
-                       timeout=60)
+    h = subprocess.run(
+        [*ZFLEET, "topic", "echo", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert "(default: 4)" in h.stdout  # --digits states its default
 
 
@@ -244,8 +288,9 @@ def test_field_of_and_period_stats():
 
 
 def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen[str]:
-    return subprocess.Popen([*ZFLEET, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=env)
+    return subprocess.Popen(
+        [*ZFLEET, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+    )
 
 
 def _stop(p: subprocess.Popen[str], timeout: float = 60) -> tuple[str, str]:
@@ -266,8 +311,23 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     bag, key = tmp_path / "run.mcap", "zfleet/default/state/auv1"
-    run = _spawn(["run", "formation", "--duration", "6", "--controller", "baseline",
-                  "--listen", ep, "--out", str(tmp_path / "run"), "--no-report", *POINT], env)
+    run = _spawn(
+        [
+            "run",
+            "formation",
+            "--duration",
+            "6",
+            "--controller",
+            "baseline",
+            "--listen",
+            ep,
+            "--out",
+            str(tmp_path / "run"),
+            "--no-report",
+            *POINT,
+        ],
+        env,
+    )
     # tools retry until the router is up (a few hundred ms after the launcher starts)
     rec = live = None
     deadline = time.monotonic() + 60
@@ -275,10 +335,24 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
         while time.monotonic() < deadline and rec is None:
             probe = _zfleet(["node", "list", "--all", "--connect", ep], env)
             if probe.returncode == 0:
-                rec = _spawn(["record", "-o", str(bag), "--duration", "40", "--ros2",
-                              "--connect", ep], env)
-                live = _spawn(["topic", "echo", key, "--raw", "--reliability", "reliable",
-                               "--timeout", "40", "--connect", ep], env)
+                rec = _spawn(
+                    ["record", "-o", str(bag), "--duration", "40", "--ros2", "--connect", ep], env
+                )
+                live = _spawn(
+                    [
+                        "topic",
+                        "echo",
+                        key,
+                        "--raw",
+                        "--reliability",
+                        "reliable",
+                        "--timeout",
+                        "40",
+                        "--connect",
+                        ep,
+                    ],
+                    env,
+                )
             else:
                 time.sleep(0.3)
         assert rec is not None and live is not None
@@ -308,8 +382,10 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
         assert by_key[ros_topic].message_encoding == "cdr"
         f.seek(0)
         reader = make_reader(f)
-        states = {m.sequence: msgspec.msgpack.decode(m.data)
-                  for _s, _c, m in reader.iter_messages(topics=[key])}
+        states = {
+            m.sequence: msgspec.msgpack.decode(m.data)
+            for _s, _c, m in reader.iter_messages(topics=[key])
+        }
         f.seek(0)
         reader = make_reader(f)
         odoms = [(schema, m) for schema, _c, m in reader.iter_messages(topics=[ros_topic])]
@@ -329,14 +405,30 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
         assert (p.x, p.y, p.z) == (e, n, -d)  # NED -> ENU, exact
         assert odom.header.frame_id == "map" and odom.child_frame_id == "auv1/base_link"
         assert odom.header.stamp.sec + odom.header.stamp.nanosec * 1e-9 == pytest.approx(
-            st["t"], abs=1e-9)
+            st["t"], abs=1e-9
+        )
 
     from zfleet.middleware.dds.session import open_router
 
     router, eps = open_router()
     try:
-        echo = _spawn(["topic", "echo", key, "--raw", "--reliability", "reliable",
-                       "--count", str(recorded), "--timeout", "60", "--connect", eps[0]], env)
+        echo = _spawn(
+            [
+                "topic",
+                "echo",
+                key,
+                "--raw",
+                "--reliability",
+                "reliable",
+                "--count",
+                str(recorded),
+                "--timeout",
+                "60",
+                "--connect",
+                eps[0],
+            ],
+            env,
+        )
         time.sleep(2.0)  # the echo is subscribed before play starts
         play = _zfleet(["play", str(bag), "--rate", "0", "--connect", eps[0]], env, timeout=120)
         assert play.returncode == 0, play.stderr
@@ -357,6 +449,7 @@ def test_ros2msg_schema_is_the_one_ros_tools_compose():
 
     from zfleet.middleware.ros2.msgdefs import ros2msg
 
-    want, _ = get_typestore(Stores.ROS2_KILTED).generate_msgdef("nav_msgs/msg/Odometry",
-                                                                 ros_version=2)
+    want, _ = get_typestore(Stores.ROS2_KILTED).generate_msgdef(
+        "nav_msgs/msg/Odometry", ros_version=2
+    )
     assert ros2msg("nav_msgs/msg/Odometry").strip() == want.strip()

@@ -31,8 +31,10 @@ from .test_observe import ENV, Fleet
 
 BROWSER = chromium_binary()
 needs_chromium = pytest.mark.skipif(
-    BROWSER is None, reason="no chromium on PATH: `make sysdeps` installs Debian's chromium "
-                            "(as root); without it the web viewer cannot be seen in a browser")
+    BROWSER is None,
+    reason="no chromium on PATH: `make sysdeps` installs Debian's chromium "
+    "(as root); without it the web viewer cannot be seen in a browser",
+)
 WIDTH, HEIGHT = 1280, 800
 MIN_PIXELS = 40  # per vehicle colour in the 3D view: a vehicle a few px across, not noise
 
@@ -60,7 +62,7 @@ def fleet_view(rgb: np.ndarray) -> np.ndarray:
     rasterizer" note), the view's title strip and the collapsed time panel.
     """
     h, w, _ = rgb.shape
-    return rgb[70:h - 70, 10:int(w * 0.74) - 10]
+    return rgb[70 : h - 70, 10 : int(w * 0.74) - 10]
 
 
 def _children(pid: int) -> list[int]:
@@ -81,7 +83,11 @@ class Observer:
         self._url = threading.Event()
         self.proc = subprocess.Popen(
             [*ZFLEET, "observe", "--connect", endpoint, "--fleet", fleet, "--web", *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=ENV)
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=ENV,
+        )
         threading.Thread(target=self._drain, daemon=True).start()
 
     def _drain(self) -> None:
@@ -165,18 +171,23 @@ def test_browser_shows_the_live_fleet(tmp_path: Path) -> None:
                 changed = int(np.count_nonzero(np.abs(later - first).max(axis=2) > 30))
                 save(shot[0], tmp_path / "web_viewer_later.png")
         offsite, failed = browser.offsite(), {u for u, _ in browser.failed}
-        print(f"web viewer: {url}\nscreenshots (s after open, orange px, blue px): {shots}\n"
-              f"3D view pixels changed after: {changed}\n"
-              f"off-site requests (all refused): {offsite}\nscreenshot: "
-              f"{tmp_path / 'web_viewer.png'}")
+        print(
+            f"web viewer: {url}\nscreenshots (s after open, orange px, blue px): {shots}\n"
+            f"3D view pixels changed after: {changed}\n"
+            f"off-site requests (all refused): {offsite}\nscreenshot: "
+            f"{tmp_path / 'web_viewer.png'}"
+        )
         assert shots and shots[-1][1] >= MIN_PIXELS and shots[-1][2] >= MIN_PIXELS, (
-            shots, observer.output()[-2000:])
+            shots,
+            observer.output()[-2000:],
+        )
         assert running, fleet.output()[-3000:]
         assert changed >= MIN_PIXELS, f"the 3D view did not change: {changed} px"
         # offline: the page fetched its viewer from the local server; whatever it asked of the
         # internet (fonts, the examples list) was refused by the resolver rule and it rendered
-        assert any(u.startswith(url.split("/?")[0]) and u.endswith(".wasm")
-                   for u in browser.requests), browser.requests
+        assert any(
+            u.startswith(url.split("/?")[0]) and u.endswith(".wasm") for u in browser.requests
+        ), browser.requests
         assert set(offsite) <= failed, (offsite, browser.failed)
     finally:
         if browser is not None:
@@ -203,12 +214,19 @@ def test_web_viewer_binds_loopback_and_names_a_taken_port() -> None:
                 if f[3] == "0A" and int(f[1].rsplit(":", 1)[1], 16) in (a.web_port, a.grpc_port):
                     local.add(f[1].rsplit(":", 1)[0])
         assert local == {"0100007F"}, local  # 127.0.0.1, little-endian hex; no 0.0.0.0, no ::
-        assert a.url == (f"http://127.0.0.1:{a.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1"
-                         f"%3A{a.grpc_port}%2Fproxy")
+        assert a.url == (
+            f"http://127.0.0.1:{a.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1"
+            f"%3A{a.grpc_port}%2Fproxy"
+        )
         with pytest.raises(webview.WebViewerError, match=f"web port {a.web_port}.*in use"):
             webview.serve(web_port=a.web_port)
-        r = subprocess.run([*ZFLEET, "observe", "--web", "--web-port", "70000"],
-                           capture_output=True, text=True, timeout=30, env=ENV)
+        r = subprocess.run(
+            [*ZFLEET, "observe", "--web", "--web-port", "70000"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            env=ENV,
+        )
         assert r.returncode == 2 and "--web-port" in r.stderr and "70000" in r.stderr, r.stderr
     finally:
         a.close()
@@ -254,9 +272,13 @@ def test_observe_web_flags_and_the_run_child() -> None:
     for flag in ("--web", "--serve-web"):
         a = parser.parse_args(["observe", flag])
         assert a.web and a.web_host == "127.0.0.1" and a.web_port is None and a.grpc_port is None
-    a = parser.parse_args(["observe", "--web", "--web-host", "0.0.0.0", "--web-port", "9090",
-                           "--grpc-port", "9876"])
+    a = parser.parse_args(
+        ["observe", "--web", "--web-host", "0.0.0.0", "--web-port", "9090", "--grpc-port", "9876"]
+    )
     assert (a.web_host, a.web_port, a.grpc_port) == ("0.0.0.0", 9090, 9876)
-    children = _observers(argparse.Namespace(observe="web", record=False),
-                          argparse.Namespace(fleet="f1"), Path("/nonexistent"))
+    children = _observers(
+        argparse.Namespace(observe="web", record=False),
+        argparse.Namespace(fleet="f1"),
+        Path("/nonexistent"),
+    )
     assert children == [("observer", ["observe", "--fleet", "f1", "--web"])]

@@ -17,8 +17,9 @@ class DelayLine:
     ``initial`` (the hover / zero input).
     """
 
-    def __init__(self, delays_ticks: Sequence[int] | np.ndarray,
-                 initial: Sequence[np.ndarray]) -> None:
+    def __init__(
+        self, delays_ticks: Sequence[int] | np.ndarray, initial: Sequence[np.ndarray]
+    ) -> None:
         self.delays = np.asarray(delays_ticks, int)
         if np.any(self.delays < 0):
             raise ValueError("actuator delay must be >= 0")

@@ -52,8 +52,10 @@ def resolve(jit: bool | None) -> bool:
     if jit is None:
         return jit_available()
     if jit and not jit_available():
-        raise RuntimeError("numba kernels requested (jit=True) but not available "
-                           "(numba not installed, or ZFLEET_NO_JIT=1)")
+        raise RuntimeError(
+            "numba kernels requested (jit=True) but not available "
+            "(numba not installed, or ZFLEET_NO_JIT=1)"
+        )
     return bool(jit)
 
 
@@ -119,5 +121,7 @@ if __name__ == "__main__":
 
     t0 = time.monotonic()
     used = warm_cache()
-    print(f"zfleet: physics kernels {'ready' if used else 'not used (numpy path)'} "
-          f"in {time.monotonic() - t0:.1f} s")
+    print(
+        f"zfleet: physics kernels {'ready' if used else 'not used (numpy path)'} "
+        f"in {time.monotonic() - t0:.1f} s"
+    )

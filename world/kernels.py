@@ -24,8 +24,16 @@ Q_M, Q_G, Q_KT, Q_KR, Q_IR, Q_IX, Q_IY, Q_IZ = range(8)
 
 
 @njit(cache=True, nogil=True)
-def _quad_rhs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.ndarray,
-              b: float, mix: np.ndarray, prm: np.ndarray, out: np.ndarray) -> None:
+def _quad_rhs(
+    x: np.ndarray,
+    u: np.ndarray,
+    wind: np.ndarray,
+    force: np.ndarray,
+    b: float,
+    mix: np.ndarray,
+    prm: np.ndarray,
+    out: np.ndarray,
+) -> None:
     """dx/dt of one quadrotor (rows of length 12/4/3/3) into ``out``: eqs. (1), (4)-(7)."""
     m, g, kt, kr, ir = prm[Q_M], prm[Q_G], prm[Q_KT], prm[Q_KR], prm[Q_IR]
     i0, i1, i2 = prm[Q_IX], prm[Q_IY], prm[Q_IZ]
@@ -67,8 +75,15 @@ def _quad_rhs(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.ndarray,
 
 
 @njit(cache=True, nogil=True)
-def quad_derivative(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.ndarray,
-                    b: float, mix: np.ndarray, prm: np.ndarray) -> np.ndarray:
+def quad_derivative(
+    x: np.ndarray,
+    u: np.ndarray,
+    wind: np.ndarray,
+    force: np.ndarray,
+    b: float,
+    mix: np.ndarray,
+    prm: np.ndarray,
+) -> np.ndarray:
     """Batched quadrotor dx/dt, (N, 12)."""
     out = np.empty_like(x)
     for i in range(x.shape[0]):
@@ -77,9 +92,17 @@ def quad_derivative(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.nd
 
 
 @njit(cache=True, nogil=True)
-def quad_integrate(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.ndarray,
-                   b: float, mix: np.ndarray, prm: np.ndarray, steps: int,
-                   h: float) -> np.ndarray:
+def quad_integrate(
+    x: np.ndarray,
+    u: np.ndarray,
+    wind: np.ndarray,
+    force: np.ndarray,
+    b: float,
+    mix: np.ndarray,
+    prm: np.ndarray,
+    steps: int,
+    h: float,
+) -> np.ndarray:
     """``steps`` RK4 steps of ``h`` for every quadrotor (input held), (N, 12)."""
     n, d = x.shape
     res = x.copy()
@@ -109,10 +132,22 @@ def quad_integrate(x: np.ndarray, u: np.ndarray, wind: np.ndarray, force: np.nda
 
 
 @njit(cache=True, nogil=True)
-def _mares_rhs(x: np.ndarray, u: np.ndarray, current: np.ndarray, force: np.ndarray,
-               m_rb: np.ndarray, m_a: np.ndarray, mass_inv: np.ndarray, d_quad: np.ndarray,
-               d_lin: np.ndarray, dw: float, arm: np.ndarray, nu_r: np.ndarray,
-               f: np.ndarray, out: np.ndarray) -> None:
+def _mares_rhs(
+    x: np.ndarray,
+    u: np.ndarray,
+    current: np.ndarray,
+    force: np.ndarray,
+    m_rb: np.ndarray,
+    m_a: np.ndarray,
+    mass_inv: np.ndarray,
+    d_quad: np.ndarray,
+    d_lin: np.ndarray,
+    dw: float,
+    arm: np.ndarray,
+    nu_r: np.ndarray,
+    f: np.ndarray,
+    out: np.ndarray,
+) -> None:
     """dx/dt of one MARES into ``out``: eq. (9) for nu', eqs. (16), (18) for eta'.
 
     ``nu_r`` and ``f`` (length 6) are scratch. Same terms as ``Mares.generalized_forces``:
@@ -202,25 +237,59 @@ def _mares_rhs(x: np.ndarray, u: np.ndarray, current: np.ndarray, force: np.ndar
 
 
 @njit(cache=True, nogil=True)
-def mares_derivative(x: np.ndarray, u: np.ndarray, current: np.ndarray, force: np.ndarray,
-                     m_rb: np.ndarray, m_a: np.ndarray, mass_inv: np.ndarray,
-                     d_quad: np.ndarray, d_lin: np.ndarray, dw: float,
-                     arm: np.ndarray) -> np.ndarray:
+def mares_derivative(
+    x: np.ndarray,
+    u: np.ndarray,
+    current: np.ndarray,
+    force: np.ndarray,
+    m_rb: np.ndarray,
+    m_a: np.ndarray,
+    mass_inv: np.ndarray,
+    d_quad: np.ndarray,
+    d_lin: np.ndarray,
+    dw: float,
+    arm: np.ndarray,
+) -> np.ndarray:
     """Batched MARES dx/dt, (N, 12)."""
     out = np.empty_like(x)
     nu_r = np.empty(6)
     f = np.empty(6)
     for i in range(x.shape[0]):
-        _mares_rhs(x[i], u[i], current[i], force[i], m_rb, m_a, mass_inv, d_quad, d_lin, dw,
-                   arm, nu_r, f, out[i])
+        _mares_rhs(
+            x[i],
+            u[i],
+            current[i],
+            force[i],
+            m_rb,
+            m_a,
+            mass_inv,
+            d_quad,
+            d_lin,
+            dw,
+            arm,
+            nu_r,
+            f,
+            out[i],
+        )
     return out
 
 
 @njit(cache=True, nogil=True)
-def mares_integrate(x: np.ndarray, u: np.ndarray, current: np.ndarray, force: np.ndarray,
-                    m_rb: np.ndarray, m_a: np.ndarray, mass_inv: np.ndarray,
-                    d_quad: np.ndarray, d_lin: np.ndarray, dw: float, arm: np.ndarray,
-                    steps: int, h: float) -> np.ndarray:
+def mares_integrate(
+    x: np.ndarray,
+    u: np.ndarray,
+    current: np.ndarray,
+    force: np.ndarray,
+    m_rb: np.ndarray,
+    m_a: np.ndarray,
+    mass_inv: np.ndarray,
+    d_quad: np.ndarray,
+    d_lin: np.ndarray,
+    dw: float,
+    arm: np.ndarray,
+    steps: int,
+    h: float,
+) -> np.ndarray:
     """``steps`` RK4 steps of ``h`` for every MARES (input held), (N, 12)."""
     n, d = x.shape
     res = x.copy()

@@ -196,9 +196,19 @@ class Mares(fast.KernelDispatch):
         if k is None:
             return None
         n = x.shape[0]
-        return k, (fast.rows(x, n, 12), fast.rows(u, n, 6), fast.rows(env.current, n, 3),
-                   fast.rows(env.force, n, 3), self.m_rb, self.m_a, self._mass_inv,
-                   self._d_quad, self._d_lin, float(self._dw), self._moment_arm[0])
+        return k, (
+            fast.rows(x, n, 12),
+            fast.rows(u, n, 6),
+            fast.rows(env.current, n, 3),
+            fast.rows(env.force, n, 3),
+            self.m_rb,
+            self.m_a,
+            self._mass_inv,
+            self._d_quad,
+            self._d_lin,
+            float(self._dw),
+            self._moment_arm[0],
+        )
 
     def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
         """[eta', nu'] with eta' = J(eta) nu (eq. (16), (18)) and nu' from eq. (9).

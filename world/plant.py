@@ -34,8 +34,11 @@ def _mares(kind: str, spec: WorldSpec) -> VehicleModel:
     (the paper's disturbed cases)."""
     p, env = MaresParams(), spec.environment
     s = env.inertia_scale
-    return Mares(dataclasses.replace(p, rho=p.rho * env.density_scale, ixx=p.ixx * s,
-                                     iyy=p.iyy * s, izz=p.izz * s))
+    return Mares(
+        dataclasses.replace(
+            p, rho=p.rho * env.density_scale, ixx=p.ixx * s, iyy=p.iyy * s, izz=p.izz * s
+        )
+    )
 
 
 # model name -> factory(kind, spec) building the TRUE plant (uncertainty applied here).
@@ -81,8 +84,14 @@ class Plant:
         throw-away sub-step of every group at its initial state (nothing is kept)."""
         for g in self.groups:
             n = len(g.index)
-            integrate(g.model, g.x.copy(), g.model.hover_input(n), Environment(n),
-                      self.spec.physics_dt, self.spec.physics_dt)
+            integrate(
+                g.model,
+                g.x.copy(),
+                g.model.hover_input(n),
+                Environment(n),
+                self.spec.physics_dt,
+                self.spec.physics_dt,
+            )
 
     @property
     def n(self) -> int:
@@ -115,7 +124,11 @@ class Plant:
         return out
 
     def step(
-        self, inputs: list[np.ndarray], wind: np.ndarray, current: np.ndarray, duration: float,
+        self,
+        inputs: list[np.ndarray],
+        wind: np.ndarray,
+        current: np.ndarray,
+        duration: float,
         tick: int,
     ) -> None:
         """Advance every vehicle by ``duration`` with RK4 sub-steps <= physics_dt."""

@@ -89,8 +89,15 @@ class Quadrotor(fast.KernelDispatch):
         if k is None:
             return None
         n = x.shape[0]
-        return k, (fast.rows(x, n, 12), fast.rows(u, n, 4), fast.rows(env.wind, n, 3),
-                   fast.rows(env.force, n, 3), self.params.b, self._mix, self._prm)
+        return k, (
+            fast.rows(x, n, 12),
+            fast.rows(u, n, 4),
+            fast.rows(env.wind, n, 3),
+            fast.rows(env.force, n, 3),
+            self.params.b,
+            self._mix,
+            self._prm,
+        )
 
     def derivative_numpy(self, x: np.ndarray, u: np.ndarray, env: Environment) -> np.ndarray:
         """dx/dt from eqs. (1) (translation) and (5) (rotation); u is used as given.

@@ -98,8 +98,9 @@ class Recorder:
     ``spool_dir``: where the samples are spooled (the run folder); None keeps every chunk in
     memory (unit tests, short runs)."""
 
-    def __init__(self, spec: WorldSpec, obstacles: np.ndarray,
-                 spool_dir: Path | None = None) -> None:
+    def __init__(
+        self, spec: WorldSpec, obstacles: np.ndarray, spool_dir: Path | None = None
+    ) -> None:
         self.spec = spec
         self.obstacles = as_rows(obstacles)  # (M, 7): [x, y, z, radius, shape, z_min, z_max]
         vs = spec.vehicles
@@ -161,10 +162,10 @@ class Recorder:
         row = self._samples_spool.next_row()
         n3 = 3 * self.n
         row[0] = t
-        row[1:1 + n3] = pos.ravel()
-        row[1 + n3:1 + 2 * n3] = vel.ravel()
-        row[1 + 2 * n3:] = eul.ravel()
-        self._last_pos[:] = row[1:1 + n3].reshape(self.n, 3)
+        row[1 : 1 + n3] = pos.ravel()
+        row[1 + n3 : 1 + 2 * n3] = vel.ravel()
+        row[1 + 2 * n3 :] = eul.ravel()
+        self._last_pos[:] = row[1 : 1 + n3].reshape(self.n, 3)
 
     def record_inputs(self, t: float, inputs: list[np.ndarray]) -> None:
         """Store the actuator inputs taken for the tick starting at ``t`` (fleets of up to
@@ -173,8 +174,10 @@ class Recorder:
             return
         flat = np.concatenate(inputs) if inputs else np.zeros(0)
         if self._inputs is None:  # the plant's input widths are fixed: one row width
-            self._inputs = RowSpool(1 + len(flat), None if self._spool_dir is None else
-                                    self._spool_dir / INPUTS_SPOOL_NAME)
+            self._inputs = RowSpool(
+                1 + len(flat),
+                None if self._spool_dir is None else self._spool_dir / INPUTS_SPOOL_NAME,
+            )
         if len(flat) + 1 != self._inputs.width:
             return  # cannot happen with one plant; never a ragged spool
         row = self._inputs.next_row()
@@ -197,10 +200,11 @@ class Recorder:
         inputs = np.full((len(flat), self.n, u_max), np.nan)
         start = 0
         for i, w in enumerate(widths):
-            inputs[:, i, :w] = flat[:, start:start + w]
+            inputs[:, i, :w] = flat[:, start : start + w]
             start += w
-        names = np.array([[*own, *([""] * (u_max - len(own)))] for own in self.input_names],
-                         dtype=str).reshape(self.n, u_max)
+        names = np.array(
+            [[*own, *([""] * (u_max - len(own)))] for own in self.input_names], dtype=str
+        ).reshape(self.n, u_max)
         keys = sorted({k for _, _, c in self.diag_rows for k in c})
         times = sorted({t for t, _, _ in self.diag_rows})
         t_index = {t: j for j, t in enumerate(times)}
@@ -215,10 +219,16 @@ class Recorder:
         track = np.full((n_s, self.n), np.nan)
         for vid, ms in tracking.items():
             if vid in index and ms:
-                track[:len(ms), index[vid]] = ms
-        return {Diag.input_t: input_t, Diag.inputs: inputs,
-                Diag.input_names: names, Diag.diag_t: np.array(times, float),
-                Diag.diag_keys: np.array(keys, dtype=str), Diag.diag: diag, Diag.tracking_ms: track}
+                track[: len(ms), index[vid]] = ms
+        return {
+            Diag.input_t: input_t,
+            Diag.inputs: inputs,
+            Diag.input_names: names,
+            Diag.diag_t: np.array(times, float),
+            Diag.diag_keys: np.array(keys, dtype=str),
+            Diag.diag: diag,
+            Diag.tracking_ms: track,
+        }
 
     def instant(self) -> dict[str, float]:
         """The metrics of the newest sample (for observers' MetricsSample)."""
@@ -230,8 +240,9 @@ class Recorder:
             "min_clearance_m": float(clear.min(initial=np.inf)),
         }
 
-    def _metrics(self, pos: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray,
-                                                  set[tuple[int, int]], set[tuple[int, int]]]:
+    def _metrics(
+        self, pos: np.ndarray
+    ) -> tuple[np.ndarray, float, float, np.ndarray, set[tuple[int, int]], set[tuple[int, int]]]:
         """One sample's follower errors, containment error, minimum separation, clearances,
         close pairs and (vehicle, obstacle) pairs inside an obstacle."""
         des = self.desired(pos)
@@ -256,9 +267,9 @@ class Recorder:
         rows = self._samples()
         n3 = 3 * self.n
         t_all = np.array(rows[:, 0])
-        pos = np.array(rows[:, 1:1 + n3]).reshape(-1, self.n, 3)
-        vel = np.array(rows[:, 1 + n3:1 + 2 * n3]).reshape(-1, self.n, 3)
-        eul = np.array(rows[:, 1 + 2 * n3:]).reshape(-1, self.n, 3)
+        pos = np.array(rows[:, 1 : 1 + n3]).reshape(-1, self.n, 3)
+        vel = np.array(rows[:, 1 + n3 : 1 + 2 * n3]).reshape(-1, self.n, 3)
+        eul = np.array(rows[:, 1 + 2 * n3 :]).reshape(-1, self.n, 3)
         del rows
         f_rows, c_err, sep, clear_rows = [], [], [], []
         collisions = 0
@@ -287,8 +298,9 @@ class Recorder:
             Traj.euler: eul,
             Traj.desired: desired,
             Traj.follower_error: f_err,
-            Traj.formation_error: np.sqrt(np.mean(f_err**2, axis=1)) if f_err.size else
-            np.zeros(len(t_all)),
+            Traj.formation_error: np.sqrt(np.mean(f_err**2, axis=1))
+            if f_err.size
+            else np.zeros(len(t_all)),
             Traj.containment_error: np.array(c_err),
             Traj.min_separation: np.array(sep),
             Traj.clearance: clear,
@@ -320,7 +332,8 @@ class Recorder:
             per_agent[self.ids[i]] = {
                 AgentStat.final_error_m: float(fe[-1, col]) if len(fe) else None,
                 AgentStat.rms_error_after_settling_m: m.rms(fe[after, col]),
-                AgentStat.rms_error_window_m: m.rms(fe[win, col]) if win.any() else None}
+                AgentStat.rms_error_window_m: m.rms(fe[win, col]) if win.any() else None,
+            }
         depth_err, depth_win = [], []
         for i, v in enumerate(self.spec.vehicles):
             row = per_agent.setdefault(v.id, {})
@@ -331,15 +344,22 @@ class Recorder:
                 depth_err.append(dz[after])
                 depth_win.append(dz[win])
             steps = np.linalg.norm(np.diff(pos[:, i], axis=0), axis=1) if len(pos) else []
-            row.update({AgentStat.kind: v.kind, AgentStat.role: v.role,
-                        AgentStat.path_length_m: float(np.sum(steps)),
-                        AgentStat.min_clearance_m: float(
-                            arrays[Traj.clearance][:, i].min(initial=np.inf))})
+            row.update(
+                {
+                    AgentStat.kind: v.kind,
+                    AgentStat.role: v.role,
+                    AgentStat.path_length_m: float(np.sum(steps)),
+                    AgentStat.min_clearance_m: float(
+                        arrays[Traj.clearance][:, i].min(initial=np.inf)
+                    ),
+                }
+            )
         containment = self.spec.task == "containment"
         return {
             Metric.formation_rms_m: m.rms(f[after]),
-            Metric.containment_error_max_m: (float(np.nanmax(c[after], initial=0.0)) if
-                                        containment else None),
+            Metric.containment_error_max_m: (
+                float(np.nanmax(c[after], initial=0.0)) if containment else None
+            ),
             Metric.min_separation_m: float(arrays[Traj.min_separation].min(initial=np.inf)),
             Metric.min_clearance_m: float(arrays[Traj.min_clearance].min(initial=np.inf)),
             Metric.settling_time_s: float(t[idx]) if settled else None,
@@ -353,10 +373,12 @@ class Recorder:
             # the same errors over the fixed window (None if the run ended before it)
             Metric.window_start_s: w0,
             Metric.formation_rms_window_m: m.rms(f[win]) if win.any() else None,
-            Metric.containment_error_max_window_m: (float(np.nanmax(c[win], initial=0.0))
-                                               if containment and win.any() else None),
-            Metric.z_rms_window_m: (m.rms(np.concatenate(depth_win))
-                               if depth_win and win.any() else None),
+            Metric.containment_error_max_window_m: (
+                float(np.nanmax(c[win], initial=0.0)) if containment and win.any() else None
+            ),
+            Metric.z_rms_window_m: (
+                m.rms(np.concatenate(depth_win)) if depth_win and win.any() else None
+            ),
             Metric.per_agent: per_agent,
         }
 
@@ -372,13 +394,21 @@ class Recorder:
             start = 0.75 * float(t[-1]) if len(t) else 0.0
         # the per-second tracking_ms each agent reported goes to diagnostics.npz, its RMS
         # after settling and over the window to metrics.json
-        tracking = {aid: row.pop(Diag.tracking_ms) for aid, row in per_agent.items()
-                    if row.get(Diag.tracking_ms) is not None}
-        summary[Metric.tracking_rms_m] = tracking_rms(tracking, start, per_agent,
-                                                      AgentStat.tracking_rms_m)
+        tracking = {
+            aid: row.pop(Diag.tracking_ms)
+            for aid, row in per_agent.items()
+            if row.get(Diag.tracking_ms) is not None
+        }
+        summary[Metric.tracking_rms_m] = tracking_rms(
+            tracking, start, per_agent, AgentStat.tracking_rms_m
+        )
         summary[Metric.tracking_rms_window_m] = tracking_rms(
-            tracking, summary[Metric.window_start_s], per_agent, AgentStat.tracking_rms_window_m,
-            strict=True)
+            tracking,
+            summary[Metric.window_start_s],
+            per_agent,
+            AgentStat.tracking_rms_window_m,
+            strict=True,
+        )
         result = {**summary, **extra, Metric.per_agent: per_agent}
         write_npz(out_dir / rundir.TRAJECTORIES, arrays)
         write_npz(out_dir / rundir.DIAGNOSTICS, self.diagnostic_arrays(tracking))
@@ -387,9 +417,13 @@ class Recorder:
         return result
 
 
-def tracking_rms(tracking: dict[str, list[float]], start_s: float,
-                 per_agent: dict[str, dict[str, Any]], key: str,
-                 strict: bool = False) -> float | None:
+def tracking_rms(
+    tracking: dict[str, list[float]],
+    start_s: float,
+    per_agent: dict[str, dict[str, Any]],
+    key: str,
+    strict: bool = False,
+) -> float | None:
     """RMS distance of each agent to its own desired point from ``start_s`` on, from the
     per-second mean squares ``tracking`` (index = whole second; the second holding
     ``start_s`` counts). Each agent's row of ``per_agent`` gets ``key``; returns the RMS over

@@ -88,7 +88,7 @@ class Diag(StrEnum):
 DIAGNOSTIC_KEYS: dict[Diag, str] = {
     Diag.input_t: "(T,) sim time of each input row [s]",
     Diag.inputs: "(T, N, U) actuator input the world took for the tick (commanded, held or "
-                 "idle; the plant applies it tau later), NaN-padded past a model's width",
+    "idle; the plant applies it tau later), NaN-padded past a model's width",
     Diag.input_names: "(N, U) name [unit] of each input component, '' past a model's width",
     Diag.diag_t: "(D,) sim time of each diagnostics sample [s]",
     Diag.diag_keys: "(K,) controller diagnostic names (e.g. l1_sigma_hat_norm)",

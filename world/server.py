@@ -91,9 +91,7 @@ class WorldServer:
         self.recorder.input_names = self.plant.input_names()
         self.disturbances = Disturbances(spec.environment, self.plant.n, spec.seed)
         hover = self.plant.hover_inputs()
-        self.delay = DelayLine(
-            DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), hover
-        )
+        self.delay = DelayLine(DelayLine.ticks([v.tau for v in spec.vehicles], spec.dt), hover)
         self.held = [h.copy() for h in hover]
         self.tick = 0
         self.idle = hover if spec.uncontrolled == "hover" else [np.zeros_like(h) for h in hover]
@@ -104,8 +102,9 @@ class WorldServer:
         self.plan = FaultPlan(spec.faults, seed=spec.seed, dt=spec.dt)
         self.injected: list[Fault] = list(spec.faults)
         # the world expects agent a's command k only if a received its state k
-        self.cmds = TickStore("world", self.ids, self.plan,
-                              produced=lambda a, k: not self.plan.dropped("world", a, k))
+        self.cmds = TickStore(
+            "world", self.ids, self.plan, produced=lambda a, k: not self.plan.dropped("world", a, k)
+        )
         # lock-step process faults: the ticks to hold at, the faults due at each, and the
         # roster (agents with no process from a hold on, the tick each rejoined at)
         self._lockstep = spec.mode == "lockstep"
@@ -119,8 +118,10 @@ class WorldServer:
             for f in spec.faults:
                 self._schedule(f, fault_tick(f.start, spec.dt))
         elif self._lockstep and any(f.kind in PROCESS_FAULTS for f in spec.faults):
-            log.warning("process faults without zfleet run's launcher: no tick holds, so "
-                        "crashes and freezes land on whatever tick they happen to")
+            log.warning(
+                "process faults without zfleet run's launcher: no tick holds, so "
+                "crashes and freezes land on whatever tick they happen to"
+            )
         self.held_at: list[int] = []
         self.absent: set[str] = set()
         self.joined: dict[str, int] = {}
@@ -140,6 +141,7 @@ class WorldServer:
         self._pending: dict[str, int] = {}
         self._pending_lock = threading.Lock()
         self._woken = threading.Event()
+
         def q(topic: str) -> QoSProfile:
             return topic_profile(spec.qos, topic)
 
@@ -191,19 +193,22 @@ class WorldServer:
                 self._take_cmd(c.id, c, key)
             else:
                 self.node.counters.add("rejected")
-                self.node.ratelog.warning("cmds", "rejected command for %r in %s's batch",
-                                          c.id, host)
+                self.node.ratelog.warning(
+                    "cmds", "rejected command for %r in %s's batch", c.id, host
+                )
 
     def _on_cmd(self, msg: Command, key: str) -> None:
         self._take_cmd(FleetKeys.last_chunk(key), msg, key)
 
     def _take_cmd(self, vid: str, msg: Command, key: str) -> None:
         i = self.index.get(vid)
-        if (i is None or msg.id != vid or len(msg.u) != self.dims[i]
-                or msg.k > self.tick + 1):  # a command from the future is forged or broken
+        if (
+            i is None or msg.id != vid or len(msg.u) != self.dims[i] or msg.k > self.tick + 1
+        ):  # a command from the future is forged or broken
             self.node.counters.add("rejected")
-            self.node.ratelog.warning("cmd", "rejected command on %s (id %r, %d values)",
-                                      key, msg.id, len(msg.u))
+            self.node.ratelog.warning(
+                "cmd", "rejected command on %s (id %r, %d values)", key, msg.id, len(msg.u)
+            )
             return
         self.cmds.put(vid, msg.k, msg)
         # Under the lock, after the put: either _wait_commands already sees the command in
@@ -228,13 +233,20 @@ class WorldServer:
         """Gate a runtime fault request and answer it; apply the link faults that pass. A
         refused one is counted as a decode error, as every agent's decoder counts it."""
         msg, problem = gate_chaos(env)
-        self.chaos_reply_pub.put(ChaosReply(request_id=env.request_id, origin=env.origin,
-                                            accepted=msg is not None, problem=problem))
+        self.chaos_reply_pub.put(
+            ChaosReply(
+                request_id=env.request_id,
+                origin=env.origin,
+                accepted=msg is not None,
+                problem=problem,
+            )
+        )
         if msg is None:
             self.node.counters.add("decode_errors")
             self.node.counters.add("chaos_refused")
-            self.node.ratelog.warning("chaos", "refused a runtime fault from %s: %s",
-                                      env.origin, problem)
+            self.node.ratelog.warning(
+                "chaos", "refused a runtime fault from %s: %s", env.origin, problem
+            )
             return
         if msg.fault.kind in ("drop", "delay", "partition"):
             self.plan.add(msg.fault)
@@ -242,15 +254,24 @@ class WorldServer:
             log.warning("runtime fault %s from %s: %s", msg.fault.kind, msg.origin, msg.fault)
         elif msg.fault.kind in PROCESS_FAULTS and not self._holds_faults:
             self.injected.append(msg.fault)  # its loss is expected (_crashed_by_plan)
-            log.warning("runtime fault %s from %s on %s (no launcher: no hold)",
-                        msg.fault.kind, msg.origin, ", ".join(msg.fault.agents))
+            log.warning(
+                "runtime fault %s from %s on %s (no launcher: no hold)",
+                msg.fault.kind,
+                msg.origin,
+                ", ".join(msg.fault.agents),
+            )
         elif msg.fault.kind in PROCESS_FAULTS:
             with self._hold_lock:  # never on a tick the run loop has already passed
                 tick = max(fault_tick(msg.fault.start, self.spec.dt), self.tick + 1)
                 self._schedule(msg.fault, tick)
             self.injected.append(msg.fault)
-            log.warning("runtime fault %s from %s on %s: hold at tick %d", msg.fault.kind,
-                        msg.origin, ", ".join(msg.fault.agents), tick)
+            log.warning(
+                "runtime fault %s from %s on %s: hold at tick %d",
+                msg.fault.kind,
+                msg.origin,
+                ", ".join(msg.fault.agents),
+                tick,
+            )
 
     def _crashed_by_plan(self, vid: str, k: int) -> bool:
         """Realtime, or no launcher: a crash fault (scheduled or runtime) has hit ``vid`` by
@@ -259,8 +280,10 @@ class WorldServer:
         lock-step under `zfleet run` uses holds)."""
         t = k * self.spec.dt
         early = 0.0 if self._supervised else math.inf
-        return any(f.kind == "crash" and vid in f.agents and f.start <= t + self.spec.dt + early
-                   for f in self.injected)
+        return any(
+            f.kind == "crash" and vid in f.agents and f.start <= t + self.spec.dt + early
+            for f in self.injected
+        )
 
     def _schedule(self, f: Fault, tick: int) -> None:
         """Hold at ``tick`` for process fault ``f`` (lock-step; the world itself is not held
@@ -299,7 +322,8 @@ class WorldServer:
         faulty = not self.plan.empty
         absent = self.absent
         batches: dict[str, list[VehicleState]] | None = (
-            {h: [] for h in self.hosts} if self.hosts else None)
+            {h: [] for h in self.hosts} if self.hosts else None
+        )
         demand, host_of = self._state_demand, self._host_of
         for i, v in enumerate(self.spec.vehicles):
             if absent and v.id in absent:  # no process to read it (a frozen one would later)
@@ -308,8 +332,16 @@ class WorldServer:
                 self.node.counters.add("fault_dropped")
                 continue
             msg = VehicleState(
-                k=k, t=t, id=v.id, kind=v.kind, position=tuple(pos[i]), velocity=tuple(vel[i]),
-                euler=tuple(eul[i]), omega=tuple(om[i]), x=tuple(xs[i]))
+                k=k,
+                t=t,
+                id=v.id,
+                kind=v.kind,
+                position=tuple(pos[i]),
+                velocity=tuple(vel[i]),
+                euler=tuple(eul[i]),
+                omega=tuple(om[i]),
+                x=tuple(xs[i]),
+            )
             if ros2 is not None:
                 ros2.state(msg)
             if batches is None:
@@ -364,8 +396,11 @@ class WorldServer:
         for i, vid in enumerate(self.ids):
             if vid not in live:
                 self.uncontrolled[i] += 1
-                if (vid not in self.absent and vid not in self.lost
-                        and not self._crashed_by_plan(vid, k)):
+                if (
+                    vid not in self.absent
+                    and vid not in self.lost
+                    and not self._crashed_by_plan(vid, k)
+                ):
                     self.lost[vid] = k
                     self._new_loss = True
                 if self.spec.uncontrolled != "hold":
@@ -399,8 +434,9 @@ class WorldServer:
         if self.ros2 is not None:
             self.ros2.obstacles(spec.obstacles)
         roles = tuple((v.id, v.kind, v.role) for v in spec.vehicles)
-        self.scenario_pub.put(ScenarioSummary(name=spec.name, task=spec.task, vehicles=roles,
-                                              toml=spec.scenario_toml))
+        self.scenario_pub.put(
+            ScenarioSummary(name=spec.name, task=spec.task, vehicles=roles, toml=spec.scenario_toml)
+        )
         self.status_pub.put(WorldStatus(state="waiting"))
         wanted = {self.keys.alive("agent", vid) for vid in self.ids}
         end = time.monotonic() + spec.start_timeout
@@ -410,8 +446,12 @@ class WorldServer:
         while missing and not self._stop.is_set() and time.monotonic() < end:
             missing = self.agents.wait_for(wanted, min(0.2, max(0.0, end - time.monotonic())))
             if missing and time.monotonic() >= next_progress:  # long start-ups show progress
-                log.info("waiting for agents: %d of %d up (%.0f s left)",
-                         len(wanted) - len(missing), len(wanted), end - time.monotonic())
+                log.info(
+                    "waiting for agents: %d of %d up (%.0f s left)",
+                    len(wanted) - len(missing),
+                    len(wanted),
+                    end - time.monotonic(),
+                )
                 next_progress = time.monotonic() + 5.0
             if missing and time.monotonic() >= next_query:
                 # the subscriber's history query can come back partial when hundreds of agents
@@ -428,8 +468,13 @@ class WorldServer:
                 return ExitCode.FAILED
             return ExitCode.OK if self._stop.is_set() else ExitCode.START_TIMEOUT
         self.status_pub.put(WorldStatus(state="running"))
-        log.info("all %d agents up; %s run of %.1f s at dt=%.3f s", len(self.ids), spec.mode,
-                 spec.duration, spec.dt)
+        log.info(
+            "all %d agents up; %s run of %.1f s at dt=%.3f s",
+            len(self.ids),
+            spec.mode,
+            spec.duration,
+            spec.dt,
+        )
         ticks = int(round(spec.duration / spec.dt))
         wall0 = time.monotonic()
         next_progress = wall0 + 2.0
@@ -453,8 +498,13 @@ class WorldServer:
                 now = time.monotonic()
                 if now >= next_progress:
                     next_progress = now + 2.0
-                    log.info("t=%.1f/%.1f s  rtf %.2fx  late %d", t + spec.dt, spec.duration,
-                             (t + spec.dt) / (now - wall0), int(self.late.sum()))
+                    log.info(
+                        "t=%.1f/%.1f s  rtf %.2fx  late %d",
+                        t + spec.dt,
+                        spec.duration,
+                        (t + spec.dt) / (now - wall0),
+                        int(self.late.sum()),
+                    )
             else:
                 k = ticks
         except NonFiniteState as exc:
@@ -474,8 +524,11 @@ class WorldServer:
             self.recorder.record(k * spec.dt, p.positions(), p.velocities(), p.eulers())
         wall = time.monotonic() - wall0
         failed = code != ExitCode.OK or self.failure not in ("", "interrupted")
-        self.status_pub.put(WorldStatus(state="failed" if failed else "done", k=k,
-                                        t=k * spec.dt, detail=self.failure[:4096]))
+        self.status_pub.put(
+            WorldStatus(
+                state="failed" if failed else "done", k=k, t=k * spec.dt, detail=self.failure[:4096]
+            )
+        )
         self._gather_final_diags(timeout=2.0)
         if not self._write(k, wall):
             return ExitCode.FAILED
@@ -492,16 +545,21 @@ class WorldServer:
     def _write(self, k: int, wall: float) -> bool:
         """trajectories.npz + metrics.json; on an output error, one line, ``PARTIAL``."""
         try:
-            result = self.recorder.write(self.out_dir, self._extra(k, wall,
-                                                                   complete=not self.failure))
+            result = self.recorder.write(
+                self.out_dir, self._extra(k, wall, complete=not self.failure)
+            )
         except (OSError, OutputError) as exc:
             err = exc if isinstance(exc, OutputError) else output_error(self.out_dir, exc)
             log.error("%s", err)
             self.recorder.close(remove=False)
             mark_partial(self.out_dir, f"world: {err}")
             return False
-        log.info("wrote %s (formation_rms %.3f m, %d late commands)", self.out_dir,
-                 result["formation_rms_m"], result["late_commands"])
+        log.info(
+            "wrote %s (formation_rms %.3f m, %d late commands)",
+            self.out_dir,
+            result["formation_rms_m"],
+            result["late_commands"],
+        )
         return True
 
     # ---- lock-step process faults ----------------------------------------------------------
@@ -539,25 +597,36 @@ class WorldServer:
             if not missing and not (want_gone & self.agents.alive):
                 break
             if time.monotonic() >= end:
-                late = sorted(FleetKeys.last_chunk(x) for x in missing | (want_gone
-                                                                          & self.agents.alive))
-                self._fail(f"hold at tick {k}: liveliness of {', '.join(late)} did not "
-                           f"follow the fault in {limit:g} s")
+                late = sorted(
+                    FleetKeys.last_chunk(x) for x in missing | (want_gone & self.agents.alive)
+                )
+                self._fail(
+                    f"hold at tick {k}: liveliness of {', '.join(late)} did not "
+                    f"follow the fault in {limit:g} s"
+                )
                 log.error("%s", self.failure)
                 self.absent |= {FleetKeys.last_chunk(x) for x in missing}
                 break
         present = self._alive_agents()
-        self.roster_pub.put(Roster(k=k, absent=tuple(sorted(self.absent)),
-                                   joined=tuple(sorted(self.joined.items()))))
+        self.roster_pub.put(
+            Roster(
+                k=k, absent=tuple(sorted(self.absent)), joined=tuple(sorted(self.joined.items()))
+            )
+        )
         with self._sync:
             if not self._sync.wait_for(
-                    lambda: present <= self._acks.get(k, set()) or self._stop.is_set(), limit):
+                lambda: present <= self._acks.get(k, set()) or self._stop.is_set(), limit
+            ):
                 slow = sorted(present - self._acks.get(k, set()))
                 self._fail(f"hold at tick {k}: no roster ack from {', '.join(slow)}")
                 log.error("%s", self.failure)
             self._acks.pop(k, None)
-        log.info("hold at tick %d done: absent [%s]%s", k, ", ".join(sorted(self.absent)),
-                 f", {done.detail}" if done.detail else "")
+        log.info(
+            "hold at tick %d done: absent [%s]%s",
+            k,
+            ", ".join(sorted(self.absent)),
+            f", {done.detail}" if done.detail else "",
+        )
 
     def _check_losses(self, k: int) -> bool:
         """Agents went away without a fault saying so: the run is not complete. Returns
@@ -581,8 +650,7 @@ class WorldServer:
             return True
         if self.failure.startswith("agents lost"):  # the list grew
             self.failure = ""
-        self._fail(f"agents lost without a fault: {names} (from tick "
-                   f"{min(self.lost.values())})")
+        self._fail(f"agents lost without a fault: {names} (from tick {min(self.lost.values())})")
         log.warning("%s", self.failure)
         if everyone:
             log.error("no agent left at tick %d: stopping", k)
@@ -643,24 +711,31 @@ class WorldServer:
         with self._cond:
             self._cond.wait_for(
                 lambda: all((d := self._diags.get(a)) is not None and d.final for a in live),
-                timeout)
+                timeout,
+            )
 
     def _extra(self, ticks: int, wall: float, complete: bool) -> dict[str, Any]:
         sim = ticks * self.spec.dt
         counters = self.node.counters.snapshot()
         per_agent: dict[str, dict[str, Any]] = {}
         agent_decode = agent_rejected = agent_dropped = 0
-        safety: dict[str, Any] = {"active_ticks": 0, "held_ticks": 0, "infeasible_ticks": 0,
-                                  "held_agents": []}
+        safety: dict[str, Any] = {
+            "active_ticks": 0,
+            "held_ticks": 0,
+            "infeasible_ticks": 0,
+            "held_agents": [],
+        }
         with self._cond:
             diags = dict(self._diags)
         for i, vid in enumerate(self.ids):
             d = diags.get(vid)
-            row: dict[str, Any] = {"late_commands": int(self.late[i]),
-                                   "commands": int(self.received[i]),
-                                   "uncontrolled_ticks": int(self.uncontrolled[i]),
-                                   "downtime_s": int(self.uncontrolled[i]) * self.spec.dt,
-                                   "fault_held_commands": int(self.faulted[i])}
+            row: dict[str, Any] = {
+                "late_commands": int(self.late[i]),
+                "commands": int(self.received[i]),
+                "uncontrolled_ticks": int(self.uncontrolled[i]),
+                "downtime_s": int(self.uncontrolled[i]) * self.spec.dt,
+                "fault_held_commands": int(self.faulted[i]),
+            }
             if d is not None:
                 row["counters"] = dict(d.counters)
                 row["controller"] = dict(d.controller)
@@ -697,8 +772,11 @@ class WorldServer:
                 "held_commands": int(self.faulted.sum()),
                 "uncontrolled_ticks": int(self.uncontrolled.sum()),
                 # downtime is uncontrolled sim time: uncontrolled ticks x dt, per agent
-                "downtime_s": {vid: int(n) * self.spec.dt
-                               for vid, n in zip(self.ids, self.uncontrolled, strict=True) if n},
+                "downtime_s": {
+                    vid: int(n) * self.spec.dt
+                    for vid, n in zip(self.ids, self.uncontrolled, strict=True)
+                    if n
+                },
                 "holds": list(self.held_at),
                 "lost_agents": dict(self.lost),
             },

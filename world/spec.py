@@ -57,8 +57,10 @@ class EnvironmentSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_
 
 
 class MetricsSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    axes: Annotated[tuple[Annotated[int, msgspec.Meta(ge=0, le=2)], ...],
-                    msgspec.Meta(min_length=1, max_length=3)] = (0, 1)
+    axes: Annotated[
+        tuple[Annotated[int, msgspec.Meta(ge=0, le=2)], ...],
+        msgspec.Meta(min_length=1, max_length=3),
+    ] = (0, 1)
     settle_threshold_m: PositiveMeters = 0.5
     collision_distance_m: NonNegativeMeters = 0.5
     # fixed scoring window t >= window_start [s]: metrics.json's *_window_* errors
@@ -84,7 +86,8 @@ class WorldSpec(msgspec.Struct, frozen=True, kw_only=True):
     environment: EnvironmentSpec = EnvironmentSpec()
     metrics: MetricsSpec = MetricsSpec()
     max_accel: dict[str, PositiveAccel] = msgspec.field(
-        default_factory=lambda: {"uav": 3.0, "auv": 1.0})
+        default_factory=lambda: {"uav": 3.0, "auv": 1.0}
+    )
     scenario_toml: str = ""
     faults: tuple[Fault, ...] = ()
     qos: dict[str, str] = {}  # topic -> QoS profile name (TOPIC_DEFAULTS otherwise)

@@ -47,8 +47,9 @@ class Discoverer(Protocol):
     id: str
     key: str
 
-    def _on_discovery(self, role: str, remote: str, qos: QoSProfile, key: str,
-                      up: bool) -> None: ...
+    def _on_discovery(
+        self, role: str, remote: str, qos: QoSProfile, key: str, up: bool
+    ) -> None: ...
 
 
 def encode_key(key: str) -> str:
@@ -95,8 +96,9 @@ def discovery_patterns(key: str) -> tuple[str, ...]:
 class Discovery:
     """The discovery tokens seen on one session, and the local entities they concern."""
 
-    def __init__(self, session: zenoh.Session, ratelog: RateLimitedLog,
-                 watch_all: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, ratelog: RateLimitedLog, watch_all: bool = False
+    ) -> None:
         self._session = session
         self._ratelog = ratelog
         self.watch_all = watch_all
@@ -153,7 +155,8 @@ class Discovery:
         # on this very thread, into _on_sample, which takes the lock.
         for pattern in fresh:
             sub = self._session.liveliness().declare_subscriber(
-                pattern, zenoh.handlers.Callback(self._on_sample, indirect=False), history=True)
+                pattern, zenoh.handlers.Callback(self._on_sample, indirect=False), history=True
+            )
             with self._lock:
                 self._subs[pattern] = sub
 

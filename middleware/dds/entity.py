@@ -122,22 +122,39 @@ class Entity:
 
     def _declare_discovery(self) -> None:
         self._token = self._node.session.liveliness().declare_token(
-            token_key(self.role, self.id, self.qos, self.key))
+            token_key(self.role, self.id, self.qos, self.key)
+        )
 
     def _emit(self, ev: QosEvent) -> None:
         self._node._emit(ev, self._on_event)
 
-    def _remote_incompatible(self, remote: str, remote_key: str, offered: QoSProfile,
-                             requested: QoSProfile, policies: list[str]) -> None:
+    def _remote_incompatible(
+        self,
+        remote: str,
+        remote_key: str,
+        offered: QoSProfile,
+        requested: QoSProfile,
+        policies: list[str],
+    ) -> None:
         if remote in self._incompatible:
             return
         self._incompatible.add(remote)
         self._incompat_count += 1
         side: Literal["writer", "reader"] = "writer" if self.role == "w" else "reader"
-        self._emit(IncompatibleQos(
-            side=side, key=self.key, policy=",".join(policies), t=time.time(), remote=remote,
-            remote_key=remote_key, policies=tuple(policies), offered=offered.to_token(),
-            requested=requested.to_token(), total_count=self._incompat_count))
+        self._emit(
+            IncompatibleQos(
+                side=side,
+                key=self.key,
+                policy=",".join(policies),
+                t=time.time(),
+                remote=remote,
+                remote_key=remote_key,
+                policies=tuple(policies),
+                offered=offered.to_token(),
+                requested=requested.to_token(),
+                total_count=self._incompat_count,
+            )
+        )
 
     def _on_discovery(self, role: str, remote: str, qos: QoSProfile, key: str, up: bool) -> None:
         raise NotImplementedError

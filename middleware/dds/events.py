@@ -102,8 +102,16 @@ class BlockingTimeout(QosEvent, frozen=True, kw_only=True, tag="blocking_timeout
     pending: int = 0
 
 
-AnyEvent = (DeadlineMissed | LivelinessChanged | LivelinessLost | OwnershipChanged
-            | IncompatibleQos | SampleLost | LifespanExpired | BlockingTimeout)
+AnyEvent = (
+    DeadlineMissed
+    | LivelinessChanged
+    | LivelinessLost
+    | OwnershipChanged
+    | IncompatibleQos
+    | SampleLost
+    | LifespanExpired
+    | BlockingTimeout
+)
 
 
 def event_name(ev: QosEvent) -> str:

@@ -28,9 +28,14 @@ VALUE_MAX = 60  # characters of a value's repr in a message
 
 def parse_path(text: str) -> Path:
     """msgspec's ``$.vehicles[2].start`` (without the ``$``) -> ``("vehicles", 2, "start")``."""
-    return tuple(m.group(1) if m.group(1) is not None else
-                 int(m.group(2)) if m.group(2) is not None else m.group(3)
-                 for m in _PART.finditer(text))
+    return tuple(
+        m.group(1)
+        if m.group(1) is not None
+        else int(m.group(2))
+        if m.group(2) is not None
+        else m.group(3)
+        for m in _PART.finditer(text)
+    )
 
 
 def format_path(path: Path) -> str:
@@ -68,7 +73,7 @@ def too_deep(obj: Any, limit: int) -> Path | None:
     while stack:
         node, path = stack.pop()
         if len(path) > limit:
-            return path[:limit + 1]
+            return path[: limit + 1]
         if isinstance(node, dict):
             stack.extend((v, (*path, k)) for k, v in node.items())
         elif isinstance(node, list | tuple):
@@ -87,8 +92,11 @@ def show(value: Any) -> str:
         return repr(value)
     if isinstance(value, list | tuple | dict):
         items = value.values() if isinstance(value, dict) else value
-        what = f"a table of {len(value)} keys" if isinstance(value, dict) else \
-            f"a list of {len(value)} items"
+        what = (
+            f"a table of {len(value)} keys"
+            if isinstance(value, dict)
+            else f"a list of {len(value)} items"
+        )
         # repr only flat, short containers (a deep one would exhaust the stack in repr)
         if len(value) > 8 or any(isinstance(x, list | tuple | dict) for x in items):
             return what

@@ -29,7 +29,8 @@ class Liveliness:
         self._cond = threading.Condition()
         self._key = key
         self._sub = node.session.liveliness().declare_subscriber(
-            key, direct(self._on_sample), history=True)
+            key, direct(self._on_sample), history=True
+        )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -66,14 +67,20 @@ class Liveliness:
 
         try:
             self._node.session.liveliness().get(
-                self._key, zenoh.handlers.Callback(on_reply, drop=done.set, indirect=False),
-                timeout=timeout)
+                self._key,
+                zenoh.handlers.Callback(on_reply, drop=done.set, indirect=False),
+                timeout=timeout,
+            )
         except Exception as exc:  # a failed query is simply retried by the caller
             self._node.ratelog.warning("liveliness-query", "liveliness query failed: %r", exc)
             return set()
         if not done.wait(timeout + 1.0):
-            self._node.ratelog.warning("liveliness-query", "liveliness query on %s did not "
-                                       "finish in %.1f s", self._key, timeout + 1.0)
+            self._node.ratelog.warning(
+                "liveliness-query",
+                "liveliness query on %s did not finish in %.1f s",
+                self._key,
+                timeout + 1.0,
+            )
         with lock:
             found = set(replies)
         with self._cond:
@@ -85,8 +92,7 @@ class Liveliness:
                 try:
                     self._on_change(key, True)
                 except Exception as exc:
-                    self._node.ratelog.warning("liveliness", "liveliness callback failed: %r",
-                                               exc)
+                    self._node.ratelog.warning("liveliness", "liveliness callback failed: %r", exc)
         return new
 
     def wait_for(self, keys: set[str], timeout: float) -> set[str]:

@@ -37,14 +37,16 @@ from .writer_history import CLOSE_FLUSH_S, Sender
 T = TypeVar("T", bound=msgspec.Struct)
 log = logging.getLogger("zfleet.pubsub")
 # Events logged as (rate-limited) warnings; the others (liveliness, ownership) at debug level.
-_WARN_EVENTS = frozenset({"deadline_missed", "sample_lost", "blocking_timeout", "liveliness_lost",
-                          "lifespan_expired"})
+_WARN_EVENTS = frozenset(
+    {"deadline_missed", "sample_lost", "blocking_timeout", "liveliness_lost", "lifespan_expired"}
+)
 _monotonic = time.monotonic
 
 
 def _has_direct_callback(entity: object) -> bool:
-    return isinstance(entity, Liveliness) or (isinstance(entity, Subscriber)
-                                              and not entity.advanced)
+    return isinstance(entity, Liveliness) or (
+        isinstance(entity, Subscriber) and not entity.advanced
+    )
 
 
 class Node:
@@ -55,10 +57,15 @@ class Node:
     :attr:`counters` under its tag (``deadline_missed``, ``incompatible_qos``, ...).
     """
 
-    def __init__(self, session: zenoh.Session, name: str,
-                 on_event: EventCallback | None = None, owns_session: bool = True,
-                 callbacks: Literal["thread", "direct"] = "thread",
-                 discovery: Discovery | None = None) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        name: str,
+        on_event: EventCallback | None = None,
+        owns_session: bool = True,
+        callbacks: Literal["thread", "direct"] = "thread",
+        discovery: Discovery | None = None,
+    ) -> None:
         """``discovery``: a :class:`Discovery` shared by the nodes of one session (made with
         ``watch_all=True``, closed by its owner after them); by default the node has its own,
         watching its entities' keys only."""
@@ -101,7 +108,8 @@ class Node:
         router that denies it (an ACL) costs the node nothing but its name in the tools."""
         try:
             return self.session.liveliness().declare_token(
-                node_token(self.name, str(self.session.zid())))
+                node_token(self.name, str(self.session.zid()))
+            )
         except Exception as exc:  # zenoh.ZError
             log.debug("%s: no node token: %r", self.name, exc)
             return None
@@ -111,12 +119,27 @@ class Node:
         name = event_name(ev)
         self.counters.add(name)
         if name == "incompatible_qos":
-            log.warning("%s: incompatible QoS on %s (%s side): policy %s; remote %s on %s "
-                        "offers %s, requested %s", self.name, ev.key, ev.side, ev.policy,
-                        ev.remote, ev.remote_key, ev.offered, ev.requested)  # type: ignore[attr-defined]
+            log.warning(
+                "%s: incompatible QoS on %s (%s side): policy %s; remote %s on %s "
+                "offers %s, requested %s",
+                self.name,
+                ev.key,
+                ev.side,
+                ev.policy,
+                ev.remote,  # type: ignore[attr-defined]
+                ev.remote_key,  # type: ignore[attr-defined]
+                ev.offered,  # type: ignore[attr-defined]
+                ev.requested,  # type: ignore[attr-defined]
+            )
         elif name in _WARN_EVENTS:
-            self.ratelog.warning(f"{name}:{ev.key}", "%s: %s on %s: %s", self.name, name, ev.key,
-                                 msgspec.json.encode(ev).decode())
+            self.ratelog.warning(
+                f"{name}:{ev.key}",
+                "%s: %s on %s: %s",
+                self.name,
+                name,
+                ev.key,
+                msgspec.json.encode(ev).decode(),
+            )
         elif log.isEnabledFor(logging.DEBUG):
             log.debug("%s: %s", self.name, msgspec.json.encode(ev).decode())
         for cb in (callback, self.on_event):
@@ -150,7 +173,8 @@ class Node:
                 return
             try:
                 self._loss_sub = self.session.declare_subscriber(
-                    loss_keyexpr(str(self.session.zid())), direct(self._on_loss_report))
+                    loss_keyexpr(str(self.session.zid())), direct(self._on_loss_report)
+                )
             except Exception as exc:  # zenoh.ZError (an ACL): losses stay the readers' count
                 self.ratelog.warning("loss-reports", "%s: no loss reports: %r", self.name, exc)
 
@@ -163,8 +187,9 @@ class Node:
             reader, ranges = decode_report(sample.payload.to_bytes())
         except ValueError as exc:
             self.counters.add("bad_loss_reports")
-            self.ratelog.warning("loss-report", "%s: bad loss report on %s: %s", self.name,
-                                 key, exc)
+            self.ratelog.warning(
+                "loss-report", "%s: bad loss report on %s: %s", self.name, key, exc
+            )
             return
         pub._reader_lost(reader, ranges)
 
@@ -172,12 +197,16 @@ class Node:
         """Tell ``writer`` that ``reader`` missed its samples in ``ranges`` (DROP: a reader's
         receive thread must never block on it; a lost report is repeated by the next)."""
         try:
-            self.session.put(loss_key(writer), encode_report(reader, ranges),
-                             congestion_control=zenoh.CongestionControl.DROP)
+            self.session.put(
+                loss_key(writer),
+                encode_report(reader, ranges),
+                congestion_control=zenoh.CongestionControl.DROP,
+            )
         except Exception as exc:  # zenoh.ZError: the session is closing, or an ACL
             self.counters.add("loss_report_errors")
-            self.ratelog.warning("loss-report-put", "%s: loss report to %s failed: %s",
-                                 self.name, writer, short(exc))
+            self.ratelog.warning(
+                "loss-report-put", "%s: loss report to %s failed: %s", self.name, writer, short(exc)
+            )
 
     @property
     def _known(self) -> dict[str, tuple[str, str, QoSProfile, str]]:
@@ -230,15 +259,18 @@ class Node:
 
     # ---- public API --------------------------------------------------------------------------
     @overload
-    def publisher(self, key: str, qos: QoSProfile, /,
-                  on_event: EventCallback | None = None) -> Publisher[Any]: ...
+    def publisher(
+        self, key: str, qos: QoSProfile, /, on_event: EventCallback | None = None
+    ) -> Publisher[Any]: ...
 
     @overload
-    def publisher(self, key: str, msg_type: type[T], qos: QoSProfile, /,
-                  on_event: EventCallback | None = None) -> Publisher[T]: ...
+    def publisher(
+        self, key: str, msg_type: type[T], qos: QoSProfile, /, on_event: EventCallback | None = None
+    ) -> Publisher[T]: ...
 
-    def publisher(self, key: str, *args: Any,
-                  on_event: EventCallback | None = None) -> Publisher[Any]:
+    def publisher(
+        self, key: str, *args: Any, on_event: EventCallback | None = None
+    ) -> Publisher[Any]:
         """A writer on ``key``: ``publisher(key, Type, qos)`` (typed: its ``put`` takes a
         ``Type``, as rclpy's ``create_publisher(Type, topic, qos)``) or ``publisher(key,
         qos)``. TypeError naming the argument for anything else."""
@@ -274,8 +306,7 @@ class Node:
         time) when it takes two positional parameters. :meth:`subscriber` is the older form
         (``callback(msg, key)``, ``info_callback(msg, info)``), kept for its callers."""
         if _positional_params(callback) >= 2:
-            return self.subscriber(key, msg_type, qos, None, on_event,
-                                   info_callback=callback)  # type: ignore[arg-type]
+            return self.subscriber(key, msg_type, qos, None, on_event, info_callback=callback)  # type: ignore[arg-type]
         one: Callable[[T], None] = callback  # type: ignore[assignment]
         return self.subscriber(key, msg_type, qos, lambda msg, _key: one(msg), on_event)
 
@@ -306,9 +337,11 @@ class Node:
         # Entities with direct callbacks go first (their undeclare releases the GIL and waits
         # for callbacks in flight); then no callback of this node can be waiting for the GIL
         # while an advanced entity's undeclare holds it (see direct()).
-        direct_first = [*(e for e in self._entities if _has_direct_callback(e)),
-                        *([self._loss_sub] if self._loss_sub is not None else []),
-                        *([self._discovery] if self._owns_discovery else [])]
+        direct_first = [
+            *(e for e in self._entities if _has_direct_callback(e)),
+            *([self._loss_sub] if self._loss_sub is not None else []),
+            *([self._discovery] if self._owns_discovery else []),
+        ]
         rest = [e for e in reversed(self._entities) if not _has_direct_callback(e)]
         # Writers' histories get one CLOSE_FLUSH_S in all to reach Zenoh (a final diagnostic
         # must not be lost to the close; a stuck link must not hold it for ever).
@@ -338,16 +371,23 @@ class Node:
         self.close()
 
 
-def _publisher_args(key: str, args: tuple[Any, ...], on_event: EventCallback | None
-                    ) -> tuple[type[Any] | None, QoSProfile, EventCallback | None]:
+def _publisher_args(
+    key: str, args: tuple[Any, ...], on_event: EventCallback | None
+) -> tuple[type[Any] | None, QoSProfile, EventCallback | None]:
     """(message type or None, profile, on_event) of ``Node.publisher``'s two forms."""
     if args and isinstance(args[0], QoSProfile) and len(args) <= 2:
         return None, args[0], args[1] if len(args) == 2 else on_event
-    if (len(args) in (2, 3) and isinstance(args[0], type)
-            and issubclass(args[0], msgspec.Struct) and isinstance(args[1], QoSProfile)):
+    if (
+        len(args) in (2, 3)
+        and isinstance(args[0], type)
+        and issubclass(args[0], msgspec.Struct)
+        and isinstance(args[1], QoSProfile)
+    ):
         return args[0], args[1], args[2] if len(args) == 3 else on_event
-    raise TypeError(f"Node.publisher({key!r}, ...): expected (key, qos) or (key, Type, qos) "
-                    f"with Type a msgspec.Struct, got {tuple(type(a).__name__ for a in args)}")
+    raise TypeError(
+        f"Node.publisher({key!r}, ...): expected (key, qos) or (key, Type, qos) "
+        f"with Type a msgspec.Struct, got {tuple(type(a).__name__ for a in args)}"
+    )
 
 
 def _positional_params(fn: Callable[..., Any]) -> int:
@@ -359,5 +399,7 @@ def _positional_params(fn: Callable[..., Any]) -> int:
     kinds = [p.kind for p in params]
     if inspect.Parameter.VAR_POSITIONAL in kinds:
         return 2
-    return sum(k in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
-               for k in kinds)
+    return sum(
+        k in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+        for k in kinds
+    )

@@ -83,8 +83,9 @@ class OwnershipArbiter:
         """A writer's liveliness changed (token gone, lease expired, back): re-arbitrate."""
         with self._lock:
             self._alive[writer] = alive
-            changes = [self._recompute(k, now, reason)
-                       for k, ws in self._last.items() if writer in ws]
+            changes = [
+                self._recompute(k, now, reason) for k, ws in self._last.items() if writer in ws
+            ]
             return [c for c in changes if c is not None]
 
     def forget(self, writer: str, now: float, reason: str) -> list[Change]:

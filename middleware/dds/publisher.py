@@ -66,8 +66,9 @@ class Publisher(Entity, Generic[T]):
 
     role = "w"
 
-    def __init__(self, node: Node, key: str, qos: QoSProfile,
-                 on_event: EventCallback | None = None) -> None:
+    def __init__(
+        self, node: Node, key: str, qos: QoSProfile, on_event: EventCallback | None = None
+    ) -> None:
         super().__init__(node, on_event)
         self.key = key
         self.qos = qos
@@ -94,8 +95,11 @@ class Publisher(Entity, Generic[T]):
                     ),
                 ),
                 # (the stub lacks the binding's None defaults)
-                sample_miss_detection=(zext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S)  # type: ignore[call-arg]
-                                       if miss_detection else None),
+                sample_miss_detection=(
+                    zext.MissDetectionConfig(sporadic_heartbeat=HEARTBEAT_S)  # type: ignore[call-arg]
+                    if miss_detection
+                    else None
+                ),
                 publisher_detection=latched,
                 **common,
             )
@@ -103,14 +107,14 @@ class Publisher(Entity, Generic[T]):
             self._pub = node.session.declare_publisher(key, **common)
         self._zput = self._pub.put
         self.id = entity_id(self._pub.id)
-        self._flags = ((FLAG_MISS_DETECTION if miss_detection else 0)
-                       | (FLAG_REFUSES if qos.blocks_when_congested else 0))
+        self._flags = (FLAG_MISS_DETECTION if miss_detection else 0) | (
+            FLAG_REFUSES if qos.blocks_when_congested else 0
+        )
         self._attach_tail = self._make_tail(qos)
         self._seq = 0
         self._seq_lock = threading.RLock()
         self._pack_seq = SEQ.pack
-        self._manual = (qos.lease is not None
-                        and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC)
+        self._manual = qos.lease is not None and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
         self._deadline = qos.deadline
         self.needs_tick = self._deadline is not None or self._manual
         self.sent = 0
@@ -135,8 +139,9 @@ class Publisher(Entity, Generic[T]):
         self._deadline_next: float | None = None
         self._lease_lost = False
         # BLOCK writers: a bounded history in front of the node's sender thread (see put()).
-        self._history = (WriterHistory(self, qos, node._sender().submit)
-                         if qos.blocks_when_congested else None)
+        self._history = (
+            WriterHistory(self, qos, node._sender().submit) if qos.blocks_when_congested else None
+        )
         self._declare_discovery()
         node._register(self)
 
@@ -197,8 +202,11 @@ class Publisher(Entity, Generic[T]):
             self._hb_idle = 0
             return
         self._hb_idle += 1
-        if seq == self._hb_sent_seq and self._hb_idle not in HEARTBEAT_REPEAT and (
-                self._hb_idle % HEARTBEAT_REPEAT[-1]):
+        if (
+            seq == self._hb_sent_seq
+            and self._hb_idle not in HEARTBEAT_REPEAT
+            and (self._hb_idle % HEARTBEAT_REPEAT[-1])
+        ):
             return
         if not self._seq_lock.acquire(blocking=False):
             return  # a put is in flight: it will be newer than this heartbeat
@@ -209,11 +217,15 @@ class Publisher(Entity, Generic[T]):
             try:
                 # DROP: the timer thread must never block; a dropped heartbeat is repeated.
                 self._node.session.put(
-                    self.key, b"", attachment=self._pack_seq(seq | HEARTBEAT_BIT)
-                    + self._attach_tail, congestion_control=zenoh.CongestionControl.DROP)
+                    self.key,
+                    b"",
+                    attachment=self._pack_seq(seq | HEARTBEAT_BIT) + self._attach_tail,
+                    congestion_control=zenoh.CongestionControl.DROP,
+                )
             except Exception as exc:  # the session is closing
-                self._node.ratelog.warning(f"heartbeat:{self.key}", "heartbeat on %s failed: "
-                                           "%r", self.key, exc)
+                self._node.ratelog.warning(
+                    f"heartbeat:{self.key}", "heartbeat on %s failed: %r", self.key, exc
+                )
                 return
             self._hb_sent_seq = seq
             self.heartbeats += 1
@@ -250,8 +262,9 @@ class Publisher(Entity, Generic[T]):
             self._spent.add(seq)
         self.put_errors += 1
         self._node.counters.add("put_errors")
-        self._node.ratelog.warning(f"put:{self.key}", "put %d on %s failed: %s", seq, self.key,
-                                   short(exc))
+        self._node.ratelog.warning(
+            f"put:{self.key}", "put %d on %s failed: %s", seq, self.key, short(exc)
+        )
 
     def _reader_lost(self, reader: str, ranges: list[tuple[int, int]]) -> None:
         """Reader ``reader`` reported samples ``[first, last]`` missing: those this writer did
@@ -277,8 +290,18 @@ class Publisher(Entity, Generic[T]):
             self.samples_lost_on_link_cut += n
             total = self.samples_lost_on_link_cut
         self._node.counters.add("samples_lost_on_link_cut", n)
-        self._emit(SampleLost(side="writer", key=self.key, policy="reliability", t=time.time(),
-                              writer=self.id, count=n, total_count=total, reader=reader))
+        self._emit(
+            SampleLost(
+                side="writer",
+                key=self.key,
+                policy="reliability",
+                t=time.time(),
+                writer=self.id,
+                count=n,
+                total_count=total,
+                reader=reader,
+            )
+        )
 
     def _touch(self, now: float) -> None:
         """A sample was written at ``now``: the deadline and the MANUAL lease restart."""
@@ -329,17 +352,37 @@ class Publisher(Entity, Generic[T]):
         if dl is not None and nxt is not None and now > nxt:
             self.deadline_missed += 1
             self._deadline_next = nxt + dl
-            self._emit(DeadlineMissed(side="writer", key=self.key, policy="deadline",
-                                      t=time.time(), deadline=dl,
-                                      total_count=self.deadline_missed, writer=self.id))
+            self._emit(
+                DeadlineMissed(
+                    side="writer",
+                    key=self.key,
+                    policy="deadline",
+                    t=time.time(),
+                    deadline=dl,
+                    total_count=self.deadline_missed,
+                    writer=self.id,
+                )
+            )
         lease = self.qos.lease
-        if (self._manual and lease is not None and self._last_put is not None
-                and not self._lease_lost and now - self._last_put > lease):
+        if (
+            self._manual
+            and lease is not None
+            and self._last_put is not None
+            and not self._lease_lost
+            and now - self._last_put > lease
+        ):
             self._lease_lost = True
             self.liveliness_lost += 1
-            self._emit(LivelinessLost(side="writer", key=self.key, policy="liveliness",
-                                      t=time.time(), lease=lease,
-                                      total_count=self.liveliness_lost))
+            self._emit(
+                LivelinessLost(
+                    side="writer",
+                    key=self.key,
+                    policy="liveliness",
+                    t=time.time(),
+                    lease=lease,
+                    total_count=self.liveliness_lost,
+                )
+            )
 
     def undeclare(self, flush: float = CLOSE_FLUSH_S) -> None:
         """Undeclare, after waiting at most ``flush`` seconds for the history to reach Zenoh;

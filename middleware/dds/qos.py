@@ -115,11 +115,17 @@ class QoSProfile(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         hist = "A0" if self.history is History.KEEP_ALL else f"L{self.depth}"
         own = f"X{self.ownership_strength}" if self.ownership is Ownership.EXCLUSIVE else "S0"
         liv = "M" if self.liveliness is Liveliness.MANUAL_BY_TOPIC else "A"
-        return ";".join((
-            "R" if self.reliability is Reliability.RELIABLE else "B",
-            "T" if self.durability is Durability.TRANSIENT_LOCAL else "V",
-            hist, own, f"d{t(self.deadline)}", f"l{t(self.lifespan)}", f"{liv}{t(self.lease)}",
-        ))
+        return ";".join(
+            (
+                "R" if self.reliability is Reliability.RELIABLE else "B",
+                "T" if self.durability is Durability.TRANSIENT_LOCAL else "V",
+                hist,
+                own,
+                f"d{t(self.deadline)}",
+                f"l{t(self.lifespan)}",
+                f"{liv}{t(self.lease)}",
+            )
+        )
 
     @classmethod
     def from_token(cls, text: str) -> QoSProfile:
@@ -173,9 +179,10 @@ def incompatible_policies(offered: QoSProfile, requested: QoSProfile) -> list[st
         bad.append("durability")
     if not _le(offered.deadline, requested.deadline):
         bad.append("deadline")
-    if (requested.liveliness is Liveliness.MANUAL_BY_TOPIC
-            and offered.liveliness is Liveliness.AUTOMATIC) or not _le(
-                offered.lease, requested.lease):
+    if (
+        requested.liveliness is Liveliness.MANUAL_BY_TOPIC
+        and offered.liveliness is Liveliness.AUTOMATIC
+    ) or not _le(offered.lease, requested.lease):
         bad.append("liveliness")
     if offered.ownership is not requested.ownership:
         bad.append("ownership")
@@ -189,8 +196,10 @@ def lease_overrides(lease: float, keep_alive: int = 4) -> dict[str, object]:
     the EXCLUSIVE-ownership failover time under AUTOMATIC liveliness. Pass to
     ``session.open_session(overrides=...)``.
     """
-    return {"transport/link/tx/lease": int(lease * 1000),
-            "transport/link/tx/keep_alive": keep_alive}
+    return {
+        "transport/link/tx/lease": int(lease * 1000),
+        "transport/link/tx/keep_alive": keep_alive,
+    }
 
 
 # Latest value only, never blocks the writer: sensor-like streams and observers' feeds.

@@ -44,8 +44,9 @@ class QosTimer:
             self._nodes = (*self._nodes, node)
             if self._thread is None:
                 self._stop = threading.Event()
-                self._thread = threading.Thread(target=self._run, args=(self._stop,),
-                                                daemon=True, name="zfleet-qos")
+                self._thread = threading.Thread(
+                    target=self._run, args=(self._stop,), daemon=True, name="zfleet-qos"
+                )
                 self._thread.start()
 
     def remove(self, node: Ticking) -> None:

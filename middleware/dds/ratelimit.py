@@ -20,8 +20,9 @@ class RateLimitedLog:
     forgotten, and if none is, the line is rate-limited under :data:`OVERFLOW_KEY`.
     """
 
-    def __init__(self, logger: logging.Logger, period: float = 5.0,
-                 max_keys: int = MAX_KEYS) -> None:
+    def __init__(
+        self, logger: logging.Logger, period: float = 5.0, max_keys: int = MAX_KEYS
+    ) -> None:
         self._logger = logger
         self._period = period
         self._max_keys = max_keys
@@ -34,8 +35,11 @@ class RateLimitedLog:
             return len(self._last)
 
     def _make_room(self, now: float) -> None:
-        idle = [k for k, t in self._last.items()
-                if now - t >= self._period and k not in self._suppressed]
+        idle = [
+            k
+            for k, t in self._last.items()
+            if now - t >= self._period and k not in self._suppressed
+        ]
         for k in idle:
             del self._last[k]
 

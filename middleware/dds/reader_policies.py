@@ -129,8 +129,17 @@ class Lifespan:
         if age <= span:
             return True
         self._counters.add("lifespan_dropped")
-        self._sub._emit(LifespanExpired(side="reader", key=a.key, policy="lifespan", t=_wall(),
-                                        writer=a.info.writer, age=age, lifespan=span))
+        self._sub._emit(
+            LifespanExpired(
+                side="reader",
+                key=a.key,
+                policy="lifespan",
+                t=_wall(),
+                writer=a.info.writer,
+                age=age,
+                lifespan=span,
+            )
+        )
         return False
 
 
@@ -269,8 +278,16 @@ class Deadline:
                     missed.append(key)
             total = sub.deadline_missed
         for key in missed:
-            sub._emit(DeadlineMissed(side="reader", key=key, policy="deadline", t=time.time(),
-                                     deadline=dl, total_count=total))
+            sub._emit(
+                DeadlineMissed(
+                    side="reader",
+                    key=key,
+                    policy="deadline",
+                    t=time.time(),
+                    deadline=dl,
+                    total_count=total,
+                )
+            )
 
 
 class Pipeline(NamedTuple):
@@ -283,14 +300,20 @@ class Pipeline(NamedTuple):
         return not (self.filters or self.keepers)
 
 
-def build(sub: Subscriber[Any], *, need_time: bool, volatile_since: float | None,
-          lease: Lease | None, exclusive: Exclusive | None, history: KeepLast | None,
-          deadline: Deadline | None) -> Pipeline:
+def build(
+    sub: Subscriber[Any],
+    *,
+    need_time: bool,
+    volatile_since: float | None,
+    lease: Lease | None,
+    exclusive: Exclusive | None,
+    history: KeepLast | None,
+    deadline: Deadline | None,
+) -> Pipeline:
     """The pipeline of the policies given (None: not in the profile). Empty when there are
     none: the reader's fast path then applies (per sample: a writer's lifespan, or writers
     found incompatible, still send it through :data:`ALWAYS`'s filters)."""
-    if not (need_time or volatile_since is not None or lease or exclusive or history
-            or deadline):
+    if not (need_time or volatile_since is not None or lease or exclusive or history or deadline):
         return Pipeline((), (), ())
     filters: list[Filter] = [Incompatible(sub), SourceTime(need_time)]
     if volatile_since is not None:

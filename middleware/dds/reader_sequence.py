@@ -32,8 +32,9 @@ class WriterInfo:
 
     __slots__ = ("writer", "strength", "span", "check_seq", "report", "seq", "recent")
 
-    def __init__(self, writer: str, strength: int, span: float | None, check_seq: bool,
-                 report: bool = False) -> None:
+    def __init__(
+        self, writer: str, strength: int, span: float | None, check_seq: bool, report: bool = False
+    ) -> None:
         self.writer = writer
         self.strength = strength
         self.span = span  # min(reader, writer) lifespan
@@ -41,15 +42,15 @@ class WriterInfo:
         self.report = report  # and reports them to the writer (middleware/dds/lossreport.py)
         self.seq = 0  # last sequence number seen (0: none yet)
         # the latest gaps reported to the writer (repeated: a report may be lost with a link)
-        self.recent: deque[tuple[int, int]] | None = (deque(maxlen=RECENT_RANGES) if report
-                                                      else None)
+        self.recent: deque[tuple[int, int]] | None = deque(maxlen=RECENT_RANGES) if report else None
 
 
 class Sequence:
     """Resolves each sample's writer (:meth:`arrive`) and counts its gaps on the reader."""
 
-    def __init__(self, sub: Subscriber[Any], reliable: bool, recovers: bool,
-                 lifespan: float | None) -> None:
+    def __init__(
+        self, sub: Subscriber[Any], reliable: bool, recovers: bool, lifespan: float | None
+    ) -> None:
         self._sub = sub
         self._reliable = reliable
         self._recovers = recovers  # Zenoh miss detection + recovery
@@ -92,18 +93,27 @@ class Sequence:
             info = self.anonymous
         else:
             # Gaps are this reader's to detect unless Zenoh's miss detection covers the pair.
-            check = self._reliable and not (self._recovers and flags & FLAG_MISS_DETECTION
-                                            and not flags & FLAG_REFUSES)
-            info = WriterInfo(writer, strength, min_opt(self._lifespan, lifespan), check,
-                              check and bool(flags & FLAG_REFUSES))
+            check = self._reliable and not (
+                self._recovers and flags & FLAG_MISS_DETECTION and not flags & FLAG_REFUSES
+            )
+            info = WriterInfo(
+                writer,
+                strength,
+                min_opt(self._lifespan, lifespan),
+                check,
+                check and bool(flags & FLAG_REFUSES),
+            )
         with self._lock:
             if info.writer:
                 # The writer's sequence goes on across a new attachment (its strength changed)
                 # and across a token flap.
                 old_tail = self._info_tails.get(info.writer)
                 old = self._infos.pop(old_tail, None) if old_tail is not None else None
-                seq, recent = ((old.seq, old.recent) if old is not None
-                               else self._departed.pop(info.writer, (0, None)))
+                seq, recent = (
+                    (old.seq, old.recent)
+                    if old is not None
+                    else self._departed.pop(info.writer, (0, None))
+                )
                 info.seq = seq
                 if recent and info.recent is not None:
                     info.recent.extend(recent)

@@ -29,8 +29,10 @@ DEFAULT_HOST = "127.0.0.1"
 # stays apart from the rest: a callback waiting for the GIL must never stall the task an
 # undeclare waits for (docs/adr/0004-threads.md). Set ZENOH_RUNTIME yourself to override (it is
 # read when the first session of the process opens).
-RUNTIME = ("(rx: (worker_threads: 1), acc: (handover: app), tx: (handover: app), "
-           "net: (handover: app), app: (worker_threads: 1))")
+RUNTIME = (
+    "(rx: (worker_threads: 1), acc: (handover: app), tx: (handover: app), "
+    "net: (handover: app), app: (worker_threads: 1))"
+)
 
 
 # Transport settings that RELIABLE + KEEP_ALL (congestion control BLOCK: the `control` and

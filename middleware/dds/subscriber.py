@@ -73,8 +73,9 @@ class Subscriber(Entity, Generic[T]):
         self._info_callback = info_callback
         self._lock = threading.Lock()
         self._writers: dict[str, WriterState] = {}
-        self._arbiter = (OwnershipArbiter(qos.deadline)
-                         if qos.ownership is Ownership.EXCLUSIVE else None)
+        self._arbiter = (
+            OwnershipArbiter(qos.deadline) if qos.ownership is Ownership.EXCLUSIVE else None
+        )
         self.received = 0
         self.decode_errors = 0
         self.deadline_missed = 0
@@ -96,19 +97,29 @@ class Subscriber(Entity, Generic[T]):
         # timestamps): miss recovery would replay the writers' caches to it. Plain readers
         # never get replays.
         self._volatile_since = time.time() if self.advanced and not latched else None
-        self._need_time = (self._volatile_since is not None or info_callback is not None
-                           or (depth > 0 and qos.lifespan is not None))
+        self._need_time = (
+            self._volatile_since is not None
+            or info_callback is not None
+            or (depth > 0 and qos.lifespan is not None)
+        )
         # Per-writer last-sample times (MANUAL_BY_TOPIC leases); switched on later too, when a
         # writer with a lease is discovered.
-        self._lease = (Lease(self) if qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
-                       and qos.lease is not None else None)
+        self._lease = (
+            Lease(self)
+            if qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC and qos.lease is not None
+            else None
+        )
         self._build()
         if self.advanced:
             # Late joiners ask for the last depth (KEEP_LAST) or max_samples (KEEP_ALL) per key;
             # a writer keeps at most its own bound, so they get min(the two).
-            history = (zext.HistoryConfig(detect_late_publishers=True,
-                                          max_samples=qos.history_bound,
-                                          max_age=qos.lifespan) if latched else None)
+            history = (
+                zext.HistoryConfig(
+                    detect_late_publishers=True, max_samples=qos.history_bound, max_age=qos.lifespan
+                )
+                if latched
+                else None
+            )
             self._sub: Any = zext.declare_advanced_subscriber(
                 node.session,
                 key,
@@ -120,8 +131,7 @@ class Subscriber(Entity, Generic[T]):
             if reliable:
                 self._miss = self._sub.sample_miss_listener(self._on_miss)
         else:
-            handler = (direct(self._on_sample) if node.callbacks == "direct"
-                       else self._on_sample)
+            handler = direct(self._on_sample) if node.callbacks == "direct" else self._on_sample
             self._sub = node.session.declare_subscriber(key, handler)
         self.id = entity_id(self._sub.id)
         self._declare_discovery()
@@ -129,9 +139,15 @@ class Subscriber(Entity, Generic[T]):
 
     def _build(self) -> None:
         """(Re)build the pipeline: at creation, and when a lease starts being tracked."""
-        pipeline = build(self, need_time=self._need_time, volatile_since=self._volatile_since,
-                         lease=self._lease, exclusive=self._exclusive, history=self._history,
-                         deadline=self._deadline)
+        pipeline = build(
+            self,
+            need_time=self._need_time,
+            volatile_since=self._volatile_since,
+            lease=self._lease,
+            exclusive=self._exclusive,
+            history=self._history,
+            deadline=self._deadline,
+        )
         # No policy at all: the fast path (decode, deliver), unless a sample's writer has a
         # lifespan or writers were found incompatible (checked per sample).
         self._plain = self._callback is not None and pipeline.empty
@@ -158,8 +174,11 @@ class Subscriber(Entity, Generic[T]):
         if bad:
             self._remote_incompatible(remote, key, qos, self.qos, bad)
             return
-        if (self._lease is None and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
-                and qos.lease is not None):
+        if (
+            self._lease is None
+            and qos.liveliness is LivelinessKind.MANUAL_BY_TOPIC
+            and qos.lease is not None
+        ):
             self._lease = Lease(self)  # this writer's lease is checked from now on
             self._build()
             self._node._start_ticking(self)
@@ -183,23 +202,51 @@ class Subscriber(Entity, Generic[T]):
             else:
                 self.not_alive_count += 1
             a, n = self.alive_count, self.not_alive_count
-        self._emit(LivelinessChanged(side="reader", key=self.key, policy="liveliness",
-                                     t=time.time(), writer=writer, alive=alive, alive_count=a,
-                                     not_alive_count=n, reason=reason))
+        self._emit(
+            LivelinessChanged(
+                side="reader",
+                key=self.key,
+                policy="liveliness",
+                t=time.time(),
+                writer=writer,
+                alive=alive,
+                alive_count=a,
+                not_alive_count=n,
+                reason=reason,
+            )
+        )
 
     def _ownership(self, changes: list[Change]) -> None:
         for c in changes:
-            self._emit(OwnershipChanged(side="reader", key=c.key, policy="ownership",
-                                        t=time.time(), previous=c.previous, owner=c.owner,
-                                        strength=c.strength, reason=c.reason))
+            self._emit(
+                OwnershipChanged(
+                    side="reader",
+                    key=c.key,
+                    policy="ownership",
+                    t=time.time(),
+                    previous=c.previous,
+                    owner=c.owner,
+                    strength=c.strength,
+                    reason=c.reason,
+                )
+            )
 
     # ---- losses ------------------------------------------------------------------------------
     def _lost(self, writer: str, count: int) -> None:
         with self._lock:
             self.samples_lost += count
             total = self.samples_lost
-        self._emit(SampleLost(side="reader", key=self.key, policy="reliability", t=time.time(),
-                              writer=writer, count=count, total_count=total))
+        self._emit(
+            SampleLost(
+                side="reader",
+                key=self.key,
+                policy="reliability",
+                t=time.time(),
+                writer=writer,
+                count=count,
+                total_count=total,
+            )
+        )
 
     def _gap(self, info: WriterInfo, first: int, last: int) -> None:
         """Samples ``first..last`` of a writer never arrived: count them, and tell a writer
@@ -226,8 +273,9 @@ class Subscriber(Entity, Generic[T]):
         (over the size cap, which is checked before any decoding, or failing validation)."""
         data = sample.payload.to_bytes()
         if len(data) > MAX_PAYLOAD_BYTES:
-            self._bad_payload(key, ValueError(f"{len(data)} bytes is over the "
-                                              f"{MAX_PAYLOAD_BYTES} cap"))
+            self._bad_payload(
+                key, ValueError(f"{len(data)} bytes is over the {MAX_PAYLOAD_BYTES} cap")
+            )
             return None
         try:
             return self._decode(data)
@@ -240,8 +288,9 @@ class Subscriber(Entity, Generic[T]):
         self._node.counters.add("decode_errors")
         # Keyed on the subscription's key expression, not the sample's key: a sender making up
         # keys must not grow the log's memory (ratelimit bounds it anyway).
-        self._node.ratelog.warning(f"decode:{self.key}", "undecodable payload on %s: %s", key,
-                                   short(exc))
+        self._node.ratelog.warning(
+            f"decode:{self.key}", "undecodable payload on %s: %s", key, short(exc)
+        )
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = self._fixed_key or str(sample.key_expr)

@@ -39,8 +39,7 @@ class Sender:
     def __init__(self, name: str) -> None:
         self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self.submit = self._q.put
-        self._thread = threading.Thread(target=self._run, daemon=True,
-                                        name=f"zfleet-send-{name}")
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"zfleet-send-{name}")
         self._thread.start()
 
     def _run(self) -> None:
@@ -85,8 +84,9 @@ class WriterHistory:
         return self._pending
 
     def _has_room(self, size: int) -> bool:
-        return not self._pending or (self._pending < self._max_pending
-                                     and self._pending_bytes + size <= MAX_PENDING_BYTES)
+        return not self._pending or (
+            self._pending < self._max_pending and self._pending_bytes + size <= MAX_PENDING_BYTES
+        )
 
     def put(self, payload: bytes) -> bool:
         """Accept ``payload``, waiting for room at most ``max_blocking_time`` (DDS
@@ -99,8 +99,9 @@ class WriterHistory:
             admitted = self._has_room(size)
             if not admitted and not self._undeclared:
                 t0 = _monotonic()
-                admitted = room.wait_for(lambda: self._undeclared or self._has_room(size),
-                                         self._max_blocking)
+                admitted = room.wait_for(
+                    lambda: self._undeclared or self._has_room(size), self._max_blocking
+                )
                 waited = _monotonic() - t0
             seq = pub._seq = pub._seq + 1
             if self._undeclared:
@@ -120,10 +121,19 @@ class WriterHistory:
             pub._touch(_monotonic())
         if not admitted:
             # The sample is dropped, its sequence number spent: RELIABLE readers count it.
-            pub._emit(BlockingTimeout(
-                side="writer", key=pub.key, policy="reliability", t=time.time(),
-                blocked=waited, max_blocking_time=self._max_blocking, total_count=total,
-                seq=seq, pending=self._pending))
+            pub._emit(
+                BlockingTimeout(
+                    side="writer",
+                    key=pub.key,
+                    policy="reliability",
+                    t=time.time(),
+                    blocked=waited,
+                    max_blocking_time=self._max_blocking,
+                    total_count=total,
+                    seq=seq,
+                    pending=self._pending,
+                )
+            )
         return admitted
 
     def _send(self, seq: int, payload: bytes, attachment: bytes) -> None:
@@ -157,8 +167,13 @@ class WriterHistory:
         rest (the sender counts them in ``put_errors``) and every later put."""
         if not self.flush(flush):
             pub = self._pub
-            pub._node.ratelog.warning(f"close:{pub.key}", "closing %s with %d samples not "
-                                      "sent after %.1f s", pub.key, self._pending, flush)
+            pub._node.ratelog.warning(
+                f"close:{pub.key}",
+                "closing %s with %d samples not sent after %.1f s",
+                pub.key,
+                self._pending,
+                flush,
+            )
         with self._room:
             self._undeclared = True
             self._room.notify_all()

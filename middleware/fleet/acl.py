@@ -39,10 +39,18 @@ from ..dds.lossreport import LOSS_ROOT
 from ..dds.nodeinfo import NODE_ROOT
 from .keys import FleetKeys, check_name
 
-READ_INGRESS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
-                "query")
-READ_EGRESS = ("put", "delete", "reply", "query", "liveliness_token", "declare_subscriber",
-               "declare_queryable", "declare_liveliness_subscriber", "liveliness_query")
+READ_INGRESS = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query", "query")
+READ_EGRESS = (
+    "put",
+    "delete",
+    "reply",
+    "query",
+    "liveliness_token",
+    "declare_subscriber",
+    "declare_queryable",
+    "declare_liveliness_subscriber",
+    "liveliness_query",
+)
 WRITE_INGRESS = ("put", "delete", "declare_queryable", "reply")
 TOKEN_INGRESS = ("liveliness_token",)
 
@@ -80,35 +88,75 @@ class Principal:
 
 # Node names of the read-only tools an observer identity runs (``zfleet observe``, ``topic``,
 # ``node list``, ``record``): their node tokens name them, never a fleet member.
-TOOL_NODES = ("observer", "topic-echo", "topic-list", "topic-info", "topic-hz", "node-list",
-              "record")
+TOOL_NODES = (
+    "observer",
+    "topic-echo",
+    "topic-list",
+    "topic-info",
+    "topic-hz",
+    "node-list",
+    "record",
+)
 
 
-def fleet_principals(keys: FleetKeys, agent_ids: Iterable[str],
-                     observers: Sequence[str] = (OBSERVER_CN,),
-                     usernames: bool = False, external: Iterable[str] = ()) -> list[Principal]:
+def fleet_principals(
+    keys: FleetKeys,
+    agent_ids: Iterable[str],
+    observers: Sequence[str] = (OBSERVER_CN,),
+    usernames: bool = False,
+    external: Iterable[str] = (),
+) -> list[Principal]:
     """The world, one principal per agent, the operator who may inject faults
     (``control/chaos``), the DDS bridge (``ext/<id>`` of the ``external`` leaders only) and
     read-only observers, for fleet ``keys``."""
-    world = Principal(WORLD_CN, writes=(f"{keys.root}/world/**", keys.state("*"), keys.metrics),
-                      tokens=(keys.world_alive,), nodes=("world",),
-                      username=WORLD_CN if usernames else None, role="world")
+    world = Principal(
+        WORLD_CN,
+        writes=(f"{keys.root}/world/**", keys.state("*"), keys.metrics),
+        tokens=(keys.world_alive,),
+        nodes=("world",),
+        username=WORLD_CN if usernames else None,
+        role="world",
+    )
     out = [world]
     for aid in agent_ids:
         cn = agent_cn(aid)
-        out.append(Principal(cn, writes=(keys.cmd(aid), keys.shared(aid), keys.diag(aid),
-                                     keys.roster_ack(aid)),
-                             tokens=(keys.alive("agent", aid),), nodes=(aid,),
-                             username=cn if usernames else None, role="agent"))
-    out.append(Principal(OPERATOR_CN, writes=(keys.chaos,), nodes=("chaos", "topic-pub"),
-                         username=OPERATOR_CN if usernames else None, role="operator"))
-    out.append(Principal(BRIDGE_CN, writes=tuple(keys.external(check_name(i, "leader id"))
-                                                 for i in external),
-                         nodes=BRIDGE_NODES, username=BRIDGE_CN if usernames else None,
-                         role="bridge"))
+        out.append(
+            Principal(
+                cn,
+                writes=(keys.cmd(aid), keys.shared(aid), keys.diag(aid), keys.roster_ack(aid)),
+                tokens=(keys.alive("agent", aid),),
+                nodes=(aid,),
+                username=cn if usernames else None,
+                role="agent",
+            )
+        )
+    out.append(
+        Principal(
+            OPERATOR_CN,
+            writes=(keys.chaos,),
+            nodes=("chaos", "topic-pub"),
+            username=OPERATOR_CN if usernames else None,
+            role="operator",
+        )
+    )
+    out.append(
+        Principal(
+            BRIDGE_CN,
+            writes=tuple(keys.external(check_name(i, "leader id")) for i in external),
+            nodes=BRIDGE_NODES,
+            username=BRIDGE_CN if usernames else None,
+            role="bridge",
+        )
+    )
     for name in observers:
-        out.append(Principal(check_name(name, "observer name"), nodes=TOOL_NODES,
-                             username=name if usernames else None, role="observer"))
+        out.append(
+            Principal(
+                check_name(name, "observer name"),
+                nodes=TOOL_NODES,
+                username=name if usernames else None,
+                role="observer",
+            )
+        )
     return out
 
 
@@ -143,16 +191,28 @@ def node_tokens(names: Iterable[str]) -> list[str]:
     return [f"{NODE_ROOT}/{n}/*/*/*" for n in names]
 
 
-def _rule(rid: str, messages: Sequence[str], flows: Sequence[str],
-          key_exprs: Sequence[str]) -> dict[str, Any]:
-    return {"id": rid, "permission": "allow", "flows": list(flows), "messages": list(messages),
-            "key_exprs": list(key_exprs)}
+def _rule(
+    rid: str, messages: Sequence[str], flows: Sequence[str], key_exprs: Sequence[str]
+) -> dict[str, Any]:
+    return {
+        "id": rid,
+        "permission": "allow",
+        "flows": list(flows),
+        "messages": list(messages),
+        "key_exprs": list(key_exprs),
+    }
 
 
 def access_control(keys: FleetKeys, principals: Sequence[Principal]) -> dict[str, Any]:
     """The ``access_control`` section of the router's zenoh config (JSON-serialisable)."""
-    read_keys = [f"{keys.root}/**", f"{keys.root}/**/@adv/**", f"@{keys.root}/**",
-                 f"{DISCOVERY_ROOT}/**", f"{NODE_ROOT}/**", f"{LOSS_ROOT}/**"]
+    read_keys = [
+        f"{keys.root}/**",
+        f"{keys.root}/**/@adv/**",
+        f"@{keys.root}/**",
+        f"{DISCOVERY_ROOT}/**",
+        f"{NODE_ROOT}/**",
+        f"{LOSS_ROOT}/**",
+    ]
     rules = [
         _rule("read-ingress", READ_INGRESS, ["ingress"], read_keys),
         _rule("read-egress", READ_EGRESS, ["egress"], read_keys),
@@ -172,16 +232,20 @@ def access_control(keys: FleetKeys, principals: Sequence[Principal]) -> dict[str
         subjects.append(subject)
         own: list[str] = ["read-ingress", "read-egress", "reader-tokens", "loss-reports"]
         if p.writes:
-            rules.append(_rule(f"write-{p.name}", WRITE_INGRESS, ["ingress"],
-                               _with_adv(p.writes)))
+            rules.append(_rule(f"write-{p.name}", WRITE_INGRESS, ["ingress"], _with_adv(p.writes)))
             own.append(f"write-{p.name}")
         tokens = [*p.tokens, *writer_tokens(p.writes), *node_tokens(p.nodes)]
         if tokens:
             rules.append(_rule(f"tokens-{p.name}", TOKEN_INGRESS, ["ingress"], tokens))
             own.append(f"tokens-{p.name}")
         policies.append({"id": f"policy-{p.name}", "rules": own, "subjects": [sid]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules,
-            "subjects": subjects, "policies": policies}
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
 
 
 def may_declare_token(principal: Principal, keys: FleetKeys, token: str) -> bool:

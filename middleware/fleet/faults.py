@@ -40,6 +40,8 @@ def fault_tick(t: float, dt: float) -> int:
     if not x < MAX_TICK:  # +inf, NaN or beyond any run: a tick never reached
         return MAX_TICK if x == x else 0
     return max(0, math.ceil(x))
+
+
 # Set to "1" where no launcher holds the agents' pids (docker compose): an agent told to crash
 # exits by itself with CRASH_EXIT (128 + SIGKILL), and the restart policy brings it back.
 SELF_CRASH_ENV, CRASH_EXIT = "ZFLEET_SELF_CRASH", 137
@@ -146,8 +148,11 @@ class FaultPlan:
     def _link_faults(self) -> tuple[tuple[int, Fault], ...]:
         if self._links_of != len(self.faults):
             with self._lock:
-                links = tuple((i, f) for i, f in enumerate(self.faults)
-                              if f.kind in ("drop", "delay", "partition"))
+                links = tuple(
+                    (i, f)
+                    for i, f in enumerate(self.faults)
+                    if f.kind in ("drop", "delay", "partition")
+                )
                 self._links, self._links_of = links, len(self.faults)
         return self._links
 
@@ -163,8 +168,10 @@ class FaultPlan:
                 continue
             if f.kind == "partition" and (src in f.agents) != (dst in f.agents):
                 return True
-            if f.kind == "drop" and f.matches(src, dst) and (
-                f.rate >= 1.0 or _uniform(self.seed, i, src, dst, k) < f.rate
+            if (
+                f.kind == "drop"
+                and f.matches(src, dst)
+                and (f.rate >= 1.0 or _uniform(self.seed, i, src, dst, k) < f.rate)
             ):
                 return True
         return False

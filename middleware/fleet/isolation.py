@@ -71,10 +71,18 @@ def session_overrides(name: str) -> dict[str, Any]:
     return {"id": fleet_zid(seed, name)} if seed else {}
 
 
-def _item(rid: str, messages: list[str], flow: str, match: tuple[str, str],
-          into: tuple[str, str], zids: list[str] | None = None) -> dict[str, Any]:
+def _item(
+    rid: str,
+    messages: list[str],
+    flow: str,
+    match: tuple[str, str],
+    into: tuple[str, str],
+    zids: list[str] | None = None,
+) -> dict[str, Any]:
     item: dict[str, Any] = {
-        "id": rid, "messages": messages, "flows": [flow],
+        "id": rid,
+        "messages": messages,
+        "flows": [flow],
         "qos": {"congestion_control": match[0], "priority": match[1]},
         "overwrite": {"congestion_control": into[0], "priority": into[1]},
     }

@@ -132,4 +132,4 @@ def host_groups(ids: list[str] | tuple[str, ...], per: int) -> dict[str, list[st
     and host address (``--batch K``)."""
     if per < 1:
         raise ValueError(f"agents per process {per}: must be >= 1")
-    return {f"agents-{n}": list(ids[j:j + per]) for n, j in enumerate(range(0, len(ids), per))}
+    return {f"agents-{n}": list(ids[j : j + per]) for n, j in enumerate(range(0, len(ids), per))}

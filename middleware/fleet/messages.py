@@ -215,8 +215,9 @@ class ScenarioSummary(Message, frozen=True, kw_only=True):
 
     name: Id
     task: Literal["formation", "containment"]
-    vehicles: Annotated[tuple[tuple[Id, VehicleKind, Id], ...],
-                        msgspec.Meta(max_length=MAX_VEHICLES)]
+    vehicles: Annotated[
+        tuple[tuple[Id, VehicleKind, Id], ...], msgspec.Meta(max_length=MAX_VEHICLES)
+    ]
     toml: Annotated[str, msgspec.Meta(max_length=MAX_PAYLOAD_BYTES)] = ""
 
 

@@ -22,8 +22,14 @@ class TickStore:
     faults stay reproducible.
     """
 
-    def __init__(self, me: str, sources: Iterable[str], plan: FaultPlan | None = None,
-                 keep: int = 256, produced: Callable[[str, int], bool] | None = None) -> None:
+    def __init__(
+        self,
+        me: str,
+        sources: Iterable[str],
+        plan: FaultPlan | None = None,
+        keep: int = 256,
+        produced: Callable[[str, int], bool] | None = None,
+    ) -> None:
         self.me = me
         self.plan = plan or FaultPlan()
         self.keep = keep
@@ -88,8 +94,9 @@ class TickStore:
                 return tick
         return None
 
-    def pick(self, src: str, k: int, timeout: float,
-             alive: bool = True) -> tuple[object | None, bool]:
+    def pick(
+        self, src: str, k: int, timeout: float, alive: bool = True
+    ) -> tuple[object | None, bool]:
         """(sample, on_time): waits up to ``timeout`` for the wanted sample if ``alive``.
 
         On timeout (or a dead source) returns the newest sample at or before the wanted tick,

@@ -50,13 +50,14 @@ def profile(name: str) -> QoSProfile:
     except KeyError:
         raise ValueError(f"unknown QoS profile {name!r}; known: {', '.join(PROFILES)}") from None
 
+
 # Which profile each fleet topic uses unless a scenario's [qos] table says otherwise.
 TOPIC_DEFAULTS: dict[str, str] = {
-    "state": "control",      # world -> agent, lock-step: nothing may be lost
-    "cmd": "control",        # agent -> world
+    "state": "control",  # world -> agent, lock-step: nothing may be lost
+    "cmd": "control",  # agent -> world
     "clock": "control",
     "diag": "control",
-    "shared": "table6",      # agent <-> agent: the paper's Table 6
+    "shared": "table6",  # agent <-> agent: the paper's Table 6
     "obstacles": "latched",  # late joiners get them
     "scenario": "latched",
     "status": "latched",

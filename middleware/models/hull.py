@@ -70,8 +70,9 @@ def hull_distance(points: np.ndarray, vertices: np.ndarray) -> np.ndarray:
         return segment_distance(pts, ring[0], ring[1])
     a, b = ring, np.roll(ring, -1, axis=0)
     # left of (or on) every edge of a counter-clockwise ring: inside
-    side = ((b[:, 0] - a[:, 0])[None, :] * (pts[:, 1:2] - a[None, :, 1])
-            - (b[:, 1] - a[:, 1])[None, :] * (pts[:, 0:1] - a[None, :, 0]))
+    side = (b[:, 0] - a[:, 0])[None, :] * (pts[:, 1:2] - a[None, :, 1]) - (b[:, 1] - a[:, 1])[
+        None, :
+    ] * (pts[:, 0:1] - a[None, :, 0])
     inside = np.all(side >= -INSIDE_TOL, axis=1)
     edges = np.stack([segment_distance(pts, a[i], b[i]) for i in range(len(ring))], axis=1)
     return np.where(inside, 0.0, edges.min(axis=1))

@@ -120,8 +120,14 @@ def surfaces(p: np.ndarray, obstacles: np.ndarray) -> tuple[np.ndarray, np.ndarr
         rim = np.hypot(dr, gap)
         d = np.where(reaches, dr, np.where(face, gap, rim))
         radial = np.where(reaches, 1.0, np.where(face, 0.0, dr / rim))
-        n = np.stack([diff[..., 0] / rho * radial, diff[..., 1] / rho * radial,
-                      np.where(reaches, 0.0, np.where(face, sz, sz * gap / rim))], axis=-1)
+        n = np.stack(
+            [
+                diff[..., 0] / rho * radial,
+                diff[..., 1] / rho * radial,
+                np.where(reaches, 0.0, np.where(face, sz, sz * gap / rim)),
+            ],
+            axis=-1,
+        )
         d = np.where(sphere, centre - obs[:, 3], d)
         n = np.where(sphere[:, None], diff / centre[..., None], n)
     return d, n

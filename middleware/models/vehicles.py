@@ -25,7 +25,10 @@ RHO_SEAWATER = 1025.0
 # The world's true plants (world/plant.py MODELS) and the agents' allocators
 # (agents/factory.py ALLOCATORS) are keyed by exactly these names (tests/test_scenario_checks.py).
 MODEL_KINDS: dict[str, tuple[str, ...]] = {
-    "quadrotor": ("uav",), "mares": ("auv",), "point": ("uav", "auv")}
+    "quadrotor": ("uav",),
+    "mares": ("auv",),
+    "point": ("uav", "auv"),
+}
 
 
 def _tup(*v: float) -> tuple[float, ...]:
@@ -138,9 +141,15 @@ def rotation_zyx(euler: np.ndarray) -> np.ndarray:
     spsf, cpsf, cfst = sp * sf, cp * sf, cf * st
     return np.stack(
         [
-            cp * ct, -sp * cf + cp * st * sf, spsf + cp * cfst,
-            sp * ct, cp * cf + spsf * st, -cpsf + sp * cfst,
-            -st, ct * sf, cf * ct,
+            cp * ct,
+            -sp * cf + cp * st * sf,
+            spsf + cp * cfst,
+            sp * ct,
+            cp * cf + spsf * st,
+            -cpsf + sp * cfst,
+            -st,
+            ct * sf,
+            cf * ct,
         ],
         axis=1,
     ).reshape(-1, 3, 3)
@@ -188,8 +197,12 @@ def rigid_body_mass(p: MaresParams) -> np.ndarray:
 def added_mass(p: MaresParams) -> np.ndarray:
     """M_A = -[derivatives] (eq. (12)) with the Table 5 reading; symmetric by construction."""
     der = np.diag([p.x_udot, p.y_vdot, p.z_wdot, p.k_pdot, p.m_qdot, p.n_rdot])
-    for (i, j), val in {(0, 4): p.x_qdot, (1, 3): p.y_pdot, (1, 5): p.y_rdot,
-                        (2, 4): p.z_qdot}.items():
+    for (i, j), val in {
+        (0, 4): p.x_qdot,
+        (1, 3): p.y_pdot,
+        (1, 5): p.y_rdot,
+        (2, 4): p.z_qdot,
+    }.items():
         der[i, j] = der[j, i] = val
     return -der
 

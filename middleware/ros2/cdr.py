@@ -41,8 +41,7 @@ def _write(buf: bytearray, name: str, value: Any) -> None:
         v = getattr(value, f.name)
         if f.array == FIXED:
             if len(v) != f.capacity:
-                raise ValueError(f"{name}.{f.name}: {len(v)} elements, the type has "
-                                 f"{f.capacity}")
+                raise ValueError(f"{name}.{f.name}: {len(v)} elements, the type has {f.capacity}")
         elif f.array != SCALAR:  # a sequence: its count first
             _align(buf, 4)
             buf += _U32.pack(len(v))
@@ -54,7 +53,7 @@ def _write(buf: bytearray, name: str, value: Any) -> None:
                 for item in items:
                     _write(buf, f.base, item)
         elif f.base in ("string", "wstring"):
-            for s in (items if items is not None else (v,)):
+            for s in items if items is not None else (v,):
                 _string(buf, s)
         else:
             fmt, size = PRIMITIVES[f.base]
@@ -63,8 +62,7 @@ def _write(buf: bytearray, name: str, value: Any) -> None:
                 buf += struct.pack("<" + fmt, v)
             elif len(items):
                 _align(buf, size)
-                buf += bytes(items) if fmt == "B" else struct.pack(f"<{len(items)}{fmt}",
-                                                                   *items)
+                buf += bytes(items) if fmt == "B" else struct.pack(f"<{len(items)}{fmt}", *items)
 
 
 def encode(name: str, value: Any) -> bytes:
@@ -94,7 +92,7 @@ class _Reader:
         (n,) = self.take("I", 4)
         if n < 1 or self.pos + n > len(self.data):
             raise ValueError(f"CDR: string of {n} bytes at {self.pos}, past the end")
-        raw = self.data[self.pos:self.pos + n - 1]
+        raw = self.data[self.pos : self.pos + n - 1]
         self.pos += n
         return raw.decode("utf-8")
 
@@ -111,8 +109,7 @@ def _read(r: _Reader, name: str) -> Any:
             if f.capacity and n > f.capacity:
                 raise ValueError(f"{name}.{f.name}: {n} elements, bound {f.capacity}")
         if f.nested:
-            v: Any = (_read(r, f.base) if n is None
-                      else [_read(r, f.base) for _ in range(n)])
+            v: Any = _read(r, f.base) if n is None else [_read(r, f.base) for _ in range(n)]
         elif f.base in ("string", "wstring"):
             v = r.string() if n is None else [r.string() for _ in range(n)]
         else:

@@ -54,10 +54,18 @@ def markers(obs: Obstacles, types: Any) -> Any:
             kind, scale = t.CYLINDER, t.Vector3(x=d, y=d, z=bottom - top)
             cz = -(top + bottom) / 2.0
         r, g, b, a = OBSTACLE_RGBA
-        out.append(t.Marker(header=t.Header(frame_id="map"), ns="zfleet/obstacles", id=i,
-                            type=kind, action=t.ADD,
-                            pose=t.Pose(position=t.Point(x=cx, y=cy, z=cz)), scale=scale,
-                            color=t.ColorRGBA(r=r, g=g, b=b, a=a)))
+        out.append(
+            t.Marker(
+                header=t.Header(frame_id="map"),
+                ns="zfleet/obstacles",
+                id=i,
+                type=kind,
+                action=t.ADD,
+                pose=t.Pose(position=t.Point(x=cx, y=cy, z=cz)),
+                scale=scale,
+                color=t.ColorRGBA(r=r, g=g, b=b, a=a),
+            )
+        )
     return t.MarkerArray(markers=out)
 
 
@@ -73,10 +81,15 @@ def odometry(state: VehicleState, types: Any) -> Any:
     return t.Odometry(
         header=t.Header(stamp=t.Time(sec=sec, nanosec=nsec), frame_id="map"),
         child_frame_id=f"{ros_token(state.id)}/base_link",
-        pose=t.PoseWithCovariance(pose=t.Pose(position=t.Point(x=px, y=py, z=pz),
-                                              orientation=t.Quaternion(x=qx, y=qy, z=qz, w=qw))),
-        twist=t.TwistWithCovariance(twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz),
-                                                  angular=t.Vector3(x=wx, y=wy, z=wz))))
+        pose=t.PoseWithCovariance(
+            pose=t.Pose(
+                position=t.Point(x=px, y=py, z=pz), orientation=t.Quaternion(x=qx, y=qy, z=qz, w=qw)
+            )
+        ),
+        twist=t.TwistWithCovariance(
+            twist=t.Twist(linear=t.Vector3(x=vx, y=vy, z=vz), angular=t.Vector3(x=wx, y=wy, z=wz))
+        ),
+    )
 
 
 def clock(t: float, types: Any) -> Any:

@@ -15,10 +15,19 @@ from .msgdefs import FIELDS, full_name, short_name
 
 # primitive -> (struct format, size in bytes); strings are handled on their own
 PRIMITIVES: dict[str, tuple[str, int]] = {
-    "bool": ("?", 1), "byte": ("B", 1), "char": ("B", 1),
-    "int8": ("b", 1), "uint8": ("B", 1), "int16": ("h", 2), "uint16": ("H", 2),
-    "int32": ("i", 4), "uint32": ("I", 4), "int64": ("q", 8), "uint64": ("Q", 8),
-    "float32": ("f", 4), "float64": ("d", 8),
+    "bool": ("?", 1),
+    "byte": ("B", 1),
+    "char": ("B", 1),
+    "int8": ("b", 1),
+    "uint8": ("B", 1),
+    "int16": ("h", 2),
+    "uint16": ("H", 2),
+    "int32": ("i", 4),
+    "uint32": ("I", 4),
+    "int64": ("q", 8),
+    "uint64": ("Q", 8),
+    "float32": ("f", 4),
+    "float64": ("d", 8),
 }
 SCALAR, FIXED, BOUNDED, SEQUENCE = "scalar", "fixed", "bounded", "sequence"
 
@@ -61,8 +70,13 @@ def parse_line(line: str) -> Field:
         string_capacity = int(n)
     if "/" not in spec and spec not in PRIMITIVES and spec not in ("string", "wstring"):
         raise ValueError(f"msgdefs: field line {line!r}: unknown type {spec!r}")
-    return Field(name=name, base=short_name(spec), array=array, capacity=capacity,
-                 string_capacity=string_capacity)
+    return Field(
+        name=name,
+        base=short_name(spec),
+        array=array,
+        capacity=capacity,
+        string_capacity=string_capacity,
+    )
 
 
 @cache

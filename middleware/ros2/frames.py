@@ -39,9 +39,11 @@ def rotation_ned_frd(euler: Sequence[float]) -> Mat:
     cf, sf = math.cos(phi), math.sin(phi)
     ct, st = math.cos(theta), math.sin(theta)
     cp, sp = math.cos(psi), math.sin(psi)
-    return ((cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
-            (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
-            (-st, ct * sf, ct * cf))
+    return (
+        (cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf),
+        (sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf),
+        (-st, ct * sf, ct * cf),
+    )
 
 
 def rotation_enu_flu(euler: Sequence[float]) -> Mat:

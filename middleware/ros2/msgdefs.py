@@ -16,8 +16,8 @@ SEPARATOR = "=" * 80
 # pkg/Type -> its fields, one per line, as in the .msg file (comments and blank lines dropped)
 FIELDS: dict[str, str] = {
     "nav_msgs/Odometry": "std_msgs/Header header\nstring child_frame_id\n"
-                         "geometry_msgs/PoseWithCovariance pose\n"
-                         "geometry_msgs/TwistWithCovariance twist",
+    "geometry_msgs/PoseWithCovariance pose\n"
+    "geometry_msgs/TwistWithCovariance twist",
     "std_msgs/Header": "builtin_interfaces/Time stamp\nstring frame_id",
     "builtin_interfaces/Time": "int32 sec\nuint32 nanosec",
     "geometry_msgs/PoseWithCovariance": "geometry_msgs/Pose pose\nfloat64[36] covariance",
@@ -32,16 +32,16 @@ FIELDS: dict[str, str] = {
     "std_msgs/ColorRGBA": "float32 r\nfloat32 g\nfloat32 b\nfloat32 a",
     "visualization_msgs/MarkerArray": "visualization_msgs/Marker[] markers",
     "visualization_msgs/Marker": "std_msgs/Header header\nstring ns\nint32 id\nint32 type\n"
-                                 "int32 action\ngeometry_msgs/Pose pose\n"
-                                 "geometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\n"
-                                 "builtin_interfaces/Duration lifetime\nbool frame_locked\n"
-                                 "geometry_msgs/Point[] points\nstd_msgs/ColorRGBA[] colors\n"
-                                 "string texture_resource\n"
-                                 "sensor_msgs/CompressedImage texture\n"
-                                 "visualization_msgs/UVCoordinate[] uv_coordinates\n"
-                                 "string text\nstring mesh_resource\n"
-                                 "visualization_msgs/MeshFile mesh_file\n"
-                                 "bool mesh_use_embedded_materials",
+    "int32 action\ngeometry_msgs/Pose pose\n"
+    "geometry_msgs/Vector3 scale\nstd_msgs/ColorRGBA color\n"
+    "builtin_interfaces/Duration lifetime\nbool frame_locked\n"
+    "geometry_msgs/Point[] points\nstd_msgs/ColorRGBA[] colors\n"
+    "string texture_resource\n"
+    "sensor_msgs/CompressedImage texture\n"
+    "visualization_msgs/UVCoordinate[] uv_coordinates\n"
+    "string text\nstring mesh_resource\n"
+    "visualization_msgs/MeshFile mesh_file\n"
+    "bool mesh_use_embedded_materials",
     "sensor_msgs/CompressedImage": "std_msgs/Header header\nstring format\nuint8[] data",
     "visualization_msgs/UVCoordinate": "float32 u\nfloat32 v",
     "visualization_msgs/MeshFile": "string filename\nuint8[] data",
@@ -87,6 +87,7 @@ def ros2msg(root: str) -> str:
             if dep not in order:
                 order.append(dep)
                 visit(dep)
+
     visit(root)
     parts = [FIELDS[root]] + [f"{SEPARATOR}\nMSG: {d}\n{FIELDS[d]}" for d in order]
     return "\n".join(parts) + "\n"

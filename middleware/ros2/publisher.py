@@ -44,8 +44,11 @@ from .typehash import type_hash
 
 log = logging.getLogger("zfleet.ros2")
 DEFAULT_DEPTH = 10
-ODOMETRY, CLOCK, MARKERS = ("nav_msgs/msg/Odometry", "rosgraph_msgs/msg/Clock",
-                            "visualization_msgs/msg/MarkerArray")
+ODOMETRY, CLOCK, MARKERS = (
+    "nav_msgs/msg/Odometry",
+    "rosgraph_msgs/msg/Clock",
+    "visualization_msgs/msg/MarkerArray",
+)
 TWIST = "geometry_msgs/msg/Twist"
 # (vehicle id, NED velocity m/s): what a cmd_vel sample becomes
 CommandCallback = Callable[[str, tuple[float, float, float]], None]
@@ -57,24 +60,40 @@ HEARTBEAT_S = 1.0
 class _Topic:
     """One ROS publisher: its liveliness token, Zenoh publisher, GID and sequence number."""
 
-    def __init__(self, session: zenoh.Session, domain: int, zid: str, entity_id: int,
-                 namespace: str, node: str, name: str, type_name: str, qos: rmw.RmwQos) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        domain: int,
+        zid: str,
+        entity_id: int,
+        namespace: str,
+        node: str,
+        name: str,
+        type_name: str,
+        qos: rmw.RmwQos,
+    ) -> None:
         self.name, self.type_name = name, type_name
         dds, th = rmw.dds_type_name(type_name), type_hash(type_name)
         self.key = rmw.topic_key(domain, name, dds, th)
-        self.token_key = rmw.endpoint_token(domain, zid, NODE_ID, entity_id, rmw.PUBLISHER,
-                                            namespace, node, name, dds, th, qos)
+        self.token_key = rmw.endpoint_token(
+            domain, zid, NODE_ID, entity_id, rmw.PUBLISHER, namespace, node, name, dds, th, qos
+        )
         self.gid = rmw.entity_gid(self.token_key)
         self.seq = 0
         latched = qos.durability == rmw.TRANSIENT_LOCAL
         self.pub = zenoh.ext.declare_advanced_publisher(
-            session, self.key, congestion_control=zenoh.CongestionControl.DROP,
+            session,
+            self.key,
+            congestion_control=zenoh.CongestionControl.DROP,
             reliability=zenoh.Reliability.RELIABLE,
             cache=zenoh.ext.CacheConfig(max_samples=qos.depth) if latched else None,
             publisher_detection=latched or None,
-            sample_miss_detection=(zenoh.ext.MissDetectionConfig(heartbeat=None,
-                                                                 sporadic_heartbeat=HEARTBEAT_S)
-                                   if latched and qos.reliability == rmw.RELIABLE else None))
+            sample_miss_detection=(
+                zenoh.ext.MissDetectionConfig(heartbeat=None, sporadic_heartbeat=HEARTBEAT_S)
+                if latched and qos.reliability == rmw.RELIABLE
+                else None
+            ),
+        )
         self.token = session.liveliness().declare_token(self.token_key)
 
     def put(self, payload: bytes) -> None:
@@ -92,17 +111,24 @@ class _Topic:
 class _CmdVel:
     """One ROS subscription: a Zenoh subscriber on the Twist key and its MS token."""
 
-    def __init__(self, session: zenoh.Session, domain: int, zid: str, entity_id: int,
-                 namespace: str, node: str, name: str, on_sample: Callable[[bytes], None]
-                 ) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        domain: int,
+        zid: str,
+        entity_id: int,
+        namespace: str,
+        node: str,
+        name: str,
+        on_sample: Callable[[bytes], None],
+    ) -> None:
         dds, th = rmw.dds_type_name(TWIST), type_hash(TWIST)
         qos = rmw.RmwQos(reliability=rmw.BEST_EFFORT, depth=1)  # every publisher matches
         self.key = rmw.topic_key(domain, name, dds, th)
-        self.token_key = rmw.endpoint_token(domain, zid, NODE_ID, entity_id,
-                                            rmw.SUBSCRIPTION, namespace, node, name, dds, th,
-                                            qos)
-        self.sub = session.declare_subscriber(
-            self.key, lambda s: on_sample(s.payload.to_bytes()))
+        self.token_key = rmw.endpoint_token(
+            domain, zid, NODE_ID, entity_id, rmw.SUBSCRIPTION, namespace, node, name, dds, th, qos
+        )
+        self.sub = session.declare_subscriber(self.key, lambda s: on_sample(s.payload.to_bytes()))
         self.token = session.liveliness().declare_token(self.token_key)
 
     def close(self) -> None:
@@ -118,10 +144,16 @@ class RmwZenohPublisher:
     call :meth:`state` and :meth:`clock` each tick, :meth:`obstacles` once. ``on_command``
     gets the velocity commands of the ``external`` leaders (NED, m/s)."""
 
-    def __init__(self, session: zenoh.Session, fleet: str, domain: int,
-                 vehicle_ids: Sequence[str], depth: int = DEFAULT_DEPTH,
-                 external: Sequence[str] = (), on_command: CommandCallback | None = None
-                 ) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        fleet: str,
+        domain: int,
+        vehicle_ids: Sequence[str],
+        depth: int = DEFAULT_DEPTH,
+        external: Sequence[str] = (),
+        on_command: CommandCallback | None = None,
+    ) -> None:
         self.domain = domain
         self.errors = 0
         self.sent = 0
@@ -138,20 +170,42 @@ class RmwZenohPublisher:
         self.topics: list[_Topic] = []
 
         def topic(name: str, type_name: str, qos: rmw.RmwQos) -> _Topic:
-            t = _Topic(session, domain, zid, len(self.topics) + 1, self.namespace, self.node,
-                       name, type_name, qos)
+            t = _Topic(
+                session,
+                domain,
+                zid,
+                len(self.topics) + 1,
+                self.namespace,
+                self.node,
+                name,
+                type_name,
+                qos,
+            )
             self.topics.append(t)
             return t
 
-        self._odom = {vid: topic(convert.odom_topic(fleet, vid), ODOMETRY, latched)
-                      for vid in vehicle_ids}
+        self._odom = {
+            vid: topic(convert.odom_topic(fleet, vid), ODOMETRY, latched) for vid in vehicle_ids
+        }
         self._clock = topic("/clock", CLOCK, rmw.RmwQos(depth=depth))
-        self._markers = topic(f"/zfleet/{convert.ros_token(fleet)}/obstacles", MARKERS,
-                              rmw.RmwQos(durability=rmw.TRANSIENT_LOCAL, depth=1))
-        self.cmd_vel = [_CmdVel(session, domain, zid, len(self.topics) + 1 + i, self.namespace,
-                                self.node, convert.cmd_vel_topic(fleet, vid),
-                                self._twist_handler(vid))
-                        for i, vid in enumerate(external if on_command is not None else ())]
+        self._markers = topic(
+            f"/zfleet/{convert.ros_token(fleet)}/obstacles",
+            MARKERS,
+            rmw.RmwQos(durability=rmw.TRANSIENT_LOCAL, depth=1),
+        )
+        self.cmd_vel = [
+            _CmdVel(
+                session,
+                domain,
+                zid,
+                len(self.topics) + 1 + i,
+                self.namespace,
+                self.node,
+                convert.cmd_vel_topic(fleet, vid),
+                self._twist_handler(vid),
+            )
+            for i, vid in enumerate(external if on_command is not None else ())
+        ]
 
     def _twist_handler(self, vid: str) -> Callable[[bytes], None]:
         return lambda raw: self._on_twist(vid, raw)
@@ -173,8 +227,7 @@ class RmwZenohPublisher:
             self._on_command(vid, v)
         except Exception as exc:  # never raise into Zenoh's thread
             self.rejected += 1
-            self._ratelog.warning(f"cmd/{vid}", "ros2: command of %s not forwarded: %s",
-                                  vid, exc)
+            self._ratelog.warning(f"cmd/{vid}", "ros2: command of %s not forwarded: %s", vid, exc)
 
     def _send(self, topic: _Topic, msg: Any) -> None:
         try:
@@ -202,12 +255,15 @@ class RmwZenohPublisher:
 
     def obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         """The world's obstacles as a latched MarkerArray."""
-        self._send(self._markers,
-                   convert.markers(Obstacles(obstacles=tuple(obstacles)), ros_types))
+        self._send(self._markers, convert.markers(Obstacles(obstacles=tuple(obstacles)), ros_types))
 
     def stats(self) -> dict[str, int]:
-        return {"sent": self.sent, "errors": self.errors, "commands": self.commands,
-                "rejected": self.rejected}
+        return {
+            "sent": self.sent,
+            "errors": self.errors,
+            "commands": self.commands,
+            "rejected": self.rejected,
+        }
 
     def close(self) -> None:
         for c in self.cmd_vel:  # first: no command arrives for a closing session

@@ -65,12 +65,14 @@ def qos_keyexpr(q: RmwQos) -> str:
     def part(value: int, default: int) -> str:
         return "" if value == default else str(value)
 
-    return (f"{part(q.reliability, d.reliability)}:{part(q.durability, d.durability)}:"
-            f"{part(q.history, d.history)},{part(q.depth, d.depth)}:"
-            f"{part(q.deadline[0], d.deadline[0])},{part(q.deadline[1], d.deadline[1])}:"
-            f"{part(q.lifespan[0], d.lifespan[0])},{part(q.lifespan[1], d.lifespan[1])}:"
-            f"{part(q.liveliness, d.liveliness)},{part(q.lease[0], d.lease[0])},"
-            f"{part(q.lease[1], d.lease[1])}")
+    return (
+        f"{part(q.reliability, d.reliability)}:{part(q.durability, d.durability)}:"
+        f"{part(q.history, d.history)},{part(q.depth, d.depth)}:"
+        f"{part(q.deadline[0], d.deadline[0])},{part(q.deadline[1], d.deadline[1])}:"
+        f"{part(q.lifespan[0], d.lifespan[0])},{part(q.lifespan[1], d.lifespan[1])}:"
+        f"{part(q.liveliness, d.liveliness)},{part(q.lease[0], d.lease[0])},"
+        f"{part(q.lease[1], d.lease[1])}"
+    )
 
 
 def dds_type_name(name: str) -> str:
@@ -89,20 +91,36 @@ def topic_key(domain: int, name: str, type_name: str, type_hash: str) -> str:
     return f"{domain}/{name.strip('/')}/{type_name}/{type_hash}"
 
 
-def node_token(domain: int, zid: str, node_id: int, namespace: str, node: str,
-               enclave: str = "") -> str:
+def node_token(
+    domain: int, zid: str, node_id: int, namespace: str, node: str, enclave: str = ""
+) -> str:
     """A node's liveliness token (entity kind NN)."""
-    return (f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{node_id}/{NODE}/{mangle(enclave)}/"
-            f"{mangle(namespace)}/{mangle(node)}")
+    return (
+        f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{node_id}/{NODE}/{mangle(enclave)}/"
+        f"{mangle(namespace)}/{mangle(node)}"
+    )
 
 
-def endpoint_token(domain: int, zid: str, node_id: int, entity_id: int, kind: str,
-                   namespace: str, node: str, topic: str, type_name: str, type_hash: str,
-                   qos: RmwQos, enclave: str = "") -> str:
+def endpoint_token(
+    domain: int,
+    zid: str,
+    node_id: int,
+    entity_id: int,
+    kind: str,
+    namespace: str,
+    node: str,
+    topic: str,
+    type_name: str,
+    type_hash: str,
+    qos: RmwQos,
+    enclave: str = "",
+) -> str:
     """A publisher's (MP) or subscription's (MS) liveliness token."""
-    return (f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/"
-            f"{mangle(namespace)}/{mangle(node)}/{mangle(topic)}/{mangle(type_name)}/"
-            f"{mangle(type_hash)}/{qos_keyexpr(qos)}")
+    return (
+        f"{ADMIN_SPACE}/{domain}/{zid}/{node_id}/{entity_id}/{kind}/{mangle(enclave)}/"
+        f"{mangle(namespace)}/{mangle(node)}/{mangle(topic)}/{mangle(type_name)}/"
+        f"{mangle(type_hash)}/{qos_keyexpr(qos)}"
+    )
 
 
 def attachment(seq: int, source_timestamp_ns: int, gid: bytes) -> bytes:
@@ -118,8 +136,10 @@ def require_extra() -> None:
     try:
         import xxhash  # noqa: F401
     except ImportError as exc:
-        raise ImportError("--ros2 needs the 'ros' extra (pip install 'zfleet[ros]'): "
-                          "xxhash, for rmw_zenoh's entity GIDs") from exc
+        raise ImportError(
+            "--ros2 needs the 'ros' extra (pip install 'zfleet[ros]'): "
+            "xxhash, for rmw_zenoh's entity GIDs"
+        ) from exc
 
 
 def entity_gid(token: str) -> bytes:

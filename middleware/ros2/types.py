@@ -16,8 +16,7 @@ from .msgdefs import ADD, CYLINDER, DEFAULTS, FIELDS, SPHERE
 
 __all__ = ["ADD", "CYLINDER", "SPHERE", "struct_of"]
 
-_ZERO: dict[str, Any] = {"bool": False, "string": "", "wstring": "", "float32": 0.0,
-                         "float64": 0.0}
+_ZERO: dict[str, Any] = {"bool": False, "string": "", "wstring": "", "float32": 0.0, "float64": 0.0}
 _STRUCTS: dict[str, type[msgspec.Struct]] = {}
 
 

@@ -52,17 +52,20 @@ class Case(NamedTuple):
 CASES: dict[str, Case] = {}
 
 
-def case(name: str, title: str) -> Callable[[Callable[[Driver], Outcome]],
-                                            Callable[[Driver], Outcome]]:
+def case(
+    name: str, title: str
+) -> Callable[[Callable[[Driver], Outcome]], Callable[[Driver], Outcome]]:
     def deco(fn: Callable[[Driver], Outcome]) -> Callable[[Driver], Outcome]:
         CASES[name] = Case(name, title, fn)
         return fn
+
     return deco
 
 
 # ---- helpers ----------------------------------------------------------------------------------
-def _exchange(drv: Driver, wq: QoSProfile, rq: QoSProfile, n: int = 20,
-              period: float = 0.02, **wcfg: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+def _exchange(
+    drv: Driver, wq: QoSProfile, rq: QoSProfile, n: int = 20, period: float = 0.02, **wcfg: Any
+) -> tuple[dict[str, Any], dict[str, Any]]:
     """One writer of ``n`` samples, one reader; both results."""
     r = drv.reader(rq)
     w = drv.writer(wq, count=n, period=period, **wcfg)
@@ -76,8 +79,9 @@ def _exchange(drv: Driver, wq: QoSProfile, rq: QoSProfile, n: int = 20,
 def _communicates(drv: Driver, wq: QoSProfile, rq: QoSProfile) -> Outcome:
     res, wres = _exchange(drv, wq, rq)
     ok = res["count"] > 0 and not res["events"].get("incompatible_qos")
-    return Outcome(ok, "communicates" if res["count"] else "no data",
-                   f"{res['count']}/{wres['sent']} received")
+    return Outcome(
+        ok, "communicates" if res["count"] else "no data", f"{res['count']}/{wres['sent']} received"
+    )
 
 
 def _incompatible(drv: Driver, wq: QoSProfile, rq: QoSProfile) -> Outcome:
@@ -86,8 +90,9 @@ def _incompatible(drv: Driver, wq: QoSProfile, rq: QoSProfile) -> Outcome:
     w_inc = wres["events"].get("incompatible_qos", 0)
     ok = res["count"] == 0 and r_inc > 0 and w_inc > 0
     verdict = "incompatible" if res["count"] == 0 else "communicates"
-    return Outcome(ok, verdict, f"{res['count']} received; incompatible_qos reader {r_inc}, "
-                                f"writer {w_inc}")
+    return Outcome(
+        ok, verdict, f"{res['count']} received; incompatible_qos reader {r_inc}, writer {w_inc}"
+    )
 
 
 def _sequence(res: dict[str, Any], writer: int = 0, color: str = "BLUE") -> list[int]:
@@ -100,8 +105,11 @@ def reliability_0(drv: Driver) -> Outcome:
     res, wres = _exchange(drv, BE, BE, n=100, period=0.005)
     per = res["per"].get("0/BLUE")
     ok = per is not None and per["increasing"]
-    return Outcome(ok, "increasing" if ok else "not increasing",
-                   f"{res['count']}/{wres['sent']} received, increasing")
+    return Outcome(
+        ok,
+        "increasing" if ok else "not increasing",
+        f"{res['count']}/{wres['sent']} received, increasing",
+    )
 
 
 @case("Reliability_1", "BEST_EFFORT writer, RELIABLE reader: incompatible")
@@ -124,8 +132,11 @@ def reliability_4(drv: Driver) -> Outcome:
     n = 500
     res, wres = _exchange(drv, R, R, n=n, period=0.0)
     ok = _sequence(res) == list(range(1, n + 1))
-    return Outcome(ok, "all in order" if ok else "lost or reordered",
-                   f"{res['count']}/{n} received, in order: {ok}")
+    return Outcome(
+        ok,
+        "all in order" if ok else "lost or reordered",
+        f"{res['count']}/{n} received, in order: {ok}",
+    )
 
 
 # ---- history ----------------------------------------------------------------------------------
@@ -141,8 +152,11 @@ def history_0(drv: Driver) -> Outcome:
     res = r.result()
     seq = _sequence(res)
     ok = bool(seq) and seq == list(range(seq[0], 41))
-    return Outcome(ok, "no losses" if ok else "losses",
-                   f"{len(seq)} taken in {len(res['reads'])} reads, consecutive: {ok}")
+    return Outcome(
+        ok,
+        "no losses" if ok else "losses",
+        f"{len(seq)} taken in {len(res['reads'])} reads, consecutive: {ok}",
+    )
 
 
 @case("History_1", "KEEP_LAST 3 writer, KEEP_ALL reader: communicate (earlier suite)")
@@ -195,8 +209,11 @@ def durability_16(drv: Driver) -> Outcome:
     res = _late_joiner(drv, R, R, count=0, period=0.02)
     seq = _sequence(res)
     ok = bool(seq) and seq[0] != 1
-    return Outcome(ok, "starts late" if ok else ("no data" if not seq else "got the first"),
-                   f"first {seq[0] if seq else None}, {len(seq)} received")
+    return Outcome(
+        ok,
+        "starts late" if ok else ("no data" if not seq else "got the first"),
+        f"first {seq[0] if seq else None}, {len(seq)} received",
+    )
 
 
 @case("Durability_17", "TRANSIENT_LOCAL late joiner: its first sample is the writer's first")
@@ -204,31 +221,40 @@ def durability_17(drv: Driver) -> Outcome:
     res = _late_joiner(drv, TL, TL, count=0, period=0.02)
     seq = _sequence(res)
     ok = bool(seq) and seq[0] == 1 and seq == list(range(1, len(seq) + 1))
-    return Outcome(ok, "from the first, in order" if ok else "not from the first",
-                   f"first {seq[0] if seq else None}, {len(seq)} received in order: {ok}")
+    return Outcome(
+        ok,
+        "from the first, in order" if ok else "not from the first",
+        f"first {seq[0] if seq else None}, {len(seq)} received in order: {ok}",
+    )
 
 
-@case("Durability_KeepAll_LateJoiner",
-      "TRANSIENT_LOCAL KEEP_ALL (max_samples 1000): a late joiner gets all 100, in order")
+@case(
+    "Durability_KeepAll_LateJoiner",
+    "TRANSIENT_LOCAL KEEP_ALL (max_samples 1000): a late joiner gets all 100, in order",
+)
 def durability_keep_all(drv: Driver) -> Outcome:
     q = TL.replace(max_samples=1000)
     res = _late_joiner(drv, q, q, count=100, period=0.0)
     seq = _sequence(res)
     ok = seq == list(range(1, 101))
-    return Outcome(ok, "all 100 in order" if ok else "not all",
-                   f"{len(seq)} of 100, in order: {ok}")
+    return Outcome(
+        ok, "all 100 in order" if ok else "not all", f"{len(seq)} of 100, in order: {ok}"
+    )
 
 
-@case("Durability_KeepLast_LateJoiner",
-      "TRANSIENT_LOCAL KEEP_LAST 5 writer, KEEP_LAST 100 late joiner: the last 5 per key")
+@case(
+    "Durability_KeepLast_LateJoiner",
+    "TRANSIENT_LOCAL KEEP_LAST 5 writer, KEEP_LAST 100 late joiner: the last 5 per key",
+)
 def durability_keep_last(drv: Driver) -> Outcome:
     wq = TL.replace(history=History.KEEP_LAST, depth=5)
     rq = TL.replace(history=History.KEEP_ALL)
     res = _late_joiner(drv, wq, rq, count=10, period=0.0, instances=["BLUE", "RED"])
     got = {c: _sequence(res, color=c) for c in ("BLUE", "RED")}
     ok = all(v == [6, 7, 8, 9, 10] for v in got.values())
-    return Outcome(ok, "last 5 per key" if ok else "not the last 5",
-                   f"BLUE {got['BLUE']}, RED {got['RED']}")
+    return Outcome(
+        ok, "last 5 per key" if ok else "not the last 5", f"BLUE {got['BLUE']}, RED {got['RED']}"
+    )
 
 
 # ---- deadline (times 1/10 of the suite's) -----------------------------------------------------
@@ -254,13 +280,17 @@ def deadline_3(drv: Driver) -> Outcome:
     rm = res["events"].get("deadline_missed", 0)
     wm = wres["events"].get("deadline_missed", 0)
     ok = rm > 0 and wm > 0 and res["count"] > 0
-    return Outcome(ok, "missed on both" if ok else "not missed",
-                   f"deadline_missed reader {rm}, writer {wm}; {res['count']} received")
+    return Outcome(
+        ok,
+        "missed on both" if ok else "not missed",
+        f"deadline_missed reader {rm}, writer {wm}; {res['count']} received",
+    )
 
 
 # ---- lifespan ---------------------------------------------------------------------------------
-def _lifespan(drv: Driver, rel: Reliability, write: float, span: float, read: float,
-              instances: int) -> Outcome:
+def _lifespan(
+    drv: Driver, rel: Reliability, write: float, span: float, read: float, instances: int
+) -> Outcome:
     colors = ["BLUE", "RED", "GREEN", "YELLOW"][:instances]
     wq = QoSProfile(reliability=rel, history=History.KEEP_ALL, lifespan=span)
     rq = QoSProfile(reliability=rel, history=History.KEEP_ALL)
@@ -274,8 +304,11 @@ def _lifespan(drv: Driver, rel: Reliability, write: float, span: float, read: fl
     reads = [rd for rd in res["reads"] if rd][1:-1]  # the first and last may be partial
     sizes = sorted({sum(1 for s in rd if s[0] == c) for rd in reads for c in colors})
     ok = len(reads) >= 2 and all(s in (2, 3) for s in sizes)
-    return Outcome(ok, "2-3 per read" if ok else f"{sizes} per read",
-                   f"{len(reads)} reads, samples per read and instance: {sizes}")
+    return Outcome(
+        ok,
+        "2-3 per read" if ok else f"{sizes} per read",
+        f"{len(reads)} reads, samples per read and instance: {sizes}",
+    )
 
 
 @case("Lifespan_0", "lifespan 250 ms, writes every 100 ms, reads every 500 ms: 2-3 per read")
@@ -337,11 +370,14 @@ def ownership_2(drv: Driver) -> Outcome:
     return _incompatible(drv, EX.replace(ownership_strength=3), R)
 
 
-def _two_writers(drv: Driver, q1: QoSProfile, q2: QoSProfile, rq: QoSProfile,
-                 colors: tuple[str, str]) -> tuple[dict[str, Any], list[Peer]]:
+def _two_writers(
+    drv: Driver, q1: QoSProfile, q2: QoSProfile, rq: QoSProfile, colors: tuple[str, str]
+) -> tuple[dict[str, Any], list[Peer]]:
     r = drv.reader(rq)
-    ws = [drv.writer(q, count=0, period=0.05, tag=tag, instances=[c])
-          for tag, q, c in ((1, q1, colors[0]), (2, q2, colors[1]))]
+    ws = [
+        drv.writer(q, count=0, period=0.05, tag=tag, instances=[c])
+        for tag, q, c in ((1, q1, colors[0]), (2, q2, colors[1]))
+    ]
     drv.ready()
     for w in ws:
         w.send("go")
@@ -355,42 +391,56 @@ def _writers_seen(res: dict[str, Any]) -> list[int]:
 
 @case("Ownership_3", "EXCLUSIVE, strengths 3 and 4, one instance: only the stronger, once seen")
 def ownership_3(drv: Driver) -> Outcome:
-    res, _ = _two_writers(drv, EX.replace(ownership_strength=3),
-                          EX.replace(ownership_strength=4), EX, ("BLUE", "BLUE"))
+    res, _ = _two_writers(
+        drv,
+        EX.replace(ownership_strength=3),
+        EX.replace(ownership_strength=4),
+        EX,
+        ("BLUE", "BLUE"),
+    )
     ws = [w for _, w, _ in res["samples"] or []]
-    after = ws[ws.index(2):] if 2 in ws else []
+    after = ws[ws.index(2) :] if 2 in ws else []
     ok = bool(after) and set(after) == {2}
-    return Outcome(ok, "only the stronger" if ok else "both",
-                   f"{len(after)} samples after the stronger's first, from {sorted(set(after))}")
+    return Outcome(
+        ok,
+        "only the stronger" if ok else "both",
+        f"{len(after)} samples after the stronger's first, from {sorted(set(after))}",
+    )
 
 
 @case("Ownership_4", "EXCLUSIVE, strengths 3 and 4, two instances: both received")
 def ownership_4(drv: Driver) -> Outcome:
-    res, _ = _two_writers(drv, EX.replace(ownership_strength=3),
-                          EX.replace(ownership_strength=4), EX, ("BLUE", "RED"))
+    res, _ = _two_writers(
+        drv, EX.replace(ownership_strength=3), EX.replace(ownership_strength=4), EX, ("BLUE", "RED")
+    )
     seen = _writers_seen(res)
-    return Outcome(seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}",
-                   f"writers seen {seen}")
+    return Outcome(
+        seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}", f"writers seen {seen}"
+    )
 
 
 @case("Ownership_5", "SHARED, one instance: both received")
 def ownership_5(drv: Driver) -> Outcome:
     res, _ = _two_writers(drv, R, R, R, ("BLUE", "BLUE"))
     seen = _writers_seen(res)
-    return Outcome(seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}",
-                   f"writers seen {seen}")
+    return Outcome(
+        seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}", f"writers seen {seen}"
+    )
 
 
 @case("Ownership_6", "SHARED, two instances: both received")
 def ownership_6(drv: Driver) -> Outcome:
     res, _ = _two_writers(drv, R, R, R, ("BLUE", "RED"))
     seen = _writers_seen(res)
-    return Outcome(seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}",
-                   f"writers seen {seen}")
+    return Outcome(
+        seen == [1, 2], "both" if seen == [1, 2] else f"from {seen}", f"writers seen {seen}"
+    )
 
 
-@case("Ownership_Runtime",
-      "EXCLUSIVE 3 and 4; the weaker's strength set to 5 at run time: it owns from then on")
+@case(
+    "Ownership_Runtime",
+    "EXCLUSIVE 3 and 4; the weaker's strength set to 5 at run time: it owns from then on",
+)
 def ownership_runtime(drv: Driver) -> Outcome:
     r = drv.reader(EX)
     w1 = drv.writer(EX.replace(ownership_strength=3), count=0, period=0.05, tag=1)
@@ -406,11 +456,14 @@ def ownership_runtime(drv: Driver) -> Outcome:
     ws = [w for _, w, _ in res["samples"] or []]
     # Before the change: writer 2 owns. After writer 1's first sample following it: only 1.
     last2 = max((i for i, w in enumerate(ws) if w == 2), default=-1)
-    first1 = ws.index(1, ws.index(2)) if 2 in ws and 1 in ws[ws.index(2):] else -1
+    first1 = ws.index(1, ws.index(2)) if 2 in ws and 1 in ws[ws.index(2) :] else -1
     ok = 2 in ws and first1 > 0 and last2 < first1 and len(ws) - first1 >= 10
-    return Outcome(ok, "switched to the new strongest" if ok else "did not switch",
-                   f"{len(ws)} samples; writer 2 until #{last2}, writer 1 from #{first1}; "
-                   f"ownership_changed {res['events'].get('ownership_changed', 'n/a')}")
+    return Outcome(
+        ok,
+        "switched to the new strongest" if ok else "did not switch",
+        f"{len(ws)} samples; writer 2 until #{last2}, writer 1 from #{first1}; "
+        f"ownership_changed {res['events'].get('ownership_changed', 'n/a')}",
+    )
 
 
 # ---- liveliness -------------------------------------------------------------------------------
@@ -426,8 +479,11 @@ def liveliness_0(drv: Driver) -> Outcome:
     res, wres = r.result(), w.result()
     lost = wres["events"].get("liveliness_lost", 0)
     ok = lost > 0 and res["liveliness"][:1] == [True] and False in res["liveliness"]
-    return Outcome(ok, "not alive after the lease" if ok else "still alive",
-                   f"writer liveliness_lost {lost}; reader alive changes {res['liveliness']}")
+    return Outcome(
+        ok,
+        "not alive after the lease" if ok else "still alive",
+        f"writer liveliness_lost {lost}; reader alive changes {res['liveliness']}",
+    )
 
 
 @case("Liveliness_1", "AUTOMATIC (lease 1 s), writer process killed: reader sees it not alive")
@@ -442,8 +498,11 @@ def liveliness_1(drv: Driver) -> Outcome:
     time.sleep(2.0)
     res = r.result()
     ok = res["liveliness"][:1] == [True] and False in res["liveliness"]
-    return Outcome(ok, "not alive" if ok else "still alive",
-                   f"alive changes {res['liveliness']} within 2 s of SIGKILL")
+    return Outcome(
+        ok,
+        "not alive" if ok else "still alive",
+        f"alive changes {res['liveliness']} within 2 s of SIGKILL",
+    )
 
 
 # ---- congestion (issue 19) --------------------------------------------------------------------
@@ -468,9 +527,11 @@ def _accounted(res: dict[str, Any], wres: dict[str, Any], sent: int) -> Outcome:
         verdict = "NOT COUNTED BY THE WRITER"
     else:
         verdict = "losses counted"
-    detail = (f"{got}/{sent} received (increasing: {per['increasing']}), sample_lost {lost}, "
-              f"writer: {refused} refused, {slow} puts over max_blocking_time, longest "
-              f"{wres['max_blocked'] * 1000:.0f} ms")
+    detail = (
+        f"{got}/{sent} received (increasing: {per['increasing']}), sample_lost {lost}, "
+        f"writer: {refused} refused, {slow} puts over max_blocking_time, longest "
+        f"{wres['max_blocked'] * 1000:.0f} ms"
+    )
     if wres.get("max_send_blocked") is not None:
         detail += f" (longest Zenoh put behind it {wres['max_send_blocked'] * 1000:.0f} ms)"
     if cut is not None:
@@ -532,7 +593,7 @@ def token_flap(drv: Driver) -> Outcome:
 # The interoperability suite's cases that need what zfleet does not offer.
 NOT_APPLICABLE: dict[str, str] = {
     "Durability_2, 3, 6-15": "TRANSIENT / PERSISTENT durability (a durability service): "
-                             "zfleet has VOLATILE and TRANSIENT_LOCAL only",
+    "zfleet has VOLATILE and TRANSIENT_LOCAL only",
     "Domain_0-2, Topic_0-1": "DDS domains and topic/type matching: zfleet keys are the topic",
     "DataRepresentation_0-3": "XCDR data representation: zfleet payloads are msgpack",
     "Partition_0-2, Cft_0": "partitions and content-filtered topics: not implemented",

@@ -28,12 +28,12 @@ from zfleet.middleware.dds.session import free_port, tcp_endpoint
 
 ROOT = Path(__file__).resolve().parents[2]
 DDS_XML = (
-    "<CycloneDDS><Domain id=\"any\"><General><Interfaces>"
-    "<NetworkInterface address=\"127.0.0.1\"/></Interfaces>"
+    '<CycloneDDS><Domain id="any"><General><Interfaces>'
+    '<NetworkInterface address="127.0.0.1"/></Interfaces>'
     "<AllowMulticast>false</AllowMulticast></General>"
     "<Discovery><ParticipantIndex>auto</ParticipantIndex>"
     "<MaxAutoParticipantIndex>32</MaxAutoParticipantIndex>"
-    "<Peers><Peer address=\"localhost\"/></Peers></Discovery></Domain></CycloneDDS>"
+    '<Peers><Peer address="localhost"/></Peers></Discovery></Domain></CycloneDDS>'
 )
 
 
@@ -53,8 +53,14 @@ class Peer:
         self.role = cfg["role"]
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "tests.conformance.peer", backend, json.dumps(cfg)],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            cwd=ROOT, env=env, start_new_session=True)
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env=env,
+            start_new_session=True,
+        )
         self.is_ready = False
         self.lines: queue.Queue[dict[str, Any]] = queue.Queue()
         self.stderr: list[str] = []
@@ -79,8 +85,10 @@ class Peer:
         while True:
             left = end - time.monotonic()
             if left <= 0:
-                raise TimeoutError(f"{self.role}: no {field!r} within {timeout} s; stderr: "
-                                   + "".join(self.stderr[-20:]))
+                raise TimeoutError(
+                    f"{self.role}: no {field!r} within {timeout} s; stderr: "
+                    + "".join(self.stderr[-20:])
+                )
             try:
                 line = self.lines.get(timeout=left)
             except queue.Empty:
@@ -156,8 +164,9 @@ class Driver:
         return cfg
 
     def _peer(self, role: str, qos: QoSProfile, **cfg: Any) -> Peer:
-        full = self.config({"role": role, "qos": msgspec.to_builtins(qos), "topic": self.topic,
-                            **cfg})
+        full = self.config(
+            {"role": role, "qos": msgspec.to_builtins(qos), "topic": self.topic, **cfg}
+        )
         p = Peer(self.backend, full, self.env())
         self.peers.append(p)
         return p
@@ -207,8 +216,12 @@ class ZfleetDriver(Driver):
     def _start_router(self) -> None:
         self.router = subprocess.Popen(
             [sys.executable, "-m", "zfleet.launch.cli", "router", "--listen", self.endpoint],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=self.env(),
-            start_new_session=True)
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=self.env(),
+            start_new_session=True,
+        )
         assert self.router.stdout is not None
         line = self.router.stdout.readline()  # "zfleet router listening on ..."
         if "listening" not in line:

@@ -95,8 +95,13 @@ class Record:
                 self.samples.append((color, w, n))
             p = self.per.get(f"{w}/{color}")
             if p is None:
-                self.per[f"{w}/{color}"] = {"count": 1, "first": n, "last": n, "in_order": True,
-                                            "increasing": True}
+                self.per[f"{w}/{color}"] = {
+                    "count": 1,
+                    "first": n,
+                    "last": n,
+                    "in_order": True,
+                    "increasing": True,
+                }
                 return
             p["count"] += 1
             if n != p["last"] + 1:
@@ -111,10 +116,16 @@ class Record:
 
     def result(self) -> dict[str, Any]:
         with self.lock:
-            return {"count": self.count, "per": self.per, "events": dict(self.events),
-                    "lost": self.lost, "liveliness": self.liveliness,
-                    "samples": self.samples if self.count <= MAX_LISTED else None,
-                    "reads": self.reads, "t_first": self.t_first}
+            return {
+                "count": self.count,
+                "per": self.per,
+                "events": dict(self.events),
+                "lost": self.lost,
+                "liveliness": self.liveliness,
+                "samples": self.samples if self.count <= MAX_LISTED else None,
+                "reads": self.reads,
+                "t_first": self.t_first,
+            }
 
 
 # ---- zfleet -----------------------------------------------------------------------------------
@@ -124,8 +135,12 @@ class ZfleetPeer:
         from zfleet.middleware.dds.session import open_session
 
         self.cfg, self.rec = cfg, rec
-        self.node = Node(open_session("client", connect=cfg.connect), f"conf-{cfg.role}",
-                         on_event=self._on_event, callbacks=cfg.callbacks)  # type: ignore[arg-type]
+        self.node = Node(
+            open_session("client", connect=cfg.connect),
+            f"conf-{cfg.role}",
+            on_event=self._on_event,
+            callbacks=cfg.callbacks,
+        )  # type: ignore[arg-type]
         self.pubs: dict[str, Any] = {}
         self.sub: Any = None
         self._taken: dict[str, int] = defaultdict(lambda: -1)
@@ -183,12 +198,14 @@ class ZfleetPeer:
         ps = list(self.pubs.values())
         # A put that timed out (history full for max_blocking_time) is a refused write, as
         # DDS's RETCODE_TIMEOUT; zfleet's readers count it too (a sequence gap).
-        return {"put_errors": sum(p.put_errors + p.blocking_timeouts for p in ps),
-                "blocking_timeouts": sum(p.blocking_timeouts for p in ps),
-                "max_send_blocked": max((p.max_send_blocked for p in ps), default=0.0),
-                "lost_on_link_cut": sum(p.samples_lost_on_link_cut for p in ps),
-                "heartbeats": sum(p.heartbeats for p in ps),
-                "events": self.node.counters.snapshot()}
+        return {
+            "put_errors": sum(p.put_errors + p.blocking_timeouts for p in ps),
+            "blocking_timeouts": sum(p.blocking_timeouts for p in ps),
+            "max_send_blocked": max((p.max_send_blocked for p in ps), default=0.0),
+            "lost_on_link_cut": sum(p.samples_lost_on_link_cut for p in ps),
+            "heartbeats": sum(p.heartbeats for p in ps),
+            "events": self.node.counters.snapshot(),
+        }
 
     def close(self) -> None:
         self.node.close()
@@ -204,30 +221,45 @@ def _dds_qos(q: QoSProfile) -> Any:
 
     pol: list[Any] = [
         Policy.Reliability.Reliable(d(q.max_blocking_time))
-        if q.reliability is Reliability.RELIABLE else Policy.Reliability.BestEffort,
-        Policy.Durability.TransientLocal if q.durability is Durability.TRANSIENT_LOCAL
+        if q.reliability is Reliability.RELIABLE
+        else Policy.Reliability.BestEffort,
+        Policy.Durability.TransientLocal
+        if q.durability is Durability.TRANSIENT_LOCAL
         else Policy.Durability.Volatile,
-        Policy.History.KeepAll if q.history is History.KEEP_ALL
+        Policy.History.KeepAll
+        if q.history is History.KEEP_ALL
         else Policy.History.KeepLast(q.depth),
-        Policy.Ownership.Exclusive if q.ownership is Ownership.EXCLUSIVE
+        Policy.Ownership.Exclusive
+        if q.ownership is Ownership.EXCLUSIVE
         else Policy.Ownership.Shared,
         Policy.OwnershipStrength(q.ownership_strength),
         Policy.Deadline(d(q.deadline)),
         Policy.Lifespan(d(q.lifespan)),
-        (Policy.Liveliness.ManualByTopic(d(q.lease))
-         if q.liveliness is Liveliness.MANUAL_BY_TOPIC
-         else Policy.Liveliness.Automatic(d(q.lease))),
+        (
+            Policy.Liveliness.ManualByTopic(d(q.lease))
+            if q.liveliness is Liveliness.MANUAL_BY_TOPIC
+            else Policy.Liveliness.Automatic(d(q.lease))
+        ),
     ]
     history = pol[2]
     if q.history is History.KEEP_ALL:
-        pol.append(Policy.ResourceLimits(max_samples=-1, max_instances=-1,
-                                         max_samples_per_instance=q.history_bound))
+        pol.append(
+            Policy.ResourceLimits(
+                max_samples=-1, max_instances=-1, max_samples_per_instance=q.history_bound
+            )
+        )
     if q.durability is Durability.TRANSIENT_LOCAL:
         # CycloneDDS keeps a TRANSIENT_LOCAL writer's history for late joiners as its
         # DURABILITY_SERVICE says (default KEEP_LAST 1): sized like the history, as zfleet's.
-        pol.append(Policy.DurabilityService(cleanup_delay=0, history=history, max_samples=-1,
-                                            max_instances=-1,
-                                            max_samples_per_instance=q.history_bound))
+        pol.append(
+            Policy.DurabilityService(
+                cleanup_delay=0,
+                history=history,
+                max_samples=-1,
+                max_instances=-1,
+                max_samples_per_instance=q.history_bound,
+            )
+        )
     return Qos(*pol)
 
 
@@ -293,8 +325,11 @@ class DdsPeer:
             self.rec.sample(s.color, int(s.w), int(s.n))
 
     def read(self) -> list[tuple[str, int, int]]:
-        got = [(s.color, int(s.w), int(s.n)) for s in self.reader.take(N=10_000)
-               if getattr(s.sample_info, "valid_data", True)]
+        got = [
+            (s.color, int(s.w), int(s.n))
+            for s in self.reader.take(N=10_000)
+            if getattr(s.sample_info, "valid_data", True)
+        ]
         for c, w, n in got:
             self.rec.sample(c, w, n)
         return got
@@ -318,9 +353,14 @@ class DdsPeer:
         self.writer.set_qos(Qos(Policy.OwnershipStrength(s)))
 
     def writer_stats(self) -> dict[str, Any]:
-        return {"put_errors": self.put_errors, "blocking_timeouts": self.blocking_timeouts,
-                "max_send_blocked": None, "lost_on_link_cut": None, "heartbeats": None,
-                "events": dict(self.rec.events)}
+        return {
+            "put_errors": self.put_errors,
+            "blocking_timeouts": self.blocking_timeouts,
+            "max_send_blocked": None,
+            "lost_on_link_cut": None,
+            "heartbeats": None,
+            "events": dict(self.rec.events),
+        }
 
     def close(self) -> None:
         return None
@@ -370,12 +410,18 @@ def run_writer(peer: ZfleetPeer | DdsPeer, cfg: Config, commands: Any) -> dict[s
             break
     elapsed = time.monotonic() - t0
     stop.wait(cfg.max_seconds)
-    return {"sent": sent, "false_returns": failed, "max_blocked": max_blocked,
-            "elapsed": elapsed, **peer.writer_stats()}
+    return {
+        "sent": sent,
+        "false_returns": failed,
+        "max_blocked": max_blocked,
+        "elapsed": elapsed,
+        **peer.writer_stats(),
+    }
 
 
-def run_reader(peer: ZfleetPeer | DdsPeer, cfg: Config, rec: Record,
-               commands: Any) -> dict[str, Any]:
+def run_reader(
+    peer: ZfleetPeer | DdsPeer, cfg: Config, rec: Record, commands: Any
+) -> dict[str, Any]:
     stop = threading.Event()
 
     def control() -> None:

@@ -25,40 +25,40 @@ BEGIN, END = "<!-- conformance:begin -->", "<!-- conformance:end -->"
 # details differ in a way worth saying).
 WHY: dict[str, str] = {
     "SlowReader": "both account for every sample the same way: a writer whose history is "
-                  "full waits `max_blocking_time` (0.1 s) and then *refuses* the write "
-                  "(DDS RETCODE_TIMEOUT; zfleet `put()` False, `blocking_timeout`), counted "
-                  "by the writer; a zfleet reader counts the refused samples too (their "
-                  "sequence numbers are gaps), a DDS reader never hears of them. How many "
-                  "are refused depends on the reader's speed and the load",
+    "full waits `max_blocking_time` (0.1 s) and then *refuses* the write "
+    "(DDS RETCODE_TIMEOUT; zfleet `put()` False, `blocking_timeout`), counted "
+    "by the writer; a zfleet reader counts the refused samples too (their "
+    "sequence numbers are gaps), a DDS reader never hears of them. How many "
+    "are refused depends on the reader's speed and the load",
     "FrozenReader": "as SlowReader: writes are refused after `max_blocking_time` while the "
-                    "reader is stopped, everything accepted is delivered once it thaws",
+    "reader is stopped, everything accepted is delivered once it thaws",
     "TokenFlap": "CycloneDDS has no broker to restart (peers discover each other directly); "
-                 "zfleet's clients reconnect after a few seconds and the reader counts what "
-                 "the writer sent meanwhile (sequence numbers and heartbeats), and so does "
-                 "the writer (the reader's loss reports)",
+    "zfleet's clients reconnect after a few seconds and the reader counts what "
+    "the writer sent meanwhile (sequence numbers and heartbeats), and so does "
+    "the writer (the reader's loss reports)",
     "History_0": "where it fails, a failure under load, not a difference: a polling reader "
-                 "(every 80 ms, depth 5, a 50 Hz writer) keeps up only while no poll is late "
-                 "by more than 20 ms; an earlier generation on the loaded machine polled 22 "
-                 "times instead of 23-26 and lost 4; rerun alone it lost none (3 of 3, "
-                 "`pytest tests/conformance -k 'zfleet and History_0'`)",
+    "(every 80 ms, depth 5, a 50 Hz writer) keeps up only while no poll is late "
+    "by more than 20 ms; an earlier generation on the loaded machine polled 22 "
+    "times instead of 23-26 and lost 4; rerun alone it lost none (3 of 3, "
+    "`pytest tests/conformance -k 'zfleet and History_0'`)",
     "Ownership_Runtime": "same behaviour; DDS has no ownership-changed status, zfleet raises "
-                         "`ownership_changed` per change",
+    "`ownership_changed` per change",
     "Liveliness_1": "same verdict; zfleet's AUTOMATIC liveliness is the writer's Zenoh token, "
-                    "deleted by the router as soon as the killed process's link closes; DDS "
-                    "waits for the 1 s lease",
+    "deleted by the router as soon as the killed process's link closes; DDS "
+    "waits for the 1 s lease",
     "Durability_17": "a race in Zenoh's advanced subscriber (zenoh-ext), not in zfleet's "
-                     "policies: a TRANSIENT_LOCAL reader asks for history twice, once for all "
-                     "writers and once per writer it detects (`detect_late_publishers`); "
-                     "live samples are held only while the first query is pending, so a live "
-                     "sample arriving between the end of the first and the end of the "
-                     "per-writer query is delivered at once and the history replies, being "
-                     "older, are dropped. DDS holds a late joiner's live samples until its "
-                     "history has arrived. Measured, writer at 50 Hz, reader joining after "
-                     ">= 1 s: zfleet writer and reader 1 of 8 late joiners missed the history; "
-                     "a raw zenoh-ext reader of the zfleet writer 1 of 10, and 0 of 11 without "
-                     "`detect_late_publishers` (kept: it is what replays a writer that "
-                     "appears or reconnects after the reader). A writer that has stopped "
-                     "writing (Durability_KeepAll_LateJoiner) is not affected",
+    "policies: a TRANSIENT_LOCAL reader asks for history twice, once for all "
+    "writers and once per writer it detects (`detect_late_publishers`); "
+    "live samples are held only while the first query is pending, so a live "
+    "sample arriving between the end of the first and the end of the "
+    "per-writer query is delivered at once and the history replies, being "
+    "older, are dropped. DDS holds a late joiner's live samples until its "
+    "history has arrived. Measured, writer at 50 Hz, reader joining after "
+    ">= 1 s: zfleet writer and reader 1 of 8 late joiners missed the history; "
+    "a raw zenoh-ext reader of the zfleet writer 1 of 10, and 0 of 11 without "
+    "`detect_late_publishers` (kept: it is what replays a writer that "
+    "appears or reconnects after the reader). A writer that has stopped "
+    "writing (Durability_KeepAll_LateJoiner) is not affected",
 }
 
 
@@ -78,8 +78,10 @@ def run(names: list[str]) -> dict[str, dict[str, str]]:
                 mark = "" if out.ok else "FAIL: "
                 rows[n][backend] = f"{mark}{out.verdict} ({out.detail})"
                 rows[n][backend + "_v"] = out.verdict
-                print(f"{drv.name:10} {n:32} {secs:5.1f} s  {mark}{out.verdict}: {out.detail}",
-                      flush=True)
+                print(
+                    f"{drv.name:10} {n:32} {secs:5.1f} s  {mark}{out.verdict}: {out.detail}",
+                    flush=True,
+                )
         finally:
             drv.close()
     return rows
@@ -126,8 +128,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--no-write", action="store_true", help="print only, leave docs/QOS.md")
     ap.add_argument("--save", type=Path, metavar="JSON", help="also keep the results here")
-    ap.add_argument("--load", type=Path, metavar="JSON",
-                    help="tabulate saved results instead of running (after editing WHY)")
+    ap.add_argument(
+        "--load",
+        type=Path,
+        metavar="JSON",
+        help="tabulate saved results instead of running (after editing WHY)",
+    )
     args = ap.parse_args(argv)
     t0 = time.monotonic()
     if args.load:

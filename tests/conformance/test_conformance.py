@@ -32,8 +32,8 @@ KNOWN = {
     # A race inside zenoh-ext's advanced subscriber (docs/QOS.md, Limits): the case passes
     # most runs (an XPASS), so the marker is not strict.
     ("zfleet", "Durability_17"): "a late joiner of a publishing writer can miss the history "
-                                 "(zenoh-ext: a live sample between the end of the global and "
-                                 "of the per-writer history query is delivered first)",
+    "(zenoh-ext: a live sample between the end of the global and "
+    "of the per-writer history query is delivered first)",
 }
 
 
@@ -41,8 +41,7 @@ KNOWN = {
 @pytest.mark.parametrize("name", list(CASES))
 def test_case(driver, name, request):
     if (driver.backend, name) in KNOWN:
-        request.applymarker(pytest.mark.xfail(reason=KNOWN[(driver.backend, name)],
-                                              strict=False))
+        request.applymarker(pytest.mark.xfail(reason=KNOWN[(driver.backend, name)], strict=False))
     out, seconds = run_case(driver, name)
     print(f"{driver.name} {name}: {out.verdict} ({out.detail}) in {seconds:.1f} s")
     assert out.ok, f"{name} on {driver.name}: {out.verdict}: {out.detail}"

@@ -80,8 +80,7 @@ class Twist(IdlStruct, typename="geometry_msgs::msg::dds_::Twist_"):
 
 
 @dataclass
-class TwistWithCovariance(IdlStruct,
-                          typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
+class TwistWithCovariance(IdlStruct, typename="geometry_msgs::msg::dds_::TwistWithCovariance_"):
     twist: Twist = field(default_factory=Twist)
     covariance: array[float64, 36] = field(default_factory=lambda: [0.0] * 36)
 
@@ -105,12 +104,24 @@ def main() -> None:
     reliable = Policy.Reliability.Reliable(duration(milliseconds=100))
     keep = Policy.History.KeepLast(1000)
     readers = {
-        "exclusive": DataReader(dp, topic, qos=Qos(reliable, keep, Policy.Ownership.Exclusive,
-                                                   Policy.Deadline(duration(seconds=2)))),
+        "exclusive": DataReader(
+            dp,
+            topic,
+            qos=Qos(
+                reliable, keep, Policy.Ownership.Exclusive, Policy.Deadline(duration(seconds=2))
+            ),
+        ),
         "shared": DataReader(dp, topic, qos=Qos(reliable, keep, Policy.Ownership.Shared)),
-        "manual": DataReader(dp, topic, qos=Qos(
-            reliable, keep, Policy.Ownership.Exclusive,
-            Policy.Liveliness.ManualByTopic(duration(milliseconds=500)))),
+        "manual": DataReader(
+            dp,
+            topic,
+            qos=Qos(
+                reliable,
+                keep,
+                Policy.Ownership.Exclusive,
+                Policy.Liveliness.ManualByTopic(duration(milliseconds=500)),
+            ),
+        ),
     }
     got = {name: [] for name in readers}
     matched = {name: 0 for name in readers}
@@ -125,10 +136,19 @@ def main() -> None:
                     got[name].append((st.sec + st.nanosec * 1e-9, s.pose.pose.position.y))
             matched[name] = max(matched[name], len(r.get_matched_publications()))
         time.sleep(0.02)
-    print(json.dumps({name: {"samples": got[name], "matched": matched[name],
-                             "incompatible":
-                                 r.get_requested_incompatible_qos_status().total_count}
-                      for name, r in readers.items()}), flush=True)
+    print(
+        json.dumps(
+            {
+                name: {
+                    "samples": got[name],
+                    "matched": matched[name],
+                    "incompatible": r.get_requested_incompatible_qos_status().total_count,
+                }
+                for name, r in readers.items()
+            }
+        ),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -39,10 +39,12 @@ def main() -> None:
     dp = DomainParticipant(args.domain)
     topic = Topic(dp, "rt/clock", Clock)
     reliable = Policy.Reliability.Reliable(duration(milliseconds=100))
-    ok = DataReader(dp, topic, qos=Qos(reliable, Policy.Durability.Volatile,
-                                       Policy.History.KeepLast(100)))
-    strict = DataReader(dp, topic, qos=Qos(reliable, Policy.Durability.TransientLocal,
-                                           Policy.History.KeepLast(100)))
+    ok = DataReader(
+        dp, topic, qos=Qos(reliable, Policy.Durability.Volatile, Policy.History.KeepLast(100))
+    )
+    strict = DataReader(
+        dp, topic, qos=Qos(reliable, Policy.Durability.TransientLocal, Policy.History.KeepLast(100))
+    )
     got = {"ok": [], "strict": 0}
     end = time.monotonic() + args.seconds
     while time.monotonic() < end:
@@ -54,9 +56,17 @@ def main() -> None:
         got["strict"] += sum(isinstance(s, Clock) for s in strict.take(N=100))
         time.sleep(0.02)
     status = strict.get_requested_incompatible_qos_status()
-    print(json.dumps({"ok": got["ok"], "strict_samples": got["strict"],
-                      "strict_incompatible": status.total_count,
-                      "matched_ok": len(ok.get_matched_publications())}), flush=True)
+    print(
+        json.dumps(
+            {
+                "ok": got["ok"],
+                "strict_samples": got["strict"],
+                "strict_incompatible": status.total_count,
+                "matched_ok": len(ok.get_matched_publications()),
+            }
+        ),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -22,16 +22,31 @@ def main() -> None:
     rclpy.init()
     node = rclpy.create_node("zfleet_late_joiner")
     got: list[MarkerArray] = []
-    node.create_subscription(MarkerArray, args.topic, got.append, QoSProfile(
-        depth=1, reliability=ReliabilityPolicy.RELIABLE,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    node.create_subscription(
+        MarkerArray,
+        args.topic,
+        got.append,
+        QoSProfile(
+            depth=1,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        ),
+    )
     joined = time.time()
     end = time.monotonic() + args.seconds
     while not got and time.monotonic() < end:
         rclpy.spin_once(node, timeout_sec=0.1)
-    out = [{"type": m.type, "frame_id": m.header.frame_id, "ns": m.ns, "id": m.id,
+    out = [
+        {
+            "type": m.type,
+            "frame_id": m.header.frame_id,
+            "ns": m.ns,
+            "id": m.id,
             "p": [m.pose.position.x, m.pose.position.y, m.pose.position.z],
-            "scale": [m.scale.x, m.scale.y, m.scale.z]} for m in (got[0].markers if got else [])]
+            "scale": [m.scale.x, m.scale.y, m.scale.z],
+        }
+        for m in (got[0].markers if got else [])
+    ]
     print(json.dumps({"joined": joined, "received": bool(got), "markers": out}), flush=True)
     node.destroy_node()
     rclpy.shutdown()
