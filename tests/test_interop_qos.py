@@ -38,6 +38,7 @@ from zfleet.middleware.fleet.topics import LEADER
 FLEET = "own"
 RATE_HZ = 50.0
 PHASE2_T = 100.0  # sim-time stamp offset of the samples after the strong writer left
+DEADLINE_S = 1.5  # the fleet writers' deadline (mirrored onto their DDS writers)
 
 
 def _profile(strength: int) -> QoSProfile:
@@ -46,7 +47,7 @@ def _profile(strength: int) -> QoSProfile:
     return LEADER.replace(
         ownership_strength=strength,
         lifespan=5.0,
-        deadline=1.5,
+        deadline=DEADLINE_S,
         liveliness=Liveliness.MANUAL_BY_TOPIC,
         lease=2.0,
     )
@@ -73,6 +74,7 @@ def _publish(pubs: list, seconds: float, t0: float, marks: list[float]) -> None:
         time.sleep(max(0.0, nxt - time.monotonic()))
 
 
+@pytest.mark.serial  # timing: a starved writer hands its instance over (DDS, rightly)
 def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
     tmp_path: Path,
 ) -> None:
@@ -152,12 +154,25 @@ def test_ownership_strength_survives_the_bridge_and_dds_readers_show_in_zfleet(
     ex = got["exclusive"]
     # two fleet writers -> two DDS writers, each with its strength
     assert ex["matched"] == 2, (got, b_err[-3000:])
-    phase1 = [y for t, y in ex["samples"] if t < PHASE2_T]
-    phase2 = [y for t, y in ex["samples"] if t >= PHASE2_T]
-    assert 2.0 in phase1, (phase1[:20], b_err[-2000:])
-    # once the stronger writer's samples arrive, the weaker's never do while it is alive
-    first = phase1.index(2.0)
-    assert phase1[first:].count(2.0) >= 200 and 1.0 not in phase1[first:], phase1[first:][:40]
+    phase1 = [(y, r) for t, y, r in ex["samples"] if t < PHASE2_T]
+    phase2 = [y for t, y, _ in ex["samples"] if t >= PHASE2_T]
+    ys = [y for y, _ in phase1]
+    assert 2.0 in ys, (ys[:20], b_err[-2000:])
+    # once the stronger writer's samples arrive, the weaker's arrive only where DDS hands the
+    # instance over: the owner missed its deadline (no sample of it for DEADLINE_S at the
+    # reader, less the reader's 20 ms polling and a starved process's slack)
+    first = ys.index(2.0)
+    assert ys[first:].count(2.0) >= 200, ys[first:][:40]
+    strong_at = [r for y, r in phase1[first:] if y == 2.0]
+    handed = []
+    for y, r in phase1[first:]:
+        if y == 1.0:
+            last = max((s for s in strong_at if s <= r), default=-1e9)
+            handed.append(r - last)
+    assert all(gap >= DEADLINE_S - 0.3 for gap in handed), (
+        f"weak samples while the strong writer spoke {min(handed):.3f} s before",
+        handed[:20],
+    )
     # and when it leaves, the weaker owns the instance
     assert len(phase2) >= 100 and set(phase2) == {1.0}, phase2[:20]
     # SHARED is not what an EXCLUSIVE writer offers; a 0.5 s MANUAL_BY_TOPIC lease is more than

@@ -133,7 +133,9 @@ def main() -> None:
             for s in r.take(N=500):
                 if isinstance(s, Odometry):  # not an InvalidSample (a writer going)
                     st = s.header.stamp
-                    got[name].append((st.sec + st.nanosec * 1e-9, s.pose.pose.position.y))
+                    got[name].append(
+                        (st.sec + st.nanosec * 1e-9, s.pose.pose.position.y, time.monotonic())
+                    )
             matched[name] = max(matched[name], len(r.get_matched_publications()))
         time.sleep(0.02)
     print(
