@@ -407,7 +407,8 @@ def reduced_step(
     rest = np.max(np.sum(np.abs(m[:, 0:3, 0:3]), axis=1), axis=1)
     colc = np.sum(np.abs(m[:, 0:3, 3]), axis=1)
     ok = (colc > 0.0) & (rest > 0.0)
-    beta = np.where(ok, _pow2(np.where(ok, rest / np.where(ok, colc, 1.0), 1.0)), 1.0)
+    with np.errstate(over="ignore"):  # rest / subnormal colc is inf: _pow2 clamps it
+        beta = np.where(ok, _pow2(np.where(ok, rest / np.where(ok, colc, 1.0), 1.0)), 1.0)
     m[:, 0:3, 3] *= beta[:, None]
     e = expm_batched(m)
     z0 = np.stack([xhat[:, 0], xhat[:, 1], np.zeros(n), 1.0 / beta], axis=1)
