@@ -18,6 +18,7 @@ from typing import Any
 
 from zfleet.agents.spec import LAW_NAMES as CONTROLLERS  # the laws: one list
 from zfleet.middleware.fleet.exitcodes import ExitCode
+from zfleet.world import rundir
 
 from .errors import (
     SessionError,
@@ -356,7 +357,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     for name, code in result.optional_codes.items():  # observers never fail a run
         if code not in (0, None):
             logging.getLogger("zfleet.launch").warning("%s exited with code %s", name, code)
-    metrics = out / "metrics.json"
+    metrics = out / rundir.METRICS
     if metrics.is_file() and not args.no_report:
         try:
             from .report import write_report
@@ -426,8 +427,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from .report import write_report
 
     run = Path(args.run_dir)
-    if not (run / "metrics.json").is_file():
-        raise UsageError(f"{run}: not a run folder (no metrics.json)")
+    if not (run / rundir.METRICS).is_file():
+        raise UsageError(f"{run}: not a run folder (no {rundir.METRICS})")
     print(write_report(run))
     return ExitCode.OK
 
@@ -437,8 +438,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
     a, b = Path(args.run_a), Path(args.run_b)
     for run in (a, b):
-        if not (run / "metrics.json").is_file():
-            raise UsageError(f"{run}: not a run folder (no metrics.json)")
+        if not (run / rundir.METRICS).is_file():
+            raise UsageError(f"{run}: not a run folder (no {rundir.METRICS})")
     out = Path(args.out) if args.out else Path("runs") / f"compare-{a.name}-vs-{b.name}"
     labels = getattr(args, "label", None)
     if labels is not None and len(labels) != 2:

@@ -48,6 +48,7 @@ from zfleet.middleware.fleet.faults import (
 )
 from zfleet.middleware.fleet.keys import FleetKeys, host_groups
 from zfleet.middleware.fleet.messages import ChaosRequest, ClockTick, FaultDone, FaultHold
+from zfleet.world import rundir
 from zfleet.world.outputs import OutputError, mark_partial, output_error, write_json
 
 from .endpoints import register
@@ -243,7 +244,7 @@ class Launcher:
 
     def run(self) -> RunResult:
         """Raises OutputError (before anything started) when the run folder is unusable."""
-        scenario_file = self.out_dir / "scenario.toml"
+        scenario_file = self.out_dir / rundir.SCENARIO
         try:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             scenario_file.write_text(to_toml(self.sc))
@@ -576,7 +577,7 @@ class Launcher:
                 pids[f"{c.name}#{sum(k.startswith(c.name) for k in pids)}"] = c.proc.pid
             else:
                 pids[c.name] = c.proc.pid
-        path = self.out_dir / "pids.json"
+        path = self.out_dir / rundir.PIDS
         try:
             path.write_text(json.dumps(pids, indent=1))
         except OSError as exc:
@@ -585,14 +586,14 @@ class Launcher:
     def _merge_fault_report(self) -> None:
         """Add the launcher's share (process faults, restarts) to metrics.json (downtime is the
         world's: uncontrolled ticks x dt). Raises OutputError."""
-        path = self.out_dir / "metrics.json"
+        path = self.out_dir / rundir.METRICS
         try:
             if not path.is_file():
                 return
             metrics = json.loads(path.read_text())
-            faults = metrics.setdefault("faults", {})
-            faults["process_faults"] = self.executed
-            faults["restarts"] = self.restarts
+            faults = metrics.setdefault(rundir.Metric.faults, {})
+            faults[rundir.FaultStat.process_faults] = self.executed
+            faults[rundir.FaultStat.restarts] = self.restarts
             write_json(path, metrics)
         except (OSError, ValueError) as exc:
             if isinstance(exc, OSError):
