@@ -3,14 +3,17 @@ pumped, the router's endpoint parsed, and the launcher reaped (killed if it over
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import threading
 import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
 
-from tests.conftest import ZFLEET
+from tests.conftest import ZFLEET, assert_no_orphans
 
 
 class LiveRun:
@@ -67,3 +70,60 @@ class LiveRun:
         self._reader.join(timeout=5)
         if self.out.is_dir():  # the whole output, for a failure's post-mortem
             (self.out / "launcher.log").write_text(self.text)
+
+
+POINT = ["--set", "models.uav=point", "--set", "models.auv=point"]
+
+
+@contextmanager
+def registered_fleet(tmp: Path, extra: Sequence[str] = ()) -> Iterator[tuple[dict[str, str], Path]]:
+    """A 60 s realtime formation fleet (point models, baseline law, dt 0.02) registered in a
+    private registry under ``tmp``, running once it prints its first rtf line: (env for the
+    tools, run folder). Terminated, reaped and checked for orphans on exit."""
+    env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
+    out = tmp / "run"
+    p = subprocess.Popen(
+        [
+            *ZFLEET,
+            "run",
+            "formation",
+            "--mode",
+            "realtime",
+            "--duration",
+            "60",
+            "--set",
+            "clock.dt=0.02",
+            "--controller",
+            "baseline",
+            "--out",
+            str(out),
+            "--no-report",
+            *extra,
+            *POINT,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+    lines: list[str] = []
+    threading.Thread(
+        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore[union-attr]
+        daemon=True,
+    ).start()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
+            if p.poll() is not None:
+                break
+            time.sleep(0.2)
+        assert p.poll() is None, "".join(lines)[-3000:]
+        yield env, out
+    finally:
+        p.terminate()
+        try:
+            p.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        assert_no_orphans(out)

@@ -13,10 +13,7 @@ one SharedStates batch, neighbours on a host get shared states in process.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import SimpleNamespace
@@ -40,6 +37,7 @@ from zfleet.middleware.fleet.messages import (
 )
 
 from .conftest import ZFLEET, assert_no_orphans, run_zfleet
+from .live_run import registered_fleet
 
 POINT = ["--set", "models.uav=point", "--set", "models.auv=point"]
 
@@ -175,58 +173,9 @@ def batched(
 ) -> Iterator[dict[str, str]]:
     """A realtime formation fleet, 2 agents per host, registered in a private registry; its
     lock-step traffic through the router or peer to peer (the tools attach to the router)."""
-    tmp = tmp_path_factory.mktemp("batched")
-    env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
-    out = tmp / "run"
-    p = subprocess.Popen(
-        [
-            *ZFLEET,
-            "run",
-            "formation",
-            "--mode",
-            "realtime",
-            "--duration",
-            "60",
-            "--set",
-            "clock.dt=0.02",
-            "--controller",
-            "baseline",
-            "--out",
-            str(out),
-            "--no-report",
-            "--agents-per-process",
-            "2",
-            "--share-session",
-            "--data-path",
-            request.param,
-            *POINT,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-    )
-    lines: list[str] = []
-    threading.Thread(
-        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
-        daemon=True,
-    ).start()
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
-            if p.poll() is not None:
-                break
-            time.sleep(0.2)
-        assert p.poll() is None, "".join(lines)[-3000:]
+    extra = ["--agents-per-process", "2", "--share-session", "--data-path", request.param]
+    with registered_fleet(tmp_path_factory.mktemp("batched"), extra) as (env, _out):
         yield env
-    finally:
-        p.terminate()
-        try:
-            p.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        assert_no_orphans(out)
 
 
 def _tool(args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:

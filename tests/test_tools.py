@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,7 +22,8 @@ from zfleet.launch.endpoints import find_endpoint, live_entries, register
 from zfleet.launch.topic import field_of, period_stats
 from zfleet.middleware.dds.session import free_port
 
-from .conftest import ZFLEET, assert_no_orphans
+from .conftest import ZFLEET
+from .live_run import registered_fleet
 
 pytestmark = pytest.mark.serial  # a realtime fleet; hz measures its tick rate
 
@@ -41,53 +41,8 @@ def _zfleet(
 @pytest.fixture(scope="module")
 def running(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[dict[str, str], Path]]:
     """A realtime formation fleet registered in a private registry: (env, run folder)."""
-    tmp = tmp_path_factory.mktemp("tools")
-    env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
-    out = tmp / "run"
-    p = subprocess.Popen(
-        [
-            *ZFLEET,
-            "run",
-            "formation",
-            "--mode",
-            "realtime",
-            "--duration",
-            "60",
-            "--set",
-            "clock.dt=0.02",
-            "--controller",
-            "baseline",
-            "--out",
-            str(out),
-            "--no-report",
-            *POINT,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-    )
-    lines: list[str] = []
-    threading.Thread(
-        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore
-        daemon=True,
-    ).start()
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
-            if p.poll() is not None:
-                break
-            time.sleep(0.2)
-        assert p.poll() is None, "".join(lines)[-3000:]
-        yield env, out
-    finally:
-        p.terminate()
-        try:
-            p.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        assert_no_orphans(out)
+    with registered_fleet(tmp_path_factory.mktemp("tools")) as fleet:
+        yield fleet
 
 
 @pytest.mark.system
