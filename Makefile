@@ -57,13 +57,14 @@ image: $(STAMP)
 
 # Two passes: the tests safe in parallel on TEST_JOBS xdist workers (a module's module-scoped
 # fixture stays on one worker: --dist loadgroup with xdist_group), then the timing-sensitive
-# ones (marker `serial`) alone; both run even if the first fails.
+# ones (marker `serial`) alone; both run even if the first fails. Each prints its 15 slowest
+# tests, so a CI log says where the suite's time goes.
 TEST_JOBS ?= 3
 test: $(STAMP) $(ROS_STAMP) sysdeps typecheck
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 	@rc=0; \
-	  $(BIN)/python -m pytest -q -m "not serial" -n $(TEST_JOBS) --dist loadgroup || rc=$$?; \
-	  $(BIN)/python -m pytest -q -m serial || rc=$$?; \
+	  $(BIN)/python -m pytest -q -m "not serial" -n $(TEST_JOBS) --dist loadgroup --durations=15 || rc=$$?; \
+	  $(BIN)/python -m pytest -q -m serial --durations=15 || rc=$$?; \
 	  exit $$rc
 
 # the fast loop: in-process maths only (marker `unit`), no processes, no Zenoh sessions
