@@ -154,6 +154,16 @@ unit = (
         ((0.0, 0.0, 1.0), 0.0),
     ],
 )
+@example(  # nearly opposite normals: within the 1e-7 feasibility tolerance x may move
+    # 1e-7 / 6.1e-5 = 1.6e-3 m/s, so the optimum's excess is relative to its size (found by
+    # hypothesis: 49.0000019 against 49)
+    (0.0, -7.0, 0.0),
+    [
+        ((0.0, 0.0, -1.0), 0.0),
+        ((0.7071067811865475, 0.7071067811865475, 0.0), 0.0),
+        ((-6.103515625e-05, 0.0, 0.9999999981373549), 0.0),
+    ],
+)
 def test_project_solves_the_qp(v0, cons_in):
     """With every b <= 0 (every h >= 0) v = 0 is feasible: the projection meets every
     constraint, is no longer than v0, and is the optimum (KKT against scipy's SLSQP)."""
@@ -175,7 +185,7 @@ def test_project_solves_the_qp(v0, cons_in):
         ],
         options={"ftol": 1e-12, "maxiter": 500},
     )
-    assert float(np.sum((np.array(v) - v0) ** 2)) <= float(ref.fun) + 1e-6
+    assert float(np.sum((np.array(v) - v0) ** 2)) <= float(ref.fun) + 1e-6 * max(1.0, ref.fun)
 
 
 @settings(max_examples=200, deadline=None)
