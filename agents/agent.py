@@ -103,6 +103,8 @@ class Agent:
         self._stop = threading.Event()
         self._serving = threading.Lock()  # one tick at a time: inline or on run()'s thread
         self._last_k = -1
+        # (tick, neighbours, their shared states) that _ready() took for gather() at that tick
+        self._taken: tuple[int, list[str], list[object]] | None = None
         self._lockstep = spec.mode == "lockstep"
         self._world_done = threading.Event()
         self._world_seen = False
@@ -208,7 +210,15 @@ class Agent:
         store = self.neighbours
         if self.plan.empty and not self._joined:
             # every wanted tick is k - 1 (a profile: 14 % of a host's GIL time)
-            return store.has_all(self._present(), max(k - 1, 0))
+            present = self._present()
+            if self._away:
+                return store.has_all(present, max(k - 1, 0))
+            # what gather() would take: taken now, under the same lock, and kept for it
+            got = store.take_all(present, max(k - 1, 0))
+            if got is None:
+                return False
+            self._taken = (k, present, got)
+            return True
         for nid in self._present():
             tick = store.wanted_tick(nid, self._want(nid, k))
             if tick is not None and not store.has(nid, tick):
@@ -386,8 +396,12 @@ class Agent:
         """Every live neighbour's shared state for use at tick k (tick k-1, or what the fault
         plan leaves of it). Lock-step waits for it; realtime takes what has arrived."""
         spec = self.spec
+        fast = self.plan.empty and not self._joined and not self._away
+        taken, self._taken = self._taken, None
+        if fast and taken is not None and taken[0] == k:  # _ready(k) took them just now
+            return dict(zip(taken[1], taken[2], strict=True))  # type: ignore[arg-type]
         present = self._present()
-        if self.plan.empty and not self._joined and not self._away:
+        if fast:
             # no fault plan, no roster: every wanted tick is k - 1, and the usual case is that
             # all are in (one lock for all instead of a pick per neighbour)
             got = self.neighbours.take_all(present, max(k - 1, 0))

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -316,6 +317,22 @@ class QuadrotorAllocator:
 AuvNominal = MaresParams  # Tables 3-5, the same struct as the world's
 
 
+class _AuvTerms(NamedTuple):
+    """The state-only terms of :class:`AuvAllocator`'s tick: attitude, body rates, R1 (rows),
+    nu1 = R1^T v, nu, omega x nu1, C(nu) nu + D(nu) nu, g(eta)."""
+
+    phi: float
+    theta: float
+    psi: float
+    w: Sequence[float]
+    rot: Rows3
+    v_b: tuple[float, float, float]
+    nu: list[float]
+    wv: tuple[float, float, float]
+    motion: list[float]
+    g: list[float]
+
+
 @dataclass(frozen=True)
 class AuvGains:
     """Attitude gains (as angular accelerations, 1/s^2 and 1/s) and the acceleration limit.
@@ -371,9 +388,10 @@ class AuvAllocator:
         xb, yb, zb = n.r_b
         # g(eta) = these moments/forces times trigonometric factors (see restoring)
         self._g_coef = (w - b, yg * w - yb * b, zg * w - zb * b, xg * w - xb * b)
+        self._memo: list[tuple[VehicleState, _AuvTerms]] = []  # newest first, two at most
 
     def reset(self, state: VehicleState) -> None:
-        return None
+        self._memo.clear()
 
     def _coriolis(self, mass: _Sparse, nu: Sequence[float]) -> list[float]:
         """C(nu) nu of eq. (14) for the mass matrix ``mass`` (rigid body or added mass):
@@ -436,18 +454,45 @@ class AuvAllocator:
             motion[5] + g[5],
         ]
 
-    def allocate(
-        self, state: VehicleState, accel: np.ndarray, yaw: float, dt: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        gn = self.gains
+    def _state_terms(self, state: VehicleState) -> _AuvTerms:
+        """What of a tick's arithmetic depends on the measured state alone. A cascade asks for
+        the same state up to three times (``realised`` at the period's two ends, ``allocate``):
+        the last two states' terms are kept (by identity: a VehicleState is immutable)."""
+        memo = self._memo
+        for i, (held, terms) in enumerate(memo):
+            if held is state:
+                if i:
+                    memo.reverse()
+                return terms
         phi, theta, psi = _floats(state.euler)
         w = _floats(state.omega)
         rot = _rot_rows(phi, theta, psi)
         v_b = _tmatvec3(rot, _floats(state.velocity))
+        wv = _cross3(w[0], w[1], w[2], v_b[0], v_b[1], v_b[2])
         nu = [v_b[0], v_b[1], v_b[2], w[0], w[1], w[2]]
+        terms = _AuvTerms(
+            phi,
+            theta,
+            psi,
+            w,
+            rot,
+            v_b,
+            nu,
+            wv,
+            self._motion_terms(nu),
+            self._restoring(phi, theta),
+        )
+        memo.insert(0, (state, terms))
+        del memo[2:]
+        return terms
+
+    def allocate(
+        self, state: VehicleState, accel: np.ndarray, yaw: float, dt: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        gn = self.gains
+        phi, theta, psi, w, rot, v_b, nu, wv, motion, g = self._state_terms(state)
         ax, ay, az = _floats(accel)
         a_b = _tmatvec3(rot, _clip_norm3(ax, ay, az, gn.max_accel))
-        wv = _cross3(w[0], w[1], w[2], v_b[0], v_b[1], v_b[2])
         err = (-phi, -theta, _wrap(yaw - psi))
         kp, kd = self._kp, self._kd
         nu_dot = [
@@ -459,8 +504,6 @@ class AuvAllocator:
             kp[2] * err[2] - kd[2] * w[2],
         ]
         tau = self._mass_sp.dot(nu_dot)
-        motion = self._motion_terms(nu)
-        g = self._restoring(phi, theta)
         if gn.compensate:
             tau = [
                 t + b for t, b in zip(tau, self._bias(motion, g, gn.cancel_righting), strict=True)
@@ -488,11 +531,5 @@ class AuvAllocator:
 
     def realised(self, state: VehicleState, u: np.ndarray) -> np.ndarray:
         """Nominal NED acceleration the generalized forces ``u`` produce at the measured state."""
-        phi, theta, psi = _floats(state.euler)
-        w = _floats(state.omega)
-        rot = _rot_rows(phi, theta, psi)
-        v_b = _tmatvec3(rot, _floats(state.velocity))
-        wv = _cross3(w[0], w[1], w[2], v_b[0], v_b[1], v_b[2])
-        motion = self._motion_terms([v_b[0], v_b[1], v_b[2], w[0], w[1], w[2]])
-        g = self._restoring(phi, theta)
-        return np.array(self._accel(rot, v_b, wv, motion, g, _floats(u)))
+        t = self._state_terms(state)
+        return np.array(self._accel(t.rot, t.v_b, t.wv, t.motion, t.g, _floats(u)))

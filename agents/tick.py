@@ -42,6 +42,7 @@ from .spec import AgentSpec, FlockingGains
 
 Vec = Sequence[float]
 _ZERO3 = (0.0, 0.0, 0.0)
+_UNKNOWN_PEER = (margin_for("")[0], True)  # a neighbour of unknown model: the largest radius
 
 
 @dataclass(frozen=True, slots=True)
@@ -300,9 +301,12 @@ def _peers(
 ) -> list[Peer]:
     """The neighbours near enough for the pair barrier to bind (agents/safety.py)."""
     max_speed = params.gains.max_speed
+    table = params.peers
     out = []
     for nid, m in nbrs.items():
-        radius, yields = params.peers.get(nid, (margin_for("")[0], True))
+        # (the default only for a neighbour missing from the table: margin_for's max() is
+        # not evaluated per neighbour and tick)
+        radius, yields = table.get(nid) or _UNKNOWN_PEER
         age = t - m.t
         if safety.may_bind(p, v, m.position, m.velocity, age, radius, max_speed):
             out.append(peer(m.position, m.velocity, age, radius, yields))
