@@ -141,9 +141,9 @@ class Batcher:
     def _deliver(self, s: SharedState) -> None:
         cbs = self.shared_cbs.get(s.id)
         if cbs:
-            key = self._shared_key.get(s.id) or self._shared_key.setdefault(
-                s.id, self.keys.shared(s.id)
-            )
+            key = self._shared_key.get(s.id)
+            if key is None:
+                key = self._shared_key.setdefault(s.id, self.keys.shared(s.id))
             for cb in cbs:
                 cb(s, key)
 
@@ -166,8 +166,9 @@ class Batcher:
         whose flush ends the tick's expectation."""
         k = msg.k
         with self._lock:  # puts inside: batches leave in tick order
-            for old in sorted(b for b in buckets if b < k):
-                put(old, buckets.pop(old))  # an agent skipped that tick
+            if buckets and (len(buckets) > 1 or k not in buckets):
+                for old in sorted(b for b in buckets if b < k):
+                    put(old, buckets.pop(old))  # an agent skipped that tick
             bucket = buckets.setdefault(k, [])
             bucket.append(msg)
             if len(bucket) >= self._expect.get(k, len(self.members)):

@@ -57,6 +57,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import combinations
+from typing import NamedTuple
 
 from zfleet.middleware.models.obstacles import surface
 
@@ -80,11 +81,11 @@ LAG_S = {"mares": 1.1, "quadrotor": 0.65, "point": 1.2}
 _TOL = 1e-12
 
 
-@dataclass(frozen=True)
-class Peer:
+class Peer(NamedTuple):
     """A neighbour as the pairwise barrier sees it: its shared position and velocity (already
     extrapolated to this tick), its bounding radius, and whether it yields (runs the mirror
-    half of the constraint: it hears this agent)."""
+    half of the constraint: it hears this agent). A tuple: built per neighbour and tick, a
+    frozen dataclass's ``__init__`` costs several times more."""
 
     position: tuple[float, float, float]
     velocity: tuple[float, float, float]

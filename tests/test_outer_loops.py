@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import replace
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -141,3 +142,48 @@ def test_agent_restoring_is_the_vehicle_librarys(phi, theta, kw):
     got = AuvAllocator(nominal).restoring(np.array([phi, theta, 0.3]))
     want = restoring(nominal, np.array([[phi, theta, 0.3]]))[0]
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+_vec3 = st.tuples(*[st.floats(-3.0, 3.0, allow_nan=False)] * 3)
+_state = st.builds(
+    lambda p, v, e, w: (p, v, e, w),
+    _vec3,
+    _vec3,
+    st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-3.2, 3.2)),
+    _vec3,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(_state, min_size=2, max_size=8),
+    st.lists(st.tuples(*[st.floats(-50.0, 50.0)] * 6), min_size=1, max_size=8),
+    st.booleans(),
+)
+def test_auv_allocator_memo_gives_the_bits_of_a_fresh_computation(states, inputs, twin):
+    """A cascade's AuvAllocator computes the state-only terms once per state (``realised`` at
+    the period's two ends and ``allocate`` ask for the same state): every call's output is
+    the one an allocator with nothing kept gives, bit for bit, in the cascade's call order
+    and with ``twin`` equal-valued but distinct states (the memo keys on identity)."""
+    kept, fresh = AuvAllocator(), AuvAllocator()
+    msgs = [
+        VehicleState(k=k, t=k * DT, id="v", kind="auv", position=p, velocity=v, euler=e, omega=w)
+        for k, (p, v, e, w) in enumerate(states)
+    ]
+    if twin:  # the same values again, as new objects
+        msgs += [msgspec.structs.replace(m, k=m.k) for m in msgs]
+
+    def both(call):
+        fresh._memo.clear()
+        got, want = call(kept), call(fresh)
+        got, want = (got, want) if isinstance(got, tuple) else ((got,), (want,))
+        assert [g.tobytes() for g in got] == [w.tobytes() for w in want]
+
+    prev = None
+    for n, s in enumerate(msgs):
+        u = np.asarray(inputs[n % len(inputs)], float)
+        if prev is not None:
+            both(lambda al, s=s, u=u: al.realised(s, u))
+            both(lambda al, p=prev, u=u: al.realised(p, u))
+        both(lambda al, s=s, n=n: al.allocate(s, np.array([0.2 * n, -0.1, 0.3]), 0.1 * n, DT))
+        prev = s
