@@ -14,6 +14,7 @@ Control is a cascade of two parts:
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -74,6 +75,14 @@ class RealisingAllocator(Allocator, Protocol):
         ...
 
 
+def _row(v: object) -> Sequence[float]:
+    """A 3-vector (array, tuple, list) as a sequence of Python numbers."""
+    if type(v) is np.ndarray:
+        out: list[float] = v.tolist()
+        return out
+    return v  # type: ignore[return-value]
+
+
 def clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
     """``v`` scaled down so that its Euclidean norm is at most ``limit``."""
     n = float(np.linalg.norm(v))
@@ -91,12 +100,20 @@ class PDLaw:
         return None
 
     def accel(self, state: VehicleState, ref: Reference, dt: float) -> np.ndarray:
-        p = np.asarray(state.position)
-        v = np.asarray(state.velocity)
-        a: np.ndarray = (
-            ref.acceleration + self.kp * (ref.position - p) + self.kd * (ref.velocity - v)
+        # on floats: per component the same operations, in the same order, as the array
+        # expression a_ref + kp (p_ref - p) + kd (v_ref - v), so the same bits (elementwise
+        # IEEE arithmetic), without seven numpy calls on 3-vectors
+        p, v = state.position, state.velocity
+        rp, rv, ra = _row(ref.position), _row(ref.velocity), _row(ref.acceleration)
+        kp, kd = self.kp, self.kd
+        return np.array(
+            [
+                ra[0] + kp * (rp[0] - p[0]) + kd * (rv[0] - v[0]),
+                ra[1] + kp * (rp[1] - p[1]) + kd * (rv[1] - v[1]),
+                ra[2] + kp * (rp[2] - p[2]) + kd * (rv[2] - v[2]),
+            ],
+            float,
         )
-        return a
 
     def applied(self, accel: np.ndarray) -> None:
         return None

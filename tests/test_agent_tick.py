@@ -444,12 +444,15 @@ NODE_CASES = [
     safety=st.sampled_from(["cbf", "off"]),
     seed=st.integers(0, 2**31 - 1),
     loss=st.sampled_from(["none", "one", "all"]),
+    entry=st.sampled_from(["step", "on_state"]),
 )
-def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, loss):
+def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, loss, entry):
     """``Agent.step`` on an in-process node, with the neighbours' states put into its store as
     the subscriptions would, against ``tick`` on the same inputs: the same Command (bit for bit)
     at every tick, through leader loss (the degraded desired point), a full loss (backup leader
-    or hold station) and the recovery; the shared states it sends are its own state's."""
+    or hold station) and the recovery; the shared states it sends are its own state's.
+    ``entry`` "on_state": each state through the subscription callback, served inline (lock-step:
+    ``_ready`` takes the neighbours' states that ``gather`` then uses)."""
     scenario, vid, backup = case
     spec = _spec(scenario, vid, law=law, safety=safety, backup=backup)
     node = _RecordingNode()
@@ -468,7 +471,10 @@ def test_agent_node_publishes_the_pure_ticks_commands(case, law, safety, seed, l
         agent.alive = set(spec.neighbours) - gone
         for m in shared:
             agent.neighbours.put(m.id, m.k, m)
-        agent.step(state)
+        if entry == "step":
+            agent.step(state)
+        else:
+            agent._on_state(state, "")
         u, _ = tick.tick(st_, TickInputs(state, _nbrs(spec, shared, gone), TABLE), params)
         want.append(Command(k=state.k, t=state.t, id=vid, u=u))
     keys = FleetKeys(spec.fleet)

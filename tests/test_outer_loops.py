@@ -187,3 +187,39 @@ def test_auv_allocator_memo_gives_the_bits_of_a_fresh_computation(states, inputs
             both(lambda al, p=prev, u=u: al.realised(p, u))
         both(lambda al, s=s, n=n: al.allocate(s, np.array([0.2 * n, -0.1, 0.3]), 0.1 * n, DT))
         prev = s
+
+
+_big = st.floats(-1e6, 1e6, allow_nan=False)
+_vec = st.tuples(_big, _big, _big)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    _vec,
+    _vec,
+    _vec,
+    _vec,
+    _vec,
+    st.sampled_from([(1.0, 2.0), (1.0, 3.0), (0.7, 1.3), (2, 5)]),
+    st.sampled_from(["array", "list", "int-array"]),
+)
+def test_pd_law_on_floats_is_the_array_expression(p, v, rp, rv, ra, gains, kind):
+    """PDLaw.accel computes a_ref + kp (p_ref - p) + kd (v_ref - v) per component on floats:
+    the bits of the numpy expression it replaced, for the references a tick builds (float
+    arrays) and others (lists, integer arrays)."""
+    kp, kd = gains
+
+    def as_kind(x):
+        if kind == "list":
+            return list(x)
+        if kind == "int-array":
+            return np.asarray(np.round(x), dtype=np.int64)
+        return np.asarray(x, float)
+
+    ref = Reference(position=as_kind(rp), velocity=as_kind(rv), acceleration=as_kind(ra))
+    state = VehicleState(k=0, t=0.0, id="v", kind="auv", position=p, velocity=v)
+    want = np.asarray(ref.acceleration) + kp * (np.asarray(ref.position) - np.asarray(p))
+    want = want + kd * (np.asarray(ref.velocity) - np.asarray(v))
+    got = PDLaw(kp, kd).accel(state, ref, DT)
+    assert got.dtype == np.float64
+    assert got.tobytes() == np.asarray(want, float).tobytes()
