@@ -17,6 +17,12 @@ spent preempted on a loaded machine does not count), the best of alternating win
   neighbour store, building the messages). At a checkout without ``agents/tick.py`` only the
   ``Agent.step`` rows are timed.
 
+* batched hosts (``host:`` rows, :func:`host_case`): every host of the swarm at N = 100 (13
+  agents per host, PD, point models) and of containment (its 9 agents in one host, L1) in this
+  process on an in-process bus, no Zenoh: CPU per agent-tick of what a host's receive thread
+  runs for the world's States (Batcher, each agent's tick, the shared states to the neighbours
+  on the host and to the other hosts' Batchers), the best of alternating windows.
+
 Then the issue-23 targets: ``Cascade.command`` with L1 <= 60 us on either vehicle, and (unless
 ``--no-rtf`` or ``-k``) the L1 / baseline real-time factor of lock-step containment >= 0.85
 (:mod:`bench.l1_rtf`). ``make bench`` runs this module.
@@ -250,6 +256,135 @@ def tick_case(vid: str, ticks: int = 2000) -> Callable[[], None]:
     return step
 
 
+class _BusPub:
+    """A host's batch writer on the in-process bus: SharedStates reach the other hosts'
+    subscriptions at once; everything else is dropped (counted)."""
+
+    def __init__(self, bus: dict[str, list[Callable[[Any, str], None]]], key: str) -> None:
+        self.bus, self.key, self.sent = bus, key, 0
+
+    def put(self, msg: object, *_a: object, **_k: object) -> bool:
+        self.sent += 1
+        for cb in self.bus.get(self.key, ()):
+            cb(msg, self.key)
+        return True
+
+
+class _BusNode(FakeNode):
+    """FakeNode whose subscriptions and writers meet on one in-process bus (key -> callbacks)."""
+
+    def __init__(self, bus: dict[str, list[Callable[[Any, str], None]]]) -> None:
+        super().__init__()
+        self.bus = bus
+
+    def publisher(self, key: str, *_a: object, **_k: object) -> _BusPub:  # type: ignore[override]
+        return _BusPub(self.bus, key)
+
+    def subscriber(self, key: str, _t: object, _q: object, cb: Any = None, *_a: object) -> None:
+        self.bus.setdefault(key, []).append(cb)
+
+
+def host_case(
+    scenario: str, sets: list[str], batch: int, ticks: int = 1200
+) -> tuple[int, Callable[[int], float]]:
+    """Every batched host of ``scenario`` (``batch`` agents each, agents/host.py: Batcher,
+    BatchedNode, the agents) in this process, the hosts' SharedStates between them on an
+    in-process bus, no Zenoh: (N, ``serve(n)``), which feeds the next n ticks' States to every
+    host (each agent serves inline, as on a host's receive thread) and returns this thread's
+    CPU seconds for them. Nobody watches the per-vehicle keys (their writers put nothing), as
+    in a run without observers. States drift along x with noise, as in the containment case."""
+    from zfleet.agents.host import BatchedNode, Batcher
+    from zfleet.middleware.fleet.keys import FleetKeys, host_groups
+    from zfleet.middleware.fleet.messages import States
+
+    sc = load(scenario, sets)
+    ids = [v.id for v in sc.vehicles]
+    specs = {v.id: agent_spec(sc, v.id) for v in sc.vehicles}
+    dt = specs[ids[0]].dt
+    keys = FleetKeys(specs[ids[0]].fleet)
+    bus: dict[str, list[Callable[[Any, str], None]]] = {}
+    hosts = []
+    for name, members in host_groups(ids, batch).items():
+        b = Batcher(_BusNode(bus), name, [specs[i] for i in members], ids, batch)  # type: ignore[arg-type]
+        for vid in members:
+            node = BatchedNode(_BusNode(bus), b, vid)  # type: ignore[arg-type]
+            agent_mod.Agent(node, specs[vid], build_controller(specs[vid]))  # type: ignore[arg-type]
+            for slot in node.slots:
+                slot.demand.wanted = False
+        hosts.append((name, members, b))
+    rng = np.random.default_rng(1)
+    starts = {v.id: np.asarray(v.start, float) for v in sc.vehicles}
+
+    def states(k: int) -> dict[str, VehicleState]:
+        return {
+            vid: VehicleState(
+                k=k,
+                t=k * dt,
+                id=vid,
+                kind=specs[vid].kind,
+                position=tuple(
+                    map(float, starts[vid] + [0.005 * k, 0.0, 0.0] + 0.01 * rng.normal(size=3))
+                ),
+                velocity=tuple(map(float, [0.5, 0.0, 0.0] + 0.1 * rng.normal(size=3))),
+                euler=tuple(map(float, 0.05 * rng.normal(size=3))),
+                omega=tuple(map(float, 0.05 * rng.normal(size=3))),
+            )
+            for vid in ids
+        }
+
+    # tick 0's shared states, as if every agent had served it: tick 1 on needs nothing else
+    for _name, members, b in hosts:
+        s0 = states(0)
+        for vid in members:
+            s = s0[vid]
+            b.add_shared(SharedState(k=0, t=0.0, id=vid, position=s.position, velocity=s.velocity))
+    batches = []
+    for k in range(1, ticks + 1):
+        sk = states(k)
+        batches.append(
+            [
+                (
+                    b,
+                    States(k=k, t=k * dt, host=name, states=tuple(sk[i] for i in members)),
+                    keys.host_states(name),
+                )
+                for name, members, b in hosts
+            ]
+        )
+    at = 0
+
+    def serve(n: int) -> float:
+        nonlocal at
+        if at + n > len(batches):
+            raise RuntimeError(f"host case: {len(batches)} ticks prepared, {at + n} asked for")
+        todo = batches[at : at + n]
+        at += n
+        t0 = time.thread_time()
+        for row in todo:
+            for b, msg, key in row:
+                b._on_states(msg, key)
+        return time.thread_time() - t0
+
+    return len(ids), serve
+
+
+HOST_CASES = (
+    (
+        "host: swarm 100, 13/host, per agent-tick",
+        "swarm",
+        ["swarm.followers=96", "clock.dt=0.02"],
+        13,
+    ),
+    ("host: containment 9, 1 host, per agent-tick", "containment", [], 9),
+)
+
+
+def host_best(serve: Callable[[int], float], n_agents: int, windows: int, per: int) -> float:
+    """CPU us per agent-tick: the best of ``windows`` windows of ``per`` ticks (one warm-up)."""
+    serve(1)
+    return min(serve(per) / (per * n_agents) for _ in range(windows)) * 1e6
+
+
 # --------------------------------------------------------------------------------------------
 # timing
 
@@ -351,6 +486,13 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{'tick / ' + name:<44} {tick_us} {node_us:>14.1f} {glue}", flush=True)
         else:
             print(f"{name:<44} {us[0]:>8.1f}", flush=True)
+    for name, scenario, sets, batch in HOST_CASES:
+        if args.k not in name:
+            continue
+        windows, per = 2 * args.rounds, 20
+        n_agents, serve = host_case(scenario, sets, batch, ticks=windows * per + 1)
+        us = host_best(serve, n_agents, windows, per)
+        print(f"{name:<44} {us:>8.1f}", flush=True)
     l1_rows = {m: after.get(f"Cascade.command L1+{m}") for m in ("quadrotor", "mares")}
     if all(v is not None for v in l1_rows.values()):
         worst = max(v for v in l1_rows.values() if v is not None)
