@@ -121,8 +121,11 @@ class Agent:
         node.subscriber(k.state(spec.id), VehicleState, q("state"), self._on_state)
         if self.params.external:
             node.subscriber(k.external(spec.id), VelocityCommand, q("external"), self._on_external)
+        # a batching host hands the neighbours' shared states to the store itself
+        feed = getattr(node, "feed_shared", None)
         for nid in spec.neighbours:
-            node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
+            if feed is None or not feed(nid, self.neighbours):
+                node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
         if not host_fed:
             node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
             node.subscriber(k.status, WorldStatus, q("status"), self._on_status)

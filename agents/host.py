@@ -39,6 +39,7 @@ from zfleet.middleware.fleet.messages import (
     VehicleState,
     WorldStatus,
 )
+from zfleet.middleware.fleet.tickstore import TickStore
 from zfleet.middleware.fleet.topics import topic_profile
 
 from .agent import Agent
@@ -93,6 +94,9 @@ class Batcher:
 
         self.state_cbs: dict[str, StateCallback] = {}
         self.shared_cbs: dict[str, list[SharedCallback]] = {}
+        # vehicle id -> the tick stores of the agents here that use its shared state: filled
+        # directly (no subscription callback, no key check: a batch's ids are checked here)
+        self.shared_stores: dict[str, list[TickStore]] = {}
         self._state_key = {vid: k.state(vid) for vid in self.members}
         self._shared_key: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -139,6 +143,10 @@ class Batcher:
             self._deliver(s)
 
     def _deliver(self, s: SharedState) -> None:
+        stores = self.shared_stores.get(s.id)
+        if stores:
+            for store in stores:
+                store.put(s.id, s.k, s)
         cbs = self.shared_cbs.get(s.id)
         if cbs:
             key = self._shared_key.get(s.id)
@@ -249,6 +257,16 @@ class BatchedNode:
             b.shared_cbs.setdefault(FleetKeys.last_chunk(key), []).append(callback)
             return None
         return self._node.subscriber(key, msg_type, qos, callback, *args, **kwargs)
+
+    def feed_shared(self, nid: str, store: TickStore) -> bool:
+        """Put ``nid``'s shared states straight into ``store`` (an agent's neighbour store)
+        instead of a subscription, if ``nid`` is a vehicle of the fleet (True); else False:
+        the agent subscribes as usual."""
+        b = self._batcher
+        if nid not in b.host_of:
+            return False
+        b.shared_stores.setdefault(nid, []).append(store)
+        return True
 
     def close_demand(self) -> None:
         for s in self.slots:

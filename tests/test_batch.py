@@ -28,7 +28,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from zfleet.agents.host import Batcher, host_name
+from zfleet.agents.host import BatchedNode, Batcher, host_name
 from zfleet.middleware.fleet.keys import FleetKeys, host_groups
 from zfleet.middleware.fleet.messages import (
     Command,
@@ -38,6 +38,7 @@ from zfleet.middleware.fleet.messages import (
     States,
     VehicleState,
 )
+from zfleet.middleware.fleet.tickstore import TickStore
 
 from .conftest import ZFLEET, assert_no_orphans, run_zfleet
 
@@ -313,12 +314,18 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
     others = [h for h in groups if h != "agents-0"]
     assert set(node.subs) == {k.host_states("agents-0"), *(k.host_shares(h) for h in others)}
     got: dict[str, list[tuple[str, int]]] = {v: [] for v in mine}
-    for v in mine:  # every agent listens to every other one's shared state
+    # every agent listens to every other one's shared state: by a callback, and (as an Agent
+    # on a BatchedNode does) by its neighbour store, fed by the host directly
+    stores = {v: TickStore(v, [x for x in fleet if x != v]) for v in mine}
+    for v in mine:
+        proxy = BatchedNode(node, b, v)  # type: ignore[arg-type]
         for src in fleet:
             if src != v:
                 b.shared_cbs.setdefault(src, []).append(
                     lambda m, key, v=v: got[v].append((m.id, m.k))
                 )
+                assert proxy.feed_shared(src, stores[v])
+        assert not proxy.feed_shared("not-in-the-fleet", stores[v])
     ticks = data.draw(st.integers(1, 4), label="ticks")
     for tick in range(ticks):
         served = data.draw(st.lists(st.sampled_from(mine), unique=True), label=f"served {tick}")
@@ -368,6 +375,8 @@ def test_one_batch_per_tick_with_exactly_the_served_agents(data):
                 [(s, tick) for s in served if s != v] + [(s, tick) for s in fleet[n_host:]]
             )
             assert sorted(x for x in got[v] if x[1] == tick) == want
+            have = [(src, tick) for src in fleet if src != v and stores[v].has(src, tick)]
+            assert sorted(have) == want
     ks = [m.k for _key, m in node.sent if isinstance(m, Commands)]
     assert ks == sorted(ks)
 
