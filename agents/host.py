@@ -13,10 +13,11 @@ The agents do not know: each gets a :class:`BatchedNode` that routes its own sta
 and shared-state entities and its neighbours' shared-state subscriptions to the host's
 :class:`Batcher` and everything else to its real ``Node`` (one thing the agent asks of it:
 ``feed_shared``, so the host puts the neighbours' shared states straight into the agent's
-neighbour store, a put per delivery instead of a callback that checks the key first). The per-vehicle keys stay declared
-and are put on demand (``middleware/dds/demand.py``) for observers, tools and the bridges. An agent
-uses exactly tick k - 1 of every neighbour whichever way it came, so lock-step trajectories are
-those of one process per agent, bit for bit (tests/test_batch.py).
+neighbour store, a put per delivery instead of a callback that checks the key first). The
+per-vehicle keys stay declared and are put on demand (``middleware/dds/demand.py``) for
+observers, tools and the bridges. An agent uses exactly tick k - 1 of every neighbour whichever
+way it came, so lock-step trajectories are those of one process per agent, bit for bit
+(tests/test_batch.py).
 """
 
 from __future__ import annotations
