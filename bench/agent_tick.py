@@ -415,6 +415,13 @@ def best(fns: list[Callable[[], object]], rounds: int = 5, min_time: float = 0.1
     return out
 
 
+def _next(counter: list[int], n: int) -> int:
+    """counter[0], then counter[0] + 1 modulo n (a cycling index for a closure)."""
+    i = counter[0]
+    counter[0] = (i + 1) % n
+    return i
+
+
 def cases() -> list[tuple[str, list[Callable[[], object]]]]:
     """(name, [fn] or [tick, node]) per case."""
     out: list[tuple[str, list[Callable[[], object]]]] = []
@@ -437,17 +444,20 @@ def cases() -> list[tuple[str, list[Callable[[], object]]]]:
         ("pd", "point"),
     ):
         c, kind = cascade(law, model)
-        st = vehicle_state(kind)
+        # a new state object every tick, as in a run (the AUV allocator keeps the terms of
+        # the last two states it saw: one state over and over would hide their cost)
+        states = [vehicle_state(kind, seed=i) for i in range(50)]
+        st = states[0]
         ref = Reference(
             position=np.asarray(st.position) + 1.0, velocity=np.array([0.3, -0.2, 0.1]), yaw=0.3
         )
         c.reset(st)
-        for _ in range(20):  # fill the delay line (L1: the realised-input path runs)
-            c.command(st, ref, DT)
+        for s in states[:20]:  # fill the delay line (L1: the realised-input path runs)
+            c.command(s, ref, DT)
         out.append(
             (
                 f"Cascade.command {law.upper()}+{model}",
-                [lambda c=c, s=st, r=ref: c.command(s, r, DT)],
+                [lambda c=c, ss=states, r=ref, n=[0]: c.command(ss[_next(n, len(ss))], r, DT)],
             )
         )
     out.append(("L1Law.accel (projection, no allocator)", [l1_law_case()]))
