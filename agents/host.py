@@ -11,10 +11,13 @@ world puts one :class:`States` per host and tick on ``batch/states/<host>``; the
 ``batch/shares/<host>``, and a shared state reaches the neighbours on the same host in process.
 The agents do not know: each gets a :class:`BatchedNode` that routes its own state, command
 and shared-state entities and its neighbours' shared-state subscriptions to the host's
-:class:`Batcher` and everything else to its real ``Node``. The per-vehicle keys stay declared
-and are put on demand (``middleware/dds/demand.py``) for observers, tools and the bridges. An agent
-uses exactly tick k - 1 of every neighbour whichever way it came, so lock-step trajectories are
-those of one process per agent, bit for bit (tests/test_batch.py).
+:class:`Batcher` and everything else to its real ``Node`` (one thing the agent asks of it:
+``feed_shared``, so the host puts the neighbours' shared states straight into the agent's
+neighbour store, a put per delivery instead of a callback that checks the key first). The
+per-vehicle keys stay declared and are put on demand (``middleware/dds/demand.py``) for
+observers, tools and the bridges. An agent uses exactly tick k - 1 of every neighbour whichever
+way it came, so lock-step trajectories are those of one process per agent, bit for bit
+(tests/test_batch.py).
 """
 
 from __future__ import annotations
@@ -39,6 +42,7 @@ from zfleet.middleware.fleet.messages import (
     VehicleState,
     WorldStatus,
 )
+from zfleet.middleware.fleet.tickstore import TickStore
 from zfleet.middleware.fleet.topics import topic_profile
 
 from .agent import Agent
@@ -93,6 +97,9 @@ class Batcher:
 
         self.state_cbs: dict[str, StateCallback] = {}
         self.shared_cbs: dict[str, list[SharedCallback]] = {}
+        # vehicle id -> the tick stores of the agents here that use its shared state: filled
+        # directly (no subscription callback, no key check: a batch's ids are checked here)
+        self.shared_stores: dict[str, list[TickStore]] = {}
         self._state_key = {vid: k.state(vid) for vid in self.members}
         self._shared_key: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -139,11 +146,15 @@ class Batcher:
             self._deliver(s)
 
     def _deliver(self, s: SharedState) -> None:
+        stores = self.shared_stores.get(s.id)
+        if stores:
+            for store in stores:
+                store.put(s.id, s.k, s)
         cbs = self.shared_cbs.get(s.id)
         if cbs:
-            key = self._shared_key.get(s.id) or self._shared_key.setdefault(
-                s.id, self.keys.shared(s.id)
-            )
+            key = self._shared_key.get(s.id)
+            if key is None:
+                key = self._shared_key.setdefault(s.id, self.keys.shared(s.id))
             for cb in cbs:
                 cb(s, key)
 
@@ -166,8 +177,9 @@ class Batcher:
         whose flush ends the tick's expectation."""
         k = msg.k
         with self._lock:  # puts inside: batches leave in tick order
-            for old in sorted(b for b in buckets if b < k):
-                put(old, buckets.pop(old))  # an agent skipped that tick
+            if buckets and (len(buckets) > 1 or k not in buckets):
+                for old in sorted(b for b in buckets if b < k):
+                    put(old, buckets.pop(old))  # an agent skipped that tick
             bucket = buckets.setdefault(k, [])
             bucket.append(msg)
             if len(bucket) >= self._expect.get(k, len(self.members)):
@@ -248,6 +260,16 @@ class BatchedNode:
             b.shared_cbs.setdefault(FleetKeys.last_chunk(key), []).append(callback)
             return None
         return self._node.subscriber(key, msg_type, qos, callback, *args, **kwargs)
+
+    def feed_shared(self, nid: str, store: TickStore) -> bool:
+        """Put ``nid``'s shared states straight into ``store`` (an agent's neighbour store)
+        instead of a subscription, if ``nid`` is a vehicle of the fleet (True); else False:
+        the agent subscribes as usual."""
+        b = self._batcher
+        if nid not in b.host_of:
+            return False
+        b.shared_stores.setdefault(nid, []).append(store)
+        return True
 
     def close_demand(self) -> None:
         for s in self.slots:
