@@ -230,3 +230,24 @@ def test_no_jit_world_does_not_import_numba(tmp_path):
         cwd=tmp_path,
     )
     assert r.returncode == 0 and r.stdout.strip() == "ok", r.stderr[-2000:]
+
+
+@pytest.mark.unit
+def test_plant_readouts_are_computed_once_per_state_and_follow_every_step():
+    """positions / velocities / eulers / omegas: cached per state (the world reads them several
+    times a tick), read-only, and after each step equal to the models' own readouts."""
+    plant = Plant(world_spec(load("containment")))
+    rng = np.random.default_rng(3)
+    hover = plant.hover_inputs()
+    names = ("position", "velocity", "euler", "omega")
+    for k in range(3):
+        got = [plant.positions(), plant.velocities(), plant.eulers(), plant.omegas()]
+        assert plant.positions() is got[0]  # the same array until the state changes
+        for name, arr in zip(names, got, strict=True):
+            assert not arr.flags.writeable
+            for g in plant.groups:
+                assert np.array_equal(arr[g.index], getattr(g.model, name)(g.x)), name
+        inputs = [h * (1.0 + 0.05 * rng.normal(size=h.shape)) for h in hover]
+        wind, current = rng.normal(0, 2, (plant.n, 3)), rng.normal(0, 0.3, (plant.n, 3))
+        plant.step(inputs, wind, current, 0.01, k)
+        assert plant.positions() is not got[0]

@@ -155,3 +155,26 @@ def test_settled_means_inside_the_band_until_the_end():
     summary = rec.summary(rec.arrays())
     assert summary["settled"] is True and summary["settling_time_s"] == 4.0
     assert summary["settle_threshold_m"] == 0.5
+
+
+def _min_norm_matrix(positions: np.ndarray) -> float:
+    """The definition: the smallest off-diagonal entry of the full norm matrix."""
+    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
+    d[np.diag_indices(len(positions))] = np.inf
+    return float(d.min())
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    n=st.integers(2, 40),
+    scale=st.floats(1e-6, 1e4),
+    near=st.floats(0.0, 1e-6),
+    seed=st.integers(0, 2**31),
+)
+def test_pairwise_min_distance_is_bit_identical_to_the_norm_matrix(n, scale, near, seed):
+    """The per-axis squared sum and one square root give the very float of the norm matrix's
+    minimum (the world's recorded min_separation may not move by one bit)."""
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3)) * scale
+    p[1] = p[0] + near * rng.normal(size=3)  # a near-coincident pair (and exactly one at 0)
+    assert m.pairwise_min_distance(p) == _min_norm_matrix(p)

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 
 from zfleet.launch.launcher import default_out_dir
 from zfleet.launch.scenario import load, world_spec
+from zfleet.world import metrics as m
 from zfleet.world import recorder as rec_mod
 from zfleet.world import rundir
 from zfleet.world.outputs import PARTIAL_NAME, mark_partial, output_error
@@ -90,6 +91,11 @@ def test_spooled_recording_equals_the_in_memory_one(tmp_path_factory, n, followe
         ia, ib = mem.instant(), disk.instant()
         assert ia.keys() == ib.keys()
         assert all(np.array_equal(ia[k], ib[k], equal_nan=True) for k in ia)
+        # the live sample is the last recorded one's metrics, to the bit
+        f, c, sep, clear, _, _ = mem._metrics(samples[-1, 0])
+        assert ia["formation_error_m"] == m.rms(f) and ia["min_separation_m"] == sep
+        assert np.array_equal(ia["containment_error_m"], c, equal_nan=True)
+        assert ia["min_clearance_m"] == float(clear.min(initial=np.inf))
     written = disk.write(out, {})
     # the recorder's share of metrics.json: contract fields only (the world adds the rest)
     assert set(written) <= set(rundir.Metric) and written.keys() >= {

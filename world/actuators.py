@@ -26,6 +26,8 @@ class DelayLine:
         if len(initial) != len(self.delays):
             raise ValueError("one initial input per vehicle")
         self.initial = [np.array(u, float) for u in initial]
+        self._delay_list: list[int] = self.delays.tolist()  # Python ints: _select per tick
+        self._min_delay = min(self._delay_list, default=0)
         self._buf: deque[list[np.ndarray]] = deque(maxlen=int(self.delays.max(initial=0)) + 1)
 
     @staticmethod
@@ -34,7 +36,7 @@ class DelayLine:
 
     @property
     def min_delay(self) -> int:
-        return int(self.delays.min()) if len(self.delays) else 0
+        return self._min_delay
 
     def push(self, u: Sequence[np.ndarray]) -> list[np.ndarray]:
         """Store tick k's commands and return the inputs to apply over tick k."""
@@ -52,8 +54,9 @@ class DelayLine:
         self._buf.appendleft([np.array(x, float) for x in u])
 
     def _select(self, shift: int) -> list[np.ndarray]:
+        buf, initial, n = self._buf, self.initial, len(self._buf)
         out = []
-        for i, d in enumerate(self.delays):
+        for i, d in enumerate(self._delay_list):
             j = d - shift
-            out.append(self._buf[j][i] if 0 <= j < len(self._buf) else self.initial[i])
+            out.append(buf[j][i] if 0 <= j < n else initial[i])
         return out

@@ -34,10 +34,17 @@ def pairwise_min_distance(positions: np.ndarray) -> float:
     n = len(positions)
     if n < 2:
         return float("inf")
-    diff = positions[:, None, :] - positions[None, :, :]
-    d = np.linalg.norm(diff, axis=-1)
-    d[np.diag_indices(n)] = np.inf
-    return float(d.min())
+    # The smallest squared distance, then one square root: the same number as the smallest of
+    # the norms (sqrt is correctly rounded, so monotone; np.linalg.norm is sqrt of the same
+    # sum), without N^2 square roots (the world computes this every 0.1 s of a run).
+    # Per axis on contiguous (N, N) planes, summed in norm's order ((x^2 + y^2) + z^2): a
+    # reduction over a length-3 last axis was most of the time.
+    d2 = np.zeros((n, n))
+    for c in np.asarray(positions, float).T:
+        dc = c[:, None] - c[None, :]
+        d2 += dc * dc
+    d2[np.diag_indices(n)] = np.inf
+    return float(np.sqrt(d2.min()))
 
 
 def close_pairs(positions: np.ndarray, distance: float) -> set[tuple[int, int]]:

@@ -55,6 +55,7 @@ class Group:
     def __init__(self, model: VehicleModel, index: np.ndarray, x: np.ndarray) -> None:
         self.model = model
         self.index = index
+        self.rows: list[int] = index.tolist()  # the same, as Python ints (per-tick gathers)
         self.x = x
 
 
@@ -77,6 +78,8 @@ class Plant:
             x0 = model.initial_state(pos, np.zeros_like(pos))
             self.groups.append(Group(model, np.array(idx), x0))
         self._where = {int(i): (g, row) for g in self.groups for row, i in enumerate(g.index)}
+        # the current state's readouts (_gather), dropped whenever a group's state changes
+        self._views: dict[str, np.ndarray] = {}
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -133,34 +136,44 @@ class Plant:
     ) -> None:
         """Advance every vehicle by ``duration`` with RK4 sub-steps <= physics_dt."""
         for g in self.groups:
-            u = g.model.saturate(np.array([inputs[i] for i in g.index], float))
+            u = g.model.saturate(np.array([inputs[i] for i in g.rows], float))
             env = Environment(len(g.index))
             env.wind = wind[g.index]
             env.current = current[g.index]
             x = integrate(g.model, g.x, u, env, duration, self.spec.physics_dt)
-            bad = ~np.all(np.isfinite(x), axis=1)
-            if np.any(bad):
+            finite = np.isfinite(x)
+            if not finite.all():  # rare: then find which vehicles
+                bad = ~np.all(finite, axis=1)
                 who = [self.ids[i] for i in g.index[bad]]
                 raise NonFiniteState(f"vehicle {', '.join(who)} state is not finite at tick {tick}")
             g.x = x
+            self._views.clear()
 
-    def _gather(self, fn: Callable[[VehicleModel, np.ndarray], np.ndarray]) -> np.ndarray:
-        out = np.zeros((self.n, 3))
-        for g in self.groups:
-            out[g.index] = fn(g.model, g.x)
+    def _gather(self, name: str) -> np.ndarray:
+        """Every vehicle's ``model.<name>(x)`` (positions, velocities, ...) as one (n, 3) array,
+        computed once per state: the world reads each of them two or three times a tick
+        (publish, record, metrics), and a MARES velocity is a rotation per vehicle. Read-only
+        (a caller writing into it would change what the next caller reads)."""
+        out = self._views.get(name)
+        if out is None:
+            out = np.zeros((self.n, 3))
+            for g in self.groups:
+                out[g.index] = getattr(g.model, name)(g.x)
+            out.flags.writeable = False
+            self._views[name] = out
         return out
 
     def positions(self) -> np.ndarray:
-        return self._gather(lambda m, x: m.position(x))
+        return self._gather("position")
 
     def velocities(self) -> np.ndarray:
-        return self._gather(lambda m, x: m.velocity(x))
+        return self._gather("velocity")
 
     def eulers(self) -> np.ndarray:
-        return self._gather(lambda m, x: m.euler(x))
+        return self._gather("euler")
 
     def omegas(self) -> np.ndarray:
-        return self._gather(lambda m, x: m.omega(x))
+        return self._gather("omega")
 
     def full_state(self, i: int) -> np.ndarray:
         """Vehicle i's state vector in its model's layout."""

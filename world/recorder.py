@@ -231,13 +231,15 @@ class Recorder:
         }
 
     def instant(self) -> dict[str, float]:
-        """The metrics of the newest sample (for observers' MetricsSample)."""
-        f, c, sep, clear, _, _ = self._metrics(self._last_pos)
+        """The metrics of the newest sample (for observers' MetricsSample): those of
+        :meth:`_metrics` without the close pairs and obstacle entries, which only the
+        collision count at the end needs (at N = 100 they were 40 % of this call)."""
+        f, c, sep, clearance = self._errors(self._last_pos)
         return {
             "formation_error_m": m.rms(f),
             "containment_error_m": c,
             "min_separation_m": sep,
-            "min_clearance_m": float(clear.min(initial=np.inf)),
+            "min_clearance_m": float(clearance.min(axis=1, initial=np.inf).min(initial=np.inf)),
         }
 
     def _metrics(
@@ -245,6 +247,15 @@ class Recorder:
     ) -> tuple[np.ndarray, float, float, np.ndarray, set[tuple[int, int]], set[tuple[int, int]]]:
         """One sample's follower errors, containment error, minimum separation, clearances,
         close pairs and (vehicle, obstacle) pairs inside an obstacle."""
+        f, c, sep, clearance = self._errors(pos)
+        clear = clearance.min(axis=1, initial=np.inf)
+        close = m.close_pairs(pos, self.spec.metrics.collision_distance_m)
+        inside = set(zip(*np.nonzero(clearance < 0), strict=True))
+        return f, c, sep, clear, close, inside
+
+    def _errors(self, pos: np.ndarray) -> tuple[np.ndarray, float, float, np.ndarray]:
+        """One sample's follower errors, containment error, minimum separation and (N, M)
+        obstacle clearances."""
         des = self.desired(pos)
         f = m.formation_errors(pos[self.followers], des[self.followers], self.axes)
         if self.spec.task == "containment" and len(self.leaders):
@@ -254,11 +265,7 @@ class Recorder:
         else:
             c = float("nan")
         sep = m.pairwise_min_distance(pos)
-        clearance = m.obstacle_clearance(pos, self.obstacles)
-        clear = clearance.min(axis=1, initial=np.inf)
-        close = m.close_pairs(pos, self.spec.metrics.collision_distance_m)
-        inside = set(zip(*np.nonzero(clearance < 0), strict=True))
-        return f, c, sep, clear, close, inside
+        return f, c, sep, m.obstacle_clearance(pos, self.obstacles)
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Every recorded sample and its metrics; counts :attr:`collisions` (new close pairs

@@ -393,7 +393,18 @@ class WorldServer:
 
     def _collect_inputs(self, k: int) -> list[np.ndarray]:
         live = self._alive_agents()
+        # Without link faults every live agent's wanted tick is k (TickStore.wanted_tick): when
+        # all of them are in, take them under one lock instead of a fault-plan walk and a lock
+        # per agent (the same commands: the store keys each by its own tick).
+        fresh = None
+        if self.plan.empty:
+            fresh = self.cmds.take_all([vid for vid in self.ids if vid in live], k)
+        on_time = iter(fresh or ())
         for i, vid in enumerate(self.ids):
+            if fresh is not None and vid in live:
+                self.held[i] = np.asarray(next(on_time).u, float)  # type: ignore[attr-defined]
+                self.received[i] += 1
+                continue
             if vid not in live:
                 self.uncontrolled[i] += 1
                 if (
