@@ -158,6 +158,10 @@ class WorldServer:
         self.host_pubs = {h: node.publisher(k.host_states(h), q("state")) for h in self.hosts}
         self._state_demand = [Demand(p) for p in self.state_pubs] if batch else []
         self.metrics_pub = node.publisher(k.metrics, q("metrics"))
+        # the live metrics are for observers and bridges only: computed and put while one
+        # reads them (metrics.json is computed from the recording either way)
+        self._metrics_demand = Demand(self.metrics_pub)
+        self._metrics_every = max(1, int(round(0.1 / spec.dt)))  # ticks between samples
         self.status_pub = node.publisher(k.status, q("status"))
         self.obstacles_pub = node.publisher(k.obstacles, q("obstacles"))
         self.scenario_pub = node.publisher(k.scenario, q("scenario"))
@@ -683,7 +687,7 @@ class WorldServer:
         self._publish_states(k, t)
         # recorded while the agents compute tick k (the same state: nothing has moved yet)
         self.recorder.record(t, pos, vel, p.eulers())
-        if k % max(1, int(round(0.1 / spec.dt))) == 0:
+        if self._metrics_demand.wanted and k % self._metrics_every == 0:
             self.metrics_pub.put(MetricsSample(k=k, t=t, **self.recorder.instant()))  # type: ignore[arg-type]
         # With every actuator delay >= 1 tick, the input applied over tick k was issued at
         # k - 1 or earlier: integrate now, while the agents compute tick k (same numbers, the
