@@ -61,6 +61,13 @@ def resolve(jit: bool | None) -> bool:
 
 def rows(a: np.ndarray, n: int, k: int) -> np.ndarray:
     """``a`` as a C-contiguous float64 (n, k) array (broadcast if needed) for the kernels."""
+    if (
+        type(a) is np.ndarray
+        and a.dtype == np.float64
+        and a.shape == (n, k)
+        and a.flags.c_contiguous
+    ):  # the usual case, per kernel call: nothing to convert
+        return a
     a = np.asarray(a, np.float64)
     if a.shape != (n, k):
         a = np.broadcast_to(a, (n, k))

@@ -7,6 +7,7 @@ State and input are numpy arrays with one row per vehicle: ``x`` has shape (N, s
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -91,7 +92,7 @@ def integrate(
     :mod:`zfleet.world.kernels`) runs all the sub-steps in one call; it returns None when its
     kernels are off, and the sub-steps then go through :func:`rk4_step` and ``derivative``.
     """
-    steps = max(1, int(np.ceil(duration / max_dt - 1e-9)))
+    steps = max(1, math.ceil(duration / max_dt - 1e-9))  # np.ceil's value, without numpy
     h = duration / steps
     fused = getattr(model, "integrate_steps", None)
     if fused is not None:

@@ -56,6 +56,16 @@ class Group:
         self.model = model
         self.index = index
         self.rows: list[int] = index.tolist()  # the same, as Python ints (per-tick gathers)
+        # the same again as a slice when the vehicles are consecutive (the usual case): rows
+        # of a per-vehicle array are then a view, not a fancy-index copy
+        first = self.rows[0] if self.rows else 0
+        consecutive = self.rows == list(range(first, first + len(self.rows)))
+        self.span: slice | np.ndarray = (
+            slice(first, first + len(self.rows)) if consecutive else index
+        )
+        # the exogenous inputs of a step: wind and current are replaced every step, the
+        # external force stays zero (the models only read it)
+        self.env = Environment(len(self.rows))
         self.x = x
 
 
@@ -137,9 +147,9 @@ class Plant:
         """Advance every vehicle by ``duration`` with RK4 sub-steps <= physics_dt."""
         for g in self.groups:
             u = g.model.saturate(np.array([inputs[i] for i in g.rows], float))
-            env = Environment(len(g.index))
-            env.wind = wind[g.index]
-            env.current = current[g.index]
+            env = g.env
+            env.wind = wind[g.span]
+            env.current = current[g.span]
             x = integrate(g.model, g.x, u, env, duration, self.spec.physics_dt)
             finite = np.isfinite(x)
             if not finite.all():  # rare: then find which vehicles
@@ -158,7 +168,7 @@ class Plant:
         if out is None:
             out = np.zeros((self.n, 3))
             for g in self.groups:
-                out[g.index] = getattr(g.model, name)(g.x)
+                out[g.span] = getattr(g.model, name)(g.x)
             out.flags.writeable = False
             self._views[name] = out
         return out
