@@ -8,11 +8,13 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from zfleet.launch.scenario import load, world_spec
 from zfleet.world import fast
 from zfleet.world.mares import Mares, MaresParams
-from zfleet.world.model import Environment, integrate
+from zfleet.world.model import DoubleIntegrator, Environment, integrate, rk4_step
 from zfleet.world.plant import Plant
 from zfleet.world.quadrotor import Quadrotor, QuadrotorParams
 
@@ -251,3 +253,35 @@ def test_plant_readouts_are_computed_once_per_state_and_follow_every_step():
         wind, current = rng.normal(0, 2, (plant.n, 3)), rng.normal(0, 0.3, (plant.n, 3))
         plant.step(inputs, wind, current, 0.01, k)
         assert plant.positions() is not got[0]
+
+
+@pytest.mark.unit
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(1, 30),
+    kind=st.sampled_from(["uav", "auv"]),
+    steps=st.integers(1, 5),
+    h=st.floats(1e-4, 0.05),
+    drag=st.floats(0.0, 1.0),
+    gain=st.floats(0.5, 2.0),
+    force=st.booleans(),
+    seed=st.integers(0, 2**31),
+)
+def test_point_model_fused_steps_are_the_rk4_steps_to_the_bit(
+    n, kind, steps, h, drag, gain, force, seed
+):
+    """DoubleIntegrator.integrate_steps (the swarm's point models) gives the same bytes as
+    rk4_step over derivative() (the recorded trajectories may not move by one bit)."""
+    rng = np.random.default_rng(seed)
+    m = DoubleIntegrator(kind, drag=drag, mass=1.5, input_gain=gain)
+    x, u = rng.normal(size=(n, 6)) * 10, rng.normal(size=(n, 3))
+    env = Environment(n)
+    env.wind, env.current = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    if force:
+        env.force = rng.normal(size=(n, 3))
+    ref = x
+    for _ in range(steps):
+        ref = rk4_step(m, ref, u, env, h)
+    assert m.integrate_steps(x, u, env, steps, h).tobytes() == ref.tobytes()
+    # and integrate() takes that path (one sub-step of exactly h)
+    assert integrate(m, x, u, env, h, h).tobytes() == rk4_step(m, x, u, env, h).tobytes()

@@ -139,6 +139,32 @@ class DoubleIntegrator:
         a = self.input_gain * u + env.force / self.mass - self.drag * (v - flow)
         return np.hstack([v, a])
 
+    def integrate_steps(
+        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
+    ) -> np.ndarray:
+        """``steps`` :func:`rk4_step` s of ``h``, the very same floats: the input term
+        ``g_u u + F / m`` of :meth:`derivative` is computed once instead of in each of the four
+        stages of each step, and the stages write into one array instead of stacking two (a
+        swarm world integrates ~100 point vehicles this way every tick)."""
+        drive = self.input_gain * u + env.force / self.mass  # derivative()'s left-hand terms
+        flow = env.wind if self.kind == "uav" else env.current
+        drag = self.drag
+
+        def f(y: np.ndarray) -> np.ndarray:
+            v = y[:, 3:6]
+            out = np.empty_like(y)
+            out[:, 0:3] = v
+            out[:, 3:6] = drive - drag * (v - flow)
+            return out
+
+        for _ in range(steps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
+
     def saturate(self, u: np.ndarray) -> np.ndarray:
         norm = np.linalg.norm(u, axis=1, keepdims=True)
         scale = np.minimum(1.0, self.max_accel / np.maximum(norm, 1e-12))
