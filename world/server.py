@@ -86,6 +86,7 @@ class WorldServer:
         self.plant = Plant(spec)
         self.ids = self.plant.ids
         self.index = {vid: i for i, vid in enumerate(self.ids)}
+        self._id_kind = [(v.id, v.kind) for v in spec.vehicles]  # per vehicle, per tick
         self.dims = self.plant.input_dims()
         self.recorder = Recorder(spec, obstacle_array(spec.obstacles), spool_dir=out_dir)
         self.recorder.input_names = self.plant.input_names()
@@ -329,22 +330,31 @@ class WorldServer:
             {h: [] for h in self.hosts} if self.hosts else None
         )
         demand, host_of = self._state_demand, self._host_of
-        for i, v in enumerate(self.spec.vehicles):
-            if absent and v.id in absent:  # no process to read it (a frozen one would later)
+        rows = zip(
+            self._id_kind,
+            map(tuple, pos),
+            map(tuple, vel),
+            map(tuple, eul),
+            map(tuple, om),
+            xs,
+            strict=True,
+        )
+        for i, ((vid, kind), position, velocity, euler, omega, x) in enumerate(rows):
+            if absent and vid in absent:  # no process to read it (a frozen one would later)
                 continue
-            if faulty and self.plan.dropped("world", v.id, k):
+            if faulty and self.plan.dropped("world", vid, k):
                 self.node.counters.add("fault_dropped")
                 continue
             msg = VehicleState(
                 k=k,
                 t=t,
-                id=v.id,
-                kind=v.kind,
-                position=tuple(pos[i]),
-                velocity=tuple(vel[i]),
-                euler=tuple(eul[i]),
-                omega=tuple(om[i]),
-                x=tuple(xs[i]),
+                id=vid,
+                kind=kind,
+                position=position,
+                velocity=velocity,
+                euler=euler,
+                omega=omega,
+                x=tuple(x),
             )
             if ros2 is not None:
                 ros2.state(msg)
