@@ -416,7 +416,7 @@ class WorldServer:
         on_time = iter(fresh or ())
         for i, vid in enumerate(self.ids):
             if fresh is not None and vid in live:
-                self.held[i] = np.asarray(next(on_time).u, float)  # type: ignore[attr-defined]
+                self.held[i] = np.asarray(next(on_time).u, float)  # type: ignore[attr-defined, type-var]
                 self.received[i] += 1
                 continue
             if vid not in live:
