@@ -7,6 +7,7 @@ State and input are numpy arrays with one row per vehicle: ``x`` has shape (N, s
 
 from __future__ import annotations
 
+import math
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -91,7 +92,7 @@ def integrate(
     :mod:`zfleet.world.kernels`) runs all the sub-steps in one call; it returns None when its
     kernels are off, and the sub-steps then go through :func:`rk4_step` and ``derivative``.
     """
-    steps = max(1, int(np.ceil(duration / max_dt - 1e-9)))
+    steps = max(1, math.ceil(duration / max_dt - 1e-9))  # np.ceil's value, without numpy
     h = duration / steps
     fused = getattr(model, "integrate_steps", None)
     if fused is not None:
@@ -137,6 +138,32 @@ class DoubleIntegrator:
         flow = env.wind if self.kind == "uav" else env.current
         a = self.input_gain * u + env.force / self.mass - self.drag * (v - flow)
         return np.hstack([v, a])
+
+    def integrate_steps(
+        self, x: np.ndarray, u: np.ndarray, env: Environment, steps: int, h: float
+    ) -> np.ndarray:
+        """``steps`` :func:`rk4_step` s of ``h``, the very same floats: the input term
+        ``g_u u + F / m`` of :meth:`derivative` is computed once instead of in each of the four
+        stages of each step, and the stages write into one array instead of stacking two (a
+        swarm world integrates ~100 point vehicles this way every tick)."""
+        drive = self.input_gain * u + env.force / self.mass  # derivative()'s left-hand terms
+        flow = env.wind if self.kind == "uav" else env.current
+        drag = self.drag
+
+        def f(y: np.ndarray) -> np.ndarray:
+            v = y[:, 3:6]
+            out = np.empty_like(y)
+            out[:, 0:3] = v
+            out[:, 3:6] = drive - drag * (v - flow)
+            return out
+
+        for _ in range(steps):
+            k1 = f(x)
+            k2 = f(x + 0.5 * h * k1)
+            k3 = f(x + 0.5 * h * k2)
+            k4 = f(x + h * k3)
+            x = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return x
 
     def saturate(self, u: np.ndarray) -> np.ndarray:
         norm = np.linalg.norm(u, axis=1, keepdims=True)

@@ -86,6 +86,7 @@ class WorldServer:
         self.plant = Plant(spec)
         self.ids = self.plant.ids
         self.index = {vid: i for i, vid in enumerate(self.ids)}
+        self._id_kind = [(v.id, v.kind) for v in spec.vehicles]  # per vehicle, per tick
         self.dims = self.plant.input_dims()
         self.recorder = Recorder(spec, obstacle_array(spec.obstacles), spool_dir=out_dir)
         self.recorder.input_names = self.plant.input_names()
@@ -158,6 +159,10 @@ class WorldServer:
         self.host_pubs = {h: node.publisher(k.host_states(h), q("state")) for h in self.hosts}
         self._state_demand = [Demand(p) for p in self.state_pubs] if batch else []
         self.metrics_pub = node.publisher(k.metrics, q("metrics"))
+        # the live metrics are for observers and bridges only: computed and put while one
+        # reads them (metrics.json is computed from the recording either way)
+        self._metrics_demand = Demand(self.metrics_pub)
+        self._metrics_every = max(1, int(round(0.1 / spec.dt)))  # ticks between samples
         self.status_pub = node.publisher(k.status, q("status"))
         self.obstacles_pub = node.publisher(k.obstacles, q("obstacles"))
         self.scenario_pub = node.publisher(k.scenario, q("scenario"))
@@ -325,22 +330,31 @@ class WorldServer:
             {h: [] for h in self.hosts} if self.hosts else None
         )
         demand, host_of = self._state_demand, self._host_of
-        for i, v in enumerate(self.spec.vehicles):
-            if absent and v.id in absent:  # no process to read it (a frozen one would later)
+        rows = zip(
+            self._id_kind,
+            map(tuple, pos),
+            map(tuple, vel),
+            map(tuple, eul),
+            map(tuple, om),
+            xs,
+            strict=True,
+        )
+        for i, ((vid, kind), position, velocity, euler, omega, x) in enumerate(rows):
+            if absent and vid in absent:  # no process to read it (a frozen one would later)
                 continue
-            if faulty and self.plan.dropped("world", v.id, k):
+            if faulty and self.plan.dropped("world", vid, k):
                 self.node.counters.add("fault_dropped")
                 continue
             msg = VehicleState(
                 k=k,
                 t=t,
-                id=v.id,
-                kind=v.kind,
-                position=tuple(pos[i]),
-                velocity=tuple(vel[i]),
-                euler=tuple(eul[i]),
-                omega=tuple(om[i]),
-                x=tuple(xs[i]),
+                id=vid,
+                kind=kind,
+                position=position,
+                velocity=velocity,
+                euler=euler,
+                omega=omega,
+                x=tuple(x),
             )
             if ros2 is not None:
                 ros2.state(msg)
@@ -393,7 +407,18 @@ class WorldServer:
 
     def _collect_inputs(self, k: int) -> list[np.ndarray]:
         live = self._alive_agents()
+        # Without link faults every live agent's wanted tick is k (TickStore.wanted_tick): when
+        # all of them are in, take them under one lock instead of a fault-plan walk and a lock
+        # per agent (the same commands: the store keys each by its own tick).
+        fresh = None
+        if self.plan.empty:
+            fresh = self.cmds.take_all([vid for vid in self.ids if vid in live], k)
+        on_time = iter(fresh or ())
         for i, vid in enumerate(self.ids):
+            if fresh is not None and vid in live:
+                self.held[i] = np.asarray(next(on_time).u, float)  # type: ignore[attr-defined, type-var]
+                self.received[i] += 1
+                continue
             if vid not in live:
                 self.uncontrolled[i] += 1
                 if (
@@ -672,7 +697,7 @@ class WorldServer:
         self._publish_states(k, t)
         # recorded while the agents compute tick k (the same state: nothing has moved yet)
         self.recorder.record(t, pos, vel, p.eulers())
-        if k % max(1, int(round(0.1 / spec.dt))) == 0:
+        if self._metrics_demand.wanted and k % self._metrics_every == 0:
             self.metrics_pub.put(MetricsSample(k=k, t=t, **self.recorder.instant()))  # type: ignore[arg-type]
         # With every actuator delay >= 1 tick, the input applied over tick k was issued at
         # k - 1 or earlier: integrate now, while the agents compute tick k (same numbers, the
