@@ -30,6 +30,9 @@ MAX_PENDING_BYTES = 8 * 1024 * 1024
 # How long closing a publisher waits for its history to reach Zenoh before it gives up (the
 # samples left are counted in ``put_errors`` and logged).
 CLOSE_FLUSH_S = 2.0
+# A put waiting for room in a full history is woken once there is room for this many samples
+# (at most an eighth of the history), see WriterHistory.
+WAKE_BATCH = 64
 _monotonic = time.monotonic
 
 
@@ -68,11 +71,22 @@ class WriterHistory:
 
     def __init__(self, pub: Publisher[Any], qos: QoSProfile, submit: Any) -> None:
         self._pub = pub
+        self._lock = pub._seq_lock
         self._room = threading.Condition(pub._seq_lock)
         self._submit = submit
         self._pending = 0
         self._pending_bytes = 0
         self._max_pending = qos.history_bound
+        # A put waiting for room is woken once the history has room for WAKE_BATCH samples
+        # (or half its bytes, or is empty), not after every sample sent: woken per sample,
+        # writer and sender hand the GIL to each other once per sample (measured: 2.5x
+        # the CPU per sample of a back-to-back writer). A wait ending at max_blocking_time
+        # still takes whatever room there is then (Condition.wait_for checks once more).
+        self._wake_below = max(
+            0, qos.history_bound - max(1, min(WAKE_BATCH, qos.history_bound // 8))
+        )
+        self._waiting = 0  # puts waiting for room
+        self._flushing = 0  # flush() calls waiting for an empty history
         self._max_blocking = qos.max_blocking_time
         self._undeclared = False
         self.blocking_timeouts = 0
@@ -95,13 +109,25 @@ class WriterHistory:
         size = len(payload)
         room = self._room
         waited = 0.0
-        with room:
-            admitted = self._has_room(size)
-            if not admitted and not self._undeclared:
+        lock = self._lock
+        lock.acquire()  # (acquire/release, not ``with room``: Condition.__enter__ is Python)
+        try:
+            pending = self._pending
+            if not pending or (
+                pending < self._max_pending and self._pending_bytes + size <= MAX_PENDING_BYTES
+            ):
+                admitted = not self._undeclared
+            elif self._undeclared:
+                admitted = False
+            else:
                 t0 = _monotonic()
-                admitted = room.wait_for(
-                    lambda: self._undeclared or self._has_room(size), self._max_blocking
-                )
+                self._waiting += 1
+                try:
+                    admitted = room.wait_for(
+                        lambda: self._undeclared or self._has_room(size), self._max_blocking
+                    )
+                finally:
+                    self._waiting -= 1
                 waited = _monotonic() - t0
             seq = pub._seq = pub._seq + 1
             if self._undeclared:
@@ -117,6 +143,8 @@ class WriterHistory:
                 pub._spent.add(seq)
             if waited > self.max_blocked:
                 self.max_blocked = waited
+        finally:
+            lock.release()
         if pub._deadline is not None or pub._manual:
             pub._touch(_monotonic())
         if not admitted:
@@ -149,18 +177,31 @@ class WriterHistory:
         else:
             pub.sent += 1
         blocked = _monotonic() - t0
-        with self._room:
+        lock = self._lock
+        lock.acquire()
+        try:
             if blocked > self.max_send_blocked:
                 self.max_send_blocked = blocked
-            self._pending -= 1
-            self._pending_bytes -= len(payload)
-            self._room.notify_all()
+            pending = self._pending = self._pending - 1
+            left = self._pending_bytes = self._pending_bytes - len(payload)
+            if self._waiting and (
+                pending <= self._wake_below or left <= MAX_PENDING_BYTES // 2 or self._undeclared
+            ):
+                self._room.notify_all()
+            elif not pending and self._flushing:
+                self._room.notify_all()
+        finally:
+            lock.release()
 
     def flush(self, timeout: float) -> bool:
         """Wait until every accepted sample has been handed to Zenoh, at most ``timeout``
         seconds; False if some are still pending."""
         with self._room:
-            return self._room.wait_for(lambda: not self._pending, timeout)
+            self._flushing += 1
+            try:
+                return self._room.wait_for(lambda: not self._pending, timeout)
+            finally:
+                self._flushing -= 1
 
     def close(self, flush: float) -> None:
         """Wait at most ``flush`` seconds for the history to reach Zenoh, then refuse the
