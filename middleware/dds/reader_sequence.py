@@ -61,6 +61,9 @@ class Sequence:
         # Last sequence numbers (and latest reported gaps) of writers whose token went.
         self._departed: OrderedDict[str, tuple[int, Any]] = OrderedDict()
         self.anonymous = WriterInfo("", 0, lifespan, False)
+        # (attachment length, constant part, info) of the latest writer seen
+        self._none: tuple[int, bytes, WriterInfo] = (-1, b"", self.anonymous)
+        self._last = self._none
 
     def arrive(self, sample: zenoh.Sample) -> WriterInfo | None:
         """The writer of ``sample`` after its sequence number is checked; None if the sample
@@ -69,7 +72,18 @@ class Sequence:
         if att is None:
             return self.anonymous
         raw = att.to_bytes()
-        info = self._infos.get(raw[SEQ_BYTES:]) or self._writer_info(raw)
+        # Most samples come from the writer of the sample before: compare its attachment's
+        # constant part in place (no slice, no hash) before looking the writer up.
+        last = self._last
+        if len(raw) == last[0] and raw.endswith(last[1]):
+            info = last[2]
+        else:
+            tail = raw[SEQ_BYTES:]
+            info = self._infos.get(tail)  # type: ignore[assignment]
+            if info is None:
+                info = self._writer_info(raw)
+            elif info.writer:
+                self._last = (len(raw), tail, info)
         if info.writer and raw[SEQ_BYTES - 1] & 0x80:  # HEARTBEAT_BIT (u64 LE): zfleet only
             self._heartbeat(info, _unpack_seq(raw)[0] & ~HEARTBEAT_BIT)
             return None
@@ -117,10 +131,13 @@ class Sequence:
                 info.seq = seq
                 if recent and info.recent is not None:
                     info.recent.extend(recent)
+                if old is not None and self._last[2] is old:
+                    self._last = self._none
             if len(self._infos) < MAX_WRITERS:
                 self._infos[tail] = info
                 if info.writer:
                     self._info_tails[info.writer] = tail
+                    self._last = (len(raw), tail, info)
         return info
 
     def _heartbeat(self, info: WriterInfo, last: int) -> None:
@@ -141,6 +158,8 @@ class Sequence:
         tail = self._info_tails.pop(writer, None)
         if tail is not None:
             info = self._infos.pop(tail, None)
+            if info is not None and self._last[2] is info:
+                self._last = self._none
             if info is not None and info.seq:
                 self._departed[writer] = (info.seq, info.recent)
                 while len(self._departed) > MAX_WRITERS:

@@ -298,9 +298,15 @@ class Subscriber(Entity, Generic[T]):
         if info is None:
             return  # a heartbeat
         if self._plain and info.span is None and not self._incompatible:
-            # No policy to apply to this sample: decode and deliver (the common case).
-            msg = self._decode_sample(sample, key)
-            if msg is None:
+            # No policy to apply to this sample: decode and deliver (the common case; the
+            # decoding of _decode_sample inlined, a call less per sample).
+            data = sample.payload.to_bytes()
+            try:
+                if len(data) > MAX_PAYLOAD_BYTES:
+                    raise ValueError(f"{len(data)} bytes is over the {MAX_PAYLOAD_BYTES} cap")
+                msg = self._decode(data)
+            except Exception as exc:  # any failure of decoding, RecursionError included
+                self._bad_payload(key, exc)
                 return
             self.received += 1
             try:

@@ -77,11 +77,11 @@ class WriterHistory:
         self._pending = 0
         self._pending_bytes = 0
         self._max_pending = qos.history_bound
-        # A put waiting for room is woken once the history has room for WAKE_BATCH samples
-        # (or half its bytes, or is empty), not after every sample sent: woken per sample,
-        # writer and sender hand the GIL to each other once per sample (measured: 2.5x
-        # the CPU per sample of a back-to-back writer). A wait ending at max_blocking_time
-        # still takes whatever room there is then (Condition.wait_for checks once more).
+        # A put waiting for room in a full history is woken once there is room for a batch
+        # of samples (WAKE_BATCH, at most an eighth of the history) and the history is at
+        # most half full in bytes, or empty: not after every sample sent, which made writer
+        # and sender hand the GIL to each other once per sample. A wait that ends at
+        # max_blocking_time still takes the room there is then (wait_for checks once more).
         self._wake_below = max(
             0, qos.history_bound - max(1, min(WAKE_BATCH, qos.history_bound // 8))
         )
@@ -185,7 +185,9 @@ class WriterHistory:
             pending = self._pending = self._pending - 1
             left = self._pending_bytes = self._pending_bytes - len(payload)
             if self._waiting and (
-                pending <= self._wake_below or left <= MAX_PENDING_BYTES // 2 or self._undeclared
+                (pending <= self._wake_below and left <= MAX_PENDING_BYTES // 2)
+                or not pending
+                or self._undeclared
             ):
                 self._room.notify_all()
             elif not pending and self._flushing:
