@@ -1,7 +1,7 @@
 """The RELIABLE + KEEP_ALL writer history's accounting (middleware/dds/writer_history.py), on
-its own: a put waiting for room is woken in batches (not once per sample sent), yet it never
-waits longer than max_blocking_time, and a wait that ends at max_blocking_time still takes the
-room there is then. The Zenoh side (a real sender thread, real links) is tests/test_qos.py's."""
+its own: the sender notifies only when a put or a flush waits, and a waiting put is still
+admitted as soon as one sample leaves a full history, refused only after max_blocking_time.
+The Zenoh side (a real sender thread, real links) is tests/test_qos.py's."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 from zfleet.middleware.dds.lossreport import SpentSeqs
 from zfleet.middleware.dds.qos import CONTROL
 from zfleet.middleware.dds.wire import SEQ
-from zfleet.middleware.dds.writer_history import WAKE_BATCH, WriterHistory
+from zfleet.middleware.dds.writer_history import WriterHistory
 
 pytestmark = pytest.mark.unit
 
@@ -73,36 +73,20 @@ def _put_in_thread(h: WriterHistory) -> tuple[threading.Thread, dict[str, Any]]:
     return t, out
 
 
-def test_a_waiting_put_is_woken_once_there_is_room_for_a_batch() -> None:
-    bound = 8 * WAKE_BATCH  # the batch is min(WAKE_BATCH, bound // 8)
+@pytest.mark.parametrize("bound", [1, 7, 64])
+def test_a_waiting_put_is_admitted_as_soon_as_one_sample_is_sent(bound: int) -> None:
     h, w, queued = _history(bound, blocking=5.0)
     for _ in range(bound):
         assert h.put(b"x" * 10)
     assert h.pending == bound
     t, out = _put_in_thread(h)
-    time.sleep(0.05)
-    _send(h, queued, WAKE_BATCH - 1)  # room for fewer than a batch: the put sleeps on
-    t.join(0.3)
-    assert t.is_alive() and "ok" not in out
-    _send(h, queued, 1)  # room for a batch: woken, admitted
+    t.join(0.2)
+    assert t.is_alive() and "ok" not in out  # full: it waits
+    _send(h, queued, 1)
     t.join(2.0)
     assert not t.is_alive() and out["ok"] is True and out["took"] < 2.0
-    assert h.pending == bound - WAKE_BATCH + 1
-    assert h.blocking_timeouts == 0 and w._seq == bound + 1
-    assert len(w.zput_calls) == WAKE_BATCH
-
-
-def test_a_wait_ending_at_max_blocking_time_takes_the_room_there_is() -> None:
-    bound = 8 * WAKE_BATCH
-    h, w, queued = _history(bound, blocking=0.3)
-    for _ in range(bound):
-        h.put(b"x")
-    t, out = _put_in_thread(h)
-    time.sleep(0.05)
-    _send(h, queued, 1)  # one slot: not worth a wake, but there at the deadline
-    t.join(3.0)
-    assert out["ok"] is True and 0.25 <= out["took"] < 2.0
-    assert h.blocking_timeouts == 0 and not w.events
+    assert h.pending == bound and h.blocking_timeouts == 0 and w._seq == bound + 1
+    assert len(w.zput_calls) == 1 and w.sent == 1 and not w.events
 
 
 def test_a_put_without_room_is_refused_after_max_blocking_time() -> None:

@@ -30,9 +30,6 @@ MAX_PENDING_BYTES = 8 * 1024 * 1024
 # How long closing a publisher waits for its history to reach Zenoh before it gives up (the
 # samples left are counted in ``put_errors`` and logged).
 CLOSE_FLUSH_S = 2.0
-# A put waiting for room in a full history is woken once there is room for this many samples
-# (at most an eighth of the history), see WriterHistory.
-WAKE_BATCH = 64
 _monotonic = time.monotonic
 
 
@@ -77,14 +74,6 @@ class WriterHistory:
         self._pending = 0
         self._pending_bytes = 0
         self._max_pending = qos.history_bound
-        # A put waiting for room in a full history is woken once there is room for a batch
-        # of samples (WAKE_BATCH, at most an eighth of the history) and the history is at
-        # most half full in bytes, or empty: not after every sample sent, which made writer
-        # and sender hand the GIL to each other once per sample. A wait that ends at
-        # max_blocking_time still takes the room there is then (wait_for checks once more).
-        self._wake_below = max(
-            0, qos.history_bound - max(1, min(WAKE_BATCH, qos.history_bound // 8))
-        )
         self._waiting = 0  # puts waiting for room
         self._flushing = 0  # flush() calls waiting for an empty history
         self._max_blocking = qos.max_blocking_time
@@ -183,14 +172,9 @@ class WriterHistory:
             if blocked > self.max_send_blocked:
                 self.max_send_blocked = blocked
             pending = self._pending = self._pending - 1
-            left = self._pending_bytes = self._pending_bytes - len(payload)
-            if self._waiting and (
-                (pending <= self._wake_below and left <= MAX_PENDING_BYTES // 2)
-                or not pending
-                or self._undeclared
-            ):
-                self._room.notify_all()
-            elif not pending and self._flushing:
+            self._pending_bytes -= len(payload)
+            # Notify only when a put or a flush waits (Condition.notify_all is Python code).
+            if self._waiting or (not pending and self._flushing):
                 self._room.notify_all()
         finally:
             lock.release()
