@@ -74,16 +74,18 @@ class Sequence:
         raw = att.to_bytes()
         # Most samples come from the writer of the sample before: compare its attachment's
         # constant part in place (no slice, no hash) before looking the writer up.
-        last = self._last
-        if len(raw) == last[0] and raw.endswith(last[1]):
-            info = last[2]
+        prev = self._last
+        if len(raw) == prev[0] and raw.endswith(prev[1]):
+            info = prev[2]
         else:
             tail = raw[SEQ_BYTES:]
-            info = self._infos.get(tail)  # type: ignore[assignment]
-            if info is None:
+            found = self._infos.get(tail)
+            if found is None:
                 info = self._writer_info(raw)
-            elif info.writer:
-                self._last = (len(raw), tail, info)
+            else:
+                info = found
+                if info.writer:
+                    self._last = (len(raw), tail, info)
         if info.writer and raw[SEQ_BYTES - 1] & 0x80:  # HEARTBEAT_BIT (u64 LE): zfleet only
             self._heartbeat(info, _unpack_seq(raw)[0] & ~HEARTBEAT_BIT)
             return None
