@@ -68,11 +68,14 @@ class WriterHistory:
 
     def __init__(self, pub: Publisher[Any], qos: QoSProfile, submit: Any) -> None:
         self._pub = pub
+        self._lock = pub._seq_lock
         self._room = threading.Condition(pub._seq_lock)
         self._submit = submit
         self._pending = 0
         self._pending_bytes = 0
         self._max_pending = qos.history_bound
+        self._waiting = 0  # puts waiting for room
+        self._flushing = 0  # flush() calls waiting for an empty history
         self._max_blocking = qos.max_blocking_time
         self._undeclared = False
         self.blocking_timeouts = 0
@@ -95,13 +98,25 @@ class WriterHistory:
         size = len(payload)
         room = self._room
         waited = 0.0
-        with room:
-            admitted = self._has_room(size)
-            if not admitted and not self._undeclared:
+        lock = self._lock
+        lock.acquire()  # (acquire/release, not ``with room``: Condition.__enter__ is Python)
+        try:
+            pending = self._pending
+            if not pending or (
+                pending < self._max_pending and self._pending_bytes + size <= MAX_PENDING_BYTES
+            ):
+                admitted = not self._undeclared
+            elif self._undeclared:
+                admitted = False
+            else:
                 t0 = _monotonic()
-                admitted = room.wait_for(
-                    lambda: self._undeclared or self._has_room(size), self._max_blocking
-                )
+                self._waiting += 1
+                try:
+                    admitted = room.wait_for(
+                        lambda: self._undeclared or self._has_room(size), self._max_blocking
+                    )
+                finally:
+                    self._waiting -= 1
                 waited = _monotonic() - t0
             seq = pub._seq = pub._seq + 1
             if self._undeclared:
@@ -117,6 +132,8 @@ class WriterHistory:
                 pub._spent.add(seq)
             if waited > self.max_blocked:
                 self.max_blocked = waited
+        finally:
+            lock.release()
         if pub._deadline is not None or pub._manual:
             pub._touch(_monotonic())
         if not admitted:
@@ -149,18 +166,28 @@ class WriterHistory:
         else:
             pub.sent += 1
         blocked = _monotonic() - t0
-        with self._room:
+        lock = self._lock
+        lock.acquire()
+        try:
             if blocked > self.max_send_blocked:
                 self.max_send_blocked = blocked
-            self._pending -= 1
+            pending = self._pending = self._pending - 1
             self._pending_bytes -= len(payload)
-            self._room.notify_all()
+            # Notify only when a put or a flush waits (Condition.notify_all is Python code).
+            if self._waiting or (not pending and self._flushing):
+                self._room.notify_all()
+        finally:
+            lock.release()
 
     def flush(self, timeout: float) -> bool:
         """Wait until every accepted sample has been handed to Zenoh, at most ``timeout``
         seconds; False if some are still pending."""
         with self._room:
-            return self._room.wait_for(lambda: not self._pending, timeout)
+            self._flushing += 1
+            try:
+                return self._room.wait_for(lambda: not self._pending, timeout)
+            finally:
+                self._flushing -= 1
 
     def close(self, flush: float) -> None:
         """Wait at most ``flush`` seconds for the history to reach Zenoh, then refuse the
