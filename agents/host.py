@@ -108,6 +108,12 @@ class Batcher:
         self._shared: dict[int, list[SharedState]] = {}
         self.cmd_pub = node.publisher(k.host_cmds(name), q("cmd"))
         self.shared_pub = node.publisher(k.host_shares(name), q("shared"))
+        # the only host of the fleet: no agent reads its shared-state batch (they all get the
+        # shared states in process), so it is put only while an observer or a bag matches it,
+        # like the per-vehicle keys: a put and a sender-thread hop per tick less
+        self.shared_demand = (
+            Demand(self.shared_pub) if self.host_of.keys() <= set(self.members) else None
+        )
         # the other hosts whose agents ours listen to: subscribed now, before any agent's
         # liveliness token, so nothing of tick 0 can be missed
         remote = sorted(
@@ -164,7 +170,9 @@ class Batcher:
 
     def add_shared(self, msg: SharedState) -> None:
         self._deliver(msg)  # neighbours on this host: at once, in process
-        self._add(self._shared, msg, self._put_shared, last=False)
+        d = self.shared_demand
+        if d is None or d.wanted or self._shared:  # (a batch begun while watched: finished)
+            self._add(self._shared, msg, self._put_shared, last=False)
 
     def _add(
         self,
@@ -193,6 +201,10 @@ class Batcher:
 
     def _put_shared(self, k: int, shared: list[SharedState]) -> None:
         self.shared_pub.put(SharedStates(k=k, host=self.name, shared=tuple(shared)))
+
+    def close_demand(self) -> None:
+        if self.shared_demand is not None:
+            self.shared_demand.close()
 
 
 class _Slot:
@@ -390,6 +402,8 @@ class Host:
                 t.join(timeout=5.0)
             for p in proxies:
                 p.close_demand()
+            if batcher is not None:
+                batcher.close_demand()
             # the host node first: it may live on the first agent's session
             for node in nodes:
                 node.close()

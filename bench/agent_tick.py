@@ -21,7 +21,9 @@ spent preempted on a loaded machine does not count), the best of alternating win
   agents per host, PD, point models) and of containment (its 9 agents in one host, L1) in this
   process on an in-process bus, no Zenoh: CPU per agent-tick of what a host's receive thread
   runs for the world's States (Batcher, each agent's tick, the shared states to the neighbours
-  on the host and to the other hosts' Batchers), the best of alternating windows.
+  on the host and to the other hosts' Batchers), the best of alternating windows; and
+  containment again with the CPU caches overwritten before each tick, as a real host's are
+  by the world and router running between its ticks (:func:`host_case`, ``evict``).
 
 Then the issue-23 targets: ``Cascade.command`` with L1 <= 60 us on either vehicle, and (unless
 ``--no-rtf`` or ``-k``) the L1 / baseline real-time factor of lock-step containment >= 0.85
@@ -285,14 +287,19 @@ class _BusNode(FakeNode):
 
 
 def host_case(
-    scenario: str, sets: list[str], batch: int, ticks: int = 1200
+    scenario: str, sets: list[str], batch: int, ticks: int = 1200, evict: bool = False
 ) -> tuple[int, Callable[[int], float]]:
     """Every batched host of ``scenario`` (``batch`` agents each, agents/host.py: Batcher,
     BatchedNode, the agents) in this process, the hosts' SharedStates between them on an
     in-process bus, no Zenoh: (N, ``serve(n)``), which feeds the next n ticks' States to every
     host (each agent serves inline, as on a host's receive thread) and returns this thread's
     CPU seconds for them. Nobody watches the per-vehicle keys (their writers put nothing), as
-    in a run without observers. States drift along x with noise, as in the containment case."""
+    in a run without observers. States drift along x with noise, as in the containment case.
+
+    ``evict``: before each tick (untimed), :data:`EVICT_BYTES` of memory are written, so the
+    tick starts with the CPU caches holding someone else's data, as a real host's does: on a
+    shared core the world, the router and the other hosts run between two of its ticks. Back
+    to back, the same code finds its objects and bytecode still cached."""
     from zfleet.agents.host import BatchedNode, Batcher
     from zfleet.middleware.fleet.keys import FleetKeys, host_groups
     from zfleet.middleware.fleet.messages import States
@@ -311,6 +318,8 @@ def host_case(
             agent_mod.Agent(node, specs[vid], build_controller(specs[vid]))  # type: ignore[arg-type]
             for slot in node.slots:
                 slot.demand.wanted = False
+        if b.shared_demand is not None:
+            b.shared_demand.wanted = False
         hosts.append((name, members, b))
     rng = np.random.default_rng(1)
     starts = {v.id: np.asarray(v.start, float) for v in sc.vehicles}
@@ -359,23 +368,39 @@ def host_case(
             raise RuntimeError(f"host case: {len(batches)} ticks prepared, {at + n} asked for")
         todo = batches[at : at + n]
         at += n
-        t0 = time.thread_time()
+        if not evict:
+            t0 = time.thread_time()
+            for row in todo:
+                for b, msg, key in row:
+                    b._on_states(msg, key)
+            return time.thread_time() - t0
+        spent = 0.0
         for row in todo:
+            junk[::64] += 1  # a write to every cache line (untimed)
+            t0 = time.thread_time()
             for b, msg, key in row:
                 b._on_states(msg, key)
-        return time.thread_time() - t0
+            spent += time.thread_time() - t0
+        return spent
 
+    junk = np.zeros(EVICT_BYTES, np.uint8) if evict else np.zeros(0, np.uint8)
     return len(ids), serve
 
 
-HOST_CASES = (
+# 4x the L1 + L2 caches of the development machine's 2 cores (4 MiB of L2; its L3 is a
+# shared 480 MiB one, which a real run does not flush either)
+EVICT_BYTES = 16 * 1024 * 1024
+# (row name, scenario, overrides, agents per host, caches evicted before each tick)
+HOST_CASES: tuple[tuple[str, str, list[str], int, bool], ...] = (
     (
         "host: swarm 100, 13/host, per agent-tick",
         "swarm",
         ["swarm.followers=96", "clock.dt=0.02"],
         13,
+        False,
     ),
-    ("host: containment 9, 1 host, per agent-tick", "containment", [], 9),
+    ("host: containment 9, 1 host, per agent-tick", "containment", [], 9, False),
+    ("host: containment 9, caches evicted per tick", "containment", [], 9, True),
 )
 
 
@@ -496,11 +521,11 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{'tick / ' + name:<44} {tick_us} {node_us:>14.1f} {glue}", flush=True)
         else:
             print(f"{name:<44} {us[0]:>8.1f}", flush=True)
-    for name, scenario, sets, batch in HOST_CASES:
+    for name, scenario, sets, batch, evict in HOST_CASES:
         if args.k not in name:
             continue
         windows, per = 2 * args.rounds, 20
-        n_agents, serve = host_case(scenario, sets, batch, ticks=windows * per + 1)
+        n_agents, serve = host_case(scenario, sets, batch, ticks=windows * per + 1, evict=evict)
         us = host_best(serve, n_agents, windows, per)
         print(f"{name:<44} {us:>8.1f}", flush=True)
     l1_rows = {m: after.get(f"Cascade.command L1+{m}") for m in ("quadrotor", "mares")}

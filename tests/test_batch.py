@@ -342,3 +342,83 @@ def test_a_batch_is_refused_naming_the_bad_host():
 def test_ids_that_are_not_one_host_are_refused():
     with pytest.raises(ValueError, match="not one host of --batch 2"):
         host_name(["a", "b", "c"], ["b", "c"], 2)
+
+
+class _Matching:
+    """The Zenoh publisher behind a fake one: its matching status and listener (what Demand
+    reads), switched by the test as a subscriber would attach or leave."""
+
+    def __init__(self) -> None:
+        self.matching_status = SimpleNamespace(matching=False)
+        self.listeners: list[Any] = []
+
+    def declare_matching_listener(self, cb: Any) -> Any:
+        self.listeners.append(cb)
+        return SimpleNamespace(undeclare=lambda: self.listeners.remove(cb))
+
+    def set(self, matching: bool) -> None:
+        self.matching_status.matching = matching
+        for cb in list(self.listeners):
+            cb(SimpleNamespace(matching=matching))
+
+
+class _DemandNode(_FakeNode):
+    def __init__(self) -> None:
+        super().__init__()
+        self.raw: dict[str, _Matching] = {}
+
+    def publisher(self, key: str, _qos: object) -> _Pub:
+        pub = _Pub(key, self.sent)
+        pub._pub = self.raw.setdefault(key, _Matching())  # type: ignore[attr-defined]
+        return pub
+
+
+@pytest.mark.unit
+@settings(max_examples=30, deadline=None)
+@given(watched=st.lists(st.booleans(), min_size=1, max_size=6))
+def test_the_only_host_puts_its_shared_batch_only_while_watched(watched):
+    """One host for the whole fleet: no agent reads its SharedStates batch (each gets the
+    shared states in process), so it is put only while a reader matches it (an echo, a bag);
+    the commands batch and the in-process delivery go on at every tick."""
+    fleet = ["a0", "a1", "a2"]
+    node = _DemandNode()
+    b = Batcher(
+        node, "agents-0", [_spec(v, tuple(x for x in fleet if x != v)) for v in fleet], fleet, 3
+    )  # type: ignore[arg-type]
+    k = FleetKeys("default")
+    assert set(node.subs) == {k.host_states("agents-0")}  # no other host to listen to
+    stores = {v: TickStore(v, [x for x in fleet if x != v]) for v in fleet}
+    for v in fleet:
+        for src in fleet:
+            if src != v:
+                b.shared_stores.setdefault(src, []).append(stores[v])
+    b.state_cbs.update({v: lambda *_a: None for v in fleet})
+    for tick, on in enumerate(watched):
+        node.raw[k.host_shares("agents-0")].set(on)
+        node.subs[k.host_states("agents-0")](
+            States(
+                k=tick,
+                t=0.0,
+                host="agents-0",
+                states=tuple(
+                    VehicleState(
+                        k=tick, t=0.0, id=v, kind="auv", position=(0.0,) * 3, velocity=(0.0,) * 3
+                    )
+                    for v in fleet
+                ),
+            ),
+            k.host_states("agents-0"),
+        )
+        for v in fleet:
+            b.add_shared(SharedState(k=tick, t=0.0, id=v, position=(0.0,) * 3, velocity=(0.0,) * 3))
+            b.add_command(Command(k=tick, t=0.0, id=v, u=(0.0,)))
+        shares = [m for _key, m in node.sent if isinstance(m, SharedStates) and m.k == tick]
+        cmds = [m for _key, m in node.sent if isinstance(m, Commands) and m.k == tick]
+        assert len(cmds) == 1 and len(cmds[0].commands) == 3
+        assert len(shares) == (1 if on else 0)
+        if on:
+            assert sorted(s.id for s in shares[0].shared) == fleet
+        for v in fleet:  # the neighbours on the host: in process, watched or not
+            assert all(stores[v].has(src, tick) for src in fleet if src != v)
+    b.close_demand()
+    assert not node.raw[k.host_shares("agents-0")].listeners
