@@ -422,3 +422,19 @@ def test_the_only_host_puts_its_shared_batch_only_while_watched(watched):
             assert all(stores[v].has(src, tick) for src in fleet if src != v)
     b.close_demand()
     assert not node.raw[k.host_shares("agents-0")].listeners
+
+
+@pytest.mark.system
+def test_the_only_hosts_shared_batch_reaches_an_echo(tmp_path):
+    """The whole formation on one host: its SharedStates batch has no fleet reader and is put
+    on demand; an echo attaching to it gets every tick from then on, as for a per-vehicle key."""
+    extra = ["--agents-per-process", "4", "--share-session"]
+    with registered_fleet(tmp_path, extra) as (env, _out):
+        r = _tool(["topic", "echo", "zfleet/default/batch/shares/agents-0", "--count", "4"], env)
+    assert r.returncode == 0, r.stderr
+    data = [json.loads(x)["data"] for x in r.stdout.splitlines()]
+    ks = [d["k"] for d in data]
+    assert ks == list(range(ks[0], ks[0] + 4)), ks
+    assert all(
+        sorted(s["id"] for s in d["shared"]) == ["auv1", "auv2", "auv3", "uav1"] for d in data
+    )
