@@ -15,7 +15,8 @@ and shared-state entities and its neighbours' shared-state subscriptions to the 
 ``feed_shared``, so the host puts the neighbours' shared states straight into the agent's
 neighbour store, a put per delivery instead of a callback that checks the key first). The
 per-vehicle keys stay declared and are put on demand (``middleware/dds/demand.py``) for
-observers, tools and the bridges. An agent uses exactly tick k - 1 of every neighbour whichever
+observers, tools and the bridges, and so is the SharedStates batch of a fleet's only host
+(no agent reads it). An agent uses exactly tick k - 1 of every neighbour whichever
 way it came, so lock-step trajectories are those of one process per agent, bit for bit
 (tests/test_batch.py).
 """
