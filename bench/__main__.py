@@ -1,56 +1,46 @@
-"""``python -m bench`` (``make bench``): every benchmark in one run, a table, docs/BENCHMARKS.md.
+"""``python -m bench`` (``make bench``): every benchmark and target in one run, the whole report.
 
-Parts (issue 9): 1a two-process pub/sub latency + throughput (zfleet typed vs raw zenoh vs
-CycloneDDS), 1b lock-step ticks/s of the built-in scenarios, 1d codec cost, 3 targets as
-PASS/MISS, 4 a py-spy profile of a lock-step containment run. Baselines are always measured in
-the same run as zfleet and compared as ratios: the machine is shared and absolute numbers move.
+The parts run one after another, each printing a progress line (with the load average) and
+its time; a part that fails prints why and the rest go on, its targets N/A with that reason.
+Baselines are always measured in the same run as zfleet and compared as ratios: the machine is
+shared and absolute numbers move. bench/report.py turns the results into the targets and the
+document, whole (``--out -``: print only). Parts, and what they cost on a quiet 2-core machine
+with the defaults (~11 min in all):
+
+- pubsub: two-process latency + throughput, zfleet / raw zenoh / CycloneDDS (~2 min);
+- codec: msgspec against json and pickle (~10 s);
+- scenarios: lock-step ticks/s of the built-in scenarios (~40 s);
+- skeleton: containment against its raw-zenoh skeleton, one process per agent and one batched
+  host, router and p2p, interleaved rounds (~3.5 min);
+- threads: per-thread CPU per tick of zfleet and the skeleton, both layouts (~1.5 min);
+- scale: 100 agents of ``swarm``, lock-step and 50 Hz realtime, batched hosts (~30 s);
+- startup: 500 agents' lock-step start-up, batched hosts (~30 s);
+- agent_tick: the agent's tick and ``Cascade.command`` with L1, in process (~10 s);
+- l1_rtf: containment with L1 against the baseline law, alternating runs (~1.5 min);
+- physics: vehicle-steps per second, world tick, controller cost (~1 min).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import shlex
-import statistics
 import sys
+import tempfile
 import time
-from dataclasses import dataclass
-from datetime import datetime
+from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
-from . import codec, pubsub, scenarios
+from . import agent_tick, codec, l1_rtf, pubsub, scenarios
 from . import profile as prof_mod
+from . import report as rep
 from . import scale as scale_mod
 from . import skeleton as skeleton_mod
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-@dataclass
-class Target:
-    name: str
-    ratio: float | None
-    limit: float
-    higher_is_better: bool
-    detail: str
-    unit: str = "x"  # how the measured value and the limit print ("x": a ratio)
-
-    @property
-    def verdict(self) -> str:
-        if self.ratio is None:
-            return "N/A"
-        ok = self.ratio >= self.limit if self.higher_is_better else self.ratio <= self.limit
-        return "PASS" if ok else "MISS"
-
-    def line(self) -> str:
-        r = "-" if self.ratio is None else f"{self.ratio:.2f}{self.unit}"
-        op = ">=" if self.higher_is_better else "<="
-        return (
-            f"{self.verdict:<4}  {self.name:<44} {r:>8} (target {op} "
-            f"{self.limit:g}{self.unit})  {self.detail}"
-        )
 
 
 def _version(dist: str) -> str:
@@ -58,6 +48,10 @@ def _version(dist: str) -> str:
         return metadata.version(dist)
     except metadata.PackageNotFoundError:
         return "not installed"
+
+
+def _load() -> str:
+    return " ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
 
 
 def machine() -> dict[str, str]:
@@ -69,7 +63,6 @@ def machine() -> dict[str, str]:
                 break
     except OSError:
         pass
-    load = " ".join(f"{x:.2f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
     return {
         "nproc": str(
             len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
@@ -81,555 +74,290 @@ def machine() -> dict[str, str]:
         "msgspec": _version("msgspec"),
         "cyclonedds": _version("cyclonedds"),
         "py-spy": _version("py-spy"),
-        "loadavg at start": load,
+        "loadavg at start": _load(),
     }
 
 
-def _f(x: float | None, nd: int = 1, suffix: str = "") -> str:
-    return "-" if x is None else f"{x:,.{nd}f}{suffix}"
+def _say(line: str) -> None:
+    print(line, flush=True)
 
 
-def _ratio(a: float | None, b: float | None) -> float | None:
-    return a / b if a is not None and b else None
-
-
-def host_targets(
-    skel: dict[str, float] | None, scale: list[scale_mod.ScaleResult] | None
-) -> list[Target]:
-    """Issue 23's rows for hosts that batch and large fleets (bench/skeleton.py 1f cases,
-    bench/scale.py): one host's real-time factor and its ratio to its skeleton, 100 agents at
-    50 Hz realtime, 500 agents' lock-step start-up."""
-    skel = skel or {}
-    host, sk = skel.get("zfleet-host"), skel.get("skeleton-host")
-    hp, skp = skel.get("zfleet-host-p2p"), skel.get("skeleton-host-p2p")
-    why = ", ".join(f"{k} {skel[k]:.2f}x" for k in skeleton_mod.HOST_CASES if k in skel)
-    out = [
-        Target(
-            "one host, batched: containment real-time factor",
-            host,
-            8.0,
-            True,
-            f"all 9 agents in one process (--share-session), router; p2p {_f(hp, 2, 'x')}"
-            if host
-            else "not run",
-        ),
-        Target(
-            "one host, batched / its skeleton (router)",
-            _ratio(host, sk),
-            0.7,
-            True,
-            why or "not run",
-        ),
-        Target(
-            "one host, batched / its skeleton (p2p)", _ratio(hp, skp), 0.7, True, why or "not run"
-        ),
-    ]
-    scale = scale or []
-    rt = next(
-        (r for r in scale if r.n == 100 and r.mode == "realtime" and not r.skipped and r.ticks),
-        None,
+# ---- the parts: each fills its fields of Results (or raises: the part failed) -------------
+def part_pubsub(r: rep.Results, a: argparse.Namespace) -> None:
+    subs = tuple(int(x) for x in a.subs.split(",") if x)
+    dds_reason = "skipped (--no-dds)" if a.no_dds else pubsub.dds_available()
+    r.subs, r.msgs = subs, a.msgs
+    r.commands[rep.PUBSUB] = (
+        f"python -m bench.pubsub --pings {a.pings} --msgs {a.msgs} --subs {a.subs}"
+        + (" --no-dds" if a.no_dds else "")
     )
-    bad = None if rt is None else float((rt.late or 0) + (rt.overruns or 0))
-    out.append(
-        Target(
-            "100 agents, 50 Hz realtime: late cmds + overrun ticks",
-            bad,
-            0.0,
-            False,
-            f"{rt.late} late, {rt.overruns} overrun of {rt.ticks} ticks, K = {rt.k}, batched hosts"
-            if rt
-            else "not run (python -m bench --scale)",
-            unit="",
-        )
+    res = pubsub.run_all(
+        a.pings, max(10, a.pings // 10), a.msgs, subs, with_dds=dds_reason is None, log=_say
     )
-    big = next(
-        (r for r in scale if r.n == scale_mod.TARGET_N and r.mode == "lockstep" and not r.skipped),
-        None,
+    if dds_reason:
+        for c in pubsub.DDS_CASES:
+            res.append(pubsub.Result(c, error=dds_reason))
+    r.pubsub = res
+
+
+def part_codec(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.CODEC] = "python -m bench --only codec --out -"
+    r.codecs = codec.run()
+
+
+def part_scenarios(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.SCENARIOS] = (
+        f"zfleet run NAME --duration {a.duration:g} --no-report, for each built-in scenario "
+        f"(python -m bench --only scenarios --duration {a.duration:g})"
     )
-    out.append(
-        Target(
-            f"{scale_mod.TARGET_N} agents lock-step start-up (launch to tick 0)",
-            big.startup_s if big else None,
-            10.0,
-            False,
-            f"K = {big.k}, batched hosts, wall {_f(big.wall_s)} s"
-            if big
-            else "not run (python -m bench --scale)",
-            unit=" s",
-        )
+    r.scenarios = scenarios.run(a.duration, log=_say)
+
+
+def part_skeleton(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.SKELETON] = (
+        f"python -m bench.skeleton --hosts --duration {a.skeleton_duration:g} "
+        f"--repeat {a.skeleton_rounds}"
     )
-    return out
-
-
-def targets(
-    res: dict[str, pubsub.Result],
-    scen: list[scenarios.ScenarioResult],
-    skel: dict[str, float] | None = None,
-) -> list[Target]:
-    def tput(label: str) -> float | None:
-        r = res.get(label)
-        return r.throughput.get(1) if r else None
-
-    def p50(label: str) -> float | None:
-        r = res.get(label)
-        return r.p50_us if r else None
-
-    dds = pubsub.best_dds(res)
-    dds_why = "" if dds else "DDS unavailable"
-    dds_tput = dds.throughput.get(1) if dds else None
-    dds_name = f"best DDS case: {dds.label}" if dds else ""
-    cont = next((s for s in scen if s.name == "containment"), None)
-
-    def floor(topology: str) -> str:
-        """What raw zenoh plus only the reader's msgspec decode reaches: no typed layer in
-        Python can beat it."""
-        r = _ratio(tput(f"decode@{topology}"), tput(f"raw@{topology}"))
-        return "" if r is None else f"; raw + msgspec encode/decode by hand: {r:.2f}x"
-
-    return [
-        Target(
-            "typed throughput / raw zenoh (router)",
-            _ratio(tput("zfleet@router"), tput("raw@router")),
-            0.8,
-            True,
-            "1 subscriber, clients of one router (as deployed)" + floor("router"),
-        ),
-        Target(
-            "typed throughput / raw zenoh (p2p)",
-            _ratio(tput("zfleet@p2p"), tput("raw@p2p")),
-            0.8,
-            True,
-            "1 subscriber, peers" + floor("p2p"),
-        ),
-        Target(
-            "typed throughput / best CycloneDDS (p2p)",
-            _ratio(tput("zfleet@p2p"), dds_tput),
-            3.0,
-            True,
-            dds_why or f"both brokerless; {dds_name}",
-        ),
-        Target(
-            "typed throughput / best CycloneDDS (router)",
-            _ratio(tput("zfleet@router"), dds_tput),
-            3.0,
-            True,
-            dds_why or f"zfleet via its router; {dds_name}",
-        ),
-        Target(
-            "typed p50 latency / raw zenoh (router)",
-            _ratio(p50("zfleet@router"), p50("raw@router")),
-            1.25,
-            False,
-            "RTT/2",
-        ),
-        Target(
-            "typed p50 latency / raw zenoh (p2p)",
-            _ratio(p50("zfleet@p2p"), p50("raw@p2p")),
-            1.25,
-            False,
-            "RTT/2",
-        ),
-        Target(
-            "containment lock-step / same-layout raw-zenoh skeleton",
-            _ratio(skel.get("zfleet"), skel.get("skeleton")) if skel else None,
-            0.9,
-            True,
-            "median real-time factors, interleaved (bench/skeleton.py): "
-            + ", ".join(f"{k} {v:.2f}x" for k, v in skel.items() if k in skeleton_mod.CASES)
-            if skel
-            else "not run",
-        ),
-        Target(
-            "containment lock-step real-time factor",
-            cont.realtime_factor if cont else None,
-            5.0,
-            True,
-            f"{cont.ticks} ticks, 9 vehicles" if cont and cont.ticks else "not run",
-        ),
-    ]
-
-
-def tables(
-    res: list[pubsub.Result],
-    subs: tuple[int, ...],
-    scen: list[scenarios.ScenarioResult],
-    codecs: list[codec.CodecResult],
-    tg: list[Target],
-    prof: prof_mod.Profile | None,
-    prof_rtf: float | None,
-    md: bool,
-    scale: list[scale_mod.ScaleResult] | None = None,
-) -> list[str]:
-    """The report, as Markdown tables (md=True) or aligned text for the terminal."""
-    out: list[str] = []
-
-    def table(head: list[str], rows: list[list[str]]) -> None:
-        if md:
-            out.append("| " + " | ".join(head) + " |")
-            out.append("|" + "|".join("---" if i == 0 else "---:" for i in range(len(head))) + "|")
-            out.extend("| " + " | ".join(r) + " |" for r in rows)
-        else:
-            w = [max(len(str(x)) for x in col) for col in zip(head, *rows, strict=True)]
-            out.append(
-                "  ".join(h.ljust(w[i]) if i == 0 else h.rjust(w[i]) for i, h in enumerate(head))
-            )
-            for r in rows:
-                out.append(
-                    "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r))
-                )
-        out.append("")
-
-    def h(title: str) -> None:
-        out.append(f"## {title}" if md else f"== {title}")
-        out.append("")
-
-    if res:
-        by = {r.label: r for r in res}
-        h("1a. Two-process pub/sub: one-way latency (RTT/2) and throughput")
-        base = {
-            "zfleet@router": "raw@router",
-            "zfleet@p2p": "raw@p2p",
-            "decode@router": "raw@router",
-            "decode@p2p": "raw@p2p",
-        }
-        rows = []
-        for r in res:
-            raw = by.get(base.get(r.label, ""))
-            p50r = _ratio(r.p50_us, raw.p50_us) if raw else None
-            row = [
-                r.label,
-                _f(r.p50_us),
-                _f(r.p99_us),
-                _f(r.mean_us),
-                "-" if p50r is None else f"{p50r:.2f}x",
-            ]
-            for n in subs:
-                row.append(_f(r.throughput.get(n), 0))
-                row.append(_f(r.send_rate.get(n), 0))
-            if r.error:
-                row[0] += f" (error: {r.error[:60]})"
-            rows.append(row)
-        head = ["case", "p50 us", "p99 us", "mean us", "p50 / raw"]
-        for n in subs:
-            head += [f"msgs/s {n} sub", f"writer msgs/s {n} sub"]
-        table(head, rows)
-        lost = {r.label: r.lost for r in res if any(r.lost.values())}
-        if lost:
-            out.append(f"Lost messages (RELIABLE + KEEP_ALL should lose none): {lost}")
-            out.append("")
-        rrows = []
-        for n in subs:
-            zr, rr = by.get("zfleet@router"), by.get("raw@router")
-            zp, rp = by.get("zfleet@p2p"), by.get("raw@p2p")
-            dd = max(
-                (
-                    r
-                    for r in (by.get(c) for c in pubsub.DDS_CASES)
-                    if r and not r.error and r.throughput.get(n)
-                ),
-                key=lambda r, n=n: r.throughput[n],
-                default=None,
-            )
-
-            def t(x: pubsub.Result | None, n: int = n) -> float | None:
-                return x.throughput.get(n) if x and not x.error else None
-
-            rrows.append(
-                [
-                    f"{n} subscriber(s)",
-                    _f(_ratio(t(zr), t(rr)), 2, "x"),
-                    _f(_ratio(t(zp), t(rp)), 2, "x"),
-                    _f(_ratio(t(zp), t(dd)), 2, "x"),
-                    _f(_ratio(t(zr), t(dd)), 2, "x"),
-                ]
-            )
-        table(
-            [
-                "throughput ratio",
-                "zfleet/raw router",
-                "zfleet/raw p2p",
-                "zfleet p2p/best dds",
-                "zfleet router/best dds",
-            ],
-            rrows,
+    r.skeleton = skeleton_mod.run(
+        "containment",
+        a.skeleton_duration,
+        a.skeleton_rounds,
+        log=_say,
+        cases=skeleton_mod.CASES + skeleton_mod.HOST_CASES,
+        errors=r.skeleton_errors,
+    )
+    if not any(r.skeleton.values()):
+        raise RuntimeError(
+            "no case ran: " + "; ".join(f"{k}: {v}" for k, v in r.skeleton_errors.items())
         )
-    if scen:
-        h("1b. Lock-step scenarios (`zfleet run NAME --duration S --no-report`)")
-        table(
-            [
-                "scenario",
-                "vehicles",
-                "ticks",
-                "wall s",
-                "ticks/s",
-                "real-time factor",
-                "late cmds",
-                "whole run s",
-            ],
-            [
-                [
-                    s.name + (f" (error: {s.error[:60]})" if s.error else ""),
-                    str(s.vehicles),
-                    _f(s.ticks, 0),
-                    _f(s.wall_s, 2),
-                    _f(s.ticks_per_s, 1),
-                    _f(s.realtime_factor, 2, "x"),
-                    _f(s.late_commands, 0),
-                    _f(s.launch_s, 1),
-                ]
-                for s in scen
-            ],
+
+
+def _thread_command(layout: str, a: argparse.Namespace) -> str:
+    procs, skel, host = rep.THREAD_RUNS[layout]
+    d = a.threads_host_duration if host else a.threads_duration
+    return (
+        f"python -m bench.profile containment --duration {d:g} --threads {','.join(procs)}"
+        + (" --skeleton" if skel else "")
+        + (" --host" if host else "")
+    )
+
+
+def part_threads(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.THREADS] = "; ".join(_thread_command(lay, a) for lay in rep.THREAD_RUNS)
+    r.threads = {}
+    for layout, (procs, skel, host) in rep.THREAD_RUNS.items():
+        d = a.threads_host_duration if host else a.threads_duration
+        try:
+            res = prof_mod.thread_cpu_per_tick("containment", d, procs, skeleton=skel, host=host)
+        except (RuntimeError, OSError) as exc:
+            r.thread_errors[layout] = str(exc)
+            _say(f"  {layout:<14} ERROR {exc}")
+            continue
+        r.threads[layout] = res
+        _say(
+            f"  {layout:<14} "
+            + ", ".join(f"{p} {sum(k.values()):.2f}" for p, k in res.items())
+            + " ms CPU per tick"
         )
-    if scale:
-        h("1c. Scale: N agents of `swarm`, K per process (`python -m bench.scale`)")
-        table(scale_mod.HEAD, scale_mod.rows(scale))
-        out.extend([*scale_mod.verdicts(scale), ""])
-    if codecs:
-        h("1d. Codec: encode + decode of one VehicleState (best of 5 x 20k, typed back)")
-        ref = codecs[0].total_us
-        table(
-            ["codec", "encode us", "decode us", "total us", "vs msgspec", "bytes"],
-            [
-                [
-                    c.name,
-                    _f(c.encode_us, 2),
-                    _f(c.decode_us, 2),
-                    _f(c.total_us, 2),
-                    f"{c.total_us / ref:.1f}x",
-                    str(c.size),
-                ]
-                for c in codecs
-            ],
-        )
-    if tg:
-        h("3. Targets")
-        if md:
-            table(
-                ["verdict", "target", "measured", "limit", "note"],
-                [
-                    [
-                        t.verdict,
-                        t.name,
-                        _f(t.ratio, 2, t.unit),
-                        (">= " if t.higher_is_better else "<= ") + f"{t.limit:g}{t.unit}",
-                        t.detail,
-                    ]
-                    for t in tg
-                ],
-            )
-        else:
-            out.extend([*(t.line() for t in tg), ""])
-    if prof is not None:
-        h("4. Profile of a lock-step containment run (py-spy, all processes)")
-        out.append(f"Real-time factor under py-spy: {_f(prof_rtf, 2, 'x')}.")
-        out.append("")
-        for kind in ("world", "agent"):
-            if kind not in prof.samples:
-                continue
-            busy = dict(prof.share(kind, busy_only=True))
-            n = prof.processes.get(kind, 0)
-            table(
-                [f"{kind} ({n} proc.) category", "% of samples", "% of busy"],
-                [
-                    [cat, f"{pct:.1f}", "-" if cat not in busy else f"{busy[cat]:.1f}"]
-                    for cat, pct in prof.share(kind)[:14]
-                ],
-            )
-    return out
+    if not r.threads:
+        raise RuntimeError("; ".join(f"{k}: {v}" for k, v in r.thread_errors.items()))
 
 
-NOTES = """\
-## Method
-
-- **1a.** Every case runs in fresh processes (`python -m bench.peer ROLE BACKEND CFG`). *Latency*:
-  a pinger sends one VehicleState, an echo process returns it, the pinger waits for the reply
-  (callback sets an Event, the main thread wakes: the same hand-off agents use) and records the
-  round trip with `perf_counter_ns`; one-way = RTT/2, after a handshake and 10 % warm-up.
-  *Throughput*: one source sends N messages back to back, each sink counts; msgs/s = N /
-  (last delivery - first send), both on CLOCK_MONOTONIC (system-wide). "writer msgs/s" is the
-  sender's own loop rate (back-pressure from a slow reader shows as writer ~= delivered).
-  Each throughput case runs twice in fresh processes and the faster round is kept (a lone slow
-  round of raw@router, 74k against 196-259k msg/s, once decided a ratio).
-  - `zfleet@*`: `Node.publisher/subscriber` with the Table 6 profile (RELIABLE, VOLATILE,
-    KEEP_ALL -> zenoh RELIABLE + CongestionControl.BLOCK), msgspec VehicleState built per
-    message (`msgspec.structs.replace`), decoded to a typed Struct on the other side.
-  - `raw@*`: `session.declare_publisher(key, congestion_control=BLOCK, reliability=RELIABLE)`
-    `.put(same bytes)` and `declare_subscriber(key, cb)` with `sample.payload.to_bytes()`; same
-    session config (`zfleet.middleware.dds.session.open_session`).
-  - `decode@*`: `raw@*` plus, by hand, the least any typed layer in Python must do: the writer
-    builds and encodes each VehicleState, the reader (and the echo) decodes it with msgspec.
-    Its ratio to raw is the ceiling for zfleet's.
-  - `@router`: both processes are zenoh clients of a router in the bench process (what
-    `zfleet run` deploys); `@p2p`: two peers, the passive one listening on 127.0.0.1.
-  - `dds`: cyclonedds-python as its best user writes it: RELIABLE (max_blocking_time 10 s) +
-    KEEP_ALL + VOLATILE (as Table 6), an IdlStruct with VehicleState's fields, the reader
-    drained by a WaitSet + `take(N=256)` loop on its own thread (no per-sample Listener), the
-    same message count as every other case; loopback only (`CYCLONEDDS_URI`: NetworkInterface
-    127.0.0.1, AllowMulticast false, peer localhost).
-  - `dds-octets`: the same entities on an `octet[320]` (+ length) carrying VehicleState's msgpack
-    bytes (msgspec encode per write, decode per take: zfleet's typed work, with CDR reduced to
-    one memcpy). The targets compare zfleet against the faster of the two DDS cases.
-- **1b.** `zfleet run NAME --duration S --out TMP --no-report`, one scenario at a time;
-  `realtime_factor` / `ticks_per_s` come from the world's metrics.json (run loop only),
-  "whole run s" includes process start-up and shutdown.
-- **1e.** `python -m bench.skeleton`: `zfleet run containment` against the same processes,
-  message pattern and compute (zfleet's own Agent, Plant, DelayLine and Disturbances) on raw
-  zenoh + msgspec with zfleet's pub/sub layer taken out, and against that skeleton with no
-  compute; three interleaved rounds, medians. The ratio zfleet / skeleton is what zfleet's
-  layer costs in this layout.
-- **1d.** `timeit.repeat`, best of 5, encode and decode of the same message separately; every
-  codec must round-trip to an equal VehicleState (json needs lists -> tuples and the ctor).
-- **4.** `py-spy record --pid P --idle --threads --nonblocking --format raw` on the world and two
-  agents (auv1 follower, uav1 leader) of
-  `zfleet run containment`; each sample is put in a category by its leaf frame (waiting) or its
-  deepest zfleet frame (`python -m bench.profile --parse FILE` re-aggregates a raw file).
-  "% of busy" leaves out waiting and start-up. C-level time (msgspec, zenoh, numpy) is charged to
-  the zfleet frame that called it.
-- The machine is shared: compare ratios measured in the same run, not absolute numbers across
-  runs. On 2 cores a cross-process wake-up costs ~30-35 us each way, whatever the framework.
-"""
+def part_scale(r: rep.Results, a: argparse.Namespace) -> None:
+    ns = tuple(int(x) for x in a.scale_ns.split(",") if x)
+    r.commands[rep.SCALE] = (
+        f"python -m bench.scale --ns {a.scale_ns} --duration {a.scale_duration:g} "
+        f"--realtime-max {rep.REALTIME_N}"
+    )
+    r.scale = scale_mod.run(
+        ns,
+        duration=a.scale_duration,
+        realtime_max=rep.REALTIME_N,
+        log=_say,
+        target_n=-1,  # the 500-agent row is the start-up part's
+    )
 
 
-def write_md(
-    path: Path, body: list[str], info: dict[str, str], command: str, elapsed: float, findings: str
+def part_startup(r: rep.Results, a: argparse.Namespace) -> None:
+    n = rep.STARTUP_N
+    k = max(1, math.ceil(n / scale_mod.PROCESSES))
+    r.commands[rep.STARTUP] = f"python -m bench.scale --startup {n} (its batched row)"
+    with tempfile.TemporaryDirectory(prefix="zfleet-startup-") as tmp:
+        res = scale_mod.run_one(n, k, "lockstep", 1.0, Path(tmp), timeout=scale_mod.TARGET_TIMEOUT)
+    _say(f"  {scale_mod.line(res)}  start-up {scale_mod._f(res.startup_s)} s")
+    r.startup = res
+
+
+def part_agent_tick(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.AGENT_TICK] = (
+        f"python -m bench.agent_tick --no-rtf --rounds {a.tick_rounds} --window {a.tick_window:g}"
+    )
+    r.agent_tick = agent_tick.measure("", a.tick_rounds, a.tick_window, log=_say)
+
+
+def part_l1_rtf(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.L1_RTF] = (
+        f"python -m bench.l1_rtf --duration {a.l1_duration:g} --rounds {a.l1_rounds}"
+    )
+    r.l1_rtf = l1_rtf.measure(a.l1_duration, a.l1_rounds, log=_say)
+
+
+def part_physics(r: rep.Results, a: argparse.Namespace) -> None:
+    from . import physics
+
+    r.commands[rep.PHYSICS] = "python -m bench.physics"
+    r.physics = physics.main()
+
+
+def part_pyspy(r: rep.Results, a: argparse.Namespace) -> None:
+    r.commands[rep.PYSPY] = f"python -m bench.profile containment --duration {a.profile_duration:g}"
+    r.pyspy = prof_mod.profile("containment", a.profile_duration)
+
+
+PARTS: dict[str, tuple[str, Callable[[rep.Results, argparse.Namespace], None]]] = {
+    rep.PUBSUB: ("pub/sub, two processes per case", part_pubsub),
+    rep.CODEC: ("codecs", part_codec),
+    rep.SCENARIOS: ("lock-step scenarios", part_scenarios),
+    rep.SKELETON: ("containment against its skeleton, interleaved rounds", part_skeleton),
+    rep.THREADS: ("per-thread CPU per tick, zfleet and skeleton", part_threads),
+    rep.SCALE: ("100 agents, lock-step and 50 Hz realtime", part_scale),
+    rep.STARTUP: (f"{rep.STARTUP_N} agents' lock-step start-up", part_startup),
+    rep.AGENT_TICK: ("the agent's tick and the L1 step, in process", part_agent_tick),
+    rep.L1_RTF: ("L1 against the baseline law, alternating runs", part_l1_rtf),
+    rep.PHYSICS: ("physics and controller cost", part_physics),
+    rep.PYSPY: ("py-spy profile of containment", part_pyspy),
+}
+
+
+def run_parts(
+    r: rep.Results,
+    a: argparse.Namespace,
+    chosen: list[str],
+    parts: dict[str, tuple[str, Callable[[rep.Results, argparse.Namespace], None]]] = PARTS,
 ) -> None:
-    lines = [
-        "# zfleet benchmarks",
-        "",
-        "Generated by `make bench` (`python -m bench`); re-run to refresh. "
-        "Numbers are from one run on a shared machine: read the ratios.",
-        "",
-        f"- Date: {datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}",
-        f"- Command: `{command}` ({elapsed:.0f} s)",
-    ]
-    lines += [f"- {k}: {v}" for k, v in info.items()]
-    lines += ["", *body, findings, NOTES]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text("\n".join(lines).rstrip() + "\n")
+    """Every part in ``chosen``, in order, with a progress line each; one that raises is
+    recorded in ``r.failed`` with why, and the rest go on."""
+    t_start = time.monotonic()
+    for i, name in enumerate(chosen, 1):
+        label, fn = parts[name]
+        _say(
+            f"[{i}/{len(chosen)}] {name}: {label} (load {_load()}, "
+            f"{time.monotonic() - t_start:.0f} s so far) ..."
+        )
+        t0 = time.monotonic()
+        try:
+            fn(r, a)
+        except Exception as exc:  # a failed part must not end the run: the rest still measure
+            r.failed[name] = f"failed: {type(exc).__name__}: {str(exc)[:300]}"
+            _say(f"  {name} FAILED ({r.failed[name]}); going on")
+        r.seconds[name] = time.monotonic() - t0
+        _say(f"  {name} took {r.seconds[name]:.0f} s")
 
 
-def main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="small counts, 2 s scenarios")
-    ap.add_argument("--pings", type=int, default=2000, help="round trips per case")
+    ap.add_argument("--quick", action="store_true", help="small counts and short runs (develop)")
+    ap.add_argument(
+        "--only", help="only these parts, comma-separated: " + ", ".join(PARTS), default=""
+    )
+    ap.add_argument("--pings", type=int, default=2000, help="round trips per pub/sub case")
     ap.add_argument("--msgs", type=int, default=20000, help="messages per throughput case")
     ap.add_argument("--subs", default="1,3", help="subscriber counts, e.g. 1,3")
     ap.add_argument("--duration", type=float, default=5.0, help="sim seconds per scenario")
-    ap.add_argument("--profile-duration", type=float, default=10.0)
-    ap.add_argument("--no-pubsub", action="store_true")
+    ap.add_argument("--skeleton-duration", type=float, default=4.0)
+    ap.add_argument("--skeleton-rounds", type=int, default=3)
+    ap.add_argument("--threads-duration", type=float, default=10.0, help="one process per agent")
+    ap.add_argument(
+        "--threads-host-duration",
+        type=float,
+        default=20.0,
+        help="one host (faster: longer, for two of zfleet's 2 s progress lines)",
+    )
+    ap.add_argument("--scale-ns", default=str(rep.REALTIME_N), help="fleet sizes of the scale part")
+    ap.add_argument("--scale-duration", type=float, default=4.0)
+    ap.add_argument("--tick-rounds", type=int, default=5)
+    ap.add_argument("--tick-window", type=float, default=0.1)
+    ap.add_argument("--l1-duration", type=float, default=10.0)
+    ap.add_argument("--l1-rounds", type=int, default=3)
+    ap.add_argument("--profile-duration", type=float, default=10.0, help="of --pyspy")
     ap.add_argument("--no-dds", action="store_true")
-    ap.add_argument("--no-scenarios", action="store_true")
-    ap.add_argument("--no-codec", action="store_true")
-    ap.add_argument("--no-profile", action="store_true")
-    ap.add_argument(
-        "--no-skeleton",
-        action="store_true",
-        help="skip 1e, containment against the raw-zenoh skeleton",
-    )
-    ap.add_argument(
-        "--scale",
-        action="store_true",
-        help="also run 1c, N agents K per process (bench/scale.py; minutes)",
-    )
-    ap.add_argument(
-        "--scale-ns", default=",".join(map(str, scale_mod.NS)), help="fleet sizes of --scale"
-    )
+    for name in PARTS:
+        if name != rep.PYSPY:
+            ap.add_argument(f"--no-{name.replace('_', '-')}", action="store_true")
+    ap.add_argument("--pyspy", action="store_true", help="also a py-spy profile (not by default)")
     ap.add_argument(
         "--out",
         type=Path,
         default=ROOT / "docs" / "BENCHMARKS.md",
         help="Markdown report (default docs/BENCHMARKS.md); '-' for none",
     )
-    a = ap.parse_args(argv)
+    return ap
+
+
+QUICK = {
+    "pings": 300,
+    "msgs": 5000,
+    "subs": "1",
+    "duration": 2.0,
+    "skeleton_duration": 2.0,
+    "skeleton_rounds": 1,
+    "threads_duration": 6.0,
+    "threads_host_duration": 16.0,
+    "scale_duration": 2.0,
+    "tick_rounds": 2,
+    "tick_window": 0.05,
+    "l1_duration": 3.0,
+    "l1_rounds": 1,
+    "profile_duration": 4.0,
+}
+
+
+def chosen_parts(a: argparse.Namespace, r: rep.Results) -> list[str]:
+    """The parts to run, in order; those left out say why in ``r.failed``."""
+    only = [p.strip() for p in a.only.split(",") if p.strip()]
+    bad = [p for p in only if p not in PARTS]
+    if bad:
+        raise SystemExit(f"--only {','.join(bad)}: no such part (known: {', '.join(PARTS)})")
+    out = []
+    for name in PARTS:
+        flag = f"--no-{name.replace('_', '-')}"
+        if only and name not in only:
+            r.failed[name] = f"not run (--only {a.only})"
+        elif name == rep.PYSPY and not (a.pyspy or name in only):
+            r.failed[name] = "not run (--pyspy)"
+        elif name != rep.PYSPY and getattr(a, f"no_{name}"):
+            r.failed[name] = f"skipped ({flag})"
+        else:
+            out.append(name)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = parser().parse_args(argv)
     if a.quick:
-        a.pings, a.msgs, a.duration, a.profile_duration = 300, 5000, 2.0, 4.0
-    subs = tuple(int(x) for x in a.subs.split(",") if x)
+        for k, v in QUICK.items():
+            setattr(a, k, v)
     command = "python -m bench " + shlex.join(argv if argv is not None else sys.argv[1:])
+    r = rep.Results(commands={"all": command.strip()})
+    chosen = chosen_parts(a, r)
     info = machine()
+    _say("zfleet bench: " + ", ".join(f"{k} {v}" for k, v in info.items()))
     t_start = time.monotonic()
-    print("zfleet bench: " + ", ".join(f"{k} {v}" for k, v in info.items()), flush=True)
-
-    res: list[pubsub.Result] = []
-    dds_reason = "skipped (--no-dds)" if a.no_dds else pubsub.dds_available()
-    if dds_reason:
-        info["cyclonedds"] += f" (DDS row unavailable: {dds_reason})"
-    if not a.no_pubsub:
-        print("1a. pub/sub (two processes per case) ...", flush=True)
-        res = pubsub.run_all(
-            a.pings, max(10, a.pings // 10), a.msgs, subs, with_dds=dds_reason is None
-        )
-    codecs: list[codec.CodecResult] = []
-    if not a.no_codec:
-        print("1d. codecs ...", flush=True)
-        codecs = codec.run()
-    scen: list[scenarios.ScenarioResult] = []
-    if not a.no_scenarios:
-        print(f"1b. scenarios ({a.duration:g} s sim each, lock-step) ...", flush=True)
-        scen = scenarios.run(a.duration)
-    skel: dict[str, float] = {}
-    if not a.no_skeleton:
-        print(
-            f"1e/1f. containment vs the raw-zenoh skeleton, one process per agent and one "
-            f"batched host ({a.duration:g} s sim, 3 rounds) ...",
-            flush=True,
-        )
-        rtf = skeleton_mod.run(
-            "containment",
-            a.duration,
-            3,
-            log=lambda line: print(line, flush=True),
-            cases=skeleton_mod.CASES + skeleton_mod.HOST_CASES,
-        )
-        skel = {c: statistics.median(v) for c, v in rtf.items() if v}
-    scale: list[scale_mod.ScaleResult] = []
-    if a.scale:
-        print("1c. scale (swarm, K agents per process) ...", flush=True)
-        scale = scale_mod.run(
-            tuple(int(x) for x in a.scale_ns.split(",") if x), duration=min(a.duration, 4.0)
-        )
-    prof: prof_mod.Profile | None = None
-    prof_rtf: float | None = None
-    findings = ""
-    if not a.no_profile:
-        print(f"4. py-spy profile of containment ({a.profile_duration:g} s sim) ...", flush=True)
-        try:
-            prof, prof_rtf = prof_mod.profile("containment", a.profile_duration)
-            findings = summarize(prof)
-        except (RuntimeError, OSError) as exc:
-            print(f"  profile skipped: {exc}")
-            findings = f"Profile not run: {exc}\n"
-
-    tg = targets({r.label: r for r in res}, scen, skel) + host_targets(skel, scale)
-    print()
-    print("\n".join(tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=False, scale=scale)))
-    if findings:
-        print(findings)
+    run_parts(r, a, chosen)
     elapsed = time.monotonic() - t_start
+    _say("")
+    _say("\n".join(rep.render(rep.sections(r, md=False), md=False)))
+    done = rep.targets(r)
+    _say(
+        "targets: "
+        + ", ".join(f"{v} {sum(t.verdict == v for t in done)}" for v in ("PASS", "MISS", "N/A"))
+        + f"; {elapsed:.0f} s in all, load {_load()}"
+    )
     if str(a.out) != "-":
-        write_md(
-            a.out,
-            tables(res, subs, scen, codecs, tg, prof, prof_rtf, md=True, scale=scale),
-            info,
-            command,
-            elapsed,
-            findings,
-        )
-        print(f"wrote {a.out} ({elapsed:.0f} s)")
+        a.out.parent.mkdir(parents=True, exist_ok=True)
+        a.out.write_text(rep.document(r, info, command.strip(), elapsed))
+        _say(f"wrote {a.out}")
     return 0
-
-
-def summarize(prof: prof_mod.Profile) -> str:
-    """Two sentences per process kind: how much is waiting, what dominates the busy time."""
-    lines = ["### What dominates", ""]
-    for kind in ("world", "agent"):
-        if kind not in prof.samples:
-            continue
-        allc = prof.share(kind)
-        wait = sum(p for c, p in allc if c.startswith("waiting"))
-        busy = prof.share(kind, busy_only=True)[:3]
-        top = ", ".join(f"{c} {p:.0f} %" for c, p in busy)
-        lines.append(f"- **{kind}**: waiting {wait:.0f} % of its samples; of the busy time: {top}.")
-    return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":

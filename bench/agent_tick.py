@@ -19,7 +19,7 @@ spent preempted on a loaded machine does not count), the best of alternating win
 
 Then the issue-23 targets: ``Cascade.command`` with L1 <= 60 us on either vehicle, and (unless
 ``--no-rtf`` or ``-k``) the L1 / baseline real-time factor of lock-step containment >= 0.85
-(:mod:`bench.l1_rtf`). ``make bench`` runs this module.
+(:mod:`bench.l1_rtf`). ``make bench`` (``python -m bench``) runs both as its parts.
 """
 
 from __future__ import annotations
@@ -324,6 +324,40 @@ def cases() -> list[tuple[str, list[Callable[[], object]]]]:
     return out
 
 
+def measure(
+    k: str = "", rounds: int = 5, window: float = 0.1, log: Callable[[str], None] | None = print
+) -> dict[str, list[float]]:
+    """CPU us per call of every case whose name contains ``k``: ``[us]``, or for the
+    containment agents ``[tick us, Agent.step us]`` (``[Agent.step us]`` without agents/tick.py);
+    ``log`` gets one line per case."""
+    if log is not None:
+        log(f"{'case':<44} {'us':>8} {'Agent.step us':>14} {'node us':>8}")
+    out: dict[str, list[float]] = {}
+    for name, fns in cases():
+        if k not in name:
+            continue
+        us = best(fns, rounds, window)
+        out[name] = us
+        if log is None:
+            continue
+        if name.startswith("containment"):
+            tick_us = f"{us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
+            glue = f"{us[-1] - us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
+            log(f"{'tick / ' + name:<44} {tick_us} {us[-1]:>14.1f} {glue}")
+        else:
+            log(f"{name:<44} {us[0]:>8.1f}")
+    return out
+
+
+def l1_step_us(measured: dict[str, list[float]]) -> dict[str, float]:
+    """``Cascade.command`` with L1 per vehicle model (quadrotor, mares) among ``measured``."""
+    return {
+        m: measured[f"Cascade.command L1+{m}"][0]
+        for m in ("quadrotor", "mares")
+        if f"Cascade.command L1+{m}" in measured
+    }
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5, help="alternating windows per case")
@@ -337,24 +371,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rtf-duration", type=float, default=20.0, help="sim seconds per run")
     ap.add_argument("--rtf-rounds", type=int, default=3, help="runs per law")
     args = ap.parse_args(argv)
-    print(f"{'case':<44} {'us':>8} {'Agent.step us':>14} {'node us':>8}")
-    after: dict[str, float] = {}
-    for name, fns in cases():
-        if args.k not in name:
-            continue
-        us = best(fns, args.rounds, args.window)
-        after[name] = us[0]
-        if name.startswith("containment"):
-            node_us = us[-1]
-            tick_us = f"{us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
-            glue = f"{us[-1] - us[0]:>8.1f}" if len(us) == 2 else f"{'-':>8}"
-            print(f"{'tick / ' + name:<44} {tick_us} {node_us:>14.1f} {glue}", flush=True)
-        else:
-            print(f"{name:<44} {us[0]:>8.1f}", flush=True)
-    l1_rows = {m: after.get(f"Cascade.command L1+{m}") for m in ("quadrotor", "mares")}
-    if all(v is not None for v in l1_rows.values()):
-        worst = max(v for v in l1_rows.values() if v is not None)
-        pd = {m: after.get(f"Cascade.command PD+{m}") for m in ("quadrotor", "mares")}
+    after = measure(args.k, args.rounds, args.window, log=lambda line: print(line, flush=True))
+    l1_rows = l1_step_us(after)
+    if len(l1_rows) == 2:
+        worst = max(l1_rows.values())
+        pd = {m: after.get(f"Cascade.command PD+{m}", [None])[0] for m in ("quadrotor", "mares")}
         detail = ", ".join(
             f"{m} {v:.1f} us (PD {pd[m]:.1f})" if pd[m] else f"{m} {v:.1f} us"
             for m, v in l1_rows.items()

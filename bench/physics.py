@@ -9,6 +9,7 @@
 * the controller cost per agent per tick (position law + vehicle allocator), in microseconds.
 
 Ratios are measured in the same run; absolute numbers move with the machine's load.
+``python -m bench`` (``make bench``) runs it as its part ``physics`` into docs/BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
@@ -34,7 +34,6 @@ from zfleet.world.model import Environment, VehicleModel, integrate
 from zfleet.world.plant import Plant
 from zfleet.world.quadrotor import Quadrotor
 
-ROOT = Path(__file__).resolve().parent.parent
 H = 0.002
 DT = 0.01
 SUB = int(round(DT / H))  # RK4 sub-steps per tick
@@ -259,11 +258,5 @@ def main() -> list[str]:
 
 
 if __name__ == "__main__":
-    lines = main()
-    print("\n".join(lines))
-    path = ROOT / "docs" / "BENCH_PHYSICS.md"
-    path.write_text(
-        "# Physics and controller benchmarks\n\nCommand: `.venv/bin/python -m "
-        "bench.physics` (also part of `make bench`).\n\n" + "\n".join(lines)
-    )
-    print(f"wrote {path}")
+    # `make bench` (python -m bench) puts these tables in docs/BENCHMARKS.md; alone: print them
+    print("\n".join(main()))

@@ -324,9 +324,14 @@ def _thread_cpu(pid: int) -> dict[str, float]:
     return out
 
 
+ROUTER = "launcher"  # zfleet's router runs in its launcher; the skeleton's in its world
+HOST = "host"  # the one agent process of a one-host run (agents-0 in zfleet's pids.json)
+
+
 def _skeleton_pids(parent: int, targets: tuple[str, ...]) -> dict[str, int]:
     """The skeleton's processes: its world is the bench process itself, each agent a child
-    whose command line names its id."""
+    whose command line names its ids (``host``: the first agent child, the only one of a
+    one-host run)."""
     out = {"world": parent} if "world" in targets else {}
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
@@ -339,10 +344,22 @@ def _skeleton_pids(parent: int, targets: tuple[str, ...]) -> dict[str, int]:
         except OSError:
             continue
         if ppid == parent and "--agents" in args:
+            if HOST in targets:
+                out.setdefault(HOST, int(pid))
             for name in targets:
                 if f'"ids": ["{name}"]' in args:
                     out[name] = int(pid)
     return out
+
+
+def _zfleet_pids(run_dir: Path, launcher: int) -> dict[str, int]:
+    """pids.json of a ``zfleet run`` plus its launcher (which hosts the router) and ``host``
+    (the first agent host, ``agents-0``, when the agents are batched)."""
+    pids = {**json.loads((run_dir / "pids.json").read_text()), ROUTER: launcher}
+    hosts = sorted(k for k in pids if k.startswith("agents-"))
+    if hosts:
+        pids[HOST] = pids[hosts[0]]
+    return pids
 
 
 def thread_cpu_per_tick(
@@ -351,6 +368,7 @@ def thread_cpu_per_tick(
     targets: tuple[str, ...],
     skeleton: bool = False,
     skip: float = 1.0,
+    host: bool = False,
 ) -> dict[str, dict[str, float]]:
     """CPU milliseconds per tick, per thread kind, of ``targets`` (world, agent ids,
     ``launcher``: zfleet's router process) of one lock-step run (``zfleet run``, or with
@@ -358,7 +376,15 @@ def thread_cpu_per_tick(
     CPU time between two moments of the running loop (from ``skip`` s of sim time to the last
     progress line before the end), over the ticks the world logged in between. Start-up and
     shutdown stay out, and unlike samples of "on-CPU" stacks, the kernel's accounting does not
-    count time a thread waits for a core."""
+    count time a thread waits for a core.
+
+    ``host``: every agent in one batched process (``--agents-per-process 64 --share-session``,
+    the skeleton's ``skeleton-host`` case), named ``host`` in ``targets``. The skeleton's
+    router runs in its world process, so ``launcher`` is not a process of its own there: it is
+    left out of a skeleton run's result (the world's ``tx``/``acc`` threads are its share).
+    Raises RuntimeError naming what is missing when the run does not yield two snapshots."""
+    if skeleton:
+        targets = tuple(t for t in targets if t != ROUTER)
     tmp = Path(tempfile.mkdtemp(prefix="zfleet-threads-"))
     run_dir = tmp / "run"
     cmd = (
@@ -367,7 +393,7 @@ def thread_cpu_per_tick(
             "-m",
             "bench.skeleton",
             "--case",
-            "skeleton",
+            "skeleton-host" if host else "skeleton",
             "--repeat",
             "1",
             "--scenario",
@@ -385,6 +411,7 @@ def thread_cpu_per_tick(
             "--out",
             str(run_dir),
             "--no-report",
+            *(["--agents-per-process", "64", "--share-session"] if host else []),
         ]
     )
     proc = subprocess.Popen(
@@ -392,43 +419,64 @@ def thread_cpu_per_tick(
     )
     sim = [0.0]
     progress = re.compile(r"\.world: t=([\d.]+)/")
+    snaps: list[tuple[float, dict[str, dict[str, float]]]] = []
+    pids: dict[str, int] = {}
+    found = threading.Event()
 
     def read() -> None:
+        """Snapshot every target's threads the moment the world logs its progress: the sim
+        time of that line is the tick count of the snapshot (zfleet's world logs every 2 s
+        of wall time, the skeleton's every 50 ticks)."""
         assert proc.stdout is not None
         for line in proc.stdout:
             m = progress.search(line)
-            if m:
-                sim[0] = float(m[1])
+            if not m:
+                continue
+            sim[0] = t = float(m[1])
+            if found.is_set() and skip <= t < duration - 0.2:
+                try:
+                    snaps.append((t, {n: _thread_cpu(pids[n]) for n in targets}))
+                except OSError:  # a process ended
+                    pass
 
     reader = threading.Thread(target=read, daemon=True)
     reader.start()
-    snaps: list[tuple[float, dict[str, dict[str, float]]]] = []
     try:
-        pids: dict[str, int] = {}
         end = time.monotonic() + 300
-        while len(pids) < len(targets) and time.monotonic() < end and proc.poll() is None:
+        # until every target is found, or the loop is past ``skip`` (a name that is not a
+        # process of this run must not hold the measurement until the run is over)
+        while (
+            not set(targets) <= set(pids)
+            and sim[0] < skip
+            and time.monotonic() < end
+            and proc.poll() is None
+        ):
             time.sleep(0.1)
             if skeleton:
-                pids = _skeleton_pids(proc.pid, targets)
+                pids.update(_skeleton_pids(proc.pid, targets))
             elif (run_dir / "pids.json").exists():
                 time.sleep(0.1)
-                # the launcher hosts the router, as the skeleton's world process does
-                pids = {**json.loads((run_dir / "pids.json").read_text()), "launcher": proc.pid}
-        while proc.poll() is None:
-            t = sim[0]
-            if skip <= t < duration - 0.2:
-                try:
-                    snaps.append((t, {n: _thread_cpu(pids[n]) for n in targets}))
-                except (OSError, KeyError):
-                    pass
-            time.sleep(0.25)
+                pids.update(_zfleet_pids(run_dir, proc.pid))
+        missing = [t for t in targets if t not in pids]
+        if missing:
+            raise RuntimeError(
+                f"--threads {','.join(missing)}: no such process in this run (found "
+                f"{', '.join(sorted(pids)) or 'none'})"
+            )
+        found.set()
+        proc.wait(timeout=300 + 30 * duration)
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             proc.terminate()
         proc.wait()
         shutil.rmtree(tmp, ignore_errors=True)
-    if len(snaps) < 2:
-        raise RuntimeError("the run ended before two snapshots of its running loop")
+    if len(snaps) < 2 or snaps[-1][0] <= snaps[0][0]:
+        raise RuntimeError(
+            f"the run ended before two progress lines of its running loop after t={skip:g} s "
+            f"(exit {proc.returncode}, {len(snaps)} snapshot(s), last progress t={sim[0]:g} s "
+            f"of {duration:g}): run it longer (--duration), zfleet's world logs every 2 s"
+        )
     (t0, a), (t1, b) = snaps[0], snaps[-1]
     ticks = (t1 - t0) / load(scenario).clock.dt
     return {n: {k: (v - a[n].get(k, 0.0)) / ticks * 1e3 for k, v in b[n].items()} for n in targets}
@@ -469,10 +517,19 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="with --threads: of bench.skeleton's raw-zenoh run instead",
     )
+    ap.add_argument(
+        "--host",
+        action="store_true",
+        help="with --threads: every agent in one batched host process (name it 'host')",
+    )
     a = ap.parse_args(argv)
     if a.threads:
         res = thread_cpu_per_tick(
-            a.scenario, a.duration, tuple(a.threads.split(",")), skeleton=a.skeleton
+            a.scenario,
+            a.duration,
+            tuple(a.threads.split(",")),
+            skeleton=a.skeleton,
+            host=a.host,
         )
         for name, kinds in res.items():
             print(f"{name}: {sum(kinds.values()):.3f} ms CPU per tick")

@@ -532,14 +532,18 @@ def run(
     repeat: int,
     log: Callable[[str], None] = print,
     cases: tuple[str, ...] = CASES,
+    errors: dict[str, str] | None = None,
 ) -> dict[str, list[float]]:
-    """``repeat`` interleaved rounds of every case; real-time factors per case."""
+    """``repeat`` interleaved rounds of every case; real-time factors per case (a failed run
+    adds none; its error goes to ``errors[case]``, the last one kept)."""
     rtf: dict[str, list[float]] = {c: [] for c in cases}
     for r in range(repeat):
         for case in cases:
             res = run_case(case, scenario, duration)
             if res.get("error"):
                 log(f"  round {r + 1} {case:<18} ERROR {res['error']}")
+                if errors is not None:
+                    errors[case] = str(res["error"])
                 continue
             rtf[case].append(float(res["realtime_factor"]))
             log(
@@ -559,7 +563,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=8.0, help="sim seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds")
     ap.add_argument(
-        "--case", choices=CASES, action="append", help="only this case (repeatable; default: all)"
+        "--case",
+        choices=CASES + HOST_CASES,
+        action="append",
+        help="only this case (repeatable; default: all)",
     )
     ap.add_argument(
         "--cpu",
