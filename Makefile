@@ -80,9 +80,10 @@ typecheck: $(STAMP)
 	  ln -sfn ../../../$$d $(MYPY_TREE)/$$d; done
 	$(BIN)/mypy
 
+# every benchmark and issue-23.6 target in one run (~11 min on a quiet 2-core machine), the
+# whole docs/BENCHMARKS.md regenerated (bench/__main__.py lists the parts and their cost)
 bench: $(STAMP)
-	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench --scale && $(BIN)/python -m bench.physics && \
-	  $(BIN)/python -m bench.agent_tick
+	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info
