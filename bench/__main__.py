@@ -13,7 +13,8 @@ with the defaults (~11 min in all):
 - skeleton: containment against its raw-zenoh skeleton, one process per agent and one batched
   host, router and p2p, interleaved rounds (~3.5 min);
 - threads: per-thread CPU per tick of zfleet and the skeleton, both layouts (~1.5 min);
-- scale: 100 agents of ``swarm``, lock-step and 50 Hz realtime, batched hosts (~30 s);
+- scale: 100 agents of ``swarm``, lock-step and 50 Hz realtime, batched hosts, and lock-step
+  ``--no-batch`` (~45 s);
 - startup: 500 agents' lock-step start-up, batched hosts (~30 s);
 - agent_tick: the agent's tick and ``Cascade.command`` with L1, in process (~10 s);
 - l1_rtf: containment with L1 against the baseline law, alternating runs (~1.5 min);
@@ -169,13 +170,25 @@ def part_scale(r: rep.Results, a: argparse.Namespace) -> None:
         f"python -m bench.scale --ns {a.scale_ns} --duration {a.scale_duration:g} "
         f"--realtime-max {rep.REALTIME_N}"
     )
-    r.scale = scale_mod.run(
+    res = scale_mod.run(
         ns,
         duration=a.scale_duration,
         realtime_max=rep.REALTIME_N,
         log=_say,
         target_n=-1,  # the 500-agent row is the start-up part's
     )
+    # what batching buys: the same lock-step fleet with per-vehicle messages (--no-batch)
+    n = max(ns)
+    k = max(1, math.ceil(n / scale_mod.PROCESSES))
+    with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
+        nb = scale_mod.run_one(n, k, "lockstep", a.scale_duration, Path(tmp), extra=("--no-batch",))
+    nb.mode = "lockstep --no-batch"
+    _say(f"  {scale_mod.line(nb)}")
+    r.commands[rep.SCALE] += (
+        f"; the --no-batch row: bench.scale.run_one({n}, {k}, 'lockstep', "
+        f"{a.scale_duration:g}, root, extra=('--no-batch',))"
+    )
+    r.scale = [*res, nb]
 
 
 def part_startup(r: rep.Results, a: argparse.Namespace) -> None:

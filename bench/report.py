@@ -804,7 +804,8 @@ METHOD = """\
     cyclonedds-python); `dds-octets` a fixed `octet[320]` (+ length) carrying VehicleState's
     msgpack bytes (msgspec encode per write, decode per take: zfleet's typed work, with CDR
     reduced to one copy of a fixed array). The targets compare zfleet against the faster of the
-    two in the same run.
+    two in the same run. Cyclone's write batching (`Internal/WriteBatch`) stays off: it needs
+    `dds_write_flush` to send a last partial batch, which cyclonedds-python does not expose.
 - **Lock-step scenarios.** `zfleet run NAME --duration S --out TMP --no-report`, one scenario at
   a time; `realtime_factor` / `ticks_per_s` come from the world's metrics.json (run loop only),
   "whole run s" includes process start-up and shutdown.

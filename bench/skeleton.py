@@ -44,6 +44,7 @@ import msgspec
 
 ROOT = Path(__file__).resolve().parent.parent
 READY = "bench/skeleton/ready"
+PROGRESS = False  # the world's progress lines: on when run as ``python -m bench.skeleton``
 
 
 class _Nop:
@@ -259,7 +260,7 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     t0 = time.perf_counter()
     for k in range(ticks):
         t = k * spec.dt
-        if k % 50 == 0:  # progress, as zfleet's world logs it (bench.profile --threads)
+        if PROGRESS and k % 50 == 0:  # as zfleet's world logs it (bench.profile --threads)
             print(f"skeleton.world: t={t:.1f}/{spec.duration:g} s", flush=True)
         with lock:
             want["k"], cmds = k, {}
@@ -584,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.agents:
         return run_agents(json.loads(a.agents))
+    global PROGRESS
+    PROGRESS = True
     cases = HOST_CASES if a.only_hosts else CASES + HOST_CASES if a.hosts else CASES
     print(
         f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
