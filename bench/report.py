@@ -10,6 +10,7 @@ rendered (:func:`render`), each section with the command that reproduces it.
 
 from __future__ import annotations
 
+import re
 import statistics
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,6 +52,11 @@ class Target:
     higher_is_better: bool
     detail: str
     unit: str = "x"  # how the measured value and the limit print ("x": a ratio)
+    digits: int = 2  # decimals of the measured value (0 for counts)
+
+    @property
+    def measured(self) -> str:
+        return _f(self.value, self.digits, self.unit)
 
     @property
     def verdict(self) -> str:
@@ -64,9 +70,9 @@ class Target:
         return (">= " if self.higher_is_better else "<= ") + f"{self.limit:g}{self.unit}"
 
     def line(self) -> str:
-        r = "-" if self.value is None else f"{self.value:.2f}{self.unit}"
         return (
-            f"{self.verdict:<4}  {self.name:<52} {r:>9} (target {self.limit_text})  {self.detail}"
+            f"{self.verdict:<4}  {self.name:<52} {self.measured:>9} (target {self.limit_text})"
+            f"  {self.detail}"
         )
 
 
@@ -120,11 +126,19 @@ def medians(rtf: dict[str, list[float]] | None) -> dict[str, float]:
     return {c: statistics.median(v) for c, v in (rtf or {}).items() if v}
 
 
+NUMERIC = re.compile(r"^[-+<>=\s]*[\d,.]+\s*(x|us|s|ms|%)?$|^-$")  # a cell to right-align
+
+
 def _table(head: list[str], rows: list[list[str]], md: bool) -> list[str]:
     if md:
         return [
             "| " + " | ".join(head) + " |",
-            "|" + "|".join("---" if i == 0 else "---:" for i in range(len(head))) + "|",
+            "|"
+            + "|".join(
+                "---:" if i and all(NUMERIC.match(r[i]) for r in rows if r[i]) else "---"
+                for i in range(len(head))
+            )
+            + "|",
             *("| " + " | ".join(r) + " |" for r in rows),
             "",
         ]
@@ -237,6 +251,7 @@ def targets_23(r: Results) -> list[Target]:
                 if rt
                 else why_rt,
                 unit="",
+                digits=0,
             )
         )
     st = r.startup
@@ -379,12 +394,12 @@ def _not_run(r: Results, part: str) -> list[str]:
 
 def sec_targets(r: Results, tg: list[Target], md: bool) -> Section:
     rows = [
-        [t.verdict, t.name, _f(t.value, 2, t.unit), t.limit_text, t.detail]
+        [t.verdict, t.name, t.measured, t.limit_text, t.detail]
         for t in tg
         if t.key.startswith("23.6")
     ]
     old = [
-        [t.verdict, t.name, _f(t.value, 2, t.unit), t.limit_text, t.detail]
+        [t.verdict, t.name, t.measured, t.limit_text, t.detail]
         for t in tg
         if not t.key.startswith("23.6")
     ]
@@ -645,19 +660,34 @@ def sec_threads(r: Results, md: bool) -> Section:
 
 
 def _where(r: Results, zl: str, sl: str) -> list[str]:
-    """The largest per-thread differences between zfleet and its skeleton, one line."""
+    """Per process, zfleet's excess over the skeleton, largest first; and for one process per
+    agent the fleet's estimate (containment: 4 leaders like uav1, 5 followers like auv2)."""
     z, s = (r.threads or {}).get(zl), (r.threads or {}).get(sl)
     if not z or not s:
         return []
-    diffs = []
-    for proc, kinds in z.items():
-        if proc not in s:
-            continue
-        for k in set(kinds) | set(s[proc]):
-            diffs.append((kinds.get(k, 0.0) - s[proc].get(k, 0.0), proc, k))
-    diffs.sort(reverse=True)
-    top = ", ".join(f"{p} `{k}` {d:+.2f} ms" for d, p, k in diffs[:4] if d > 0)
-    return [f"Largest per-thread excess of zfleet over the skeleton: {top or 'none'}.", ""]
+    tot = {k: {p: sum(v.values()) for p, v in d.items()} for k, d in ((zl, z), (sl, s))}
+    diffs = sorted(((tot[zl][p] - tot[sl][p], p) for p in tot[zl] if p in tot[sl]), reverse=True)
+    excess = ", ".join(
+        f"{p} {d:+.2f} ms ({tot[zl][p] / tot[sl][p]:.1f}x)" for d, p in diffs if tot[sl][p]
+    )
+    router = tot[zl].get(prof_mod.ROUTER)
+    out = [
+        f"zfleet's excess per process: {excess}"
+        + (f"; its router {router:.2f} ms in the launcher" if router is not None else "")
+        + ". zfleet's agents serve the tick on Zenoh's `rx` thread (their subscriptions' "
+        "callbacks), the skeleton's on their own Python thread: compare a process's total, "
+        "not its `rx` and `python` columns one by one.",
+        "",
+    ]
+    if all(v in tot[zl] and v in tot[sl] for v in ("uav1", "auv2")):
+        fleet = {k: sum(t.values()) + 3 * t["uav1"] + 4 * t["auv2"] for k, t in tot.items()}
+        out += [
+            f"Whole fleet, estimated as world + router + 4 x uav1 + 5 x auv2: zfleet "
+            f"{fleet[zl]:.1f} ms, skeleton {fleet[sl]:.1f} ms of CPU per tick "
+            f"({fleet[zl] / fleet[sl]:.2f}x).",
+            "",
+        ]
+    return out
 
 
 def sec_scale(r: Results, md: bool) -> Section:

@@ -262,7 +262,10 @@ def test_where_the_cpu_goes_compares_zfleet_and_skeleton_per_process() -> None:
     # auv2: zfleet 1.40 against the skeleton's 0.70 ms per tick
     assert re.search(r"\| auv2 \| 1\.40 \| 0\.70 \| 0\.70 \|", sec), sec
     assert "(in the world's)" in sec  # the skeleton's router is not a process of its own
-    assert "world `python` +1.30 ms" in sec  # the largest excess, named
+    # per process, largest excess first: world 2.80 - 1.70, uav1 1.40 - 0.50, auv2 1.40 - 0.70
+    assert "world +1.10 ms (1.6x), uav1 +0.90 ms (2.8x), auv2 +0.70 ms (2.0x)" in sec, sec
+    # 2.8 + 1.7 + 4 x 1.4 + 5 x 1.4 against 1.7 + 4 x 0.5 + 5 x 0.7
+    assert "zfleet 17.1 ms, skeleton 7.2 ms of CPU per tick (2.38x)" in sec, sec
 
 
 def _args(**kw: object) -> argparse.Namespace:
