@@ -24,6 +24,7 @@ with the defaults (~11 min in all):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import platform
@@ -34,6 +35,8 @@ import time
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
+
+import msgspec
 
 from . import agent_tick, codec, l1_rtf, pubsub, scenarios
 from . import profile as prof_mod
@@ -304,6 +307,18 @@ def parser() -> argparse.ArgumentParser:
         default=ROOT / "docs" / "BENCHMARKS.md",
         help="Markdown report (default docs/BENCHMARKS.md); '-' for none",
     )
+    ap.add_argument(
+        "--save",
+        type=Path,
+        default=ROOT / "build" / "bench-results.json",
+        help="the run's results as JSON (default build/bench-results.json; '-' for none)",
+    )
+    ap.add_argument(
+        "--render",
+        type=Path,
+        metavar="JSON",
+        help="measure nothing: write --out from a --save file (the report's code changed)",
+    )
     return ap
 
 
@@ -345,8 +360,42 @@ def chosen_parts(a: argparse.Namespace, r: rep.Results) -> list[str]:
     return out
 
 
+class SavedRun(msgspec.Struct):
+    """A ``--save`` file: the machine, the command line, its wall seconds, the results."""
+
+    info: dict[str, str]
+    command: str
+    elapsed: float
+    results: rep.Results
+
+
+def save(path: Path, r: rep.Results, info: dict[str, str], command: str, elapsed: float) -> None:
+    """The results of a run as JSON (the py-spy profile left out), for ``--render``."""
+    run = SavedRun(info, command, elapsed, dataclasses.replace(r, pyspy=None))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(msgspec.json.encode(run))
+
+
+def load(path: Path) -> tuple[rep.Results, dict[str, str], str, float]:
+    """A ``save`` file back (SystemExit naming the file and the problem if it is not one)."""
+    try:
+        d = msgspec.json.decode(path.read_bytes(), type=SavedRun)
+        return d.results, d.info, d.command, d.elapsed
+    except (OSError, msgspec.DecodeError, msgspec.ValidationError) as exc:
+        raise SystemExit(f"--render {path}: not a results file of python -m bench: {exc}") from None
+
+
 def main(argv: list[str] | None = None) -> int:
     a = parser().parse_args(argv)
+    if a.render:
+        r, info, command, elapsed = load(a.render)
+        doc = rep.document(r, info, command, elapsed)
+        if str(a.out) == "-":
+            _say(doc)
+        else:
+            a.out.write_text(doc)
+            _say(f"wrote {a.out} from {a.render}")
+        return 0
     if a.quick:
         for k, v in QUICK.items():
             setattr(a, k, v)
@@ -366,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
         + ", ".join(f"{v} {sum(t.verdict == v for t in done)}" for v in ("PASS", "MISS", "N/A"))
         + f"; {elapsed:.0f} s in all, load {_load()}"
     )
+    if str(a.save) != "-":
+        save(a.save, r, info, command.strip(), elapsed)
+        _say(f"saved the results to {a.save} (python -m bench --render {a.save})")
     if str(a.out) != "-":
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(rep.document(r, info, command.strip(), elapsed))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from pathlib import Path
 
 import pytest
 from hypothesis import given
@@ -312,3 +313,25 @@ def test_flags_choose_the_parts_and_say_why_the_others_did_not_run() -> None:
     assert r.failed[rep.SKELETON] == "not run (--only codec,pyspy)"
     with pytest.raises(SystemExit, match="no such part"):
         bench_main.chosen_parts(_args(only="nope"), rep.Results())
+
+
+def test_saved_results_render_the_same_document(tmp_path: Path) -> None:
+    r = full(late=2)
+    r.failed[rep.STARTUP] = "skipped (--no-startup)"
+    r.startup = None
+    path = tmp_path / "results.json"
+    bench_main.save(path, r, {"nproc": "2"}, "python -m bench", 600.0)
+    back, info, command, elapsed = bench_main.load(path)
+    assert back == r and info == {"nproc": "2"} and elapsed == 600.0
+    out = tmp_path / "BENCHMARKS.md"
+    assert bench_main.main(["--render", str(path), "--out", str(out)]) == 0
+    stamp = re.compile(r"^- Date: .*$", re.M)
+    want = rep.document(r, info, command, elapsed)
+    assert stamp.sub("", out.read_text()) == stamp.sub("", want)
+
+
+def test_a_file_that_is_not_results_is_refused_by_name(tmp_path: Path) -> None:
+    path = tmp_path / "x.json"
+    path.write_text('{"results": {"scale": "many"}}')
+    with pytest.raises(SystemExit, match=r"--render .*x\.json: not a results file"):
+        bench_main.load(path)
