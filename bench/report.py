@@ -161,6 +161,11 @@ def _p50(r: Results, label: str) -> float | None:
     return x.p50_us if x else None
 
 
+def _cmd(r: Results, part: str) -> str:
+    """The command that reproduces ``part`` (what the run recorded, or the bench's own)."""
+    return r.commands.get(part) or f"python -m bench --only {part}"
+
+
 def _missing(r: Results, part: str, what: str, have: object) -> str:
     """The reason of an N/A: the part did not run / failed, or it ran without ``what``."""
     if have is None:
@@ -418,7 +423,7 @@ def sec_targets(r: Results, tg: list[Target], md: bool) -> Section:
 
 
 def sec_pubsub(r: Results, md: bool) -> Section:
-    cmd = r.commands.get(PUBSUB, "python -m bench.pubsub")
+    cmd = _cmd(r, PUBSUB)
     title = "Two-process pub/sub: one-way latency (RTT/2) and throughput"
     if r.pubsub is None:
         return Section(title, cmd, _not_run(r, PUBSUB))
@@ -502,7 +507,7 @@ def sec_pubsub(r: Results, md: bool) -> Section:
 
 def sec_codec(r: Results, md: bool) -> Section:
     title = "Codec: encode + decode of one VehicleState (best of 5 x 20k, typed back)"
-    cmd = r.commands.get(CODEC, "python -m bench --no-pubsub ... (bench/codec.py)")
+    cmd = _cmd(r, CODEC)
     if not r.codecs:
         return Section(title, cmd, _not_run(r, CODEC))
     ref = r.codecs[0].total_us
@@ -523,7 +528,7 @@ def sec_codec(r: Results, md: bool) -> Section:
 
 def sec_scenarios(r: Results, md: bool) -> Section:
     title = "Lock-step scenarios"
-    cmd = r.commands.get(SCENARIOS, "zfleet run NAME --duration S --no-report")
+    cmd = _cmd(r, SCENARIOS)
     if r.scenarios is None:
         return Section(title, cmd, _not_run(r, SCENARIOS))
     head = ["scenario", "vehicles", "ticks", "wall s", "ticks/s", "real-time factor"]
@@ -558,7 +563,7 @@ SKELETON_WHAT = {
 
 def sec_skeleton(r: Results, md: bool) -> Section:
     title = "Containment against its skeleton: one process per agent, one batched host"
-    cmd = r.commands.get(SKELETON, "python -m bench.skeleton --hosts")
+    cmd = _cmd(r, SKELETON)
     if r.skeleton is None:
         return Section(title, cmd, _not_run(r, SKELETON))
     med = medians(r.skeleton)
@@ -599,7 +604,7 @@ def sec_skeleton(r: Results, md: bool) -> Section:
 
 def sec_threads(r: Results, md: bool) -> Section:
     title = "Where the CPU goes: per-thread CPU per tick, zfleet against the skeleton"
-    cmd = r.commands.get(THREADS, "python -m bench.profile containment --threads ...")
+    cmd = _cmd(r, THREADS)
     if r.threads is None:
         return Section(title, cmd, _not_run(r, THREADS))
     body = [
@@ -692,9 +697,7 @@ def _where(r: Results, zl: str, sl: str) -> list[str]:
 
 def sec_scale(r: Results, md: bool) -> Section:
     title = f"Large fleets: {REALTIME_N} agents at 50 Hz, {STARTUP_N} agents' start-up"
-    cmd = r.commands.get(SCALE, f"python -m bench.scale --ns {REALTIME_N}")
-    if r.commands.get(STARTUP):
-        cmd += f"; {r.commands[STARTUP]}"
+    cmd = f"{_cmd(r, SCALE)}; {_cmd(r, STARTUP)}"
     runs = [*(r.scale or []), *([r.startup] if r.startup else [])]
     body: list[str] = []
     if not runs:
@@ -721,7 +724,7 @@ def sec_scale(r: Results, md: bool) -> Section:
 
 def sec_agent_tick(r: Results, md: bool) -> Section:
     title = "The agent's tick and the L1 step (CPU per call, in process)"
-    cmd = r.commands.get(AGENT_TICK, "python -m bench.agent_tick --no-rtf")
+    cmd = _cmd(r, AGENT_TICK)
     if r.agent_tick is None:
         return Section(title, cmd, _not_run(r, AGENT_TICK))
     body = [
@@ -744,7 +747,7 @@ def sec_agent_tick(r: Results, md: bool) -> Section:
 
 def sec_l1_rtf(r: Results, md: bool) -> Section:
     title = "L1 against the baseline law: containment real-time factor"
-    cmd = r.commands.get(L1_RTF, "python -m bench.l1_rtf")
+    cmd = _cmd(r, L1_RTF)
     if not r.l1_rtf:
         return Section(title, cmd, _not_run(r, L1_RTF))
     med = medians(r.l1_rtf)
@@ -765,7 +768,7 @@ def sec_l1_rtf(r: Results, md: bool) -> Section:
 
 def sec_physics(r: Results, md: bool) -> Section:
     title = "Physics and controller cost"
-    cmd = r.commands.get(PHYSICS, "python -m bench.physics")
+    cmd = _cmd(r, PHYSICS)
     if r.physics is None:
         return Section(title, cmd, _not_run(r, PHYSICS))
     # bench.physics titles its tables with "## ": subsections here, so numbering stays ours
@@ -777,7 +780,7 @@ def sec_physics(r: Results, md: bool) -> Section:
 
 def sec_pyspy(r: Results, md: bool) -> Section:
     title = "py-spy profile of a lock-step containment run"
-    cmd = r.commands.get(PYSPY, "python -m bench.profile containment")
+    cmd = _cmd(r, PYSPY)
     assert r.pyspy is not None
     prof, rtf = r.pyspy
     body = [
