@@ -531,6 +531,8 @@ def main(argv: list[str] | None = None) -> int:
             skeleton=a.skeleton,
             host=a.host,
         )
+        if a.skeleton and ROUTER in a.threads.split(","):
+            print(f"{ROUTER}: the skeleton's router runs in its world process (its tx/acc threads)")
         for name, kinds in res.items():
             print(f"{name}: {sum(kinds.values()):.3f} ms CPU per tick")
             for kind, ms in sorted(kinds.items(), key=lambda kv: -kv[1]):

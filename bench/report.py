@@ -251,7 +251,7 @@ def targets_23(r: Results) -> list[Target]:
                 v,
                 0.0,
                 False,
-                f"of {rt.ticks * rt.n if key == 'late' else rt.ticks}; K = {rt.k}, "
+                f"of {(rt.ticks or 0) * rt.n if key == 'late' else rt.ticks}; K = {rt.k}, "
                 f"{rt.processes} hosts, rtf {_f(rt.realtime_factor, 2, 'x')}"
                 if rt
                 else why_rt,
