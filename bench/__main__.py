@@ -215,7 +215,7 @@ def part_l1_rtf(r: rep.Results, a: argparse.Namespace) -> None:
     r.commands[rep.L1_RTF] = (
         f"python -m bench.l1_rtf --duration {a.l1_duration:g} --rounds {a.l1_rounds}"
     )
-    r.l1_rtf = l1_rtf.measure(a.l1_duration, a.l1_rounds, log=_say)
+    r.l1_rtf = l1_rtf.measure(a.l1_duration, a.l1_rounds, log=_say, cpu=r.l1_cpu)
 
 
 def part_physics(r: rep.Results, a: argparse.Namespace) -> None:

@@ -66,19 +66,26 @@ def run_once(
 
 
 def measure(
-    duration: float = 20.0, rounds: int = 3, log: object = print, scenario: str = "containment"
+    duration: float = 20.0,
+    rounds: int = 3,
+    log: object = print,
+    scenario: str = "containment",
+    cpu: dict[str, list[float]] | None = None,
 ) -> dict[str, list[float]]:
-    """{law: [rtf per round]}, the laws alternating so that both see the same machine load."""
+    """{law: [rtf per round]}, the laws alternating so that both see the same machine load;
+    ``cpu`` (if given) gets each run's CPU seconds, all processes, per law."""
     rtfs: dict[str, list[float]] = {law: [] for law in LAWS}
     with tempfile.TemporaryDirectory(prefix="zfleet-l1rtf-") as tmp:
         for r in range(rounds):
             for law in LAWS if r % 2 == 0 else LAWS[::-1]:
-                rtf, cpu = run_once(law, duration, Path(tmp) / f"{law}-{r}", scenario)
+                rtf, cpu_s = run_once(law, duration, Path(tmp) / f"{law}-{r}", scenario)
                 rtfs[law].append(rtf)
+                if cpu is not None:
+                    cpu.setdefault(law, []).append(cpu_s)
                 if callable(log):
                     log(
                         f"  {scenario} --controller {law:<8} round {r + 1}: rtf {rtf:.2f}x, "
-                        f"CPU {cpu:.1f} s"
+                        f"CPU {cpu_s:.1f} s"
                     )
     return rtfs
 

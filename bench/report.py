@@ -98,6 +98,7 @@ class Results:
     startup: scale_mod.ScaleResult | None = None  # N = 500, lock-step, batched
     agent_tick: dict[str, list[float]] | None = None  # bench.agent_tick.measure
     l1_rtf: dict[str, list[float]] | None = None  # law -> real-time factor per round
+    l1_cpu: dict[str, list[float]] = field(default_factory=dict)  # law -> CPU s per run
     physics: list[str] | None = None  # bench.physics's Markdown
     pyspy: tuple[prof_mod.Profile, float | None] | None = None
 
@@ -752,14 +753,21 @@ def sec_l1_rtf(r: Results, md: bool) -> Section:
         return Section(title, cmd, _not_run(r, L1_RTF))
     med = medians(r.l1_rtf)
     rows = [
-        [law, ", ".join(f"{x:.2f}" for x in v), _f(med.get(law), 2, "x")]
+        [
+            law,
+            ", ".join(f"{x:.2f}" for x in v),
+            _f(med.get(law), 2, "x"),
+            ", ".join(f"{x:.1f}" for x in r.l1_cpu.get(law, [])) or "-",
+        ]
         for law, v in r.l1_rtf.items()
     ]
     body = [
         "`zfleet run containment --controller LAW --mode lockstep`, the laws alternating "
-        "(baseline first in odd rounds, L1 first in even ones), real-time factor of each run.",
+        "(baseline first in odd rounds, L1 first in even ones): the real-time factor of each "
+        "run, and its CPU seconds, every process of the run, start-up included "
+        "(`getrusage(RUSAGE_CHILDREN)`; it moves less with the machine's load).",
         "",
-        *_table(["law", "rtf per run", "median"], rows, md),
+        *_table(["law", "rtf per run", "median", "CPU s per run"], rows, md),
     ]
     if "l1" in med and "baseline" in med:
         body += [f"L1 / baseline: **{med['l1'] / med['baseline']:.2f}x**.", ""]

@@ -112,6 +112,7 @@ def full(
         "containment uav1 (leader, quadrotor)": [40.0, 50.0],
     }
     r.l1_rtf = {"baseline": [2.0, 2.0, 2.0], "l1": [2.0 * l1_rtf] * 3}
+    r.l1_cpu = {"baseline": [15.5, 16.0, 15.8], "l1": [25.6, 26.0, 27.3]}
     r.physics = ["## Physics", "", "| a | b |", "|---|---:|", "| x | 1 |", ""]
     return r
 
@@ -335,3 +336,11 @@ def test_a_file_that_is_not_results_is_refused_by_name(tmp_path: Path) -> None:
     path.write_text('{"results": {"scale": "many"}}')
     with pytest.raises(SystemExit, match=r"--render .*x\.json: not a results file"):
         bench_main.load(path)
+
+
+def test_the_l1_section_shows_each_run_and_its_cpu() -> None:
+    doc = rep.document(full(l1_rtf=0.9), {}, "python -m bench", 1.0)
+    sec = doc.split("L1 against the baseline law")[1].split("\n## ")[0]
+    assert "| baseline | 2.00, 2.00, 2.00 | 2.00x | 15.5, 16.0, 15.8 |" in sec, sec
+    assert "| l1 | 1.80, 1.80, 1.80 | 1.80x | 25.6, 26.0, 27.3 |" in sec, sec
+    assert "L1 / baseline: **0.90x**" in sec
