@@ -256,8 +256,9 @@ def run_parts(
     t_start = time.monotonic()
     for i, name in enumerate(chosen, 1):
         label, fn = parts[name]
+        r.loads[name] = _load()
         _say(
-            f"[{i}/{len(chosen)}] {name}: {label} (load {_load()}, "
+            f"[{i}/{len(chosen)}] {name}: {label} (load {r.loads[name]}, "
             f"{time.monotonic() - t_start:.0f} s so far) ..."
         )
         t0 = time.monotonic()

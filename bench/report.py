@@ -84,6 +84,7 @@ class Results:
     commands: dict[str, str] = field(default_factory=dict)  # part -> command reproducing it
     failed: dict[str, str] = field(default_factory=dict)  # part -> why it has no result
     seconds: dict[str, float] = field(default_factory=dict)  # part -> wall seconds it took
+    loads: dict[str, str] = field(default_factory=dict)  # part -> load average at its start
     pubsub: list[pubsub.Result] | None = None
     subs: tuple[int, ...] = (1,)
     msgs: int = 0  # messages per throughput case (every case the same)
@@ -868,7 +869,7 @@ METHOD = """\
 - **Codec.** `timeit.repeat`, best of 5, encode and decode of the same message separately;
   every codec must round-trip to an equal VehicleState.
 - The machine is shared: compare ratios measured in the same run, not absolute numbers across
-  runs; the load average at the start of each part is printed beside its progress line.
+  runs; the header gives each part's wall time and the load average at its start.
 """
 
 
@@ -924,8 +925,10 @@ def document(
         f"- Date: {now().strftime('%Y-%m-%d %H:%M %Z')}",
         f"- Command: `{command}` ({elapsed:.0f} s)",
         *(f"- {k}: {v}" for k, v in info.items()),
-        "- Parts (wall seconds): "
-        + ", ".join(f"{p} {r.seconds[p]:.0f}" for p in PARTS if p in r.seconds),
+        "- Parts (wall seconds; load average at the part's start): "
+        + ", ".join(
+            f"{p} {r.seconds[p]:.0f} s ({r.loads.get(p, '?')})" for p in PARTS if p in r.seconds
+        ),
         "",
         *render(sections(r, md=True), md=True),
     ]
