@@ -253,7 +253,7 @@ def targets_23(r: Results) -> list[Target]:
                 v,
                 0.0,
                 False,
-                f"of {(rt.ticks or 0) * rt.n if key == 'late' else rt.ticks}; K = {rt.k}, "
+                f"of {(rt.ticks or 0) * (rt.n if key == 'late' else 1):,}; K = {rt.k}, "
                 f"{rt.processes} hosts, rtf {_f(rt.realtime_factor, 2, 'x')}"
                 if rt
                 else why_rt,
@@ -706,8 +706,8 @@ def sec_scale(r: Results, md: bool) -> Section:
         return Section(title, cmd, [*_not_run(r, SCALE), *_not_run(r, STARTUP)])
     body += [
         "`swarm` (4 leaders, N - 4 followers, k-nearest graph), K agents per process, hosts "
-        "batched and sharing one session; CPU per agent-tick is every process of the run "
-        "after the world's first tick, over N x ticks.",
+        "batched (but in the `--no-batch` row) and sharing one session; CPU per agent-tick is "
+        "every process of the run after the world's first tick, over N x ticks.",
         "",
     ]
     body += _table(scale_mod.HEAD, scale_mod.rows(runs), md)
