@@ -344,3 +344,19 @@ def test_the_l1_section_shows_each_run_and_its_cpu() -> None:
     assert "| baseline | 2.00, 2.00, 2.00 | 2.00x | 15.5, 16.0, 15.8 |" in sec, sec
     assert "| l1 | 1.80, 1.80, 1.80 | 1.80x | 25.6, 26.0, 27.3 |" in sec, sec
     assert "L1 / baseline: **0.90x**" in sec
+
+
+def test_every_part_of_the_report_has_a_runner_and_a_flag() -> None:
+    assert list(bench_main.PARTS) == [*rep.PARTS, rep.PYSPY]
+    a = bench_main.parser().parse_args([])
+    for p in rep.PARTS:
+        assert getattr(a, f"no_{p}") is False
+
+
+def test_the_terminal_report_ends_with_every_target_line() -> None:
+    r = full(l1_us=75.0)
+    text = "\n".join(rep.render(rep.sections(r, md=False), md=False))
+    tail = text.split("Targets")[-1]
+    for t in rep.targets(r):
+        assert t.line() in tail
+    assert re.search(r"^MISS  L1 step: Cascade.command with L1 \+ mares", tail, re.M)
