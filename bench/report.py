@@ -131,13 +131,17 @@ def medians(rtf: dict[str, list[float]] | None) -> dict[str, float]:
 NUMERIC = re.compile(r"^[-+<>=\s]*[\d,.]+\s*(x|us|s|ms|%)?$|^-$")  # a cell to right-align
 
 
+def _numeric(cells: list[str]) -> bool:
+    return bool(cells) and all(NUMERIC.match(c) for c in cells)
+
+
 def _table(head: list[str], rows: list[list[str]], md: bool) -> list[str]:
     if md:
         return [
             "| " + " | ".join(head) + " |",
             "|"
             + "|".join(
-                "---:" if i and all(NUMERIC.match(r[i]) for r in rows if r[i]) else "---"
+                "---:" if i and _numeric([r[i] for r in rows if r[i]]) else "---"
                 for i in range(len(head))
             )
             + "|",
@@ -635,19 +639,23 @@ def sec_threads(r: Results, md: bool) -> Section:
         ("zfleet", "skeleton", "one process per agent"),
         ("zfleet-host", "skeleton-host", "one batched host"),
     ):
-        procs = [p for p in THREAD_RUNS[zl][0]]
-        rows, tz, ts = [], 0.0, 0.0
-        for p in procs:
+        rows: list[list[str]] = []
+        tz: float | None = 0.0
+        ts: float | None = 0.0
+        for p in THREAD_RUNS[zl][0]:
             z, zby, zv = cell(zl, p)
             s, sby, sv = cell(sl, p)
-            if p == prof_mod.ROUTER:
-                s, sby = "(in the world's)", ""
-            tz += zv or 0.0
-            ts += sv or 0.0
-            diff = _f(zv - sv, 2) if zv is not None and sv is not None else "-"
+            if p == prof_mod.ROUTER:  # the skeleton's share is in its world's row
+                s, sby, sv = "(in the world's)", "", 0.0
+            # a total only over what both runs measured (an errored run: no total)
+            tz = None if tz is None or zv is None else tz + zv
+            ts = None if ts is None or sv is None else ts + sv
+            ok = zv is not None and sv is not None and p != prof_mod.ROUTER
+            diff = _f(zv - sv, 2) if ok and zv is not None and sv is not None else "-"
             name = {prof_mod.ROUTER: "router (zfleet: the launcher)"}.get(p, p)
             rows.append([name, z, s, diff, zby, sby])
-        rows.append(["all measured", f"{tz:.2f}", f"{ts:.2f}", _f(tz - ts, 2), "", ""])
+        excess = tz - ts if tz is not None and ts is not None else None
+        rows.append(["all measured", _f(tz, 2), _f(ts, 2), _f(excess, 2), "", ""])
         errs = [f"{x}: {r.thread_errors[x]}" for x in (zl, sl) if x in r.thread_errors]
         body += [f"**{what}**" + (f" (errors: {'; '.join(errs)})" if errs else ""), ""]
         body += _table(

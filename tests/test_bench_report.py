@@ -360,3 +360,15 @@ def test_the_terminal_report_ends_with_every_target_line() -> None:
     for t in rep.targets(r):
         assert t.line() in tail
     assert re.search(r"^MISS  L1 step: Cascade.command with L1 \+ mares", tail, re.M)
+
+
+def test_a_failed_cpu_run_leaves_no_total_of_its_layout() -> None:
+    r = full()
+    assert r.threads is not None
+    del r.threads["zfleet"]
+    r.thread_errors["zfleet"] = "the run ended before two progress lines"
+    doc = rep.document(r, {}, "python -m bench", 1.0)
+    sec = doc.split("Where the CPU goes")[1].split("**one batched host**")[0]
+    assert "errors: zfleet: the run ended before two progress lines" in sec
+    assert "| all measured | - | 2.90 | - |" in sec, sec  # no total against a missing run
+    assert "| world | error | 1.70 | - |" in sec
