@@ -44,6 +44,7 @@ import msgspec
 
 ROOT = Path(__file__).resolve().parent.parent
 READY = "bench/skeleton/ready"
+PROGRESS = False  # the world's progress lines: on when run as ``python -m bench.skeleton``
 
 
 class _Nop:
@@ -259,7 +260,7 @@ def run_world(cfg: dict[str, Any], spawn: Callable[[], None]) -> dict[str, Any]:
     t0 = time.perf_counter()
     for k in range(ticks):
         t = k * spec.dt
-        if k % 50 == 0:  # progress, as zfleet's world logs it (bench.profile --threads)
+        if PROGRESS and k % 50 == 0:  # as zfleet's world logs it (bench.profile --threads)
             print(f"skeleton.world: t={t:.1f}/{spec.duration:g} s", flush=True)
         with lock:
             want["k"], cmds = k, {}
@@ -532,14 +533,18 @@ def run(
     repeat: int,
     log: Callable[[str], None] = print,
     cases: tuple[str, ...] = CASES,
+    errors: dict[str, str] | None = None,
 ) -> dict[str, list[float]]:
-    """``repeat`` interleaved rounds of every case; real-time factors per case."""
+    """``repeat`` interleaved rounds of every case; real-time factors per case (a failed run
+    adds none; its error goes to ``errors[case]``, the last one kept)."""
     rtf: dict[str, list[float]] = {c: [] for c in cases}
     for r in range(repeat):
         for case in cases:
             res = run_case(case, scenario, duration)
             if res.get("error"):
                 log(f"  round {r + 1} {case:<18} ERROR {res['error']}")
+                if errors is not None:
+                    errors[case] = str(res["error"])
                 continue
             rtf[case].append(float(res["realtime_factor"]))
             log(
@@ -559,7 +564,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=8.0, help="sim seconds per run")
     ap.add_argument("--repeat", type=int, default=3, help="interleaved rounds")
     ap.add_argument(
-        "--case", choices=CASES, action="append", help="only this case (repeatable; default: all)"
+        "--case",
+        choices=CASES + HOST_CASES,
+        action="append",
+        help="only this case (repeatable; default: all)",
     )
     ap.add_argument(
         "--cpu",
@@ -577,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.agents:
         return run_agents(json.loads(a.agents))
+    global PROGRESS
+    PROGRESS = True
     cases = HOST_CASES if a.only_hosts else CASES + HOST_CASES if a.hosts else CASES
     print(
         f"bench.skeleton: {a.scenario}, {a.duration:g} s sim, {a.repeat} round(s), "
