@@ -258,7 +258,7 @@ def _stop(p: subprocess.Popen[str], timeout: float = 60) -> tuple[str, str]:
 
 @pytest.mark.system
 def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
-    """A lock-step run recorded to MCAP; an echo of one key live and one of its replay (through
+    """A realtime run recorded to MCAP; an echo of one key live and one of its replay (through
     another router) receive the same samples, byte for byte once decoded."""
     from mcap.reader import make_reader
 
@@ -271,7 +271,11 @@ def test_record_then_play_drives_echo_as_the_live_run_did(tmp_path):
             "run",
             "formation",
             "--duration",
-            "6",
+            "8",
+            # realtime: the recorder and the echo join within the run's first seconds however
+            # loaded the machine (a lock-step run can end before a slow recorder subscribes)
+            "--mode",
+            "realtime",
             "--controller",
             "baseline",
             "--listen",
