@@ -55,16 +55,18 @@ sysdeps:
 image: $(STAMP)
 	docker/build-image.sh
 
-# Two passes: the tests safe in parallel on TEST_JOBS xdist workers (a module's module-scoped
+# Three passes: the tests safe in parallel on TEST_JOBS xdist workers (a module's module-scoped
 # fixture stays on one worker: --dist loadgroup with xdist_group), then the timing-sensitive
-# ones (marker `serial`) alone; both run even if the first fails. Each prints its 15 slowest
-# tests, so a CI log says where the suite's time goes.
+# ones (marker `serial`): the QoS conformance suite's two columns (zfleet, CycloneDDS) side by
+# side on two workers, one column each, then the other serial tests alone. All run even if one
+# fails. Each prints its 15 slowest tests, so a CI log says where the suite's time goes.
 TEST_JOBS ?= 3
 test: $(STAMP) $(ROS_STAMP) sysdeps typecheck
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 	@rc=0; \
 	  $(BIN)/python -m pytest -q -m "not serial" -n $(TEST_JOBS) --dist loadgroup --durations=15 || rc=$$?; \
-	  $(BIN)/python -m pytest -q -m serial --durations=15 || rc=$$?; \
+	  $(BIN)/python -m pytest -q -m serial -n 2 --dist loadgroup --durations=15 tests/conformance || rc=$$?; \
+	  $(BIN)/python -m pytest -q -m serial --ignore=tests/conformance --durations=15 || rc=$$?; \
 	  exit $$rc
 
 # the fast loop: in-process maths only (marker `unit`), no processes, no Zenoh sessions

@@ -61,29 +61,24 @@ def _assert_same_arrays(a: Path, b: Path) -> None:
 
 @pytest.mark.system
 def test_containment_batched_hosts_equal_one_process_per_agent(tmp_path):
+    """Three runs: one process per agent; 4 a host sharing a session, through the router; 3 a
+    host, a session each, peer to peer (the router off the lock-step path)."""
     common = ["--duration", "1.5"]
     m1 = _run(tmp_path / "k1", "containment", [*common, "--agents-per-process", "1"])
     m4 = _run(
         tmp_path / "k4", "containment", [*common, "--agents-per-process", "4", "--share-session"]
     )
-    m3 = _run(tmp_path / "k3", "containment", [*common, "--agents-per-process", "3"])
+    m3 = _run(
+        tmp_path / "k3", "containment", [*common, "--agents-per-process", "3", "--data-path", "p2p"]
+    )
     for m in (m1, m4, m3):
         assert m["complete"] and m["late_commands"] == 0 and m["ticks"] == 150
         assert m["rejected"] == 0 and m["decode_errors"] == 0
+        # none twice, none lost
         assert all(a["commands"] == 150 for a in m["per_agent"].values())
         assert all(not a["counters"].get("neighbour_timeouts") for a in m["per_agent"].values())
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k4")
     _assert_same_arrays(tmp_path / "k1", tmp_path / "k3")
-    mp = _run(
-        tmp_path / "p2p",
-        "containment",
-        [*common, "--agents-per-process", "4", "--share-session", "--data-path", "p2p"],
-    )
-    assert mp["late_commands"] == 0 and all(
-        a["commands"] == 150  # none twice, none lost
-        for a in mp["per_agent"].values()
-    )
-    _assert_same_arrays(tmp_path / "k1", tmp_path / "p2p")
     pids = json.loads((tmp_path / "k4" / "pids.json").read_text())
     assert set(pids) == {"world", "agents-0", "agents-1", "agents-2"}  # 9 vehicles, 4 a host
 

@@ -157,13 +157,13 @@ def test_overlapped_physics_gives_the_same_trajectories(tmp_path):
 
 
 def test_world_and_agent_memory_is_flat_over_a_long_run():
-    """2e4 lock-step ticks (point models): from a quarter of the run to its end, neither the
+    """1e4 lock-step ticks (point models): from a quarter of the run to its end, neither the
     world nor an agent grows by 3 MB. The world's per-tick recording used to grow ~0.9 KB a
-    tick (13 MB over these ticks); `python -m bench.memory` runs 1e5."""
+    tick (6.7 MB over the measured 7,500 ticks); `python -m bench.memory` runs 1e5."""
     from bench.memory import measure
 
-    run = measure(20_000, dt=0.01, every=1.0, timeout=900)
-    assert run.code == 0 and run.metrics.get("ticks") == 20_000, run.metrics
+    run = measure(10_000, dt=0.01, every=0.5, timeout=900)
+    assert run.code == 0 and run.metrics.get("ticks") == 10_000, run.metrics
     assert run.metrics["complete"] is True
     names = {n for _, r in run.samples for n in r}
     assert {"world", "uav1", "auv1", "auv2", "auv3"} <= names

@@ -545,8 +545,12 @@ def slow_reader(drv: Driver, n: int) -> Outcome:
     w = drv.writer(CONTROL, count=n, pad=100, max_seconds=2 * bound)
     drv.ready()
     w.send("go")
-    w.expect("written", bound)
-    r.drain(n, bound, idle=70.0)  # longer than wait_before_close: a cut link shows
+    refused = w.expect("written", bound, whole=True)["refused"]
+    # A DDS reader never hears of a refused write: it is done at n - refused. A zfleet reader
+    # counts refused samples as gaps, so it is drained to n; its idle wait is longer than
+    # wait_before_close, so a cut link shows.
+    want = n - refused if drv.backend == "dds" else n
+    r.drain(want, bound, idle=70.0)
     res = r.result(60.0)
     return _accounted(res, w.result(), n)
 

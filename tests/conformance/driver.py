@@ -79,8 +79,9 @@ class Peer:
             if len(self.stderr) < 200:
                 self.stderr.append(line)
 
-    def expect(self, field: str, timeout: float) -> Any:
-        """The value of the next line that has ``field`` (others are skipped)."""
+    def expect(self, field: str, timeout: float, whole: bool = False) -> Any:
+        """The value of the next line that has ``field`` (others are skipped); ``whole``: the
+        line itself."""
         end = time.monotonic() + timeout
         while True:
             left = end - time.monotonic()
@@ -94,7 +95,7 @@ class Peer:
             except queue.Empty:
                 continue
             if field in line:
-                return line[field]
+                return line if whole else line[field]
 
     def drain(self, total: int, timeout: float, idle: float = 5.0) -> int:
         """Wait until a reader has received or counted lost ``total`` samples, or has made no

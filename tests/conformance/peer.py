@@ -3,10 +3,10 @@
 ``python -m tests.conformance.peer BACKEND CONFIG_JSON`` (BACKEND: ``zfleet`` | ``dds``). The
 config says the role, the QoS (a :class:`QoSProfile` as JSON, whatever the backend: the DDS side
 maps it onto cyclonedds policies) and what to do; see :class:`Config`. The process prints JSON
-lines on stdout: ``{"ready": true}`` once its entities exist, ``{"written": n}`` when a writer
-has written its ``count``, and ``{"result": {...}}`` when told ``stop``. Commands on stdin:
-``go`` (a writer starts writing), ``strength N`` (a writer changes its ownership strength),
-``stop`` (print the result and exit).
+lines on stdout: ``{"ready": true}`` once its entities exist, ``{"written": n, "refused": r}``
+when a writer has written its ``count`` (``r`` of them refused), and ``{"result": {...}}``
+when told ``stop``. Commands on stdin: ``go`` (a writer starts writing), ``strength N`` (a
+writer changes its ownership strength), ``stop`` (print the result and exit).
 
 The shape of a sample follows the OMG interoperability suite's ShapeType: ``color`` is the
 instance (the key), ``n`` the increasing "size", ``w`` which writer sent it.
@@ -403,7 +403,7 @@ def run_writer(peer: ZfleetPeer | DdsPeer, cfg: Config, commands: Any) -> dict[s
             failed += not ok
             max_blocked = max(max_blocked, blocked)
         if cfg.count and n == cfg.count:
-            emit({"written": sent})
+            emit({"written": sent, "refused": failed})
         if cfg.period:
             stop.wait(cfg.period)
         if time.monotonic() - t0 > cfg.max_seconds:

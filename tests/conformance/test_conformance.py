@@ -15,7 +15,16 @@ from .runner import run_case
 pytestmark = [pytest.mark.system, pytest.mark.serial]  # deadlines, lifespans, slow readers
 
 
-@pytest.fixture(scope="module", params=["zfleet", "dds"])
+# One xdist group per column: `make test` runs the two columns side by side on two workers
+# (each case mostly waits: settle, lifespans, deadlines), never two DDS cases at once (their
+# domain ids are per process, and two workers could pick the same one).
+@pytest.fixture(
+    scope="module",
+    params=[
+        pytest.param(b, marks=pytest.mark.xdist_group(f"conformance-{b}"))
+        for b in ("zfleet", "dds")
+    ],
+)
 def driver(request):
     if request.param == "dds":
         why = dds_unavailable()
