@@ -164,7 +164,9 @@ def _tick_trace(session: object, keys: FleetKeys, trace: list[tuple[float, int]]
     decode = msgspec.msgpack.Decoder(ClockTick).decode
 
     def on_clock(sample: Any) -> None:
-        trace.append((time.monotonic(), decode(sample.payload.to_bytes()).k))
+        payload = sample.payload.to_bytes()
+        if payload:  # an empty sample is the writer's heartbeat (docs/QOS.md, No silent loss)
+            trace.append((time.monotonic(), decode(payload).k))
 
     session.declare_subscriber(keys.clock, on_clock)  # type: ignore[attr-defined]
 
