@@ -28,6 +28,7 @@ import queue
 import threading
 import time
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 
@@ -62,16 +63,23 @@ log = logging.getLogger("zfleet.agent")
 DIAG_EVERY = 100
 
 
+class Feeds(Protocol):
+    """What feeds an agent the topics every agent of a host reads (agents/host.py HostFeeds)."""
+
+    def add(self, agent: Agent) -> None: ...
+
+
 class Agent:
     """One vehicle's agent on one Zenoh node: the lock-step protocol around the pure tick
     (:func:`zfleet.agents.tick.tick`)."""
 
     def __init__(
-        self, node: Node, spec: AgentSpec, controller: Cascade, host_fed: bool = False
+        self, node: Node, spec: AgentSpec, controller: Cascade, feeds: Feeds | None = None
     ) -> None:
-        """``host_fed``: the host process feeds this agent the world-wide topics (obstacles,
-        status, the world's liveliness) and its neighbours' liveliness through a
-        :class:`~zfleet.agents.host.HostFeeds`, instead of the agent subscribing to them itself."""
+        """``feeds``: the host process feeds this agent the world-wide topics (obstacles,
+        status, chaos requests, rosters, the world's liveliness) and its neighbours' liveliness
+        through a :class:`~zfleet.agents.host.HostFeeds`, instead of the agent subscribing to
+        them itself; the agent joins it just before its liveliness token."""
         self.node = node
         self.spec = spec
         self.controller = controller
@@ -126,7 +134,7 @@ class Agent:
         for nid in spec.neighbours:
             if feed is None or not feed(nid, self.neighbours):
                 node.subscriber(k.shared(nid), SharedState, q("shared"), self._on_shared)
-        if not host_fed:
+        if feeds is None:
             node.subscriber(k.obstacles, Obstacles, q("obstacles"), self._on_obstacles)
             node.subscriber(k.status, WorldStatus, q("status"), self._on_status)
             node.liveliness(k.alive("world", "*"), self._on_world_alive)
@@ -134,10 +142,13 @@ class Agent:
             # graph's edges instead of N^2
             for nid in spec.neighbours:
                 node.liveliness(k.alive("agent", nid), self._on_agent_alive)
-        node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
+            node.subscriber(k.chaos, ChaosRequest, CONTROL, self._on_chaos)
+            node.subscriber(k.roster, Roster, CONTROL, self._on_roster)
         self.ack_pub = node.publisher(k.roster_ack(spec.id), CONTROL)
-        node.subscriber(k.roster, Roster, CONTROL, self._on_roster)
-        # Declared last: when the world sees this token, every subscription above exists.
+        if feeds is not None:
+            feeds.add(self)
+        # Declared last: when the world sees this token, every subscription above exists
+        # (and the host's feeds reach this agent).
         node.declare_token(k.alive("agent", spec.id))
 
     def _on_external(self, msg: VelocityCommand, _key: str) -> None:

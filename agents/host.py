@@ -30,13 +30,15 @@ from typing import Any, cast
 
 from zfleet.middleware.dds.demand import Demand
 from zfleet.middleware.dds.pubsub import Node, Publisher
-from zfleet.middleware.dds.qos import QoSProfile
+from zfleet.middleware.dds.qos import CONTROL, QoSProfile
 from zfleet.middleware.fleet.exitcodes import ExitCode
 from zfleet.middleware.fleet.keys import FleetKeys, host_groups
 from zfleet.middleware.fleet.messages import (
+    ChaosRequest,
     Command,
     Commands,
     Obstacles,
+    Roster,
     SharedState,
     SharedStates,
     States,
@@ -383,9 +385,7 @@ class Host:
                 if batcher is not None:
                     agent_node = BatchedNode(node, batcher, spec.id)
                     proxies.append(agent_node)
-                agent = Agent(cast(Node, agent_node), spec, controller, host_fed=feeds is not None)
-                if feeds is not None:
-                    feeds.add(agent)
+                agent = Agent(cast(Node, agent_node), spec, controller, feeds=feeds)
                 self.agents.append(agent)
                 if self._stopping.is_set():  # a signal between stop()'s loop and the append
                     agent.stop()
@@ -422,14 +422,20 @@ class Host:
 
 class HostFeeds:
     """The world-wide topics, subscribed once for all the agents of a host process that share a
-    Zenoh session (``zfleet agents --share-session``) and handed to each in-process.
+    Zenoh session (``zfleet agents --share-session``) and handed to each in-process: obstacles,
+    status, chaos requests, rosters, the world's and the agents' liveliness.
 
     Obstacles and status are TRANSIENT_LOCAL: every subscription to them is an advanced
     subscriber with a history query and publisher detection. At N = 500, one per agent would be
     1,500 history queries to the world at start-up; with this, one per host and topic. The agents'
     liveliness is watched once per host too (``alive/agent/*``; each agent keeps its
-    neighbours'), not once per agent and neighbour: 4,500 liveliness interests at N = 500.
-    Agents added later get the latest value of each at once.
+    neighbours'), not once per agent and neighbour: 4,500 liveliness interests at N = 500. And
+    one chaos and one roster reader per host instead of per agent: at N = 500, 1,000 Zenoh
+    subscribers and discovery tokens less at start-up, and no host tells each of its K readers
+    of a key about the other N - 1 readers of it (the discovery dispatch grew with N x K).
+    Agents added later get the latest value of each at once (the latest roster too: a roster
+    is the world's whole view, each agent ignores an older one); a chaos request is an event
+    and goes only to the agents there when it arrives.
     """
 
     def __init__(self, node: Node, spec: AgentSpec) -> None:
@@ -460,6 +466,12 @@ class HostFeeds:
         )
         node.liveliness(
             k.alive("agent", "*"), lambda key, up: self._fan(key, "_on_agent_alive", key, up)
+        )
+        node.subscriber(
+            k.chaos, ChaosRequest, CONTROL, lambda m, key: self._fan(None, "_on_chaos", m, key)
+        )
+        node.subscriber(
+            k.roster, Roster, CONTROL, lambda m, key: self._fan("roster", "_on_roster", m, key)
         )
 
     def add(self, agent: Agent) -> None:

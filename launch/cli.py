@@ -125,7 +125,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def cmd_world(args: argparse.Namespace) -> int:
+    from zfleet.middleware.dds.discovery import Discovery
     from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.dds.ratelimit import RateLimitedLog
     from zfleet.world.server import WorldServer
 
     from .scenario import world_spec
@@ -137,7 +139,12 @@ def cmd_world(args: argparse.Namespace) -> int:
         raise UsageError(f"--batch {args.batch}: must be >= 1 (or 0: no batches)")
     out = Path(args.out or ".")
     domain = _ros_domain(args) if getattr(args, "ros2", False) else None
-    node = Node(_session(args, 10.0, fleet_name="world"), "world", callbacks="direct")
+    session = _session(args, 10.0, fleet_name="world")
+    # The world's wildcard readers (cmd/*, diag/*, ...) watch every discovery token anyway:
+    # watching all from the start spares one liveliness subscription with history per key of
+    # its per-vehicle writers (2 x N, redundant once the first wildcard reader is declared)
+    hub = Discovery(session, RateLimitedLog(logging.getLogger("zfleet.discovery")), watch_all=True)
+    node = Node(session, "world", callbacks="direct", owns_session=False, discovery=hub)
     ros2 = None
     try:
         server = WorldServer(node, spec, out, batch=args.batch)
@@ -150,6 +157,8 @@ def cmd_world(args: argparse.Namespace) -> int:
             logging.getLogger("zfleet.ros2").info("ros2: %s", ros2.stats())
             ros2.close()
         node.close()
+        hub.close()
+        session.close()
 
 
 def _world_ros2(node: Any, sc: Any, domain: int) -> Any:

@@ -9,8 +9,16 @@ from types import SimpleNamespace
 import pytest
 
 from zfleet.agents.host import HostFeeds
+from zfleet.middleware.dds.qos import CONTROL
+from zfleet.middleware.fleet.faults import Fault
 from zfleet.middleware.fleet.keys import FleetKeys
-from zfleet.middleware.fleet.messages import Obstacle, Obstacles, WorldStatus
+from zfleet.middleware.fleet.messages import (
+    ChaosRequest,
+    Obstacle,
+    Obstacles,
+    Roster,
+    WorldStatus,
+)
 from zfleet.middleware.fleet.topics import topic_profile
 
 from .conftest import wait_until
@@ -26,6 +34,8 @@ class _Sink:
         self.status: list[str] = []
         self.world: list[tuple[str, bool]] = []
         self.agents: list[tuple[str, bool]] = []
+        self.chaos: list[str] = []
+        self.rosters: list[int] = []
         self.lock = threading.Lock()
 
     def _on_obstacles(self, msg: Obstacles, _key: str) -> None:
@@ -43,6 +53,14 @@ class _Sink:
     def _on_agent_alive(self, key: str, up: bool) -> None:
         with self.lock:
             self.agents.append((key, up))
+
+    def _on_chaos(self, msg: ChaosRequest, _key: str) -> None:
+        with self.lock:
+            self.chaos.append(msg.fault.kind)
+
+    def _on_roster(self, msg: Roster, _key: str) -> None:
+        with self.lock:
+            self.rosters.append(msg.k)
 
 
 def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
@@ -88,3 +106,36 @@ def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     assert wait_until(
         lambda: early.status[-1] == "done" and late.status[-1] == "done", timeout=10.0
     )
+
+
+def test_chaos_and_rosters_reach_every_agent_from_one_reader_each(fleet):
+    """One chaos and one roster reader per host (not per agent); an agent added later gets
+    the latest roster (the world's whole view) but not an earlier chaos request (an event)."""
+    client, _ = fleet
+    keys = FleetKeys("feeds3")
+    host = client("host", callbacks="direct")
+    feeds = HostFeeds(host, SimpleNamespace(fleet="feeds3", qos={}))  # type: ignore[arg-type]
+    a, b = _Sink(), _Sink()
+    feeds.add(a)  # type: ignore[arg-type]
+    feeds.add(b)  # type: ignore[arg-type]
+    world = client("world")
+    chaos = world.publisher(keys.chaos, CONTROL)
+    roster = world.publisher(keys.roster, CONTROL)
+    drop = ChaosRequest(
+        fault=Fault(kind="drop", start=1.0, duration=1.0, links=("auv1->*",), rate=0.5),
+        origin="test",
+    )
+    assert wait_until(
+        lambda: (
+            chaos.put(drop),
+            roster.put(Roster(k=7, absent=("auv2",))),
+            bool(a.chaos and b.chaos and a.rosters and b.rosters),
+        )[-1],
+        timeout=10.0,
+    )
+    assert set(a.chaos) == set(b.chaos) == {"drop"} and a.rosters[-1] == b.rosters[-1] == 7
+    readers = [e for e in host._entities if getattr(e, "key", None) in (keys.chaos, keys.roster)]
+    assert sorted(e.key for e in readers) == sorted([keys.chaos, keys.roster])
+    late = _Sink()
+    feeds.add(late)  # type: ignore[arg-type]
+    assert late.rosters == [7] and late.chaos == []
