@@ -514,7 +514,26 @@ def _version() -> str:
     return f"zfleet {ours} (eclipse-zenoh {zenoh_v}, Python {sys.version.split()[0]})"
 
 
-def build_parser() -> argparse.ArgumentParser:
+# The verbs of the fleet's own processes, which `zfleet run` starts once per agent host: their
+# parser leaves out the tool verbs (EXTRA_VERBS), whose imports were ~40 % of a host's
+# start-up CPU before its first agent (docs/adr/0005-large-fleets.md)
+PROCESS_VERBS = frozenset({"world", "agent", "agents"})
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the versions are looked up (package metadata) only when asked for."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, help: str | None = None) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, *_args: Any, **_kwargs: Any) -> None:
+        print(_version())
+        parser.exit()
+
+
+def build_parser(verb: str | None = None) -> argparse.ArgumentParser:
+    """The command line; ``verb`` one of :data:`PROCESS_VERBS`: the parser of that verb's
+    process, without the tool verbs (their modules are not imported)."""
     parser = argparse.ArgumentParser(
         prog="zfleet",
         formatter_class=HelpFormatter,
@@ -526,8 +545,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     parser.add_argument(
         "--version",
-        action="version",
-        version=_version(),
+        action=_VersionAction,
         help="print the versions of zfleet and Zenoh and exit",
     )
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
@@ -705,7 +723,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=cmd_report)
 
-    for verb_module in EXTRA_VERBS:
+    for verb_module in EXTRA_VERBS if verb not in PROCESS_VERBS else ():
         importlib.import_module(verb_module).add_parser(sub)
 
     p = sub.add_parser("compare", help="overlay two runs (e.g. L1 vs baseline)")
@@ -733,8 +751,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _early_handler)
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(next((w for w in words if not w.startswith("-")), None))
+    args = parser.parse_args(words)
     if os.environ.get("RUST_LOG"):  # Zenoh's own log (e.g. RUST_LOG=zenoh=info), on request
         import zenoh
 
