@@ -23,6 +23,7 @@ way it came, so lock-step trajectories are those of one process per agent, bit f
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -394,6 +395,10 @@ class Host:
                 )
                 t.start()
                 threads.append(t)
+            # the agents' start-up objects live to the end: out of the collector's way (as in
+            # the world: a gen-2 collection over them is a pause of tens of ms mid-run)
+            gc.collect()
+            gc.freeze()
             while any(t.is_alive() for t in threads):
                 for t in threads:
                     t.join(timeout=0.2)  # short joins: the main thread keeps handling signals

@@ -13,6 +13,7 @@ publishes tick k (docs/ARCHITECTURE.md "Faults and supervision").
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -501,6 +502,11 @@ class WorldServer:
             spec.dt,
         )
         ticks = int(round(spec.duration / spec.dt))
+        # what start-up made lives to the end: out of the collector's way, so a full
+        # collection during the run scans only what the run allocates (a gen-2 pause of
+        # tens of ms is a late tick at 50 Hz)
+        gc.collect()
+        gc.freeze()
         wall0 = time.monotonic()
         next_progress = wall0 + 2.0
         code, detail, k = ExitCode.OK, "", 0
