@@ -469,6 +469,8 @@ class WorldServer:
         missing = wanted
         next_query = time.monotonic() + 2.0
         next_progress = time.monotonic() + 5.0
+        seen = 0  # agents up at the last query check
+        query: threading.Thread | None = None
         while missing and not self._stop.is_set() and time.monotonic() < end:
             missing = self.agents.wait_for(wanted, min(0.2, max(0.0, end - time.monotonic())))
             if missing and time.monotonic() >= next_progress:  # long start-ups show progress
@@ -480,9 +482,18 @@ class WorldServer:
                 )
                 next_progress = time.monotonic() + 5.0
             if missing and time.monotonic() >= next_query:
-                # the subscriber's history query can come back partial when hundreds of agents
-                # start at once on a loaded machine: ask again for the tokens that exist now
-                self._query_agent_tokens()
+                # the subscriber's history query can come back partial when hundreds of
+                # agents start at once on a loaded machine: when no token came for 2 s, ask
+                # for the tokens that exist now. On a thread of its own: this loop sees the
+                # last agents come up while a query of hundreds of tokens is still answered
+                # (it can take seconds), and no query loads the router while tokens still flow.
+                up = len(wanted) - len(missing)
+                if up == seen and (query is None or not query.is_alive()):
+                    query = threading.Thread(
+                        target=self._query_agent_tokens, daemon=True, name="world-query"
+                    )
+                    query.start()
+                seen = up
                 next_query = time.monotonic() + 2.0
         if missing:
             names = sorted(FleetKeys.last_chunk(m) for m in missing)
