@@ -9,12 +9,6 @@ run including start-up is reported too), messages per tick counted from the grap
 the shared-state edges + N commands + 1 clock tick; the all-to-all count is shown beside it),
 and late ticks (the world's late commands + realtime overruns).
 
-Realtime runs pack the agents into one host per core (``--realtime-processes``, default the
-cores this process may use), not ``--processes``: in realtime the fleet must fit in the machine's
-CPU, and every host adds its per-tick messages and wake-ups. 100 agents at 50 Hz on 2 cores:
-K = 50 cost 228-266 us of CPU per agent-tick against 314-369 us at K = 13 (8 hosts; 4 runs
-interleaved, load 24-28), i.e. 1.2 against 1.7 of the 2 cores.
-
 Once an N takes longer than ``--budget`` wall seconds (or fails) in a mode, the larger N of that
 mode are skipped and reported as such. ``python -m bench.scale [--ns 10,50,100] [--duration S]``.
 """
@@ -38,15 +32,6 @@ from .scenarios import ROOT, zfleet_bin
 CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 NS = (10, 50, 100, 200, 500)
 PROCESSES = 8
-
-
-def cores() -> int:
-    """The cores this process may run on: realtime runs get one agent host per core."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
-
-
 DT = 0.02
 # from this N on, the agents of a host share one Zenoh session (--share-session): a session per
 # agent does not start at N = 200 on 2 cores, and at N = 100 realtime it kept the world to RTF
@@ -203,15 +188,11 @@ def run(
     target_n: int = TARGET_N,
     target_duration: float = TARGET_DURATION,
     target_timeout: float = TARGET_TIMEOUT,
-    realtime_processes: int | None = None,
 ) -> list[ScaleResult]:
     """Lock-step for every N (realtime too up to ``realtime_max``), skipping what won't fit.
 
-    Lock-step runs have ``processes`` agent hosts, realtime runs ``realtime_processes`` (None:
-    one per core, see the module). N = ``target_n`` in lock-step is the issue's target: a whole
-    ``target_duration`` s scenario, allowed ``target_timeout`` s of wall time, whatever the
-    budget said of smaller N."""
-    rt_processes = realtime_processes or cores()
+    N = ``target_n`` in lock-step is the issue's target: a whole ``target_duration`` s scenario,
+    allowed ``target_timeout`` s of wall time, whatever the budget said of smaller N."""
     results: list[ScaleResult] = []
     over: dict[str, str] = {}  # mode -> why larger N are skipped
     with tempfile.TemporaryDirectory(prefix="zfleet-scale-") as tmp:
@@ -219,8 +200,7 @@ def run(
             for mode in ("lockstep", "realtime"):
                 if mode == "realtime" and n > realtime_max:
                     continue
-                hosts = processes if mode == "lockstep" else rt_processes
-                k = max(1, math.ceil(n / hosts))
+                k = max(1, math.ceil(n / processes))
                 target = n == target_n and mode == "lockstep"
                 if mode in over and not target:
                     r = ScaleResult(
@@ -334,12 +314,13 @@ def verdicts(results: list[ScaleResult]) -> list[str]:
         ok = rt.late == 0 and not rt.overruns and (rt.realtime_factor or 0) >= 0.99
         # what the fleet asks of the machine at the CPU per agent-tick it measured
         need = rt.n / DT * rt.cpu_us_per_agent_tick * 1e-6 if rt.cpu_us_per_agent_tick else None
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
         a = (
             f"{'PASS' if ok else 'MISS'}  100 agents at 50 Hz realtime, no late ticks: "
             f"{rt.late} late commands of {rt.ticks * rt.n} ({rt.ticks} ticks x {rt.n} agents),"
             f" {rt.overruns} overrun ticks, rtf {_f(rt.realtime_factor, 2)}x; at "
             f"{_f(rt.cpu_us_per_agent_tick, 0)} us of CPU per agent-tick the fleet needs "
-            f"{_f(need, 1)} cores in real time, the machine has {cores()}; K = {rt.k}"
+            f"{_f(need, 1)} cores in real time, the machine has {cores}"
         )
     big = next((r for r in results if r.n == TARGET_N and r.mode == "lockstep"), None)
     want = int(round(TARGET_DURATION / DT))
@@ -374,12 +355,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--realtime-max", type=int, default=100, help="largest N run in realtime")
     ap.add_argument(
-        "--realtime-processes",
-        type=int,
-        default=None,
-        help="agent processes per realtime run (default: one per core)",
-    )
-    ap.add_argument(
         "--startup",
         type=int,
         metavar="N",
@@ -400,14 +375,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
         return 0
     ns = tuple(int(x) for x in a.ns.split(",") if x)
-    res = run(
-        ns,
-        a.duration,
-        a.processes,
-        a.budget,
-        a.realtime_max,
-        realtime_processes=a.realtime_processes,
-    )
+    res = run(ns, a.duration, a.processes, a.budget, a.realtime_max)
     print()
     print("  ".join(HEAD))
     for r in rows(res):
