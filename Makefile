@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-unit lint typecheck bench clean sysdeps image
+.PHONY: demo test test-unit lint typecheck bench clean sysdeps image bytecode
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -25,8 +25,14 @@ $(ROS_STAMP): $(STAMP)
 	$(BIN)/pip install -q -e '.[test,ros]'
 	touch $(ROS_STAMP)
 
-demo: $(STAMP)
+demo: $(STAMP) bytecode
 	$(BIN)/zfleet run containment-obstacles
+
+# The fleet's own modules compiled once: where PYTHONDONTWRITEBYTECODE is set (as on CI), every
+# world / agent process would otherwise compile ~90 of them again (~0.07 s of CPU a process).
+# Only changed files are recompiled; a stale .pyc is never used (Python checks the mtime).
+bytecode: $(STAMP)
+	@$(BIN)/python -m compileall -q agents middleware world launch bench tests >/dev/null
 
 # Debian packages the network-chaos, docker and web-viewer tests need; best effort, as root only.
 DOCKER_DEBS := docker.io docker-compose debootstrap
@@ -61,7 +67,7 @@ image: $(STAMP)
 # side on two workers, one column each, then the other serial tests alone. All run even if one
 # fails. Each prints its 15 slowest tests, so a CI log says where the suite's time goes.
 TEST_JOBS ?= 3
-test: $(STAMP) $(ROS_STAMP) sysdeps typecheck
+test: $(STAMP) $(ROS_STAMP) sysdeps typecheck bytecode
 	$(BIN)/ruff check . && $(BIN)/ruff format --check .
 	@rc=0; \
 	  $(BIN)/python -m pytest -q -m "not serial" -n $(TEST_JOBS) --dist loadgroup --durations=15 || rc=$$?; \
@@ -85,7 +91,7 @@ typecheck: $(STAMP)
 
 # every benchmark and issue-23.6 target in one run (~11 min on a quiet 2-core machine), the
 # whole docs/BENCHMARKS.md regenerated (bench/__main__.py lists the parts and their cost)
-bench: $(STAMP)
+bench: $(STAMP) bytecode
 	$(BIN)/pip install -q -e '.[test,bench]' && $(BIN)/python -m bench
 
 clean:
