@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from .entity import direct
 from .pubsub import Publisher
 
 
@@ -28,7 +29,8 @@ class Demand:
         declare = getattr(raw, "declare_matching_listener", None)
         if declare is None:
             return
-        self._listener = declare(self._on_status)
+        # direct: a bare callable would be one Python thread per listener (~1,500 at N = 500)
+        self._listener = declare(direct(self._on_status))
         self.wanted = bool(raw.matching_status.matching)  # type: ignore[union-attr]
 
     def _on_status(self, status: Any) -> None:
