@@ -417,24 +417,43 @@ def reduced_step(
 
 
 _kernel: ModuleType | None = None
-_kernel_failed = False
+_jit: ModuleType | None = None
+_jit_failed = False
 
 
 def kernel() -> ModuleType | None:
-    """The compiled tick (:mod:`zfleet.agents.l1_kernel`), or None (numpy path) when numba is
-    not installed, ``ZFLEET_NO_JIT=1``, or it failed to load. Imported on first use: only L1
-    agents pay numba's import."""
-    global _kernel, _kernel_failed
-    if _kernel is not None or _kernel_failed or not jit_requested() or not numba_installed():
+    """The compiled tick: the ahead-of-time build (:mod:`zfleet.agents.l1_aot`: no numba
+    import, ~0.85 s less CPU per agent process) when it is built, else :func:`jit_kernel`, or
+    None (numpy path) when ``ZFLEET_NO_JIT=1`` or neither is available. Loaded on first use:
+    only L1 agents pay for it."""
+    global _kernel
+    if _kernel is not None or not jit_requested():
         return _kernel
+    try:
+        from zfleet.agents import l1_aot
+
+        _kernel = l1_aot.load()
+    except Exception as exc:  # a broken build must not stop the agent: the JIT serves
+        log.warning("L1 kernel built ahead of time unavailable (%s); using numba's", exc)
+    if _kernel is None:
+        _kernel = jit_kernel()
+    return _kernel
+
+
+def jit_kernel() -> ModuleType | None:
+    """:mod:`zfleet.agents.l1_kernel` (numba, compiled or loaded from its on-disk cache), or
+    None when numba is not installed, ``ZFLEET_NO_JIT=1``, or it failed to load."""
+    global _jit, _jit_failed
+    if _jit is not None or _jit_failed or not jit_requested() or not numba_installed():
+        return _jit
     try:
         ensure_cache_dir(Path(__file__).resolve().parent)
         from zfleet.agents import l1_kernel
     except Exception as exc:  # a broken numba install must not stop the agent
-        _kernel_failed = True
+        _jit_failed = True
         log.warning("numba L1 kernel unavailable (%s); using the numpy L1 step", exc)
         return None
-    _kernel = l1_kernel
+    _jit = l1_kernel
     return l1_kernel
 
 
@@ -724,3 +743,15 @@ if __name__ == "__main__":
         f"zfleet: L1 kernel {'ready' if law._kernel is not None else 'not used (numpy path)'} "
         f"in {time.monotonic() - t0:.1f} s"
     )
+    if law._kernel is not None and numba_installed():
+        from zfleet.agents import l1_aot
+
+        if law._kernel is jit_kernel():
+            t0 = time.monotonic()
+            try:  # what agents load instead: no numba import (l1_aot.py)
+                path = l1_aot.build()
+            except Exception as exc:  # no C compiler, say: agents load numba's cache instead
+                print(f"zfleet: L1 kernel not built ahead of time ({exc}); agents use numba's")
+            else:
+                print(f"zfleet: L1 kernel built ahead of time in {time.monotonic() - t0:.1f} s")
+                print(f"        {path}")

@@ -332,19 +332,21 @@ def test_l1_condition_violated_with_slow_filter():
 
 
 @pytest.mark.system
-def test_agent_process_imports_no_scipy_and_numba_only_for_l1() -> None:
+def test_agent_process_imports_no_scipy_and_no_numba() -> None:
     """An agent imports its whole control stack at start-up. scipy.signal (the L1 condition)
     and scipy.linalg (the Lyapunov matrix) cost an L1 agent ~1.2 s of it (x 9 agents on 2
-    cores); both are numpy now. numba, for the compiled L1 tick, is imported when an L1 law is
-    built, so a baseline agent pays for neither."""
+    cores); both are numpy now. The compiled L1 tick is loaded from its ahead-of-time build
+    (l1_aot.py), so an L1 agent imports no numba either: numba's import, its CPU target's
+    registries and the scipy.linalg they import cost ~0.85 s of CPU per L1 agent process."""
     import subprocess
     import sys
 
-    from zfleet.agents.l1 import kernel
+    from zfleet.agents import l1_aot
+    from zfleet.middleware.models.jit import numba_installed
 
-    # numba's CPU target imports scipy.linalg.cython_blas (to look for BLAS); the L1 code
-    # itself imports no scipy, and scipy.signal (~0.9 s) is gone from the agents
-    mods = "('scipy.signal', 'numba')"
+    if numba_installed() and l1_aot.load() is None:
+        l1_aot.build()  # the install step builds it; a test run before it does so here
+    mods = "('scipy.signal', 'scipy.linalg', 'numba')"
     code = (
         "import sys\n"
         "import zfleet.agents.agent, zfleet.agents.factory\n"
@@ -352,11 +354,13 @@ def test_agent_process_imports_no_scipy_and_numba_only_for_l1() -> None:
         "from zfleet.agents.l1_condition import l1_condition\n"
         "from zfleet.agents.l1 import L1Law, L1Params\n"
         "l1_condition(L1Params(), 1.0)\n"
-        "L1Law()\n"
+        "law = L1Law()\n"
         f"print(sorted(m for m in {mods} if m in sys.modules))\n"
+        "print(law._kernel is not None)\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     ).stdout.splitlines()
-    assert out[0] == "[]"  # a baseline agent: neither
-    assert out[1] == ("['numba']" if kernel() is not None else "[]")
+    assert out[0] == "[]"  # a baseline agent: none
+    assert out[1] == "[]"  # an L1 agent: none either
+    assert out[2] == str(numba_installed())  # and it runs the compiled tick

@@ -13,6 +13,9 @@ inputs, one tick and a whole closed-loop run.
 
 from __future__ import annotations
 
+import functools
+from types import ModuleType
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -28,7 +31,7 @@ try:
 except ImportError:  # run as a package
     from tests import test_l1 as closed_loop
 
-needs_jit = pytest.mark.skipif(l1.kernel() is None, reason="numba L1 kernel not available")
+needs_jit = pytest.mark.skipif(l1.jit_kernel() is None, reason="numba L1 kernel not available")
 RTOL = 1e-12
 # One float64 step against the extended-precision held system: the worst rounding over 3000
 # generated steps (max_examples=3000 of the two step tests) was 2.3e-12 for the numpy path and
@@ -219,8 +222,9 @@ def test_reduced_step_equals_held_system(g, h, inp):
 @settings(max_examples=150, deadline=None)
 @given(g=gains, h=ticks, inp=step_inputs())
 def test_kernel_step_equals_held_system(g, h, inp):
-    """numba path, axis by axis: the same."""
-    k = l1.kernel()
+    """numba path, axis by axis: the same (the ahead-of-time build runs the same code: see
+    test_aot_tick_is_the_jit_tick_bit_for_bit)."""
+    k = l1.jit_kernel()
     prm = L1Params(**g)
     xhat, est, x, phi = inp
     c, known, (ref_x, ref_e) = _reference(prm, h, xhat, est, x, phi)
@@ -359,6 +363,47 @@ def test_tick_equals_reference_law(case):
         _assert_ticks_equal(_one_tick(L1Law(prm, jit=True), s, ref, h), want)
 
 
+@functools.lru_cache(maxsize=1)
+def _aot() -> ModuleType:
+    """The ahead-of-time build of the tick (built by the install step; here if it is not)."""
+    from zfleet.agents import l1_aot
+
+    mod = l1_aot.load()
+    if mod is None:
+        l1_aot.build()
+        mod = l1_aot.load()
+    assert mod is not None
+    return mod
+
+
+@pytest.mark.unit
+@needs_jit
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(case=tick_case())
+def test_aot_tick_is_the_jit_tick_bit_for_bit(case):
+    """The ahead-of-time build of ``projection_tick`` (what L1 agents load, l1_aot.py) = the
+    numba JIT kernel, every output bit for bit: same function, same compiler, so the golden
+    runs do not move."""
+    prm, s, ref, h = case
+    got, want = [], []
+    for mod, into in ((_aot(), got), (l1.jit_kernel(), want)):
+        law = L1Law(prm, jit=False)
+        law._kernel = mod
+        into.append(_one_tick(law, s, ref, h))
+        into.append(_one_tick(law, s, ref, h))  # not the first tick: the adaptation runs
+    for g, w in zip(got, want, strict=True):
+        for name in w:
+            assert np.array_equal(g[name], w[name]), (name, g[name], w[name])
+
+
+@pytest.mark.unit
+@needs_jit
+def test_kernel_prefers_the_aot_build():
+    """An L1 law gets the ahead-of-time build when it is built (no numba import)."""
+    _aot()
+    assert L1Law(jit=True)._kernel is l1.kernel() is _aot()
+
+
 # -- a whole closed-loop run ------------------------------------------------------------------
 
 
@@ -455,7 +500,7 @@ def test_step_with_a_subnormal_constant_column_is_finite_on_both_paths(tiny):
     known = -(x @ c.km)
     new_x, new_e = reduced_step(xhat, est, x, phi, known, c, 0.01)
     assert np.all(np.isfinite(new_x)) and np.all(np.isfinite(new_e))
-    k = l1.kernel()
+    k = l1.jit_kernel()
     for i in range(3):
         a0, a1, r = k.exact_step_axis(
             c.vector,
