@@ -11,8 +11,9 @@ $(BIN)/python:
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 
-# the numba kernels are compiled into their on-disk caches here, not in the first run
-$(STAMP): $(BIN)/python pyproject.toml world/kernels.py agents/l1_kernel.py
+# the numba kernels are compiled into their on-disk caches here, not in the first run (and the
+# L1 tick into its ahead-of-time extension, agents/l1_aot.py)
+$(STAMP): $(BIN)/python pyproject.toml world/kernels.py agents/l1_kernel.py agents/l1_aot.py
 	$(BIN)/pip install -q -e '.[test]'
 	$(BIN)/python -m zfleet.world.fast
 	$(BIN)/python -m zfleet.agents.l1

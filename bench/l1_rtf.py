@@ -8,12 +8,16 @@ Each run's CPU seconds (all its processes, start-up included: ``getrusage(RUSAGE
 are printed too: unlike the real-time factor they hardly move with the load of a shared machine.
 ``--paired`` runs the two laws at the same time instead (each its own router and processes), so
 both see the same background load; the ratio is then the median of the pairs' ratios.
+``--split`` divides each run's CPU seconds into start-up (launch to the world's "agents up"),
+the running loop (to the world's "wrote" line) and the end (exit of every process), summed over
+the run's processes (/proc of each, at those two log lines): where the L1 runs' extra CPU goes.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -32,10 +36,25 @@ def _children_cpu() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
+def _proc_cpu(pid: int) -> float:
+    """CPU seconds (user + system) of a live process, 0.0 when it has ended."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def run_once(
-    law: str, duration: float, out: Path, scenario: str = "containment"
+    law: str,
+    duration: float,
+    out: Path,
+    scenario: str = "containment",
+    split: dict[str, float] | None = None,
 ) -> tuple[float, float]:
-    """(real-time factor, CPU seconds) of one lock-step run of ``scenario`` with ``law``."""
+    """(real-time factor, CPU seconds) of one lock-step run of ``scenario`` with ``law``;
+    ``split`` (if given) gets the CPU seconds of ``start``, ``loop`` and ``end`` (module doc)."""
     cmd = [
         *zfleet_bin(),
         "run",
@@ -51,17 +70,38 @@ def run_once(
         "--no-report",
     ]
     cpu0 = _children_cpu()
-    proc = subprocess.run(
-        cmd, capture_output=True, text=True, cwd=ROOT, timeout=max(180.0, 30.0 * duration)
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
+    lines: list[str] = []
+    marks: dict[str, float] = {}
+    try:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            mark = "start" if "agents up;" in line else "loop" if ".world: wrote " in line else ""
+            if mark and split is not None and (out / "pids.json").exists():
+                pids = [proc.pid, *json.loads((out / "pids.json").read_text()).values()]
+                marks[mark] = sum(_proc_cpu(p) for p in pids)
+        proc.wait(timeout=max(180.0, 30.0 * duration))
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
     cpu = _children_cpu() - cpu0
     metrics = out / "metrics.json"
     if proc.returncode != 0 or not metrics.exists():
-        tail = " | ".join((proc.stdout + proc.stderr).strip().splitlines()[-3:])
+        tail = " | ".join("".join(lines).strip().splitlines()[-3:])
         raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}: {tail}")
     rtf = json.loads(metrics.read_text())["realtime_factor"]
     if rtf is None:
         raise RuntimeError(f"{metrics}: realtime_factor is null")
+    if split is not None:
+        if set(marks) != {"start", "loop"}:
+            raise RuntimeError(f"{' '.join(cmd)}: no 'agents up' / 'wrote' lines to split at")
+        split.update(
+            start=marks["start"], loop=marks["loop"] - marks["start"], end=cpu - marks["loop"]
+        )
     return float(rtf), cpu
 
 
@@ -71,21 +111,32 @@ def measure(
     log: object = print,
     scenario: str = "containment",
     cpu: dict[str, list[float]] | None = None,
+    split: dict[str, list[dict[str, float]]] | None = None,
 ) -> dict[str, list[float]]:
     """{law: [rtf per round]}, the laws alternating so that both see the same machine load;
-    ``cpu`` (if given) gets each run's CPU seconds, all processes, per law."""
+    ``cpu`` (if given) gets each run's CPU seconds, all processes, per law; ``split`` each
+    run's start / loop / end CPU seconds (:func:`run_once`)."""
     rtfs: dict[str, list[float]] = {law: [] for law in LAWS}
     with tempfile.TemporaryDirectory(prefix="zfleet-l1rtf-") as tmp:
         for r in range(rounds):
             for law in LAWS if r % 2 == 0 else LAWS[::-1]:
-                rtf, cpu_s = run_once(law, duration, Path(tmp) / f"{law}-{r}", scenario)
+                parts: dict[str, float] | None = {} if split is not None else None
+                rtf, cpu_s = run_once(law, duration, Path(tmp) / f"{law}-{r}", scenario, parts)
                 rtfs[law].append(rtf)
                 if cpu is not None:
                     cpu.setdefault(law, []).append(cpu_s)
+                if split is not None and parts is not None:
+                    split.setdefault(law, []).append(parts)
                 if callable(log):
+                    more = (
+                        f" (start {parts['start']:.1f}, loop {parts['loop']:.1f}, "
+                        f"end {parts['end']:.1f})"
+                        if parts
+                        else ""
+                    )
                     log(
                         f"  {scenario} --controller {law:<8} round {r + 1}: rtf {rtf:.2f}x, "
-                        f"CPU {cpu_s:.1f} s"
+                        f"CPU {cpu_s:.1f} s{more} load {os.getloadavg()[0]:.1f}"
                     )
     return rtfs
 
@@ -133,6 +184,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rounds", type=int, default=3, help="runs per law")
     ap.add_argument("--scenario", default="containment")
     ap.add_argument("--paired", action="store_true", help="run the two laws side by side")
+    ap.add_argument(
+        "--split", action="store_true", help="CPU of start-up / loop / end per run (module doc)"
+    )
     args = ap.parse_args(argv)
     if args.paired:
         pairs = measure_paired(args.duration, args.rounds, scenario=args.scenario)
@@ -144,7 +198,17 @@ def main(argv: list[str] | None = None) -> None:
             f"{args.duration:g} s each"
         )
         return
-    rtfs = measure(args.duration, args.rounds, scenario=args.scenario)
+    split: dict[str, list[dict[str, float]]] | None = {} if args.split else None
+    cpu: dict[str, list[float]] = {}
+    rtfs = measure(args.duration, args.rounds, scenario=args.scenario, cpu=cpu, split=split)
+    for law in LAWS:
+        line = f"  {law:<8} median CPU s per run {statistics.median(cpu[law]):.1f}"
+        if split:
+            line += ", " + ", ".join(
+                f"{part} {statistics.median(p[part] for p in split[law]):.1f}"
+                for part in ("start", "loop", "end")
+            )
+        print(line)
     print(verdict_line(rtfs, args.duration))
 
 
