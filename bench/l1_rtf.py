@@ -9,8 +9,9 @@ are printed too: unlike the real-time factor they hardly move with the load of a
 ``--paired`` runs the two laws at the same time instead (each its own router and processes), so
 both see the same background load; the ratio is then the median of the pairs' ratios.
 ``--split`` divides each run's CPU seconds into start-up (launch to the world's "agents up"),
-the running loop (to the world's "wrote" line) and the end (exit of every process), summed over
-the run's processes (/proc of each, at those two log lines): where the L1 runs' extra CPU goes.
+the running loop (to the world's last progress line, so up to 2 s of wall time of it counts
+as the end) and the end (the rest and the exit of every process), summed over the run's
+processes (/proc of each, at those log lines): where the L1 runs' extra CPU goes.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from pathlib import Path
 from .scenarios import ROOT, zfleet_bin
 
 TARGET = 0.85
+PROGRESS = ".world: t="  # the world's progress line, every 2 s of wall time
 LAWS = ("baseline", "l1")
 
 
@@ -79,7 +81,7 @@ def run_once(
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append(line)
-            mark = "start" if "agents up;" in line else "loop" if ".world: wrote " in line else ""
+            mark = "start" if "agents up;" in line else "loop" if PROGRESS in line else ""
             if mark and split is not None and (out / "pids.json").exists():
                 pids = [proc.pid, *json.loads((out / "pids.json").read_text()).values()]
                 marks[mark] = sum(_proc_cpu(p) for p in pids)
@@ -98,7 +100,7 @@ def run_once(
         raise RuntimeError(f"{metrics}: realtime_factor is null")
     if split is not None:
         if set(marks) != {"start", "loop"}:
-            raise RuntimeError(f"{' '.join(cmd)}: no 'agents up' / 'wrote' lines to split at")
+            raise RuntimeError(f"{' '.join(cmd)}: no 'agents up' / progress lines to split at")
         split.update(
             start=marks["start"], loop=marks["loop"] - marks["start"], end=cpu - marks["loop"]
         )
