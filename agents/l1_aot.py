@@ -93,10 +93,11 @@ def build() -> Path:
         with warnings.catch_warnings():
             # numba.pycc is deprecated without a replacement yet; it is what we need here
             warnings.simplefilter("ignore", NumbaPendingDeprecationWarning)
-            cc = CC(name)
+            cc = CC(name)  # type: ignore[no-untyped-call]
             cc.output_dir = tmp
             cc.verbose = False
-            cc.export("projection_tick", SIGNATURE)(l1_kernel.projection_tick.py_func)
+            export = cc.export("projection_tick", SIGNATURE)  # type: ignore[no-untyped-call]
+            export(l1_kernel.projection_tick.py_func)
             cc.compile()
         os.replace(next(Path(tmp).glob(name + "*")), dest)  # tmp is on dest's file system
     return dest

@@ -515,3 +515,19 @@ def test_step_with_a_subnormal_constant_column_is_finite_on_both_paths(tiny):
         )
         assert close([a0, a1], new_x[i], STEP_RTOL)
         assert close(est[i] + c.gammas * phi[i] * r, new_e[i], STEP_RTOL)
+
+
+@pytest.mark.unit
+def test_aot_build_is_named_after_the_kernel_it_compiles(tmp_path, monkeypatch):
+    """An edited kernel source is never run from the build of the old one: the module name
+    (its digest) changes, and :func:`l1_aot.load` finds nothing to load (the JIT serves)."""
+    from zfleet.agents import l1_aot
+
+    name = l1_aot.module_name()
+    src = (l1_aot._HERE / "l1_kernel.py").read_text()
+    (tmp_path / "l1_kernel.py").write_text(src + "\n# edited\n")
+    monkeypatch.setattr(l1_aot, "_HERE", tmp_path)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    assert l1_aot.module_name() != name
+    assert l1_aot.build_dir() == tmp_path / "__pycache__"
+    assert l1_aot.load() is None
