@@ -398,9 +398,10 @@ def test_aot_tick_is_the_jit_tick_bit_for_bit(case):
 
 @pytest.mark.unit
 @needs_jit
-def test_kernel_prefers_the_aot_build():
+def test_kernel_prefers_the_aot_build(monkeypatch):
     """An L1 law gets the ahead-of-time build when it is built (no numba import)."""
     _aot()
+    monkeypatch.setattr(l1, "_kernel", None)  # as in a new process: nothing loaded yet
     assert L1Law(jit=True)._kernel is l1.kernel() is _aot()
 
 
@@ -531,3 +532,23 @@ def test_aot_build_is_named_after_the_kernel_it_compiles(tmp_path, monkeypatch):
     assert l1_aot.module_name() != name
     assert l1_aot.build_dir() == tmp_path / "__pycache__"
     assert l1_aot.load() is None
+
+
+@pytest.mark.unit
+@needs_jit
+def test_a_broken_aot_build_falls_back_to_the_jit(tmp_path, monkeypatch, caplog):
+    """A build that does not load (truncated, another platform's) is logged, and the law runs
+    numba's kernel instead: the agent starts."""
+    from zfleet.agents import l1_aot
+
+    (tmp_path / "l1_kernel.py").write_bytes((l1_aot._HERE / "l1_kernel.py").read_bytes())
+    monkeypatch.setattr(l1_aot, "_HERE", tmp_path)
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    bad = l1_aot._path(l1_aot.module_name())
+    bad.parent.mkdir(exist_ok=True)
+    bad.write_bytes(b"not an ELF file")
+    monkeypatch.setattr(l1, "_kernel", None)
+    with caplog.at_level("WARNING", logger="zfleet.agent"):
+        k = l1.kernel()
+    assert k is l1.jit_kernel() and k is not None
+    assert "built ahead of time unavailable" in caplog.text
