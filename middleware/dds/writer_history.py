@@ -43,12 +43,19 @@ class Sender:
         self._thread.start()
 
     def _run(self) -> None:
-        get = self._q.get
+        get, get_nowait, clock = self._q.get, self._q.get_nowait, _monotonic
+        t = 0.0
         while True:
-            item = get()
+            try:
+                item = get_nowait()
+            except queue.Empty:
+                item = get()  # idle: block, then time the next put from now
+                t = clock()
             if item is None:
                 return
-            item[0]._send(item[1], item[2], item[3])
+            # While samples queue, the end of one put is the start of the next: one clock
+            # read per sample.
+            t = item[0]._send(item[1], item[2], item[3], t)
 
     def stop(self, timeout: float) -> None:
         """Let the thread finish what is queued (each item fails fast once its publisher is
@@ -62,6 +69,9 @@ class WriterHistory:
     """The samples a writer accepted and has not handed to Zenoh yet.
 
     It shares the publisher's sequence lock: samples enter the history in sequence order.
+    The sender thread takes no lock per sample: what is pending is the difference of counters
+    that each have one writer (puts, under the lock, count what they accept; the sender counts
+    what it sent), and it notifies only when a put waits for room or a flush for the end.
     :attr:`max_blocked` is the longest a put waited for room (seconds),
     :attr:`max_send_blocked` the longest the sender's Zenoh put blocked.
     """
@@ -71,10 +81,12 @@ class WriterHistory:
         self._lock = pub._seq_lock
         self._room = threading.Condition(pub._seq_lock)
         self._submit = submit
-        self._pending = 0
-        self._pending_bytes = 0
+        self._accepted = self._accepted_bytes = 0  # written by puts, under the lock
+        self._sent = self._sent_bytes = 0  # written by the sender thread only
         self._max_pending = qos.history_bound
-        self._waiting = 0  # puts waiting for room
+        # Set by a put about to wait for room, cleared by the sender when it notifies: one
+        # notify per wait, not one per sample sent while a put waits.
+        self._room_wanted = False
         self._flushing = 0  # flush() calls waiting for an empty history
         self._max_blocking = qos.max_blocking_time
         self._undeclared = False
@@ -84,47 +96,57 @@ class WriterHistory:
 
     @property
     def pending(self) -> int:
-        return self._pending
+        return self._accepted - self._sent
 
     def _has_room(self, size: int) -> bool:
-        return not self._pending or (
-            self._pending < self._max_pending and self._pending_bytes + size <= MAX_PENDING_BYTES
+        pending = self._accepted - self._sent
+        return not pending or (
+            pending < self._max_pending
+            and self._accepted_bytes - self._sent_bytes + size <= MAX_PENDING_BYTES
         )
+
+    def _wait_for_room(self, size: int) -> bool:
+        """Wait (lock held) at most ``max_blocking_time`` for room for ``size`` bytes."""
+        end = _monotonic() + self._max_blocking
+        room = self._room
+        while True:
+            # Wanted before the check: a sample sent after the check sees it and notifies.
+            self._room_wanted = True
+            if self._undeclared or self._has_room(size):
+                return True
+            left = end - _monotonic()
+            if left <= 0:
+                return False
+            room.wait(left)
 
     def put(self, payload: bytes) -> bool:
         """Accept ``payload``, waiting for room at most ``max_blocking_time`` (DDS
         RELIABILITY max_blocking_time), else refuse it: False, ``blocking_timeout``."""
         pub = self._pub
         size = len(payload)
-        room = self._room
         waited = 0.0
         lock = self._lock
         lock.acquire()  # (acquire/release, not ``with room``: Condition.__enter__ is Python)
         try:
-            pending = self._pending
+            pending = self._accepted - self._sent
             if not pending or (
-                pending < self._max_pending and self._pending_bytes + size <= MAX_PENDING_BYTES
+                pending < self._max_pending
+                and self._accepted_bytes - self._sent_bytes + size <= MAX_PENDING_BYTES
             ):
                 admitted = not self._undeclared
             elif self._undeclared:
                 admitted = False
             else:
                 t0 = _monotonic()
-                self._waiting += 1
-                try:
-                    admitted = room.wait_for(
-                        lambda: self._undeclared or self._has_room(size), self._max_blocking
-                    )
-                finally:
-                    self._waiting -= 1
+                admitted = self._wait_for_room(size)
                 waited = _monotonic() - t0
             seq = pub._seq = pub._seq + 1
             if self._undeclared:
                 pub._put_failed(seq, RuntimeError("publisher undeclared"))
                 return False
             if admitted:
-                self._pending += 1
-                self._pending_bytes += size
+                self._accepted += 1
+                self._accepted_bytes += size
                 self._submit((self, seq, payload, pub._pack_seq(seq) + pub._attach_tail))
             else:
                 self.blocking_timeouts += 1
@@ -148,15 +170,17 @@ class WriterHistory:
                     max_blocking_time=self._max_blocking,
                     total_count=total,
                     seq=seq,
-                    pending=self._pending,
+                    pending=self.pending,
                 )
             )
         return admitted
 
-    def _send(self, seq: int, payload: bytes, attachment: bytes) -> None:
-        """The sender thread's half of :meth:`put`: the (blocking) Zenoh put."""
+    def _send(self, seq: int, payload: bytes, attachment: bytes, t0: float = 0.0) -> float:
+        """The sender thread's half of :meth:`put`: the (blocking) Zenoh put, started at
+        ``t0`` (monotonic; 0: now). Returns when it ended."""
         pub = self._pub
-        t0 = _monotonic()
+        if not t0:
+            t0 = _monotonic()
         try:
             if self._undeclared:
                 raise RuntimeError("publisher undeclared before the sample was sent")
@@ -165,19 +189,22 @@ class WriterHistory:
             pub._put_failed(seq, exc)
         else:
             pub.sent += 1
-        blocked = _monotonic() - t0
-        lock = self._lock
-        lock.acquire()
-        try:
-            if blocked > self.max_send_blocked:
-                self.max_send_blocked = blocked
-            pending = self._pending = self._pending - 1
-            self._pending_bytes -= len(payload)
-            # Notify only when a put or a flush waits (Condition.notify_all is Python code).
-            if self._waiting or (not pending and self._flushing):
+        t1 = _monotonic()
+        if t1 - t0 > self.max_send_blocked:
+            self.max_send_blocked = t1 - t0
+        # The counters first, then the flags: a put or flush that set its flag after this
+        # read checks the counters after they moved (the lock is only for the notify).
+        self._sent_bytes += len(payload)
+        sent = self._sent = self._sent + 1
+        if self._room_wanted or (self._flushing and sent == self._accepted):
+            self._room_wanted = False
+            lock = self._lock
+            lock.acquire()
+            try:
                 self._room.notify_all()
-        finally:
-            lock.release()
+            finally:
+                lock.release()
+        return t1
 
     def flush(self, timeout: float) -> bool:
         """Wait until every accepted sample has been handed to Zenoh, at most ``timeout``
@@ -185,7 +212,7 @@ class WriterHistory:
         with self._room:
             self._flushing += 1
             try:
-                return self._room.wait_for(lambda: not self._pending, timeout)
+                return self._room.wait_for(lambda: self._accepted == self._sent, timeout)
             finally:
                 self._flushing -= 1
 
@@ -198,7 +225,7 @@ class WriterHistory:
                 f"close:{pub.key}",
                 "closing %s with %d samples not sent after %.1f s",
                 pub.key,
-                self._pending,
+                self.pending,
                 flush,
             )
         with self._room:
