@@ -23,7 +23,6 @@ way it came, so lock-step trajectories are those of one process per agent, bit f
 
 from __future__ import annotations
 
-import gc
 import logging
 import threading
 from collections.abc import Callable, Sequence
@@ -46,6 +45,7 @@ from zfleet.middleware.fleet.messages import (
     VehicleState,
     WorldStatus,
 )
+from zfleet.middleware.fleet.startup import freeze_start_up_objects
 from zfleet.middleware.fleet.tickstore import TickStore
 from zfleet.middleware.fleet.topics import topic_profile
 
@@ -395,10 +395,7 @@ class Host:
                 )
                 t.start()
                 threads.append(t)
-            # the agents' start-up objects live to the end: out of the collector's way (as in
-            # the world: a gen-2 collection over them is a pause of tens of ms mid-run)
-            gc.collect()
-            gc.freeze()
+            freeze_start_up_objects()
             while any(t.is_alive() for t in threads):
                 for t in threads:
                     t.join(timeout=0.2)  # short joins: the main thread keeps handling signals

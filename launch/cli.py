@@ -228,6 +228,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     from zfleet.agents.agent import Agent
     from zfleet.agents.factory import build_controller
     from zfleet.middleware.dds.pubsub import Node
+    from zfleet.middleware.fleet.startup import freeze_start_up_objects
 
     from .scenario import ScenarioError, agent_spec
 
@@ -244,6 +245,7 @@ def cmd_agent(args: argparse.Namespace) -> int:
     try:
         agent = Agent(node, spec, controller)
         _stop_on_signals(agent.stop)
+        freeze_start_up_objects()  # as a host's and the world's: no gen-2 pause over them
         return agent.run()
     finally:
         node.close()

@@ -50,3 +50,23 @@ def test_a_process_verb_parses_its_own_flags() -> None:
         ["agents", "--ids", "a,b", "--batch", "2", "--scenario", "swarm", "--share-session"]
     )
     assert (args.ids, args.batch, args.share_session) == ("a,b", 2, True)
+
+
+@pytest.mark.unit
+def test_start_up_objects_are_out_of_the_collectors_way():
+    """What exists when a fleet process's run begins is frozen: no later collection scans it
+    (gc.get_objects lists what the collector still tracks), and a new object is tracked."""
+    import gc
+
+    from zfleet.middleware.fleet.startup import freeze_start_up_objects
+
+    made = [[i] for i in range(10_000)]
+    try:
+        freeze_start_up_objects()
+        assert gc.get_freeze_count() >= len(made)
+        later = [0]
+        tracked = {id(o) for o in gc.get_objects()}
+        assert not any(id(x) in tracked for x in made)
+        assert id(later) in tracked
+    finally:
+        gc.unfreeze()

@@ -13,7 +13,6 @@ publishes tick k (docs/ARCHITECTURE.md "Faults and supervision").
 
 from __future__ import annotations
 
-import gc
 import logging
 import math
 import os
@@ -56,6 +55,7 @@ from zfleet.middleware.fleet.messages import (
     WorldStatus,
     gate_chaos,
 )
+from zfleet.middleware.fleet.startup import freeze_start_up_objects
 from zfleet.middleware.fleet.tickstore import TickStore
 from zfleet.middleware.fleet.topics import topic_profile
 from zfleet.middleware.models.obstacles import obstacle_array
@@ -513,11 +513,7 @@ class WorldServer:
             spec.dt,
         )
         ticks = int(round(spec.duration / spec.dt))
-        # what start-up made lives to the end: out of the collector's way, so a full
-        # collection during the run scans only what the run allocates (a gen-2 pause of
-        # tens of ms is a late tick at 50 Hz)
-        gc.collect()
-        gc.freeze()
+        freeze_start_up_objects()
         wall0 = time.monotonic()
         next_progress = wall0 + 2.0
         code, detail, k = ExitCode.OK, "", 0
