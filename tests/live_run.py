@@ -19,7 +19,13 @@ from tests.conftest import ZFLEET, assert_no_orphans
 class LiveRun:
     """``with LiveRun(["formation", "--duration", "6"], out) as run: run.endpoint ...``"""
 
-    def __init__(self, args: list[str], out: Path, scheme: str = "tcp") -> None:
+    def __init__(
+        self,
+        args: list[str],
+        out: Path,
+        scheme: str = "tcp",
+        env: dict[str, str] | None = None,
+    ) -> None:
         self.out = out
         self.lines: list[str] = []
         self._ep: list[str] = []
@@ -29,6 +35,7 @@ class LiveRun:
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
+            env=env,
         )
         self._reader = threading.Thread(target=self._pump, daemon=True)
         self._reader.start()
@@ -51,6 +58,19 @@ class LiveRun:
             time.sleep(0.05)
         assert self._ep, self.text[-3000:]
         return self._ep[0]
+
+    def running(self, timeout: float = 120.0) -> str:
+        """Wait until the world's loop runs (its first real-time-factor line); the router's
+        endpoint. Fails, with the launcher's output, if the run ended or did not get there."""
+        end = time.monotonic() + timeout
+        while (
+            time.monotonic() < end
+            and self.proc.poll() is None
+            and not any("rtf" in x for x in self.lines)
+        ):
+            time.sleep(0.2)
+        assert self.proc.poll() is None and any("rtf" in x for x in self.lines), self.text[-3000:]
+        return self.endpoint()
 
     def wait(self, timeout: float) -> int:
         return self.proc.wait(timeout=timeout)
@@ -82,48 +102,16 @@ def registered_fleet(tmp: Path, extra: Sequence[str] = ()) -> Iterator[tuple[dic
     tools, run folder). Terminated, reaped and checked for orphans on exit."""
     env = dict(os.environ, ZFLEET_RUNTIME_DIR=str(tmp / "registry"), PYTHONUNBUFFERED="1")
     out = tmp / "run"
-    p = subprocess.Popen(
-        [
-            *ZFLEET,
-            "run",
-            "formation",
-            "--mode",
-            "realtime",
-            "--duration",
-            "60",
-            "--set",
-            "clock.dt=0.02",
-            "--controller",
-            "baseline",
-            "--out",
-            str(out),
-            "--no-report",
-            *extra,
-            *POINT,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
-    )
-    lines: list[str] = []
-    threading.Thread(
-        target=lambda: lines.extend(iter(p.stdout.readline, "")),  # type: ignore[union-attr]
-        daemon=True,
-    ).start()
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
-            if p.poll() is not None:
-                break
-            time.sleep(0.2)
-        assert p.poll() is None, "".join(lines)[-3000:]
-        yield env, out
-    finally:
-        p.terminate()
+    args = ["formation", "--mode", "realtime", "--duration", "60", "--set", "clock.dt=0.02"]
+    with LiveRun([*args, "--controller", "baseline", *extra, *POINT], out, env=env) as run:
         try:
-            p.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        assert_no_orphans(out)
+            run.running()
+            yield env, out
+        finally:
+            run.proc.terminate()
+            try:
+                run.proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                run.proc.kill()
+                run.proc.wait()
+            assert_no_orphans(out)

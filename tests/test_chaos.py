@@ -3,13 +3,12 @@ leaders lost are re-targeted, and `zfleet chaos` reaches a running fleet."""
 
 import json
 import subprocess
-import threading
-import time
 
 import numpy as np
 import pytest
 
 from .conftest import ZFLEET, assert_no_orphans, run_zfleet
+from .live_run import LiveRun
 
 pytestmark = pytest.mark.system
 
@@ -143,33 +142,9 @@ start = 4.0
 
 def test_chaos_cli_against_a_running_fleet(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen(
-        [
-            *ZFLEET,
-            "run",
-            "formation",
-            "--mode",
-            "realtime",
-            "--duration",
-            "15",
-            "--set",
-            "clock.dt=0.02",
-            "--out",
-            str(out),
-            "--no-report",
-            *POINT,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
-            time.sleep(0.2)
-        ep = next(x for x in lines if "router listening on" in x).split()[4]
+    args = ["formation", "--mode", "realtime", "--duration", "15", "--set", "clock.dt=0.02"]
+    with LiveRun([*args, *POINT], out) as run:
+        ep = run.running()
         r = subprocess.run(
             [
                 *ZFLEET,
@@ -196,12 +171,8 @@ def test_chaos_cli_against_a_running_fleet(tmp_path):
             timeout=60,
         )
         assert r.returncode == 0, r.stdout + r.stderr
-        code = p.wait(timeout=180)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert code == 0, "".join(lines)[-3000:]
+        code = run.wait(timeout=180)
+        assert code == 0, run.text[-3000:]
     m = json.loads((out / "metrics.json").read_text())
     assert any(f["kind"] == "drop" for f in m["faults"]["injected"])
     assert m["per_agent"]["auv2"]["counters"].get("fault_dropped", 0) > 0

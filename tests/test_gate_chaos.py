@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import threading
 import time
 
 import msgspec
@@ -21,6 +20,7 @@ from zfleet.middleware.fleet.keys import FleetKeys
 from zfleet.middleware.fleet.messages import ChaosEnvelope, ChaosRequest, gate_chaos
 
 from .conftest import ZFLEET, assert_no_orphans
+from .live_run import LiveRun
 
 FAST = [
     "--controller",
@@ -77,89 +77,64 @@ def _one_line(stderr: str) -> str:
 @pytest.mark.system
 def test_live_world_refuses_a_nan_delay_and_runs_on(tmp_path) -> None:
     out = tmp_path / "run"
-    p = subprocess.Popen(
-        [
-            *ZFLEET,
-            "run",
-            "formation",
-            "--mode",
-            "realtime",
-            "--duration",
-            "12",
-            "--out",
-            str(out),
-            "--no-report",
-            *FAST,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    lines: list[str] = []
-    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
-    node = None
-    try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not any("rtf" in x for x in lines):
-            time.sleep(0.2)
-        ep = next(x for x in lines if "router listening on" in x).split()[4]
-        # a hand-made request that skips the CLI's own check, straight onto the chaos key
-        node = Node(open_session("client", connect=[ep]), "hostile")
-        keys = FleetKeys("default")
-        replies = ReplyWaiter(node, keys, "nan1")
-        time.sleep(0.5)
-        bad = {
-            "v": 1,
-            "origin": "hostile",
-            "request_id": "nan1",
-            "fault": {"kind": "delay", "links": ["auv1->auv2"], "delay": math.nan},
-        }
-        node.session.put(keys.chaos, msgspec.msgpack.encode(bad))
-        reply = replies.wait(10.0)
-        assert reply is not None, "".join(lines)[-2000:]
-        assert not reply.accepted and reply.problem.startswith("fault.delay"), reply
-        assert "nan" in reply.problem, reply
-        # the CLI: a NaN delay and a 1e308 s freeze are refused on one line, exit 2
-        for args, says in (
-            (["delay", "auv1->auv2", "--delay", "nan"], "nan"),
-            (["freeze", "auv3", "--for", "1e308"], "1e+308"),
-        ):
+    with LiveRun(["formation", "--mode", "realtime", "--duration", "12", *FAST], out) as run:
+        node = None
+        try:
+            ep = run.running(timeout=90)
+            # a hand-made request that skips the CLI's own check, straight onto the chaos key
+            node = Node(open_session("client", connect=[ep]), "hostile")
+            keys = FleetKeys("default")
+            replies = ReplyWaiter(node, keys, "nan1")
+            time.sleep(0.5)
+            bad = {
+                "v": 1,
+                "origin": "hostile",
+                "request_id": "nan1",
+                "fault": {"kind": "delay", "links": ["auv1->auv2"], "delay": math.nan},
+            }
+            node.session.put(keys.chaos, msgspec.msgpack.encode(bad))
+            reply = replies.wait(10.0)
+            assert reply is not None, run.text[-2000:]
+            assert not reply.accepted and reply.problem.startswith("fault.delay"), reply
+            assert "nan" in reply.problem, reply
+            # the CLI: a NaN delay and a 1e308 s freeze are refused on one line, exit 2
+            for args, says in (
+                (["delay", "auv1->auv2", "--delay", "nan"], "nan"),
+                (["freeze", "auv3", "--for", "1e308"], "1e+308"),
+            ):
+                r = subprocess.run(
+                    [*ZFLEET, "chaos", *args, "--connect", ep],
+                    capture_output=True,
+                    text=True,
+                    timeout=60,
+                )
+                assert r.returncode == 2, r.stdout + r.stderr
+                line = _one_line(r.stderr)
+                assert says in line and ("delay" in line or "duration" in line), line
+            # a good one is accepted by the same world, which is still running
             r = subprocess.run(
-                [*ZFLEET, "chaos", *args, "--connect", ep],
+                [
+                    *ZFLEET,
+                    "chaos",
+                    "drop",
+                    "auv1->auv2",
+                    "--rate",
+                    "0.5",
+                    "--for",
+                    "2",
+                    "--connect",
+                    ep,
+                ],
                 capture_output=True,
                 text=True,
                 timeout=60,
             )
-            assert r.returncode == 2, r.stdout + r.stderr
-            line = _one_line(r.stderr)
-            assert says in line and ("delay" in line or "duration" in line), line
-        # a good one is accepted by the same world, which is still running
-        r = subprocess.run(
-            [
-                *ZFLEET,
-                "chaos",
-                "drop",
-                "auv1->auv2",
-                "--rate",
-                "0.5",
-                "--for",
-                "2",
-                "--connect",
-                ep,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert r.returncode == 0 and "accepted by the world" in r.stdout, r.stdout + r.stderr
-        code = p.wait(timeout=120)
-    finally:
-        if node is not None:
-            node.close()
-        if p.poll() is None:
-            p.kill()
-            p.wait()
-    assert code == 0, "".join(lines)[-3000:]
+            assert r.returncode == 0 and "accepted by the world" in r.stdout, r.stdout + r.stderr
+            code = run.wait(timeout=120)
+        finally:
+            if node is not None:
+                node.close()
+    assert code == 0, run.text[-3000:]
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is True and math.isfinite(m["formation_rms_m"]), m
     assert [f["kind"] for f in m["faults"]["injected"]] == ["drop"], m["faults"]
