@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import threading
 from types import SimpleNamespace
+from typing import Any
 
 import pytest
 
@@ -63,12 +64,16 @@ class _Sink:
             self.rosters.append(msg.k)
 
 
+def host_feeds(client, fleet: str) -> tuple[FleetKeys, HostFeeds, Any]:  # noqa: ANN001
+    """A fleet's keys, and a HostFeeds on a new direct-callback node of ``client`` (the node)."""
+    host = client("host", callbacks="direct")
+    spec = SimpleNamespace(fleet=fleet, qos={})
+    return FleetKeys(fleet), HostFeeds(host, spec), host  # type: ignore[arg-type]
+
+
 def test_one_subscription_fans_out_and_late_agents_get_the_latest(fleet):
     client, _ = fleet
-    keys = FleetKeys("feeds")
-    spec = SimpleNamespace(fleet="feeds", qos={})
-    host = client("host", callbacks="direct")
-    feeds = HostFeeds(host, spec)  # type: ignore[arg-type]
+    keys, feeds, _ = host_feeds(client, "feeds")
     early, late = _Sink(), _Sink()
     feeds.add(early)  # type: ignore[arg-type]
     world = client("world")
@@ -112,9 +117,7 @@ def test_chaos_and_rosters_reach_every_agent_from_one_reader_each(fleet):
     """One chaos and one roster reader per host (not per agent); an agent added later gets
     the latest roster (the world's whole view) but not an earlier chaos request (an event)."""
     client, _ = fleet
-    keys = FleetKeys("feeds3")
-    host = client("host", callbacks="direct")
-    feeds = HostFeeds(host, SimpleNamespace(fleet="feeds3", qos={}))  # type: ignore[arg-type]
+    keys, feeds, host = host_feeds(client, "feeds3")
     a, b = _Sink(), _Sink()
     feeds.add(a)  # type: ignore[arg-type]
     feeds.add(b)  # type: ignore[arg-type]

@@ -56,16 +56,12 @@ def test_a_second_world_token_is_ignored(tmp_path: Path) -> None:
 
 
 def test_a_host_passes_a_foreign_world_token_on_but_does_not_keep_it(fleet) -> None:  # noqa: ANN001
-    from types import SimpleNamespace
 
     from tests.conftest import wait_until
-    from tests.test_host_feeds import _Sink
-    from zfleet.agents.host import HostFeeds
+    from tests.test_host_feeds import _Sink, host_feeds
 
     client, _ = fleet
-    keys = FleetKeys("feeds2")
-    host = client("host", callbacks="direct")
-    feeds = HostFeeds(host, SimpleNamespace(fleet="feeds2", qos={}))  # type: ignore[arg-type]
+    keys, feeds, _ = host_feeds(client, "feeds2")
     early, late = _Sink(), _Sink()
     feeds.add(early)  # type: ignore[arg-type]
     other = client("other")
