@@ -5,11 +5,14 @@ The Zenoh side (a real sender thread, real links) is tests/test_qos.py's."""
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from zfleet.middleware.dds.lossreport import SpentSeqs
 from zfleet.middleware.dds.qos import CONTROL
@@ -114,3 +117,59 @@ def test_flush_returns_when_the_last_sample_is_sent() -> None:
     _send(h, queued, 1)
     t.join(2.0)
     assert done == [True] and h.pending == 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    bound=st.integers(1, 8),
+    producers=st.integers(1, 3),
+    puts=st.integers(1, 60),
+    pause_every=st.integers(1, 10),
+)
+def test_concurrent_puts_and_a_sender_lose_no_wake_up(
+    bound: int, producers: int, puts: int, pause_every: int
+) -> None:
+    """Puts from several threads against a real sender thread that keeps freeing room (with a
+    short pause every few samples, so puts do wait): a lost wake-up would leave a put waiting
+    out its 5 s max_blocking_time with room free, or refuse it. Every put is admitted within
+    2.5 s (half of it; a loaded machine's scheduling is the rest), every sample is sent once
+    and in sequence order, a flush sees the history empty."""
+    q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+    w = _Writer()
+    qos = CONTROL.replace(max_samples=bound, max_blocking_time=5.0)
+    h = WriterHistory(w, qos, q.put)  # type: ignore[arg-type]
+    sent: list[int] = []
+
+    def sender() -> None:
+        n = 0
+        while (item := q.get()) is not None:
+            n += 1
+            if n % pause_every == 0:
+                time.sleep(0.002)
+            sent.append(item[1])
+            item[0]._send(item[1], item[2], item[3])
+
+    results: list[tuple[bool, float]] = []
+    lock = threading.Lock()
+
+    def producer() -> None:
+        for _ in range(puts):
+            t0 = time.monotonic()
+            ok = h.put(b"x" * 10)
+            with lock:
+                results.append((ok, time.monotonic() - t0))
+
+    s = threading.Thread(target=sender, daemon=True)
+    s.start()
+    ts = [threading.Thread(target=producer, daemon=True) for _ in range(producers)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join(30.0)
+    assert h.flush(5.0) and h.pending == 0
+    q.put(None)
+    s.join(5.0)
+    assert all(ok for ok, _ in results) and len(results) == producers * puts
+    assert max(took for _, took in results) < 2.5, max(took for _, took in results)
+    assert sent == list(range(1, producers * puts + 1))
+    assert w.sent == producers * puts and h.blocking_timeouts == 0 and not w.events
